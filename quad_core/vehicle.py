@@ -41,12 +41,21 @@ class VehicleParams:
       rotor_spin: (4,) +1 counter-clockwise seen from above, -1 clockwise.
       k_f: thrust coefficient [N/(rad/s)^2].
       k_m: drag-torque coefficient [N m/(rad/s)^2].
-      motor_tau_s: first-order motor time constant [s].
+      motor_tau_s: first-order motor time constant [s] (spin-up, and spin-down
+        too unless motor_tau_down_s is given).
       rotor_speed_min_radps, rotor_speed_max_radps: speed limits [rad/s].
       k_d: in-plane rotor drag coefficient [N/(m/s)/(rad/s)] (Faessler 2018 form).
       k_z: vertical rotor drag (induced inflow) coefficient [N/(m/s)/(rad/s)].
-      body_drag_frd: (3,) quadratic body drag coefficients c such that
-        F_frd = -c * v_rel * |v_rel| per axis [N/(m/s)^2]; zero disables.
+      body_drag_frd: (3,) quadratic body drag coefficients c [N/(m/s)^2] such that
+        F_frd = -|v_rel| * (c_x v_x, c_y v_y, c_z v_z), |v_rel| the Euclidean norm of
+        the air-relative velocity in FRD (RotorPy's parasitic drag, c_Dx/c_Dy/c_Dz);
+        zero disables.
+      motor_tau_down_s: optional spin-down time constant [s] (PX4/Gazebo models
+        brake slower than they spin up); None = motor_tau_s.
+
+    Rotor drag (Faessler et al. 2018, RotorPy's "H force"): rotor i with speed w_i and
+    air-relative hub velocity u_i (FRD) feels -w_i * (k_d u_x, k_d u_y, k_z u_z),
+    applied at the hub; quad_sim.dynamics implements it.
     """
     name: str
     mass_kg: float
@@ -61,12 +70,16 @@ class VehicleParams:
     k_d: float = 0.0
     k_z: float = 0.0
     body_drag_frd: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    motor_tau_down_s: float | None = None
 
     def __post_init__(self):
         _validate(self)
         # Derived, cached quantities (frozen dataclass: set through object.__setattr__).
         J = np.array(self.inertia_frd_kg_m2, dtype=float)
         object.__setattr__(self, 'inertia_frd_kg_m2', J)
+        for a in ('rotor_pos_frd_m', 'rotor_spin', 'body_drag_frd'):
+            # Own copies, so freezing them below never freezes a caller's array.
+            object.__setattr__(self, a, np.array(getattr(self, a), dtype=float))
         object.__setattr__(self, 'inertia_inv_frd', np.linalg.inv(J))
         M = mixer_matrix(self.rotor_pos_frd_m, self.rotor_spin, self.k_f, self.k_m)
         object.__setattr__(self, 'mixer', M)
@@ -84,6 +97,12 @@ class VehicleParams:
     def hover_rotor_speed_radps(self) -> float:
         """Rotor speed at which the four rotors exactly carry the weight [rad/s]."""
         return float(np.sqrt(self.weight_n / (4.0 * self.k_f)))
+
+    @property
+    def motor_time_constants_s(self) -> tuple[float, float]:
+        """(spin-up, spin-down) first-order motor time constants [s]."""
+        down = self.motor_tau_s if self.motor_tau_down_s is None else self.motor_tau_down_s
+        return float(self.motor_tau_s), float(down)
 
     @property
     def max_thrust_n(self) -> float:
@@ -163,6 +182,8 @@ def _validate(p: VehicleParams, where: str = 'vehicle'):
         positive(k)
     for k in ('rotor_speed_min_radps', 'k_d', 'k_z'):
         non_negative(k)
+    if p.motor_tau_down_s is not None:
+        positive('motor_tau_down_s')
     if p.rotor_speed_min_radps >= p.rotor_speed_max_radps:
         _fail(where, 'rotor_speed_min_radps', 'must be below rotor_speed_max_radps')
     J = np.asarray(p.inertia_frd_kg_m2, dtype=float)
@@ -195,7 +216,14 @@ def _validate(p: VehicleParams, where: str = 'vehicle'):
 
 _KEYS = {'name', 'mass', 'inertia', 'layout', 'arm_length', 'rotor_positions', 'rotor_spin',
          'k_f', 'k_m', 'motor_time_constant', 'rotor_speed_min', 'rotor_speed_max',
-         'k_d', 'k_z', 'body_drag'}
+         'k_d', 'k_z', 'body_drag', 'motor_time_constant_down'}
+
+# VehicleParams field -> YAML key, so errors from loading a file name the file's key.
+_FIELD_TO_KEY = {'mass_kg': 'mass', 'inertia_frd_kg_m2': 'inertia',
+                 'rotor_pos_frd_m': 'rotor_positions', 'motor_tau_s': 'motor_time_constant',
+                 'motor_tau_down_s': 'motor_time_constant_down',
+                 'rotor_speed_min_radps': 'rotor_speed_min',
+                 'rotor_speed_max_radps': 'rotor_speed_max', 'body_drag_frd': 'body_drag'}
 
 
 def vehicle_from_dict(d: dict, where: str = 'vehicle') -> VehicleParams:
@@ -251,10 +279,16 @@ def vehicle_from_dict(d: dict, where: str = 'vehicle') -> VehicleParams:
             motor_tau_s=num('motor_time_constant'),
             rotor_speed_min_radps=num('rotor_speed_min', 0.0),
             rotor_speed_max_radps=num('rotor_speed_max'),
-            k_d=num('k_d', 0.0), k_z=num('k_z', 0.0), body_drag_frd=body_drag)
+            k_d=num('k_d', 0.0), k_z=num('k_z', 0.0), body_drag_frd=body_drag,
+            motor_tau_down_s=(num('motor_time_constant_down')
+                              if 'motor_time_constant_down' in d else None))
     except VehicleConfigError as e:
-        # Re-word with the file name instead of the vehicle name.
+        # Re-word with the file name instead of the vehicle name, and the YAML key
+        # instead of the dataclass field.
         msg = str(e).split(': ', 1)[1] if ': ' in str(e) else str(e)
+        key, _, why = msg.partition(': ')
+        if why:
+            msg = f'{_FIELD_TO_KEY.get(key, key)}: {why}'
         raise VehicleConfigError(f'{where}: {msg}') from None
 
 

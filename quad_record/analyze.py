@@ -1,0 +1,1318 @@
+"""Flight analysis of a recording (``analyze`` CLI): one streaming pass, bounded memory.
+
+Usage::
+
+    analyze RUN.mcap                       # text summary on stdout
+    analyze RUN_DIR --json                 # rosbag2 directory, JSON on stdout
+    analyze RUN.mcap -o figs/              # + PNG figures and figs/index.html
+    analyze A.mcap --compare B.mcap -o cmp/   # A vs B table and overlay plots
+
+What is measured
+----------------
+* Per topic: message count, rate, largest gap and the number of gaps longer than twice the
+  nominal period (the median interval), on the MCAP log time (the recorder's receive time).
+* Tracking, on the vehicle's ``odom_ned`` (nav_msgs/Odometry map_ned -> base_link_frd)
+  against its ``setpoint`` (trajectory_msgs/MultiDOFJointTrajectory): position error
+  e_p = p - p_ref (NED, m), velocity error e_v = R_ned_frd v_frd - v_ref (NED, m/s), attitude
+  error angle(q_ned_frd, q_ned_frd_des) (rad) and yaw error wrap(yaw - yaw_des) (rad): RMS,
+  max |.| and mean per axis and of the norm.
+* Motor saturation: fraction of ``motor_speeds`` commands at the vehicle's rotor speed
+  max / min (within ``--sat-tol`` of the range).
+* Ground contacts and crashes from odometry (see :class:`GroundMonitor`).
+* Real-time factor: sim time span (/clock) over wall time span (see :class:`TimingMonitor`).
+
+Matching setpoints to odometry
+------------------------------
+Each setpoint message contributes points at ``header.stamp + time_from_start`` (integer ns).
+The reference timeline holds, for each time, the point of the newest message (by header
+stamp) covering it: a message replaces the points of older messages from its first point on
+(a new horizon supersedes the old plan's tail). For an odometry message stamped t:
+
+1. ``exact``: a reference point at exactly t (lockstep simulation: the planner samples the
+   trajectory at the odometry stamp) is used as is;
+2. ``interp``: else, if points a < t < b exist with b - a <= 2 * tolerance, p, v, a, yaw are
+   interpolated linearly and the quaternion normalised-linearly (short way round);
+3. ``nearest``: else the nearest point within ``--match-tolerance`` (default 0.05 s);
+4. otherwise the odometry sample counts as ``unmatched``.
+
+An odometry sample is resolved once a setpoint message stamped at or after t has been read
+(so later-arriving messages of the same time are used), or 1 s of stamps later, or at the end.
+
+Exit codes: 0 complete; 1 nothing could be analysed (bad path, not MCAP, empty, corrupt,
+output dir exists...); 2 bad command line; 3 partial results (truncated recording, or stack
+topics whose type cannot be decoded) — the report is still printed. Errors are one line on
+stderr, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import bisect
+import json
+import math
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+from quad_core.frames import (enu_to_ned, quat_angle_between, quat_from_xyzw, quat_normalize,
+                              quat_to_dcm, quat_to_yaw, wrap_angle)
+from quad_core.types import Setpoint, TrajectorySample, VehicleState
+from quad_record.reader import (ChannelInfo, Progress, RawMessage, Recording, RecordingError,
+                                import_message_type)
+
+JSON_SCHEMA = 'quad_flight.analysis/1'
+JSON_COMPARE_SCHEMA = 'quad_flight.compare/1'
+
+#: Relative topic names of one vehicle's stack and the message type each must have.
+ROLE_TYPES = {
+    'odom_ned': 'nav_msgs/msg/Odometry',
+    'setpoint': 'trajectory_msgs/msg/MultiDOFJointTrajectory',
+    'motor_speeds': 'sensor_msgs/msg/JointState',
+    'plan': 'nav_msgs/msg/Path',
+    'clock': 'rosgraph_msgs/msg/Clock',
+}
+ROTOR_NAMES = ('rotor_0', 'rotor_1', 'rotor_2', 'rotor_3')
+_WALL_NS_MIN = 10 ** 17   # a time stamp above this (after 1973) is wall-clock time, not sim time
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_PARTIAL = 0, 1, 2, 3
+
+
+def stamp_ns(stamp) -> int:
+    """builtin_interfaces/Time or Duration -> integer ns."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def split_topic(topic: str) -> tuple[str, str]:
+    """'/quad1/odom_ned' -> ('/quad1', 'odom_ned'); 'odom_ned' -> ('', 'odom_ned')."""
+    t = '/' + topic.strip('/')
+    ns, _, base = t.rpartition('/')
+    return ns, base
+
+
+# ---------------------------------------------------------------------------
+# decoding messages into core types
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RefPoint:
+    """One reference point of a setpoint message.
+
+    t_ns: sample time header.stamp + time_from_start [ns]; p_ned_m, v_ned_mps, a_ned_mps2:
+    (3,) NED; q_ned_frd_des: (4,) [w, x, y, z]; yaw_des_rad: ZYX yaw of q_ned_frd_des;
+    setpoint: the full core Setpoint (feed-forward for a controller).
+    """
+    t_ns: int
+    p_ned_m: np.ndarray
+    v_ned_mps: np.ndarray
+    a_ned_mps2: np.ndarray
+    q_ned_frd_des: np.ndarray
+    yaw_des_rad: float
+    setpoint: Setpoint | None = None
+
+
+def _conversions():
+    try:
+        from quad_ros import conversions  # noqa: PLC0415  (optional: written in parallel)
+        return conversions
+    except ImportError:
+        return None
+
+
+class MessageDecoder:
+    """CDR bytes of the stack topics -> core types. ROS message classes are imported lazily
+    (quad_record.reader.import_message_type); the message -> core type step goes through
+    quad_ros.conversions when it provides the function, else through the fallback here."""
+
+    def __init__(self):
+        from rclpy.serialization import deserialize_message
+        self._deser = deserialize_message
+        self._conv = _conversions()
+        self._cls: dict[str, type] = {}
+
+    def cls(self, type_name: str):
+        c = self._cls.get(type_name)
+        if c is None:
+            c = self._cls[type_name] = import_message_type(type_name)
+        return c
+
+    def msg(self, raw: RawMessage):
+        return self._deser(raw.data, self.cls(raw.channel.schema_name))
+
+    # -- odometry --------------------------------------------------------------
+    def odom(self, msg) -> tuple[int, VehicleState]:
+        """nav_msgs/Odometry map_ned -> base_link_frd (twist in the child frame) ->
+        (stamp ns, VehicleState). Rotor speeds are not in Odometry: zeros."""
+        c = self._conv
+        f = getattr(c, 'odometry_ned_to_state', None) if c else None
+        if f is not None:
+            st = f(msg)
+        else:
+            p, o = msg.pose.pose.position, msg.pose.pose.orientation
+            v, w = msg.twist.twist.linear, msg.twist.twist.angular
+            st = VehicleState(np.array([p.x, p.y, p.z]), np.array([v.x, v.y, v.z]),
+                              quat_normalize(quat_from_xyzw(o.x, o.y, o.z, o.w)),
+                              np.array([w.x, w.y, w.z]), np.zeros(4))
+        return stamp_ns(msg.header.stamp), st
+
+    # -- setpoints -------------------------------------------------------------
+    def setpoint(self, msg) -> tuple[int, list[RefPoint]]:
+        """MultiDOFJointTrajectory (NED) -> (header stamp ns, reference points sorted by
+        time). transforms[0]: position + desired attitude, velocities[0].linear: v_ned,
+        accelerations[0].linear: a_ned."""
+        base = stamp_ns(msg.header.stamp)
+        c = self._conv
+        f = getattr(c, 'trajectory_to_setpoints', None) if c else None
+        sps = f(msg) if f is not None else None
+        pts = []
+        for i, pt in enumerate(msg.points):
+            if not pt.transforms:
+                continue
+            t_ns = base + stamp_ns(pt.time_from_start)
+            tr = pt.transforms[0]
+            p = np.array([tr.translation.x, tr.translation.y, tr.translation.z])
+            r = tr.rotation
+            q = quat_normalize(quat_from_xyzw(r.x, r.y, r.z, r.w))
+            v = (np.array([pt.velocities[0].linear.x, pt.velocities[0].linear.y,
+                           pt.velocities[0].linear.z]) if pt.velocities else np.zeros(3))
+            a = (np.array([pt.accelerations[0].linear.x, pt.accelerations[0].linear.y,
+                           pt.accelerations[0].linear.z]) if pt.accelerations else np.zeros(3))
+            if sps is not None and i < len(sps):
+                sp = sps[i]
+            else:
+                sp = self._fallback_setpoint(t_ns, p, v, a, q, pt)
+            pts.append(RefPoint(t_ns, p, v, a, q, quat_to_yaw(q), sp))
+        pts.sort(key=lambda r: r.t_ns)
+        return base, pts
+
+    @staticmethod
+    def _fallback_setpoint(t_ns, p, v, a, q, pt) -> Setpoint:
+        # Without quad_ros.conversions only what the message carries directly is known;
+        # body rates / angular accelerations from the angular parts, no thrust feed-forward.
+        om = (np.array([pt.velocities[0].angular.x, pt.velocities[0].angular.y,
+                        pt.velocities[0].angular.z]) if pt.velocities else np.zeros(3))
+        al = (np.array([pt.accelerations[0].angular.x, pt.accelerations[0].angular.y,
+                        pt.accelerations[0].angular.z]) if pt.accelerations else np.zeros(3))
+        z3 = np.zeros(3)
+        flat = TrajectorySample(t_ns * 1e-9, p, v, a, z3, z3, quat_to_yaw(q), 0.0, 0.0)
+        return Setpoint(flat, q, om, al, 0.0, z3, np.zeros(4))
+
+    # -- motor speeds ----------------------------------------------------------
+    def motor_speeds(self, msg) -> tuple[int, np.ndarray]:
+        """sensor_msgs/JointState rotor_0..3 velocity [rad/s] -> (stamp ns, (4,) speeds in
+        rotor order). Raises ValueError if a rotor is missing."""
+        c = self._conv
+        f = getattr(c, 'joint_state_to_motor_command', None) if c else None
+        if f is not None:
+            w = np.asarray(f(msg).rotor_speeds_radps, dtype=float)
+        else:
+            names = list(msg.name)
+            vel = list(msg.velocity)
+            if names and len(names) == len(vel):
+                try:
+                    w = np.array([vel[names.index(n)] for n in ROTOR_NAMES], dtype=float)
+                except ValueError:
+                    raise ValueError(f'JointState names {names} lack one of {ROTOR_NAMES}') from None
+            elif len(vel) == 4:
+                w = np.array(vel, dtype=float)
+            else:
+                raise ValueError(f'JointState needs 4 rotor velocities, got {len(vel)}')
+        return stamp_ns(msg.header.stamp), w
+
+    @staticmethod
+    def clock(msg) -> int:
+        return stamp_ns(msg.clock)
+
+    @staticmethod
+    def plan(msg, max_points: int = 5000) -> np.ndarray:
+        """nav_msgs/Path in ENU 'map' -> (N, 3) positions in NED [m], decimated to at most
+        max_points."""
+        poses = msg.poses
+        step = max(1, math.ceil(len(poses) / max_points))
+        return np.array([enu_to_ned((ps.pose.position.x, ps.pose.position.y, ps.pose.position.z))
+                         for ps in poses[::step]]).reshape(-1, 3)
+
+
+# ---------------------------------------------------------------------------
+# running statistics
+# ---------------------------------------------------------------------------
+
+class Decimator:
+    """Keeps at most ``cap`` (roughly evenly spaced) rows of a series of unknown length:
+    every ``stride``-th row; when full, every other kept row is dropped and the stride
+    doubles. Memory O(cap)."""
+
+    def __init__(self, cap: int = 4000):
+        self.cap = cap
+        self.stride = 1
+        self._i = 0
+        self.rows: list = []
+
+    def add(self, row):
+        if self._i % self.stride == 0:
+            self.rows.append(row)
+            if len(self.rows) >= self.cap:
+                self.rows = self.rows[::2]
+                self.stride *= 2
+        self._i += 1
+
+    def array(self, width: int) -> np.ndarray:
+        return np.array(self.rows, dtype=float).reshape(-1, width)
+
+
+class VectorStats:
+    """Running RMS / max |.| / mean per component and of the Euclidean norm."""
+
+    def __init__(self, n: int):
+        self.n = 0
+        self.s = np.zeros(n)
+        self.s2 = np.zeros(n)
+        self.maxabs = np.zeros(n)
+        self.norm_s2 = 0.0
+        self.norm_max = 0.0
+        self.t_norm_max_ns: int | None = None
+
+    def add(self, e: np.ndarray, t_ns: int):
+        self.n += 1
+        self.s += e
+        self.s2 += e * e
+        np.maximum(self.maxabs, np.abs(e), out=self.maxabs)
+        n2 = float(e @ e)
+        self.norm_s2 += n2
+        if n2 > self.norm_max ** 2 or self.t_norm_max_ns is None:
+            self.norm_max = math.sqrt(n2)
+            self.t_norm_max_ns = t_ns
+
+
+@dataclass(frozen=True)
+class VectorErrorReport:
+    """Error statistics of a 3-vector (NED axes x, y, z) in the unit of the field name."""
+    n: int
+    rms: list
+    max_abs: list
+    mean: list
+    rms_norm: float
+    max_norm: float
+    t_max_norm_s: float | None
+
+    @staticmethod
+    def of(s: VectorStats) -> 'VectorErrorReport | None':
+        if s.n == 0:
+            return None
+        return VectorErrorReport(s.n, (np.sqrt(s.s2 / s.n)).tolist(), s.maxabs.tolist(),
+                                 (s.s / s.n).tolist(), math.sqrt(s.norm_s2 / s.n), s.norm_max,
+                                 None if s.t_norm_max_ns is None else s.t_norm_max_ns * 1e-9)
+
+
+@dataclass(frozen=True)
+class ScalarErrorReport:
+    n: int
+    rms: float
+    max_abs: float
+    mean: float
+
+    @staticmethod
+    def of(s: VectorStats) -> 'ScalarErrorReport | None':
+        if s.n == 0:
+            return None
+        return ScalarErrorReport(s.n, float(np.sqrt(s.s2[0] / s.n)), float(s.maxabs[0]),
+                                 float(s.s[0] / s.n))
+
+
+class IntervalStats:
+    """Intervals between successive messages of one topic, in bounded memory: a log-spaced
+    histogram (200 bins per decade, 1e-7 s .. 1e4 s) gives the median (nominal period,
+    +-0.6 %); intervals longer than 1.5x the running median are also kept exactly (capped),
+    so the count of gaps > 2x nominal is exact unless the rate changed a lot mid-run."""
+    LO, DECADES, PER_DEC = -7.0, 11, 200
+
+    def __init__(self):
+        self.hist = np.zeros(self.DECADES * self.PER_DEC + 2, dtype=np.int64)
+        self.hist_sum = np.zeros(len(self.hist))   # sum of the intervals in each bin [s]
+        self.n = 0
+        self.max_gap_ns = 0
+        self.long: list[int] = []
+        self.long_overflow = False
+        self._buf: list[int] = []
+        self._median_est: float | None = None
+
+    def add(self, dt_ns: int):
+        self._buf.append(dt_ns)
+        if len(self._buf) >= 4096:
+            self._flush()
+
+    def _bin(self, dt_s: np.ndarray) -> np.ndarray:
+        with np.errstate(divide='ignore'):
+            x = (np.log10(np.maximum(dt_s, 1e-12)) - self.LO) * self.PER_DEC
+        return np.clip(np.floor(x).astype(np.int64) + 1, 0, len(self.hist) - 1)
+
+    def _flush(self):
+        if not self._buf:
+            return
+        a = np.array(self._buf, dtype=np.int64)
+        self._buf = []
+        self.n += len(a)
+        self.max_gap_ns = max(self.max_gap_ns, int(a.max()))
+        b = self._bin(a * 1e-9)
+        np.add.at(self.hist, b, 1)
+        np.add.at(self.hist_sum, b, a * 1e-9)
+        med = self._median_est if self._median_est is not None else float(np.median(a)) * 1e-9
+        big = a[a * 1e-9 > 1.5 * med]
+        if len(self.long) + len(big) > 100_000:
+            self.long_overflow = True
+        else:
+            self.long.extend(big.tolist())
+        self._median_est = self.median_s()
+
+    def median_s(self) -> float | None:
+        """Median of the positive intervals [s] (zero intervals: messages logged at the same
+        time, e.g. a log clock coarser than the topic, do not define a period): the mean of
+        the intervals in the histogram bin holding the median (exact for a regular topic)."""
+        h = self.hist[1:]
+        tot = int(h.sum())
+        if tot == 0:
+            return None
+        k = int(np.searchsorted(np.cumsum(h), (tot + 1) // 2)) + 1
+        return float(self.hist_sum[k] / self.hist[k])
+
+    def finish(self) -> tuple[float | None, int]:
+        """(nominal period s, gaps > 2x nominal)."""
+        self._flush()
+        med = self.median_s()
+        if med is None:
+            return None, 0
+        if self.long_overflow:   # irregular topic: count from the histogram instead
+            edges = 10 ** (self.LO + (np.arange(len(self.hist)) - 1) / self.PER_DEC)
+            return med, int(self.hist[1:][edges[1:] >= 2 * med].sum())
+        return med, sum(1 for d in self.long if d * 1e-9 > 2 * med)
+
+
+class TopicMonitor:
+    def __init__(self, info: ChannelInfo):
+        self.type = info.schema_name
+        self.count = 0
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self.intervals = IntervalStats()
+        self.bytes = 0
+
+    def add(self, log_ns: int, nbytes: int):
+        self.count += 1
+        self.bytes += nbytes
+        if self.last_ns is not None:
+            # file order may be slightly out of log-time order: a negative interval counts 0
+            self.intervals.add(max(0, log_ns - self.last_ns))
+            self.last_ns = max(self.last_ns, log_ns)
+        else:
+            self.first_ns = self.last_ns = log_ns
+
+
+@dataclass(frozen=True)
+class TopicReport:
+    """Per-topic statistics on the MCAP log time. rate_hz: (count - 1) / span;
+    nominal_period_s: median interval; gaps_over_2x: intervals > 2 x nominal period."""
+    type: str
+    count: int
+    bytes: int
+    first_s: float | None
+    last_s: float | None
+    rate_hz: float | None
+    nominal_period_s: float | None
+    max_gap_s: float | None
+    gaps_over_2x: int
+
+
+# ---------------------------------------------------------------------------
+# tracking
+# ---------------------------------------------------------------------------
+
+class SetpointTimeline:
+    """Reference points by time (see the module docstring for the matching rules).
+
+    Memory is bounded by :meth:`prune` (points older than the oldest unresolved odometry
+    minus the tolerances are dropped, keeping one before)."""
+
+    def __init__(self, tolerance_ns: int):
+        self.tol = int(tolerance_ns)
+        self.times: list[int] = []
+        self.points: list[RefPoint] = []
+        self.src: list[int] = []
+        self.latest_stamp_ns: int | None = None
+
+    def add(self, stamp: int, pts: list[RefPoint]):
+        if not pts:
+            return
+        if self.latest_stamp_ns is None or stamp >= self.latest_stamp_ns:
+            # newer message: its points replace the older plan from its first point on
+            k = bisect.bisect_left(self.times, pts[0].t_ns)
+            del self.times[k:], self.points[k:], self.src[k:]
+            for p in pts:
+                if self.times and p.t_ns <= self.times[-1]:
+                    continue   # duplicate time inside one message: first wins
+                self.times.append(p.t_ns)
+                self.points.append(p)
+                self.src.append(stamp)
+            self.latest_stamp_ns = stamp
+        else:
+            # late, older message: fill only times nobody covers
+            for p in pts:
+                k = bisect.bisect_left(self.times, p.t_ns)
+                if k < len(self.times) and self.times[k] == p.t_ns:
+                    continue
+                self.times.insert(k, p.t_ns)
+                self.points.insert(k, p)
+                self.src.insert(k, stamp)
+
+    def lookup(self, t: int, mode: str = 'match') -> tuple[RefPoint | None, str]:
+        """Reference at t [ns] -> (point or None, 'exact' | 'interp' | 'nearest' | 'hold' |
+        'unmatched'). mode 'match': exact, interp, nearest (module docstring); mode 'hold':
+        exact, else the latest point before t within 1 s (what a node holding its last
+        setpoint used)."""
+        T = self.times
+        k = bisect.bisect_left(T, t)
+        if k < len(T) and T[k] == t:
+            return self.points[k], 'exact'
+        if mode == 'hold':
+            if k > 0 and t - T[k - 1] <= 1_000_000_000:
+                return self.points[k - 1], 'hold'
+            return None, 'unmatched'
+        if 0 < k < len(T) and T[k] - T[k - 1] <= 2 * self.tol:
+            return _interp(self.points[k - 1], self.points[k], t), 'interp'
+        best = None
+        for j in (k - 1, k):
+            if 0 <= j < len(T) and abs(T[j] - t) <= self.tol:
+                if best is None or abs(T[j] - t) < abs(T[best] - t):
+                    best = j
+        if best is not None:
+            return self.points[best], 'nearest'
+        return None, 'unmatched'
+
+    def prune(self, before_ns: int):
+        k = bisect.bisect_left(self.times, before_ns - 2 * self.tol) - 1
+        if k > 0:
+            del self.times[:k], self.points[:k], self.src[:k]
+
+
+def _interp(a: RefPoint, b: RefPoint, t: int) -> RefPoint:
+    s = (t - a.t_ns) / (b.t_ns - a.t_ns)
+    qb = b.q_ned_frd_des if float(a.q_ned_frd_des @ b.q_ned_frd_des) >= 0 else -b.q_ned_frd_des
+    q = quat_normalize((1 - s) * a.q_ned_frd_des + s * qb)
+    yaw = wrap_angle(a.yaw_des_rad + s * wrap_angle(b.yaw_des_rad - a.yaw_des_rad))
+    return RefPoint(t, (1 - s) * a.p_ned_m + s * b.p_ned_m, (1 - s) * a.v_ned_mps + s * b.v_ned_mps,
+                    (1 - s) * a.a_ned_mps2 + s * b.a_ned_mps2, q, yaw, None)
+
+
+class TrackingMonitor:
+    """Pairs odometry with the reference timeline and accumulates the errors."""
+
+    WAIT_NS = 1_000_000_000
+
+    def __init__(self, tolerance_ns: int, series_cap: int = 4000):
+        self.timeline = SetpointTimeline(tolerance_ns)
+        self.pending: list[tuple[int, VehicleState]] = []
+        self._pend_head = 0
+        self.newest_odom_ns: int | None = None
+        self.e_p = VectorStats(3)
+        self.e_v = VectorStats(3)
+        self.e_att = VectorStats(1)
+        self.e_yaw = VectorStats(1)
+        self.how = {'exact': 0, 'interp': 0, 'nearest': 0, 'unmatched': 0}
+        self.series = Decimator(series_cap)      # t, e_p xyz, |e_v|, e_att, e_yaw
+        self.ref_path = Decimator(series_cap)    # t, p_ref xyz
+
+    def add_setpoint(self, stamp: int, pts: list[RefPoint]):
+        self.timeline.add(stamp, pts)
+        self._resolve(final=False)
+
+    def add_odom(self, t: int, st: VehicleState):
+        self.pending.append((t, st))
+        self.newest_odom_ns = t if self.newest_odom_ns is None else max(self.newest_odom_ns, t)
+        self._resolve(final=False)
+
+    def _ready(self, t: int) -> bool:
+        ls = self.timeline.latest_stamp_ns
+        return ((ls is not None and ls >= t) or self.newest_odom_ns - t > self.WAIT_NS
+                or len(self.pending) - self._pend_head > 200_000)
+
+    def _resolve(self, final: bool):
+        P = self.pending
+        i = start = self._pend_head
+        t = None
+        while i < len(P) and (final or self._ready(P[i][0])):
+            t, st = P[i]
+            self._pair(t, st)
+            i += 1
+        if i > start:
+            self._pend_head = i
+            if i > 1024 or i == len(P):
+                del P[:i]
+                self._pend_head = 0
+            oldest = P[self._pend_head][0] if self._pend_head < len(P) else t
+            self.timeline.prune(oldest)
+
+    def finish(self):
+        self._resolve(final=True)
+
+    def _pair(self, t: int, st: VehicleState):
+        ref, how = self.timeline.lookup(t)
+        self.how[how] += 1
+        if ref is None:
+            return
+        e_p = st.p_ned_m - ref.p_ned_m
+        e_v = st.v_ned_mps - ref.v_ned_mps
+        e_att = quat_angle_between(st.q_ned_frd, ref.q_ned_frd_des)
+        e_yaw = wrap_angle(quat_to_yaw(st.q_ned_frd) - ref.yaw_des_rad)
+        self.e_p.add(e_p, t)
+        self.e_v.add(e_v, t)
+        self.e_att.add(np.array([e_att]), t)
+        self.e_yaw.add(np.array([e_yaw]), t)
+        ts = t * 1e-9
+        self.series.add((ts, e_p[0], e_p[1], e_p[2], math.sqrt(float(e_v @ e_v)), e_att, e_yaw))
+        self.ref_path.add((ts, ref.p_ned_m[0], ref.p_ned_m[1], ref.p_ned_m[2]))
+
+
+@dataclass(frozen=True)
+class TrackingReport:
+    """Odometry - reference errors. position_error_m / velocity_error_mps: NED per axis;
+    attitude_error_rad: rotation angle between actual and desired attitude; yaw_error_rad:
+    wrap(yaw - yaw_des). matched: counts per matching rule (exact/interp/nearest/unmatched)."""
+    matched: dict
+    match_tolerance_s: float
+    position_error_m: VectorErrorReport | None
+    velocity_error_mps: VectorErrorReport | None
+    attitude_error_rad: ScalarErrorReport | None
+    yaw_error_rad: ScalarErrorReport | None
+
+
+# ---------------------------------------------------------------------------
+# motors, ground, timing
+# ---------------------------------------------------------------------------
+
+class MotorMonitor:
+    """Saturation of the commanded rotor speeds. A command is 'at max' when
+    w >= w_max - tol*(w_max - w_min), 'at min' when w <= w_min + tol*(w_max - w_min).
+    With ``infer=True`` w_max / w_min are the observed extremes (a running extreme with a
+    count of the commands within tol of it, restarted when the extreme moves beyond tol)."""
+
+    def __init__(self, w_min: float, w_max: float, tol: float, infer: bool = False,
+                 series_cap: int = 4000):
+        self.w_min, self.w_max, self.tol, self.infer = w_min, w_max, tol, infer
+        self.n = 0
+        self.at_max = np.zeros(4, dtype=np.int64)
+        self.at_min = np.zeros(4, dtype=np.int64)
+        self.any_sat = 0
+        self.obs_max = np.full(4, -np.inf)
+        self.obs_min = np.full(4, np.inf)
+        self.s = np.zeros(4)
+        self.series = Decimator(series_cap)
+        self._imax = [-math.inf, 0]   # inferred mode: [extreme, count within tol]
+        self._imin = [math.inf, 0]
+
+    def add(self, t: int, w: np.ndarray):
+        self.n += 1
+        self.s += w
+        np.maximum(self.obs_max, w, out=self.obs_max)
+        np.minimum(self.obs_min, w, out=self.obs_min)
+        self.series.add((t * 1e-9, *w.tolist()))
+        if self.infer:
+            band = self.tol * max(1.0, float(np.max(self.obs_max) - np.min(self.obs_min)))
+            hi, lo = float(w.max()), float(w.min())
+            if hi > self._imax[0] + band:
+                self._imax = [hi, 0]
+            if hi >= self._imax[0] - band:
+                self._imax[1] += 1
+            if lo < self._imin[0] - band:
+                self._imin = [lo, 0]
+            if lo <= self._imin[0] + band:
+                self._imin[1] += 1
+            return
+        band = self.tol * (self.w_max - self.w_min)
+        mx = w >= self.w_max - band
+        mn = w <= self.w_min + band
+        self.at_max += mx
+        self.at_min += mn
+        if mx.any() or mn.any():
+            self.any_sat += 1
+
+
+@dataclass(frozen=True)
+class MotorReport:
+    """Commanded rotor speeds [rad/s] (motor_speeds). frac_at_max / frac_at_min: per rotor,
+    fraction of commands at the limit; frac_any_saturated: commands with any rotor at a
+    limit. limits_source: vehicle name, 'option' or 'inferred'."""
+    n: int
+    rotor_speed_min_radps: float
+    rotor_speed_max_radps: float
+    limits_source: str
+    frac_at_max: list | None
+    frac_at_min: list | None
+    frac_any_saturated: float | None
+    observed_max_radps: list
+    observed_min_radps: list
+    mean_radps: list
+
+
+class GroundMonitor:
+    """Ground contacts from odometry (the simulator's ground plane is z_ned = 0 for the
+    centre of mass). In contact while z_ned >= -contact_height_m. A touchdown is the first
+    sample in contact after being airborne; its impact speed is the downward velocity
+    v_ned.z at that sample (or the last airborne sample, whichever is larger). A contact is
+    a crash if the impact speed exceeds crash_speed_mps or the tilt (angle between body z
+    and NED z) exceeds crash_tilt_rad at any sample of the contact."""
+
+    def __init__(self, contact_height_m: float, crash_speed_mps: float, crash_tilt_rad: float,
+                 max_events: int = 100):
+        self.h, self.v_crash, self.tilt_crash = contact_height_m, crash_speed_mps, crash_tilt_rad
+        self.max_events = max_events
+        self.events: list[dict] = []
+        self.n_touchdowns = 0
+        self.n_crashes = 0
+        self.started_on_ground: bool | None = None
+        self._in_contact = False
+        self._cur: dict | None = None
+        self._last_vz = 0.0
+        self._last_t: int | None = None
+        self.ground_ns = 0
+        self.total_ns = 0
+        self.min_z = math.inf
+        self.max_tilt = 0.0
+
+    def add(self, t: int, st: VehicleState):
+        R = quat_to_dcm(st.q_ned_frd)
+        tilt = math.acos(max(-1.0, min(1.0, float(R[2, 2]))))
+        vz = float((R @ st.v_frd_mps)[2])
+        z = float(st.p_ned_m[2])
+        self.min_z = min(self.min_z, z)
+        contact = z >= -self.h
+        if self._last_t is not None and t > self._last_t:
+            dt = t - self._last_t
+            self.total_ns += dt
+            if contact and self._in_contact:
+                self.ground_ns += dt
+        if self.started_on_ground is None:
+            self.started_on_ground = contact
+            self._in_contact = contact
+            if contact:
+                self._cur = {'t_s': t * 1e-9, 'impact_speed_mps': 0.0, 'max_tilt_rad': tilt,
+                             'initial': True}
+        elif contact and not self._in_contact:
+            self._in_contact = True
+            self.n_touchdowns += 1
+            self._cur = {'t_s': t * 1e-9, 'impact_speed_mps': max(vz, self._last_vz),
+                         'max_tilt_rad': tilt, 'initial': False}
+        elif not contact and self._in_contact:
+            self._close(t)
+        if self._in_contact and self._cur is not None:
+            self._cur['max_tilt_rad'] = max(self._cur['max_tilt_rad'], tilt)
+        if self._in_contact:
+            self.max_tilt = max(self.max_tilt, tilt)
+        self._last_vz = vz
+        self._last_t = t
+
+    def _close(self, t_end: int | None):
+        c = self._cur
+        self._in_contact = False
+        self._cur = None
+        if c is None:
+            return
+        c['end_s'] = None if t_end is None else t_end * 1e-9
+        c['crash'] = bool(c['impact_speed_mps'] > self.v_crash or c['max_tilt_rad'] > self.tilt_crash)
+        if c['crash']:
+            self.n_crashes += 1
+        if not c['initial'] or c['crash']:
+            if len(self.events) < self.max_events:
+                self.events.append(c)
+
+    def finish(self):
+        if self._in_contact:
+            self._close(None)
+
+
+@dataclass(frozen=True)
+class GroundReport:
+    """contact_height_m: contact when z_ned >= -contact_height_m; touchdowns: airborne ->
+    contact transitions; crashes: contacts (incl. the initial one) with impact speed >
+    crash_speed_mps or tilt > crash_tilt_rad; events: up to 100 contacts (t_s, end_s,
+    impact_speed_mps, max_tilt_rad, crash, initial)."""
+    contact_height_m: float
+    crash_speed_mps: float
+    crash_tilt_rad: float
+    started_on_ground: bool | None
+    touchdowns: int
+    crashes: int
+    ground_time_s: float
+    min_z_ned_m: float | None
+    events: list
+
+
+class TimingMonitor:
+    """Real-time factor = sim-time span / wall-time span between the first and last /clock
+    message: sim time from the Clock message content, wall time from whichever MCAP time of
+    those messages (log_time: recorder receive time; publish_time: sender time) is on the
+    wall clock (> 1973 in ns), preferring publish_time. If the sim clock itself is wall time
+    (no simulation clock) the factor is not reported."""
+
+    def __init__(self):
+        self.first: tuple[int, int, int] | None = None
+        self.last: tuple[int, int, int] | None = None
+        self.n = 0
+        self.stamp_first: int | None = None
+        self.stamp_last: int | None = None
+
+    def add_clock(self, clock_ns: int, log_ns: int, pub_ns: int):
+        self.n += 1
+        rec = (clock_ns, log_ns, pub_ns)
+        if self.first is None:
+            self.first = rec
+        self.last = rec
+
+    def add_stamp(self, t: int):
+        # fallback sim span from odometry stamps when /clock was not recorded
+        if self.stamp_first is None:
+            self.stamp_first = t
+        self.stamp_last = t
+
+    def report(self, log_span: tuple[int | None, int | None]) -> 'TimingReport':
+        if self.first is not None and self.n >= 2:
+            sim = (self.last[0] - self.first[0]) * 1e-9
+            wall, src = None, None
+            for idx, name in ((2, 'publish_time'), (1, 'log_time')):
+                if (self.first[idx] > _WALL_NS_MIN and self.first[0] < _WALL_NS_MIN
+                        and self.last[idx] > self.first[idx]):
+                    wall, src = (self.last[idx] - self.first[idx]) * 1e-9, name
+                    break
+            rtf = sim / wall if wall else None
+            return TimingReport('clock', sim, wall, src, rtf)
+        if self.stamp_first is not None:
+            sim = (self.stamp_last - self.stamp_first) * 1e-9
+            return TimingReport('odom_ned stamps', sim, None, None, None)
+        return TimingReport(None, None, None, None, None)
+
+
+@dataclass(frozen=True)
+class TimingReport:
+    """sim_span_s: simulated time covered; wall_span_s: wall time it took (from wall_source);
+    real_time_factor: sim / wall (None when unknown)."""
+    sim_source: str | None
+    sim_span_s: float | None
+    wall_span_s: float | None
+    wall_source: str | None
+    real_time_factor: float | None
+
+
+# ---------------------------------------------------------------------------
+# the analysis
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class AnalysisOptions:
+    """vehicle: name/path for quad_core.vehicle.load_vehicle, or 'infer' (rotor limits
+    from the data); rotor_min/max_radps override the vehicle's; sat_tol: saturation band
+    as a fraction of the speed range; match_tolerance_s: setpoint matching tolerance;
+    namespace: the vehicle namespace (None: the only one with odom_ned)."""
+    vehicle: str = 'crazyflie'
+    rotor_min_radps: float | None = None
+    rotor_max_radps: float | None = None
+    sat_tol: float = 0.005
+    match_tolerance_s: float = 0.05
+    namespace: str | None = None
+    contact_height_m: float = 0.01
+    crash_speed_mps: float = 1.0
+    crash_tilt_deg: float = 60.0
+    series_cap: int = 4000
+    progress: bool | None = None
+
+
+@dataclass(frozen=True)
+class FlightSeries:
+    """Decimated series for the figures (NED, SI). Arrays with a time column first:
+    odom (t, x, y, z), ref (t, x, y, z), errors (t, e_x, e_y, e_z, |e_v|, e_att, e_yaw),
+    motors (t, w0..w3); plan (N, 3) NED positions of the last plan."""
+    label: str
+    odom: np.ndarray
+    ref: np.ndarray
+    errors: np.ndarray
+    motors: np.ndarray
+    plan: np.ndarray | None
+    rotor_speed_max_radps: float
+    rotor_speed_min_radps: float
+
+
+@dataclass(frozen=True)
+class AnalysisReport:
+    """Everything ``analyze`` reports; :meth:`to_dict` gives the --json document."""
+    recording: str
+    namespace: str | None
+    complete: bool
+    problems: list
+    warnings: list
+    messages: int
+    bytes: int
+    topics: dict
+    tracking: TrackingReport | None
+    motors: MotorReport | None
+    ground: GroundReport | None
+    timing: TimingReport
+    vehicle: str
+    series: FlightSeries | None = field(default=None, repr=False, compare=False)
+
+    def to_dict(self) -> dict:
+        d = {'schema': JSON_SCHEMA}
+        for k in ('recording', 'namespace', 'complete', 'problems', 'warnings', 'messages', 'bytes',
+                  'vehicle'):
+            d[k] = getattr(self, k)
+        d['topics'] = {k: asdict(v) for k, v in self.topics.items()}
+        for k in ('tracking', 'motors', 'ground', 'timing'):
+            v = getattr(self, k)
+            d[k] = None if v is None else asdict(v)
+        return _jsonable(d)
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+class FlightAnalyzer:
+    """Streaming analysis: feed RawMessage in (roughly) time order, then :meth:`report`.
+    The namespace must be known before feeding (see :func:`choose_namespace`)."""
+
+    def __init__(self, opts: AnalysisOptions, namespace: str, label: str = ''):
+        self.opts = opts
+        self.ns = namespace
+        self.label = label
+        if opts.vehicle == 'infer':
+            w_min, w_max, src, infer = 0.0, 1.0, 'inferred', True
+        else:
+            from quad_core.vehicle import load_vehicle
+            veh = load_vehicle(opts.vehicle)
+            w_min, w_max, src, infer = (veh.rotor_speed_min_radps, veh.rotor_speed_max_radps,
+                                        veh.name, False)
+        if opts.rotor_max_radps is not None or opts.rotor_min_radps is not None:
+            w_max = opts.rotor_max_radps if opts.rotor_max_radps is not None else w_max
+            w_min = opts.rotor_min_radps if opts.rotor_min_radps is not None else w_min
+            src, infer = 'option', False
+        self.vehicle_name = src if src in ('inferred', 'option') else opts.vehicle
+        self.decoder = MessageDecoder()
+        self.topics: dict[str, TopicMonitor] = {}
+        self.tracking = TrackingMonitor(int(round(opts.match_tolerance_s * 1e9)), opts.series_cap)
+        self.motors = MotorMonitor(w_min, w_max, opts.sat_tol, infer, opts.series_cap)
+        self.motor_limits_source = src
+        self.ground = GroundMonitor(opts.contact_height_m, opts.crash_speed_mps,
+                                    math.radians(opts.crash_tilt_deg))
+        self.timing = TimingMonitor()
+        self.odom_path = Decimator(opts.series_cap)
+        self.plan: np.ndarray | None = None
+        self._roles: dict[str, str | None] = {}
+        self.undecodable: dict[str, str] = {}    # topic -> reason
+        self.decode_errors: dict[str, int] = {}
+        self.first_decode_error: dict[str, str] = {}
+        self.n = 0
+        self.first_log_ns: int | None = None
+        self.last_log_ns: int | None = None
+
+    def _role(self, ch: ChannelInfo) -> str | None:
+        r = self._roles.get(ch.topic, False)
+        if r is not False:
+            return r
+        ns, base = split_topic(ch.topic)
+        role = None
+        if base == 'clock' and ns in ('', self.ns):
+            role = 'clock'
+        elif ns == self.ns and base in ROLE_TYPES:
+            role = base
+        if role is not None:
+            want = ROLE_TYPES[role]
+            why = None
+            if ch.message_encoding != 'cdr':
+                why = f"message encoding '{ch.message_encoding}' (expected cdr)"
+            elif ch.schema_name != want:
+                why = f"type '{ch.schema_name or '<none>'}' (expected {want})"
+            else:
+                try:
+                    self.decoder.cls(want)
+                except RecordingError as e:
+                    why = e.detail
+            if why:
+                self.undecodable[ch.topic] = why
+                role = None
+        self._roles[ch.topic] = role
+        return role
+
+    def feed(self, m: RawMessage):
+        self.n += 1
+        ch = m.channel
+        tm = self.topics.get(ch.topic)
+        if tm is None:
+            tm = self.topics[ch.topic] = TopicMonitor(ch)
+        tm.add(m.log_time_ns, len(m.data))
+        if self.first_log_ns is None:
+            self.first_log_ns = m.log_time_ns
+        self.last_log_ns = m.log_time_ns
+        role = self._role(ch)
+        if role is None:
+            return
+        try:
+            msg = self.decoder.msg(m)
+            if role == 'odom_ned':
+                t, st = self.decoder.odom(msg)
+                self.odom_path.add((t * 1e-9, *st.p_ned_m.tolist()))
+                self.ground.add(t, st)
+                self.timing.add_stamp(t)
+                self.tracking.add_odom(t, st)
+            elif role == 'setpoint':
+                stamp, pts = self.decoder.setpoint(msg)
+                self.tracking.add_setpoint(stamp, pts)
+            elif role == 'motor_speeds':
+                t, w = self.decoder.motor_speeds(msg)
+                self.motors.add(t, w)
+            elif role == 'clock':
+                self.timing.add_clock(self.decoder.clock(msg), m.log_time_ns, m.publish_time_ns)
+            elif role == 'plan':
+                self.plan = self.decoder.plan(msg)
+        except (ValueError, TypeError, AttributeError, IndexError) as e:
+            # rclpy raises plain exceptions for bytes that do not deserialize
+            n = self.decode_errors.get(ch.topic, 0)
+            self.decode_errors[ch.topic] = n + 1
+            if n == 0:
+                self.first_decode_error[ch.topic] = f'{type(e).__name__}: {e}'
+
+    def report(self, recording: Recording, problems: list[str]) -> AnalysisReport:
+        self.tracking.finish()
+        self.ground.finish()
+        problems = list(problems)
+        for topic, why in sorted(self.undecodable.items()):
+            problems.append(f'{topic}: not analysed: {why}')
+        for topic, n in sorted(self.decode_errors.items()):
+            problems.append(f'{topic}: {n} message(s) could not be decoded (first: '
+                            f'{self.first_decode_error[topic]})')
+        warnings = []
+        topics = {}
+        for name, tm in sorted(self.topics.items()):
+            nom, gaps = tm.intervals.finish()
+            span = None if tm.count < 2 else (tm.last_ns - tm.first_ns) * 1e-9
+            topics[name] = TopicReport(
+                tm.type, tm.count, tm.bytes, _s(tm.first_ns), _s(tm.last_ns),
+                (tm.count - 1) / span if span else None, nom,
+                tm.intervals.max_gap_ns * 1e-9 if tm.count >= 2 else None, gaps)
+        tr = self.tracking
+        tracking = None
+        if tr.e_p.n or any(tr.how.values()):
+            tracking = TrackingReport(dict(tr.how), self.opts.match_tolerance_s,
+                                      VectorErrorReport.of(tr.e_p), VectorErrorReport.of(tr.e_v),
+                                      ScalarErrorReport.of(tr.e_att), ScalarErrorReport.of(tr.e_yaw))
+        mm = self.motors
+        motors = None
+        if mm.n:
+            if mm.infer:
+                w_max, w_min = float(mm.obs_max.max()), float(mm.obs_min.min())
+                fmax = fmin = None
+                fany = (mm._imax[1] + mm._imin[1]) / mm.n if mm.n else None
+                fany = min(1.0, fany)
+            else:
+                w_max, w_min = mm.w_max, mm.w_min
+                fmax, fmin = (mm.at_max / mm.n).tolist(), (mm.at_min / mm.n).tolist()
+                fany = mm.any_sat / mm.n
+                if float(mm.obs_max.max()) > w_max * 1.001:
+                    warnings.append(f'motor commands reach {float(mm.obs_max.max()):.0f} rad/s, '
+                                    f'above the max {w_max:.0f} rad/s of vehicle '
+                                    f"'{self.vehicle_name}': wrong --vehicle?")
+            motors = MotorReport(mm.n, w_min, w_max, self.motor_limits_source, fmax, fmin, fany,
+                                 mm.obs_max.tolist(), mm.obs_min.tolist(), (mm.s / mm.n).tolist())
+        g = self.ground
+        ground = None
+        if g.started_on_ground is not None:
+            ground = GroundReport(g.h, g.v_crash, g.tilt_crash, g.started_on_ground,
+                                  g.n_touchdowns, g.n_crashes, g.ground_ns * 1e-9,
+                                  g.min_z if math.isfinite(g.min_z) else None, list(g.events))
+        timing = self.timing.report((self.first_log_ns, self.last_log_ns))
+        if recording.truncation is not None:
+            problems.insert(0, recording.truncation.describe())
+        series = FlightSeries(self.label or str(recording.path), self.odom_path.array(4),
+                              tr.ref_path.array(4), tr.series.array(7), mm.series.array(5),
+                              self.plan, mm.w_max if not mm.infer else float(mm.obs_max.max(initial=1.0)),
+                              mm.w_min if not mm.infer else float(mm.obs_min.min(initial=0.0)))
+        return AnalysisReport(str(recording.path), self.ns, not problems, problems, warnings, self.n,
+                              recording.total_bytes, topics, tracking, motors, ground, timing,
+                              self.vehicle_name, series)
+
+
+def _s(ns):
+    return None if ns is None else ns * 1e-9
+
+
+def choose_namespace(channels: Iterable[str], wanted: str | None) -> str:
+    """The vehicle namespace to analyse: ``wanted`` (normalised to '/ns' or ''), else the
+    only namespace that has odom_ned (or setpoint / motor_speeds). Raises
+    RecordingError('bad_option') when ambiguous or when ``wanted`` has no stack topic."""
+    have: dict[str, set] = {}
+    for t in channels:
+        ns, base = split_topic(t)
+        if base in ROLE_TYPES and base != 'clock':
+            have.setdefault(ns, set()).add(base)
+    if wanted is not None:
+        w = '' if wanted.strip('/') == '' else '/' + wanted.strip('/')
+        if w not in have:
+            raise RecordingError('bad_option', w or '/', 'no stack topic (odom_ned, setpoint, '
+                                 f'motor_speeds, plan) in this namespace; found: '
+                                 f'{", ".join(sorted(k or "/" for k in have)) or "none"}')
+        return w
+    cands = sorted(ns for ns, s in have.items() if 'odom_ned' in s) or sorted(have)
+    if len(cands) > 1:
+        raise RecordingError('bad_option', 'recording', 'several vehicle namespaces '
+                             f'({", ".join(c or "/" for c in cands)}): choose one with --namespace')
+    return cands[0] if cands else ''
+
+
+def analyze_recording(path, opts: AnalysisOptions = AnalysisOptions(), label: str = '',
+                      on_message: Callable[[RawMessage], None] | None = None) -> AnalysisReport:
+    """Analyse one recording in a single streaming pass. Raises RecordingError when nothing
+    can be analysed; a truncated file gives a report with complete=False."""
+    rec = Recording(path)
+    channels = rec.scan_channels()
+    if rec.truncation is not None and not channels:
+        raise RecordingError('corrupt', path, f'truncated at byte {rec.truncation.size}: nothing '
+                             'readable before the cut (no complete chunk/record)')
+    ns = choose_namespace(channels, opts.namespace)
+    an = FlightAnalyzer(opts, ns, label)
+    prog = Progress(rec.total_bytes, 'analyze', opts.progress)
+    try:
+        for i, m in enumerate(rec.messages()):
+            an.feed(m)
+            if on_message is not None:
+                on_message(m)
+            if (i & 1023) == 0:
+                prog.update(rec.bytes_read)
+    finally:
+        prog.close(rec.bytes_read)
+    if rec.truncation is not None and an.n == 0:
+        raise RecordingError('corrupt', path, f'truncated at byte {rec.truncation.size}: no '
+                             'complete message before the cut')
+    return an.report(rec, [])
+
+
+# ---------------------------------------------------------------------------
+# text output
+# ---------------------------------------------------------------------------
+
+def _f(x, fmt='{:.4g}'):
+    if x is None:
+        return '-'
+    if isinstance(x, (list, tuple)):
+        return '[' + ', '.join(_f(v, fmt) for v in x) + ']'
+    return fmt.format(x)
+
+
+def format_report(r: AnalysisReport) -> str:
+    L = [f'recording: {r.recording}' + ('' if r.complete else '  (PARTIAL)'),
+         f'namespace: {r.namespace or "/"}   messages: {r.messages}   bytes: {r.bytes}']
+    for p in r.problems:
+        L.append(f'  ! {p}')
+    for w in r.warnings:
+        L.append(f'  warning: {w}')
+    L.append('')
+    L.append(f'{"topic":32s} {"type":42s} {"count":>7s} {"rate Hz":>9s} {"max gap s":>10s} {"gaps>2T":>7s}')
+    for name, t in r.topics.items():
+        L.append(f'{name:32s} {t.type:42s} {t.count:7d} {_f(t.rate_hz, "{:9.2f}"):>9s} '
+                 f'{_f(t.max_gap_s, "{:10.4f}"):>10s} {t.gaps_over_2x:7d}')
+    L.append('')
+    tr = r.tracking
+    if tr is None:
+        L.append('tracking: no odom_ned / setpoint pairs')
+    else:
+        m = tr.matched
+        L.append(f'tracking (match tolerance {tr.match_tolerance_s} s): exact {m["exact"]}, '
+                 f'interp {m["interp"]}, nearest {m["nearest"]}, unmatched {m["unmatched"]}')
+        for name, e in (('position error [m]', tr.position_error_m),
+                        ('velocity error [m/s]', tr.velocity_error_mps)):
+            if e is not None:
+                L.append(f'  {name:22s} RMS x,y,z {_f(e.rms)}  max|.| {_f(e.max_abs)}  '
+                         f'mean {_f(e.mean)}  RMS norm {_f(e.rms_norm)}  max norm {_f(e.max_norm)}'
+                         f' at t={_f(e.t_max_norm_s, "{:.3f}")} s')
+        for name, e in (('attitude error [rad]', tr.attitude_error_rad),
+                        ('yaw error [rad]', tr.yaw_error_rad)):
+            if e is not None:
+                L.append(f'  {name:22s} RMS {_f(e.rms)}  max|.| {_f(e.max_abs)}  mean {_f(e.mean)}')
+    mo = r.motors
+    if mo is not None:
+        L.append(f'motors: {mo.n} commands, limits [{mo.rotor_speed_min_radps:.0f}, '
+                 f'{mo.rotor_speed_max_radps:.0f}] rad/s ({mo.limits_source})')
+        if mo.frac_at_max is not None:
+            L.append(f'  at max {_f(mo.frac_at_max, "{:.3f}")}  at min {_f(mo.frac_at_min, "{:.3f}")}  '
+                     f'any saturated {mo.frac_any_saturated:.3f}')
+        else:
+            L.append(f'  at an observed extreme: {mo.frac_any_saturated:.3f}')
+        L.append(f'  observed max {_f(mo.observed_max_radps, "{:.0f}")}  min '
+                 f'{_f(mo.observed_min_radps, "{:.0f}")}  mean {_f(mo.mean_radps, "{:.0f}")}')
+    g = r.ground
+    if g is not None:
+        L.append(f'ground: started on ground {g.started_on_ground}, touchdowns {g.touchdowns}, '
+                 f'crashes {g.crashes}, time on ground {g.ground_time_s:.2f} s, '
+                 f'min z_ned {_f(g.min_z_ned_m, "{:.3f}")} m')
+        for e in g.events[:10]:
+            L.append(f'  t={e["t_s"]:.3f} s impact {e["impact_speed_mps"]:.2f} m/s tilt '
+                     f'{math.degrees(e["max_tilt_rad"]):.1f} deg{"  CRASH" if e["crash"] else ""}')
+    tm = r.timing
+    L.append(f'timing: sim span {_f(tm.sim_span_s, "{:.3f}")} s ({tm.sim_source or "-"}), wall span '
+             f'{_f(tm.wall_span_s, "{:.3f}")} s ({tm.wall_source or "-"}), real-time factor '
+             f'{_f(tm.real_time_factor, "{:.3f}")}')
+    return '\n'.join(L)
+
+
+#: Metrics of the compare table: (label, getter).
+COMPARE_METRICS: list[tuple[str, Callable]] = [
+    ('messages', lambda r: r.messages),
+    ('pos RMS norm [m]', lambda r: r.tracking and r.tracking.position_error_m and r.tracking.position_error_m.rms_norm),
+    ('pos max norm [m]', lambda r: r.tracking and r.tracking.position_error_m and r.tracking.position_error_m.max_norm),
+    ('vel RMS norm [m/s]', lambda r: r.tracking and r.tracking.velocity_error_mps and r.tracking.velocity_error_mps.rms_norm),
+    ('att RMS [rad]', lambda r: r.tracking and r.tracking.attitude_error_rad and r.tracking.attitude_error_rad.rms),
+    ('att max [rad]', lambda r: r.tracking and r.tracking.attitude_error_rad and r.tracking.attitude_error_rad.max_abs),
+    ('yaw RMS [rad]', lambda r: r.tracking and r.tracking.yaw_error_rad and r.tracking.yaw_error_rad.rms),
+    ('motor any saturated', lambda r: r.motors and r.motors.frac_any_saturated),
+    ('touchdowns', lambda r: r.ground and r.ground.touchdowns),
+    ('crashes', lambda r: r.ground and r.ground.crashes),
+    ('sim span [s]', lambda r: r.timing.sim_span_s),
+    ('real-time factor', lambda r: r.timing.real_time_factor),
+]
+
+
+def compare_rows(a: AnalysisReport, b: AnalysisReport) -> list[tuple[str, object, object, object]]:
+    rows = []
+    for name, get in COMPARE_METRICS:
+        va, vb = get(a), get(b)
+        va = None if va is False else va
+        vb = None if vb is False else vb
+        d = vb - va if isinstance(va, (int, float)) and isinstance(vb, (int, float)) else None
+        rows.append((name, va, vb, d))
+    return rows
+
+
+def format_compare(a: AnalysisReport, b: AnalysisReport) -> str:
+    L = [f'A: {a.recording}' + ('' if a.complete else '  (PARTIAL)'),
+         f'B: {b.recording}' + ('' if b.complete else '  (PARTIAL)')]
+    for p in a.problems:
+        L.append(f'  ! A: {p}')
+    for p in b.problems:
+        L.append(f'  ! B: {p}')
+    L.append(f'{"metric":24s} {"A":>12s} {"B":>12s} {"B - A":>12s}')
+    for name, va, vb, d in compare_rows(a, b):
+        L.append(f'{name:24s} {_f(va):>12s} {_f(vb):>12s} {_f(d):>12s}')
+    return '\n'.join(L)
+
+
+# ---------------------------------------------------------------------------
+# CLI
+# ---------------------------------------------------------------------------
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='analyze', description=__doc__.split('\n\n')[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog='Exit codes: 0 complete, 1 error, 2 usage, 3 partial results.')
+    p.add_argument('recording', help='MCAP file or rosbag2 directory (metadata.yaml + *.mcap)')
+    p.add_argument('--compare', metavar='B', help='second recording: A vs B table and overlays')
+    p.add_argument('--json', action='store_true', help='print the report as JSON (schema '
+                   f'{JSON_SCHEMA}; with --compare {JSON_COMPARE_SCHEMA})')
+    p.add_argument('-o', '--out', metavar='DIR', help='write PNG figures and index.html into DIR '
+                   '(must not exist, unless --overwrite)')
+    p.add_argument('--overwrite', action='store_true', help='allow an existing --out directory '
+                   '(its figure files are replaced, nothing else is touched)')
+    p.add_argument('--namespace', help='vehicle namespace (default: the only one in the recording)')
+    p.add_argument('--vehicle', default='crazyflie', help="vehicle name or YAML for the rotor "
+                   "speed limits (default crazyflie); 'infer' = observed extremes")
+    p.add_argument('--rotor-max', type=float, metavar='RADPS', help='override rotor speed max [rad/s]')
+    p.add_argument('--rotor-min', type=float, metavar='RADPS', help='override rotor speed min [rad/s]')
+    p.add_argument('--sat-tol', type=float, default=0.005, help='saturation band, fraction of '
+                   'the speed range (default 0.005)')
+    p.add_argument('--match-tolerance', type=float, default=0.05, metavar='S',
+                   help='setpoint/odometry matching tolerance [s] (default 0.05)')
+    p.add_argument('--contact-height', type=float, default=0.01, metavar='M',
+                   help='ground contact when z_ned >= -M (default 0.01)')
+    p.add_argument('--crash-speed', type=float, default=1.0, metavar='MPS',
+                   help='touchdown speed above which a contact is a crash (default 1.0)')
+    p.add_argument('--crash-tilt', type=float, default=60.0, metavar='DEG',
+                   help='tilt on the ground above which a contact is a crash (default 60)')
+    p.add_argument('--progress', action='store_true', default=None,
+                   help='progress bar on stderr even when it is not a terminal')
+    return p
+
+
+def _opts(a) -> AnalysisOptions:
+    for name in ('sat_tol', 'match_tolerance', 'contact_height', 'crash_speed', 'crash_tilt'):
+        v = getattr(a, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise RecordingError('bad_option', '--' + name.replace('_', '-'), f'must be >= 0, got {v}')
+    return AnalysisOptions(a.vehicle, a.rotor_min, a.rotor_max, a.sat_tol, a.match_tolerance,
+                           a.namespace, a.contact_height, a.crash_speed, a.crash_tilt,
+                           progress=a.progress)
+
+
+def _check_out(out: str | None, overwrite: bool):
+    if out is None:
+        return
+    p = Path(out)
+    if p.exists() and not overwrite:
+        raise RecordingError('bad_option', p, 'output directory exists (use --overwrite or another -o)')
+    if p.exists() and not p.is_dir():
+        raise RecordingError('bad_option', p, 'exists and is not a directory')
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        from quad_core.vehicle import VehicleConfigError
+        try:
+            opts = _opts(args)
+            _check_out(args.out, args.overwrite)
+            a = analyze_recording(args.recording, opts, label='A' if args.compare else '')
+            b = analyze_recording(args.compare, opts, label='B') if args.compare else None
+        except VehicleConfigError as e:
+            raise RecordingError('bad_option', '--vehicle', str(e)) from None
+        if b is None:
+            print(json.dumps(a.to_dict(), indent=2) if args.json else format_report(a))
+        elif args.json:
+            doc = {'schema': JSON_COMPARE_SCHEMA, 'a': a.to_dict(), 'b': b.to_dict(),
+                   'diff': {n: d for n, _, _, d in compare_rows(a, b)}}
+            print(json.dumps(_jsonable(doc), indent=2))
+        else:
+            print(format_compare(a, b))
+        sys.stdout.flush()
+        if args.out:
+            from quad_record import plots
+            try:
+                if b is None:
+                    plots.write_report_figures(a, args.out, overwrite=args.overwrite)
+                else:
+                    plots.write_compare_figures(a, b, args.out, overwrite=args.overwrite)
+            except OSError as e:
+                raise RecordingError('bad_option', args.out, f'cannot write figures ({e.strerror or e})') from None
+    except RecordingError as e:
+        print(f'analyze: error: {e}', file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print('analyze: interrupted', file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # stdout closed early (| head): not an error; silence the flush at exit
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
+    problems = [('A: ' if b else '') + p for p in a.problems] + ([f'B: {p}' for p in b.problems] if b else [])
+    if problems:
+        more = f' (+{len(problems) - 1} more, see the report)' if len(problems) > 1 else ''
+        print(f'analyze: warning: partial results: {problems[0]}{more}', file=sys.stderr)
+        return EXIT_PARTIAL
+    return EXIT_OK
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,447 @@
+"""Recorder node: records ROS topics into a rosbag2-compatible MCAP file (quad_record.bag).
+
+Run: ``ros2 run quad_flight recorder --ros-args -p output:=run.mcap [-p use_sim_time:=true]``
+(or the ``recorder`` console script). Stop with Ctrl-C (SIGINT) or SIGTERM: the file is
+finished with its summary and index. After SIGKILL the file holds every message up to the
+last flush (at most ``flush_period_s`` old), readable with a non-seeking MCAP reader.
+
+Topics: by default every topic the graph shows (re-discovered every ``discovery_period_s``)
+except hidden ones (a name part starting with '_') and ``exclude_topics``; the ``topics``
+parameter restricts the set (relative names are resolved against the node namespace). A
+topic is subscribed once it has at least one publisher, with raw (serialized) callbacks, so
+every message type is recorded without decoding; only its Python message class must import.
+The subscription QoS follows rosbag2's adaptation (reliable if every publisher is reliable,
+transient_local if every publisher is) with a deep keep-last queue (``qos_depth``, default
+1000) so a 1 kHz topic survives a ~1 s stall of this process without drops.
+
+Times written for each message (both in nanoseconds):
+
+* log time = receive time on the ROS clock.
+  - ``use_sim_time`` false: the middleware's reception timestamp (rmw ``received_timestamp``,
+    system clock — what rosbag2 records), or the system clock at callback time if the
+    middleware gives none.
+  - ``use_sim_time`` true: the latest /clock value this recorder has received (that is the
+    ROS clock; it is read from the raw /clock messages of the recorder's own /clock
+    subscription, so a recorded /clock message gets exactly its own time). Messages that
+    arrive before the first /clock are buffered (up to ``max_prestart_messages``, further ones
+    are counted and dropped) and written, in arrival order, stamped with the first /clock
+    value — never 0. If no /clock ever arrives they are dropped with an error message.
+* publish time = send time: the middleware's source timestamp (rmw ``source_timestamp``, the
+  publisher's system clock), as rosbag2 does even with sim time; the log time if the
+  middleware gives none.
+
+rclpy 7.1 passes the rmw message info to a subscription callback that takes two arguments;
+its EventsExecutor (rclpy.experimental) however hands the (message, info) pair over as one
+tuple. The callbacks here accept both forms, and the subscription is marked as wanting
+message info, so both executors work. The EventsExecutor is the default (``executor``
+parameter: 'events' or 'single').
+
+Flushing: the mcap writer closes a chunk when it exceeds ``chunk_size_bytes``; in addition a
+steady-clock timer calls BagWriter.flush() every ``flush_period_s`` (default 0.5 s), which
+closes the open chunk (mcap Writer.flush()) and hands the bytes to the OS.
+
+Errors: an existing output file is never replaced unless ``overwrite`` is true; a file that
+cannot be created or written (disk full, permissions) is reported as an error naming the
+cause, recording stops and the process exits with status 1 (2 if the file could not be
+opened at all).
+"""
+from __future__ import annotations
+
+import importlib
+import struct
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Dict, Optional, Tuple
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                       ReliabilityPolicy)
+
+from quad_record import msgdefs
+from quad_record.bag import (BagError, BagWriteError, BagWriter, BagWriterOptions,
+                             CompressionType, QosDuration, QosProfile, TopicInfo)
+
+__all__ = ['RecorderNode', 'main', 'qos_from_rclpy', 'decode_clock_ns']
+
+_COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
+                'none': CompressionType.NONE}
+_CLOCK_TOPIC = '/clock'
+_CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
+
+
+def qos_from_rclpy(profile: QoSProfile) -> QosProfile:
+    """Convert an rclpy QoSProfile (e.g. from get_publishers_info_by_topic) to bag.QosProfile."""
+    def name(policy: Any, allowed: Tuple[str, ...]) -> str:
+        text = getattr(policy, 'name', str(policy)).lower()
+        return text if text in allowed else 'unknown'
+
+    def duration(d: Any) -> QosDuration:
+        ns = int(d.nanoseconds)
+        return QosDuration.from_nanoseconds(max(ns, 0))
+
+    return QosProfile(
+        history=name(profile.history, ('system_default', 'keep_last', 'keep_all')),
+        depth=int(profile.depth),
+        reliability=name(profile.reliability,
+                         ('system_default', 'reliable', 'best_effort', 'best_available')),
+        durability=name(profile.durability,
+                        ('system_default', 'transient_local', 'volatile', 'best_available')),
+        deadline=duration(profile.deadline),
+        lifespan=duration(profile.lifespan),
+        liveliness=name(profile.liveliness,
+                        ('system_default', 'automatic', 'manual_by_topic', 'best_available')),
+        liveliness_lease_duration=duration(profile.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+def decode_clock_ns(raw: bytes) -> int:
+    """Time [ns] in a serialized rosgraph_msgs/msg/Clock (CDR: 4-byte encapsulation header,
+    then int32 sec, uint32 nanosec). Raises ValueError on a short or negative message."""
+    if len(raw) < 12:
+        raise ValueError(f'Clock message must be >= 12 bytes, got {len(raw)}')
+    little = raw[1] & 1  # encapsulation ids: even = big endian, odd = little endian
+    sec, nsec = struct.unpack_from('<iI' if little else '>iI', raw, 4)
+    ns = sec * 1_000_000_000 + nsec
+    if ns < 0:
+        raise ValueError(f'negative clock time {sec} s {nsec} ns')
+    return ns
+
+
+def _import_message_class(type_name: str):
+    pkg, kind, base = type_name.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{kind}'), base)
+
+
+def _is_hidden(name: str) -> bool:
+    return any(part.startswith('_') for part in name.split('/') if part)
+
+
+def _hash_for_topic(infos) -> str:
+    """rosbag2's type_description_hash_for_topic: the publishers' common hash, '' if they differ."""
+    hashes = {str(i.topic_type_hash) for i in infos
+              if getattr(i.topic_type_hash, 'version', 0) > 0}
+    return hashes.pop() if len(hashes) == 1 else ''
+
+
+@dataclass
+class _Topic:
+    info: TopicInfo
+    subscription: Any
+    record: bool
+
+
+class RecorderNode(Node):
+    """Records topics into one MCAP file. Call :meth:`finish` after spinning stops."""
+
+    def __init__(self, node_name: str = 'recorder', **kwargs):
+        super().__init__(node_name, **kwargs)
+        p = self._declare_params()
+        self._wanted = {self.resolve_topic_name(t) for t in p['topics'] if t}
+        self._excluded = {self.resolve_topic_name(t) for t in p['exclude_topics'] if t}
+        self._include_hidden = p['include_hidden_topics']
+        self._qos_depth = p['qos_depth']
+        self._sim = bool(self.get_parameter('use_sim_time').value)
+        self._max_prestart = p['max_prestart_messages']
+        self.executor_kind = p['executor']
+        output = p['output'] or time.strftime('quad_flight_%Y%m%d_%H%M%S.mcap')
+        path = Path(output).expanduser()
+        if path.suffix != '.mcap':
+            path = path.with_name(path.name + '.mcap')  # like rosbag2 appending FILE_EXTENSION
+        options = BagWriterOptions(compression=_COMPRESSION[p['compression']],
+                                   chunk_size_bytes=p['chunk_size_bytes'],
+                                   overwrite=p['overwrite'], fsync_on_flush=p['fsync'])
+        self._writer = BagWriter(path, options)  # BagExistsError / BagWriteError propagate
+        self._topics: Dict[str, _Topic] = {}
+        self._sim_now_ns: Optional[int] = None
+        self._prestart: deque = deque()
+        self._prestart_dropped = 0
+        self._type_warned: set = set()
+        self.failed: Optional[BaseException] = None
+        self._finished = False
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._flush_timer = self.create_timer(p['flush_period_s'], self._on_flush, clock=steady)
+        self._discovery_timer = self.create_timer(p['discovery_period_s'], self._discover,
+                                                  clock=steady)
+        self._stop_timer = None
+        if p['max_duration_s'] > 0:
+            self._stop_timer = self.create_timer(p['max_duration_s'], self._on_max_duration,
+                                                 clock=steady)
+        self.get_logger().info(
+            f'recording {"all topics" if not self._wanted else sorted(self._wanted)} to {path} '
+            f'({p["compression"]}, {"sim" if self._sim else "system"} time)')
+        self._discover()
+
+    # ----------------------------------------------------------------- parameters
+    def _declare_params(self) -> Dict[str, Any]:
+        # String arrays are declared by type only: rclpy 7.1 infers BYTE_ARRAY from an empty
+        # list default and then rejects a string-array override; unset means empty.
+        str_array = Parameter.Type.STRING_ARRAY
+        specs = {
+            'output': ('', None),
+            'topics': ([], str_array),
+            'exclude_topics': ([], str_array),
+            'include_hidden_topics': (False, None),
+            'overwrite': (False, None),
+            'compression': ('zstd', None),
+            'chunk_size_bytes': (768 * 1024, None),
+            'flush_period_s': (0.5, None),
+            'discovery_period_s': (0.5, None),
+            'qos_depth': (1000, None),
+            'max_prestart_messages': (100000, None),
+            'max_duration_s': (0.0, None),
+            'executor': ('events', None),
+            'fsync': (False, None),
+        }
+        values = {}
+        for name, (default, descriptor) in specs.items():
+            if descriptor is None:
+                self.declare_parameter(name, default)
+                values[name] = self.get_parameter(name).value
+            else:
+                self.declare_parameter(name, descriptor)
+                try:
+                    values[name] = list(self.get_parameter(name).value)
+                except ParameterUninitializedException:
+                    values[name] = list(default)
+        if values['compression'] not in _COMPRESSION:
+            raise ValueError(f'compression must be one of {sorted(_COMPRESSION)}, '
+                             f'got {values["compression"]!r}')
+        if values['executor'] not in ('events', 'single'):
+            raise ValueError(f"executor must be 'events' or 'single', got {values['executor']!r}")
+        for name in ('flush_period_s', 'discovery_period_s'):
+            if not 0.0 < float(values[name]) <= 60.0:
+                raise ValueError(f'{name} must be in (0, 60] s, got {values[name]!r}')
+        if values['qos_depth'] < 1 or values['chunk_size_bytes'] < 1:
+            raise ValueError('qos_depth and chunk_size_bytes must be >= 1')
+        return values
+
+    # ----------------------------------------------------------------- discovery
+    def _selected(self, name: str) -> bool:
+        if name in self._excluded:
+            return False
+        if self._wanted:
+            return name in self._wanted
+        return self._include_hidden or not _is_hidden(name)
+
+    def _discover(self) -> None:
+        if self.failed is not None or self._finished:
+            return
+        try:
+            names_and_types = self.get_topic_names_and_types()
+        except Exception as exc:  # noqa: BLE001 - graph query failing must not stop recording
+            self.get_logger().warning(f'topic discovery failed: {exc}')
+            return
+        for name, types in names_and_types:
+            if name in self._topics:
+                continue
+            record = self._selected(name)
+            timing = self._sim and name == _CLOCK_TOPIC
+            if not (record or timing):
+                continue
+            if len(types) != 1:
+                if name not in self._type_warned:
+                    self._type_warned.add(name)
+                    self.get_logger().warning(f'{name} has several types {types}; not recorded')
+                continue
+            try:
+                self._subscribe(name, types[0], record)
+            except BagError as exc:
+                self._fail(exc)
+                return
+            except Exception as exc:  # noqa: BLE001 - unknown type etc.: skip that topic only
+                if name not in self._type_warned:
+                    self._type_warned.add(name)
+                    self.get_logger().warning(f'cannot record {name} ({types[0]}): {exc}')
+
+    def _subscribe(self, name: str, type_name: str, record: bool) -> None:
+        infos = self.get_publishers_info_by_topic(name)
+        if not infos:
+            return  # no publisher yet: its QoS is unknown, try again at the next discovery
+        msg_class = _import_message_class(type_name)
+        info = TopicInfo(name=name, type=type_name,
+                         offered_qos_profiles=tuple(qos_from_rclpy(i.qos_profile) for i in infos),
+                         type_description_hash=_hash_for_topic(infos) or msgdefs.type_hash(type_name))
+        # rosbag2's Rosbag2QoS::adapt_request_to_offers, with a deep queue.
+        reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+        latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self._qos_depth,
+                         reliability=ReliabilityPolicy.RELIABLE if reliable
+                         else ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                         else DurabilityPolicy.VOLATILE,
+                         liveliness=LivelinessPolicy.SYSTEM_DEFAULT)
+        if record:
+            # Topic first, as rosbag2 does: the first callback may run before create returns.
+            self._writer.add_topic(info)
+        callback = self._make_callback(name, record, self._sim and name == _CLOCK_TOPIC)
+        subscription = self.create_subscription(msg_class, name, callback, qos, raw=True)
+        if hasattr(subscription, '_callback_type'):
+            subscription._callback_type = type(subscription).CallbackType.WithMessageInfo
+        self._topics[name] = _Topic(info, subscription, record)
+        self.get_logger().info(f'subscribed to {name} ({type_name})'
+                               + ('' if record else ' for the clock only'))
+
+    # ----------------------------------------------------------------- callbacks
+    def _make_callback(self, name: str, record: bool, is_clock: bool) -> Callable:
+        write = self._writer.write
+        sim = self._sim
+
+        def on_message(raw, info=None):
+            if info is None and type(raw) is tuple:  # EventsExecutor form: one (msg, info) tuple
+                raw, info = raw
+            if self.failed is not None:
+                return
+            publish_ns = info.get('source_timestamp') if info else None
+            if sim:
+                if is_clock:
+                    try:
+                        self._on_clock(decode_clock_ns(raw))
+                    except ValueError as exc:
+                        self.get_logger().warning(f'bad /clock message ignored: {exc}',
+                                                  throttle_duration_sec=5.0)
+                log_ns = self._sim_now_ns
+                if log_ns is None:
+                    if record:
+                        self._buffer_prestart(name, raw, publish_ns)
+                    return
+            else:
+                log_ns = (info.get('received_timestamp') if info else None) or time.time_ns()
+            if not record:
+                return
+            try:
+                write(name, raw, log_ns, publish_ns if publish_ns else log_ns)
+            except BagError as exc:
+                self._fail(exc)
+
+        return on_message
+
+    def _on_clock(self, now_ns: int) -> None:
+        first = self._sim_now_ns is None
+        self._sim_now_ns = now_ns
+        if first and (self._prestart or self._prestart_dropped):
+            self.get_logger().info(
+                f'first /clock at {now_ns * 1e-9:.6f} s: writing {len(self._prestart)} earlier '
+                f'messages stamped with it ({self._prestart_dropped} dropped: buffer full)')
+            try:
+                while self._prestart:
+                    name, raw, publish_ns = self._prestart.popleft()
+                    self._writer.write(name, raw, now_ns, publish_ns if publish_ns else now_ns)
+            except BagError as exc:
+                self._fail(exc)
+
+    def _buffer_prestart(self, name: str, raw: bytes, publish_ns: Optional[int]) -> None:
+        if len(self._prestart) < self._max_prestart:
+            self._prestart.append((name, raw, publish_ns))
+        else:
+            self._prestart_dropped += 1
+
+    def _on_flush(self) -> None:
+        if self.failed is not None or self._finished:
+            return
+        try:
+            self._writer.flush()
+        except BagError as exc:
+            self._fail(exc)
+
+    def _on_max_duration(self) -> None:
+        self.get_logger().info('max_duration_s reached, stopping')
+        self._stop_timer.cancel()
+        self._request_stop()
+
+    def _fail(self, exc: BaseException) -> None:
+        if self.failed is None:
+            self.failed = exc
+            self.get_logger().error(f'recording stopped: {exc}')
+            self._request_stop()
+
+    def _request_stop(self) -> None:
+        # Shutting the context down makes either executor's spin() return.
+        self.context.try_shutdown()
+
+    # ----------------------------------------------------------------- finish
+    @property
+    def writer(self) -> BagWriter:
+        return self._writer
+
+    def finish(self):
+        """Finish the file (summary, index, 'rosbag2' metadata). Returns the BagSummary or None."""
+        if self._finished:
+            return None
+        self._finished = True
+        for timer in (self._flush_timer, self._discovery_timer, self._stop_timer):
+            if timer is not None:
+                timer.cancel()
+        if self._prestart:
+            self.get_logger().error(
+                f'use_sim_time is set but no /clock arrived: {len(self._prestart)} messages '
+                'received before it are not recorded')
+            self._prestart.clear()
+        if self.failed is not None:
+            self._writer.abort()
+            return None
+        try:
+            summary = self._writer.finish()
+        except BagError as exc:
+            self.failed = exc
+            self.get_logger().error(f'could not finish {self._writer.path}: {exc}')
+            return None
+        counts = ', '.join(f'{k}: {v}' for k, v in summary.topic_message_counts.items())
+        self.get_logger().info(f'wrote {summary.message_count} messages to {summary.path} '
+                               f'({summary.size_bytes} bytes) [{counts}]')
+        return summary
+
+
+def _make_executor(kind: str):
+    if kind == 'events':
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor()
+        except ImportError:
+            pass
+    return SingleThreadedExecutor()
+
+
+def main(args=None) -> int:
+    """Console entry point: record until SIGINT/SIGTERM (or max_duration_s); exit status
+    0 = finished file, 1 = write error, 2 = could not start (file exists, bad parameter)."""
+    rclpy.init(args=args)
+    node: Optional[RecorderNode] = None
+    status = 0
+    try:
+        try:
+            node = RecorderNode()
+        except (BagError, ValueError) as exc:
+            print(f'recorder: {exc}', file=sys.stderr)
+            return 2
+        executor = _make_executor(node.executor_kind)
+        executor.add_node(node)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            node.finish()
+            if node.failed is not None:
+                status = 1
+            try:
+                executor.shutdown()
+            except Exception:  # noqa: BLE001 - already shut down by the signal
+                pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == '__main__':
+    sys.exit(main())

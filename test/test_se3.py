@@ -1,0 +1,432 @@
+"""quad_control.se3 / quad_control.gains: the controller's laws, limits and contract,
+one step at a time (closed-loop flights are in test_closed_loop.py).
+
+Oracles: scipy.spatial.transform.Rotation for attitudes (independent of
+quad_core.frames), per-rotor sums for the drag model, the Newton-Euler torque
+J alpha + omega x J omega for the feed-forward.
+"""
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from quad_control.gains import DEFAULT_GAINS, RANGES, SE3Gains, default_gains
+from quad_control.se3 import SE3Controller
+from quad_core.constants import GRAVITY_MPS2
+from quad_core.types import Setpoint, TrajectorySample, VehicleState
+from quad_core.vehicle import VEHICLE_DIR, load_vehicle
+
+VEHICLES = {p.stem: load_vehicle(p.stem) for p in sorted(VEHICLE_DIR.glob('*.yaml'))}
+CF = VEHICLES['crazyflie']
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+def no_drag(v):
+    return dataclasses.replace(v, k_d=0.0, k_z=0.0, body_drag_frd=np.zeros(3))
+
+
+def R_of(q_wxyz):
+    w, x, y, z = q_wxyz
+    return Rotation.from_quat([x, y, z, w]).as_matrix()
+
+
+def q_of(R):
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return np.array([w, x, y, z])
+
+
+def setpoint(p=(0, 0, -1), v=(0, 0, 0), a=(0, 0, 0), q=(1, 0, 0, 0), omega=(0, 0, 0),
+             alpha=(0, 0, 0), thrust=None, rotor=None, vehicle=CF, yaw=0.0):
+    thrust = vehicle.weight_n if thrust is None else thrust
+    rotor = np.full(4, vehicle.hover_rotor_speed_radps) if rotor is None else rotor
+    flat = TrajectorySample(0.0, np.array(p, float), np.array(v, float), np.array(a, float),
+                            np.zeros(3), np.zeros(3), yaw, 0.0, 0.0)
+    return Setpoint(flat, np.array(q, float), np.array(omega, float), np.array(alpha, float),
+                    float(thrust), np.zeros(3), np.array(rotor, float))
+
+
+def state(p=(0, 0, -1), v_frd=(0, 0, 0), q=(1, 0, 0, 0), omega=(0, 0, 0), rotor=None,
+          vehicle=CF):
+    rotor = np.full(4, vehicle.hover_rotor_speed_radps) if rotor is None else rotor
+    return VehicleState(np.array(p, float), np.array(v_frd, float), np.array(q, float),
+                        np.array(omega, float), np.array(rotor, float))
+
+
+# ---------------------------------------------------------------------------
+# gains
+# ---------------------------------------------------------------------------
+
+def test_ranges_cover_every_gain_and_defaults_are_inside():
+    names = {f.name for f in dataclasses.fields(SE3Gains)}
+    assert set(RANGES) == names
+    for lo, hi, desc in RANGES.values():
+        assert lo < hi and '[' in desc   # every description states its unit
+    for g in [SE3Gains(), *DEFAULT_GAINS.values()]:
+        for n in names:
+            vals = np.atleast_1d(getattr(g, n))
+            assert np.all(vals >= RANGES[n][0]) and np.all(vals <= RANGES[n][1])
+
+
+def test_every_builtin_vehicle_has_tuned_defaults():
+    for name in VEHICLES:
+        assert name in DEFAULT_GAINS, f'no tuned gains for built-in vehicle {name}'
+        assert default_gains(name) is DEFAULT_GAINS[name]
+    assert default_gains('no-such-vehicle') == SE3Gains()
+
+
+@pytest.mark.parametrize('name', sorted(RANGES))
+def test_out_of_range_gain_raises_naming_it(name):
+    lo, hi, _ = RANGES[name]
+    for bad in (hi * 1.01 + 1.0, lo - 1.0):
+        with pytest.raises(ValueError, match=rf'SE3Gains\.{name}'):
+            SE3Gains(**{name: bad})
+    with pytest.raises(ValueError, match=rf'SE3Gains\.{name}'):
+        SE3Gains(**{name: float('nan')})
+
+
+def test_gain_shapes_and_consistency():
+    g = SE3Gains(kp_pos=9.0)
+    assert g.kp_pos == (9.0, 9.0, 9.0)
+    with pytest.raises(ValueError, match=r'shape \(3,\)'):
+        SE3Gains(kR=[1.0, 2.0])
+    with pytest.raises(ValueError, match='Routh-Hurwitz'):
+        SE3Gains(kp_pos=4.0, kv_pos=2.0, ki_pos=8.0)   # ki = kp kv: marginal
+    with pytest.raises(ValueError, match='> 0'):
+        SE3Gains(kw=(10.0, 10.0, 0.0))
+    assert SE3Gains().replace(k_motor=2.0).k_motor == 2.0
+    d = SE3Gains().to_dict()
+    assert SE3Gains(**d) == SE3Gains()
+
+
+@given(st.floats(0.1, 100), st.floats(0.1, 50), st.floats(0.001, 2.0))
+def test_routh_hurwitz_bound_is_the_stability_bound(kp, kv, frac):
+    """Accepted (kp, kv, ki > 0) <=> s^3 + kv s^2 + kp s + ki is stable (numpy roots)."""
+    ki = frac * kp * kv
+    if ki > RANGES['ki_pos'][1] or abs(frac - 1.0) < 1e-3:
+        return
+    stable = np.max(np.roots([1.0, kv, kp, ki]).real) < 0.0
+    if frac < 1.0:
+        SE3Gains(kp_pos=kp, kv_pos=kv, ki_pos=ki)
+        assert stable
+    else:
+        with pytest.raises(ValueError, match='Routh-Hurwitz'):
+            SE3Gains(kp_pos=kp, kv_pos=kv, ki_pos=ki)
+        assert not stable
+
+
+# ---------------------------------------------------------------------------
+# control laws at and near the reference
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize('name', sorted(VEHICLES))
+def test_hover_on_the_reference_commands_hover_speeds(name):
+    v = VEHICLES[name]
+    c = SE3Controller(v)
+    for k in range(3):
+        cmd = c.update(0.002 * k, state(vehicle=v), setpoint(vehicle=v))
+        np.testing.assert_allclose(cmd.rotor_speeds_radps, v.hover_rotor_speed_radps, rtol=1e-12)
+    out = c.last_output
+    np.testing.assert_allclose(out.q_ned_frd_des, [1, 0, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(out.thrust_n, v.weight_n, rtol=1e-12)
+    assert not out.saturated and out.yaw_scale == 1.0
+
+
+@settings(max_examples=100)
+@given(st.floats(-np.pi, np.pi), st.floats(0.0, 0.8), st.floats(-np.pi, np.pi),
+       st.floats(0.5, 1.5),
+       st.lists(st.floats(-3, 3), min_size=3, max_size=3),
+       st.lists(st.floats(-20, 20), min_size=3, max_size=3),
+       st.booleans())
+def test_feed_forward_is_reproduced_on_the_reference(yaw, tilt, tilt_dir, thrust_frac, om, al,
+                                                     drag_aware):
+    """On the reference (zero errors) the wrench is exactly the flatness feed-forward:
+    thrust T and torque J alpha + omega x J omega (Newton-Euler), attitude = R_des."""
+    v = no_drag(CF)
+    R_des = (Rotation.from_euler('z', yaw)
+             * Rotation.from_rotvec(tilt * np.array([np.cos(tilt_dir), np.sin(tilt_dir), 0]))
+             ).as_matrix()
+    T = thrust_frac * v.weight_n
+    a_d = GRAVITY_MPS2 * E3 - T / v.mass_kg * R_des[:, 2]
+    q = q_of(R_des)
+    v_ned = np.array([1.0, -0.5, 0.2])
+    sp = setpoint(v=v_ned, a=a_d, q=q, omega=om, alpha=al, thrust=T, vehicle=v)
+    st_ = state(v_frd=R_des.T @ v_ned, q=q, omega=om, vehicle=v)
+    c = SE3Controller(v, drag_aware=drag_aware)
+    c.update(0.0, st_, sp)
+    out = c.last_output
+    J = v.inertia_frd_kg_m2
+    tau = J @ np.array(al) + np.cross(om, J @ np.array(om))
+    np.testing.assert_allclose(out.thrust_n, T, rtol=1e-12)
+    np.testing.assert_allclose(out.torque_frd_nm, tau, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(out.R_ned_frd_des, R_des, atol=1e-12)
+    np.testing.assert_allclose(out.e_R, 0.0, atol=1e-12)
+    np.testing.assert_allclose(out.e_omega_radps, 0.0, atol=1e-12)
+
+
+@given(st.lists(st.floats(-1, 1), min_size=3, max_size=3), st.floats(0.01, 2.5))
+def test_attitude_error_is_lees_and_restoring(axis, angle):
+    """e_R = 1/2 vee(R_d^T R - R^T R_d) = sin(angle) n for R = R_d exp(angle n^),
+    and with zero rate the torque opposes the rotation (scipy oracle)."""
+    n = np.array(axis)
+    if np.linalg.norm(n) < 1e-3:
+        return
+    n = n / np.linalg.norm(n)
+    v = no_drag(CF)
+    R_d = Rotation.from_euler('z', 0.3).as_matrix()
+    R = R_d @ Rotation.from_rotvec(angle * n).as_matrix()
+    c = SE3Controller(v, gains=SE3Gains(kR=(300.0, 300.0, 300.0)))
+    c.update(0.0, state(q=q_of(R), vehicle=v), setpoint(q=q_of(R_d), vehicle=v))
+    out = c.last_output
+    np.testing.assert_allclose(out.R_ned_frd_des, R_d, atol=1e-12)
+    np.testing.assert_allclose(out.e_R, np.sin(angle) * n, atol=1e-12)
+    np.testing.assert_allclose(out.torque_frd_nm,
+                               -v.inertia_frd_kg_m2 @ (300.0 * np.sin(angle) * n), rtol=1e-9,
+                               atol=1e-16)
+
+
+def test_position_and_velocity_errors_push_back():
+    v = no_drag(CF)
+    g = SE3Gains()
+    for e_p, e_v in [((0.05, 0, 0), (0, 0, 0)), ((0, -0.05, 0), (0, 0, 0)),
+                     ((0, 0, 0.05), (0, 0, 0)), ((0, 0, 0), (0.1, 0.2, -0.1))]:
+        c = SE3Controller(v, gains=g)
+        p = np.array([0, 0, -1.0]) + e_p
+        c.update(0.0, state(p=p, v_frd=e_v, vehicle=v), setpoint(vehicle=v))
+        out = c.last_output
+        a_fb = -np.array(g.kp_pos) * e_p - np.array(g.kv_pos) * e_v
+        np.testing.assert_allclose(out.force_ned_n, v.mass_kg * (a_fb - GRAVITY_MPS2 * E3),
+                                   rtol=1e-12)
+        # The commanded thrust axis -b3 leans against a horizontal error, and the
+        # thrust exceeds the weight when the vehicle is low (z_ned error > 0).
+        e = np.array(e_p) + np.array(e_v)
+        up_axis = -out.R_ned_frd_des[:, 2]
+        if np.any(e[:2]):
+            assert np.dot(up_axis[:2], e[:2]) < 0
+        if e[2]:
+            assert (out.thrust_n - v.weight_n) * e[2] > 0
+
+
+def test_drag_aware_cancels_the_predicted_rotor_and_body_drag():
+    """f = m (a_d - g e3) - R F_aero with F_aero summed rotor by rotor (independent
+    sum), and the torque cancels the hub moments r_i x H_i. The reference
+    acceleration is chosen so that f lies along the current thrust axis (zero
+    attitude error), so the torque is exactly omega x J omega - M_aero."""
+    for name, v in VEHICLES.items():
+        R = Rotation.from_euler('zyx', [0.4, 0.1, -0.05]).as_matrix()
+        v_frd = np.array([2.0, -1.0, 0.5])
+        om = np.array([0.3, -0.2, 0.5])
+        w = v.hover_rotor_speed_radps * np.array([1.0, 1.02, 0.98, 1.01])
+        D = np.array([v.k_d, v.k_d, v.k_z])
+        F = np.zeros(3)
+        M = np.zeros(3)
+        for r_i, w_i in zip(v.rotor_pos_frd_m, w):
+            H = -w_i * D * (v_frd + np.cross(om, r_i))
+            F += H
+            M += np.cross(r_i, H)
+        F -= np.linalg.norm(v_frd) * v.body_drag_frd * v_frd
+        assert np.linalg.norm(F) > 0.01 * v.weight_n, name   # the case has real drag
+        T = v.weight_n
+        a_d = GRAVITY_MPS2 * E3 - T / v.mass_kg * R[:, 2] + R @ F / v.mass_kg
+        q = q_of(R)
+        c = SE3Controller(v)
+        Fc, Mc = c.aero_wrench_frd(v_frd, om, w)
+        np.testing.assert_allclose(Fc, F, rtol=1e-12, atol=1e-18)
+        np.testing.assert_allclose(Mc, M, rtol=1e-10, atol=1e-18)
+        sp = setpoint(v=R @ v_frd, a=a_d, q=q, omega=om, vehicle=v)
+        c.update(0.0, state(v_frd=v_frd, q=q, omega=om, rotor=w, vehicle=v), sp)
+        out = c.last_output
+        np.testing.assert_allclose(out.force_ned_n, -T * R[:, 2], rtol=1e-12, atol=1e-12 * T)
+        np.testing.assert_allclose(out.e_R, 0.0, atol=1e-12)
+        J = v.inertia_frd_kg_m2
+        np.testing.assert_allclose(out.torque_frd_nm, np.cross(om, J @ om) - M,
+                                   rtol=1e-9, atol=1e-15)
+        # Without drag awareness the same case leaves the drag uncompensated.
+        c2 = SE3Controller(v, drag_aware=False)
+        c2.update(0.0, state(v_frd=v_frd, q=q, omega=om, rotor=w, vehicle=v), sp)
+        assert np.linalg.norm(c2.last_output.torque_frd_nm - out.torque_frd_nm) > 0.5 * np.linalg.norm(M)
+
+
+# ---------------------------------------------------------------------------
+# integrator and anti-windup
+# ---------------------------------------------------------------------------
+
+def test_integrator_grows_clamps_and_resets():
+    v = no_drag(CF)
+    g = SE3Gains(ki_pos=(10.0, 10.0, 10.0), i_max_mps2=(0.5, 0.5, 0.5))
+    c = SE3Controller(v, gains=g)
+    e = np.array([0.01, -0.02, 0.0])
+    st_ = state(p=np.array([0, 0, -1.0]) + e, vehicle=v)
+    dt = 0.002
+    for k in range(101):
+        c.update(k * dt, st_, setpoint(vehicle=v))
+    np.testing.assert_allclose(c.integral_ned_mps2, 10.0 * e * 100 * dt, rtol=1e-9)
+    for k in range(101, 5000):
+        c.update(k * dt, st_, setpoint(vehicle=v))
+    np.testing.assert_allclose(c.integral_ned_mps2, [0.5, -0.5, 0.0], atol=1e-15)
+    # The integral term enters the force: f = m (-kp e - z - g e3).
+    np.testing.assert_allclose(
+        c.last_output.force_ned_n,
+        v.mass_kg * (-np.array(g.kp_pos) * e - c.integral_ned_mps2 - GRAVITY_MPS2 * E3),
+        rtol=1e-12)
+    c.reset()
+    assert np.all(c.integral_ned_mps2 == 0) and c.last_output is None
+
+
+def test_integrator_frozen_while_saturated_but_may_shrink():
+    v = no_drag(CF)
+    c = SE3Controller(v, gains=SE3Gains(ki_pos=20.0))
+    dt = 0.002
+    e = np.array([0.0, 0.0, 0.02])   # 2 cm low: z grows positive along z
+    for k in range(50):
+        c.update(k * dt, state(p=np.array([0, 0, -1.0]) + e, vehicle=v), setpoint(vehicle=v))
+    z0 = c.integral_ned_mps2
+    assert z0[2] > 0
+    # An unreachable upward acceleration saturates thrust: z must not move further.
+    sp_sat = setpoint(a=(0, 0, -30.0), vehicle=v)
+    for k in range(50, 100):
+        c.update(k * dt, state(p=np.array([0, 0, -1.0]) + e, vehicle=v), sp_sat)
+        assert c.last_output.thrust_clamped
+    assert c.last_output.integrator_frozen
+    np.testing.assert_allclose(c.integral_ned_mps2, z0, rtol=0, atol=1e-15)
+    # Still saturated, but an error of the other sign shrinks z.
+    for k in range(100, 110):
+        c.update(k * dt, state(p=np.array([0, 0, -1.0]) - e, vehicle=v), sp_sat)
+    assert c.integral_ned_mps2[2] < z0[2]
+
+
+def test_tilt_and_feedback_limits():
+    v = no_drag(CF)
+    g = SE3Gains(tilt_max_rad=0.5, a_fb_max_mps2=3.0)
+    c = SE3Controller(v, gains=g)
+    c.update(0.0, state(vehicle=v), setpoint(a=(50.0, 0, 0), vehicle=v))
+    out = c.last_output
+    b3 = out.R_ned_frd_des[:, 2]
+    assert out.tilt_limited
+    np.testing.assert_allclose(np.arccos(b3 @ E3), 0.5, rtol=1e-9)
+    c = SE3Controller(v, gains=g)
+    c.update(0.0, state(p=(5.0, 0, -1), vehicle=v), setpoint(vehicle=v))
+    out = c.last_output
+    assert out.feedback_limited
+    np.testing.assert_allclose(out.force_ned_n, v.mass_kg * np.array([-3.0, 0, -GRAVITY_MPS2]),
+                               rtol=1e-12)
+
+
+# ---------------------------------------------------------------------------
+# motor-lag compensation
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize('name', sorted(VEHICLES))
+def test_lag_feed_forward_inverts_the_first_order_motor(name):
+    """With rotor speeds on the allocated value, u = w_c + tau dw_ff/dt, tau the spin-up
+    or spin-down constant by the sign (x500 has different ones)."""
+    v = VEHICLES[name]
+    tau_up, tau_down = v.motor_time_constants_s
+    c = SE3Controller(v, gains=default_gains(name).replace(k_motor=0.0, motor_lag_ff=1.0))
+    wh = v.hover_rotor_speed_radps
+    dt = 0.002
+    for rate, tau in ((+100.0, tau_up), (-100.0, tau_down)):
+        c.reset()
+        for k in range(3):
+            sp = setpoint(rotor=np.full(4, wh + rate * k * dt), vehicle=v)
+            cmd = c.update(k * dt, state(vehicle=v), sp)
+        w_c = c.last_output.rotor_speeds_alloc_radps
+        np.testing.assert_allclose(w_c, wh, rtol=1e-12)
+        np.testing.assert_allclose(cmd.rotor_speeds_radps, wh + tau * rate, rtol=1e-9)
+
+
+def test_motor_speed_feedback():
+    v = VEHICLES['x500']
+    tau_up, tau_down = v.motor_time_constants_s
+    c = SE3Controller(v, gains=default_gains('x500').replace(k_motor=2.0, motor_lag_ff=0.0))
+    wh = v.hover_rotor_speed_radps
+    w_meas = wh + np.array([-10.0, -10.0, 10.0, 10.0])
+    cmd = c.update(0.0, state(rotor=w_meas, vehicle=v), setpoint(vehicle=v))
+    w_c = c.last_output.rotor_speeds_alloc_radps
+    # Desired rate (1 + k)(w_c - w)/tau_up, realised with tau_up (speed up) or tau_down.
+    rate = 3.0 * (w_c - w_meas) / tau_up
+    expect = w_meas + np.where(rate >= 0, tau_up, tau_down) * rate
+    np.testing.assert_allclose(cmd.rotor_speeds_radps, expect, rtol=1e-12)
+
+
+# ---------------------------------------------------------------------------
+# robustness and contract
+# ---------------------------------------------------------------------------
+
+finite = st.floats(-1e3, 1e3, allow_nan=False)
+
+
+@settings(max_examples=150)
+@given(st.lists(finite, min_size=3, max_size=3), st.lists(finite, min_size=3, max_size=3),
+       st.lists(st.floats(-1, 1), min_size=4, max_size=4),
+       st.lists(finite, min_size=3, max_size=3), st.lists(st.floats(0, 3000), min_size=4,
+                                                          max_size=4),
+       st.sampled_from(sorted(VEHICLES)))
+def test_any_state_gives_finite_speeds_in_limits(p, v_frd, q, om, w, name):
+    qa = np.array(q)
+    if np.linalg.norm(qa) < 1e-3:
+        return
+    v = VEHICLES[name]
+    c = SE3Controller(v)
+    for k in range(2):
+        cmd = c.update(0.002 * k, state(p=p, v_frd=v_frd, q=qa / np.linalg.norm(qa), omega=om,
+                                        rotor=w, vehicle=v), setpoint(vehicle=v))
+        u = cmd.rotor_speeds_radps
+        assert np.all(np.isfinite(u))
+        assert np.all(u >= v.rotor_speed_min_radps) and np.all(u <= v.rotor_speed_max_radps)
+
+
+def test_bad_inputs_raise_with_the_field_and_shape():
+    c = SE3Controller(CF)
+    with pytest.raises(ValueError, match=r'state\.p_ned_m must have shape \(3,\)'):
+        c.update(0.0, state(p=(0, 0)), setpoint())
+    with pytest.raises(ValueError, match=r'state\.omega_frd_radps must be finite'):
+        c.update(0.0, state(omega=(0, np.nan, 0)), setpoint())
+    with pytest.raises(ValueError, match=r'setpoint\.alpha_frd_des_radps2 must be finite'):
+        c.update(0.0, state(), setpoint(alpha=(np.inf, 0, 0)))
+    with pytest.raises(ValueError, match=r'setpoint\.rotor_speeds_radps must have shape \(4,\)'):
+        c.update(0.0, state(), setpoint(rotor=np.ones(3)))
+    with pytest.raises(ValueError, match='t must be finite'):
+        c.update(np.nan, state(), setpoint())
+    with pytest.raises(ValueError, match='non-zero'):
+        c.update(0.0, state(q=(0, 0, 0, 0)), setpoint())
+    with pytest.raises(ValueError, match='VehicleParams'):
+        SE3Controller({'mass': 1})
+    with pytest.raises(ValueError, match='SE3Gains'):
+        SE3Controller(CF, gains={'kp_pos': 1})
+
+
+def test_deterministic():
+    """Same inputs, same outputs, bit for bit (no randomness, no wall clock)."""
+    rng = np.random.default_rng(7)
+    seq = [(0.002 * k, state(p=rng.normal(size=3) * 0.1 + [0, 0, -1],
+                             v_frd=rng.normal(size=3) * 0.3,
+                             q=q_of(Rotation.from_rotvec(rng.normal(size=3) * 0.2).as_matrix()),
+                             omega=rng.normal(size=3),
+                             rotor=CF.hover_rotor_speed_radps + rng.normal(size=4) * 50),
+            setpoint(rotor=CF.hover_rotor_speed_radps + rng.normal(size=4) * 5))
+           for k in range(50)]
+    outs = []
+    for _ in range(2):
+        c = SE3Controller(CF)
+        outs.append([c.update(t, s, p).rotor_speeds_radps for t, s, p in seq])
+    assert all(np.array_equal(a, b) for a, b in zip(*outs))
+
+
+def test_update_is_cheap():
+    """Target < ~100 us per update; the bound is loose for a loaded CI machine."""
+    c = SE3Controller(CF)
+    st_ = state(p=(0.01, -0.02, -1.0), v_frd=(0.3, 0.1, 0.0), omega=(0.1, 0.2, 0.3))
+    sp = setpoint(v=(0.3, 0, 0), a=(0.1, 0.2, 0))
+    n = 2000
+    best = np.inf
+    for rep in range(3):
+        t0 = time.perf_counter()
+        for k in range(n):
+            c.update((rep * n + k) * 0.002, st_, sp)
+        best = min(best, (time.perf_counter() - t0) / n)
+    print(f'\nSE3Controller.update: {best * 1e6:.1f} us per call (best of 3 x {n})')
+    assert best < 400e-6
