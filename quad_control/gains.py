@@ -23,11 +23,16 @@ RANGES: dict[str, tuple[float, float, str]] = {
     'kp_pos': (0.0, 1.0e3, 'position gain per axis (NED) [1/s^2] (acceleration per metre of error)'),
     'kv_pos': (0.0, 1.0e2, 'velocity gain per axis (NED) [1/s] (acceleration per m/s of error)'),
     'ki_pos': (0.0, 1.0e4, 'position integral gain per axis (NED) [1/s^3]; must stay below kp*kv'),
+    'i_err_max_m': (1e-4, 10.0, 'per-axis clamp of the position error fed to the integrator [m]'),
     'i_max_mps2': (0.0, 20.0, 'clamp of the integral term per axis (NED) [m/s^2]'),
+    'pos_err_max_m': (0.01, 100.0, 'clamp of the norm of the position error used by the P and I '
+                      'terms [m] (approach speed about kp/kv times this)'),
     'a_fb_max_mps2': (0.1, 100.0, 'clamp of the norm of the position/velocity feedback acceleration [m/s^2]'),
     'tilt_max_rad': (0.05, 1.5, 'largest tilt of the commanded thrust axis from vertical [rad]'),
     'kR': (0.0, 1.0e5, 'attitude gain per body axis (FRD) [1/s^2] (multiplied by the inertia)'),
     'kw': (0.0, 1.0e3, 'body-rate gain per body axis (FRD) [1/s] (multiplied by the inertia)'),
+    'rate_max_radps': (0.1, 100.0, 'limit of the rate (kR/kw) e_R at which attitude errors are '
+                       'closed [rad/s]'),
     'k_motor': (0.0, 20.0, 'rotor-speed feedback gain on the measured rotor speeds [-] (0 = off)'),
     'motor_lag_ff': (0.0, 1.5, 'fraction of the motor time constant used for lag feed-forward '
                      '(1 = exact inverse of the first-order motor model, 0 = off) [-]'),
@@ -57,11 +62,14 @@ class SE3Gains:
     kp_pos: tuple = (16.0, 16.0, 16.0)
     kv_pos: tuple = (8.0, 8.0, 8.0)
     ki_pos: tuple = (8.0, 8.0, 8.0)
+    i_err_max_m: float = 0.05
     i_max_mps2: tuple = (4.0, 4.0, 4.0)
+    pos_err_max_m: float = 0.5
     a_fb_max_mps2: float = 8.0
     tilt_max_rad: float = 1.0
     kR: tuple = (400.0, 400.0, 100.0)
     kw: tuple = (40.0, 40.0, 20.0)
+    rate_max_radps: float = 10.0
     k_motor: float = 0.0
     motor_lag_ff: float = 1.0
 

@@ -9,7 +9,8 @@ Position loop (Lee eq. (11)-(12), gains normalised by the nominal mass m; integr
 action and limits added, see below)::
 
     e_p = p - p_d,  e_v = v - v_d                         (NED)
-    a_fb = sat(-kp e_p - kv e_v) - z,   z_dot = ki e_p     (z: integral term, m/s^2)
+    a_fb = sat(-kp sat(e_p) - kv e_v) - z,   z_dot = ki clip(e_p)
+              (z: integral term [m/s^2]; sat: norm clamps, clip: per-axis clamp)
     f    = m (a_d + a_fb - g e3) - F_drag(state)           (drag_aware=True)
     f    = -T_ff R_ff e3 + m a_fb                          (drag_aware=False)
     b3_d = -f / |f|,   T = f . (-R e3)
@@ -34,6 +35,9 @@ Attitude loop (Lee eq. (10), (13)-(16), gains normalised by the inertia J)::
     e_w = w - R^T R_d w_d
     M   = J (-kR e_R - kw e_w) + w x J w - J (w^ R^T R_d w_d - R^T R_d alpha_d)
 
+with (kR / kw) e_R, the rate at which the attitude error is being closed, limited to
+rate_max_radps (see the code: no change for small errors).
+
 Then :mod:`quad_control.allocation` maps [T, M] to rotor speeds (thrust and
 roll/pitch first, yaw given up first).
 
@@ -44,8 +48,8 @@ otherwise dominate the tracking error); dw_ff/dt is the backward difference of t
 planner's feed-forward rotor speeds between calls (smooth, unlike the feedback).
 
 Integral action and anti-windup: z is clamped to +-i_max per axis, and while the
-command saturates (thrust clamped, roll/pitch scaled, tilt or feedback limited, lag
-compensation clipped) z may only shrink. So a constant disturbance
+command saturates (thrust clamped, roll/pitch scaled, tilt, position error, feedback
+or attitude-rate limited, lag compensation clipped) z may only shrink. So a constant disturbance
 (mass error, steady wind) is rejected with zero steady-state error, and a long
 saturation does not wind it up.
 
@@ -62,7 +66,7 @@ from quad_core.constants import GRAVITY_MPS2
 from quad_core.frames import dcm_to_quat, quat_to_dcm, skew
 from quad_core.types import MotorCommand, Setpoint, VehicleState
 from quad_core.vehicle import VehicleParams
-from quad_control.allocation import AllocationCounters, Allocator, _allocate
+from quad_control.allocation import AllocationCounters, Allocator
 from quad_control.gains import SE3Gains, default_gains
 
 #: Longest time step the integrator and the lag feed-forward accept [s]; a longer
@@ -87,9 +91,10 @@ class ControlOutput:
     rotor_speeds_alloc_radps: (4,) allocated speeds w_c (before lag compensation).
     rotor_speeds_cmd_radps: (4,) commanded speeds u sent out.
     thrust_clamped, rollpitch_scale, yaw_scale: allocation of this update.
-    tilt_limited, feedback_limited: the tilt / feedback-acceleration limit acted.
+    tilt_limited, pos_limited, feedback_limited, rate_limited: the tilt / position
+      error / feedback-acceleration / attitude-error-rate limit acted.
     lag_comp_saturated: the lag-compensated command left the speed limits and was
-      re-allocated.
+      clipped per rotor (each motor still heads for its allocated speed).
     integrator_frozen: the anti-windup held z back in this update.
     counter_values: running allocation counters (property counters:
       AllocationCounters) of this controller after this update.
@@ -112,7 +117,9 @@ class ControlOutput:
     rollpitch_scale: float
     yaw_scale: float
     tilt_limited: bool
+    pos_limited: bool
     feedback_limited: bool
+    rate_limited: bool
     lag_comp_saturated: bool
     integrator_frozen: bool
     counter_values: tuple
@@ -131,7 +138,8 @@ class ControlOutput:
     def saturated(self) -> bool:
         """Anything but yaw had to give in this update."""
         return (self.thrust_clamped or self.rollpitch_scale < 1.0 or self.tilt_limited
-                or self.feedback_limited or self.lag_comp_saturated)
+                or self.pos_limited or self.feedback_limited or self.rate_limited
+                or self.lag_comp_saturated)
 
 
 _NAMES = ('state.p_ned_m', 'state.v_frd_mps', 'state.q_ned_frd', 'state.omega_frd_radps',
@@ -195,9 +203,11 @@ class SE3Controller:
         self._kv = np.array(g.kv_pos)
         self._ki = np.array(g.ki_pos)
         self._imax = np.array(g.i_max_mps2)
+        self._ierr = g.i_err_max_m
         self._J = vehicle.inertia_frd_kg_m2
         self._kR = np.array(g.kR)
         self._kw = np.array(g.kw)
+        self._kR_kw = -self._kR / self._kw
         self._tan_tilt = tan(g.tilt_max_rad)
         self._drag = np.array([vehicle.k_d, vehicle.k_d, vehicle.k_z])
         self._has_rotor_drag = bool(vehicle.k_d > 0.0 or vehicle.k_z > 0.0)
@@ -309,10 +319,22 @@ class SE3Controller:
         # -- position loop ----------------------------------------------------
         e_p = p - p_d
         e_v = R @ v_b - v_d
+        # Large position errors (a 1 m step) are clamped in norm before the P and I
+        # terms: the approach speed stays near kp/kv * pos_err_max and the velocity
+        # term keeps its full damping, instead of a saturated PD overshooting.
+        e_ps = e_p
+        n_ep = sqrt(float(e_p @ e_p))
+        pos_limited = n_ep > self.gains.pos_err_max_m
+        if pos_limited:
+            e_ps = e_p * (self.gains.pos_err_max_m / n_ep)
         z_old = self._z
         if dt > 0.0:
-            self._z = np.clip(z_old + self._ki * e_p * dt, -self._imax, self._imax)
-        a_pd = -self._kp * e_p - self._kv * e_v
+            # The integrand is clamped per axis to i_err_max: a constant disturbance
+            # leaves a small error, a transient (step, tilt recovery) a large one that
+            # should not wind the integrator up.
+            e_i = np.clip(e_p, -self._ierr, self._ierr)
+            self._z = np.clip(z_old + self._ki * e_i * dt, -self._imax, self._imax)
+        a_pd = -self._kp * e_ps - self._kv * e_v
         n_pd = sqrt(float(a_pd @ a_pd))
         fb_limited = n_pd > self.gains.a_fb_max_mps2
         if fb_limited:
@@ -365,7 +387,16 @@ class SE3Controller:
         w_d = RtRd @ om_d
         e_w = om - w_d
         J = self._J
-        M = (J @ (-self._kR * e_R - self._kw * e_w) + _cross(om, J @ om)
+        # -kR e_R - kw e_w written as kw (w_corr - e_w) with the attitude-error rate
+        # w_corr = -(kR / kw) e_R limited in norm to rate_max: identical for small
+        # errors; for large ones (a 60 deg tilt) the vehicle turns at a bounded rate
+        # that the lagging motors can still stop, instead of overshooting.
+        w_corr = self._kR_kw * e_R
+        n_corr = sqrt(float(w_corr @ w_corr))
+        rate_limited = n_corr > self.gains.rate_max_radps
+        if rate_limited:
+            w_corr = w_corr * (self.gains.rate_max_radps / n_corr)
+        M = (J @ (self._kw * (w_corr - e_w)) + _cross(om, J @ om)
              - J @ (_cross(om, w_d) - RtRd @ al_d))
         if M_aero is not None:
             M = M - M_aero
@@ -387,14 +418,15 @@ class SE3Controller:
         self._w_ff_prev = w_ff
         lag_sat = False
         if u is not w_c and (u.min() < self._w_min or u.max() > self._w_max):
-            # Re-allocate the compensated command so its saturation keeps the same
-            # priorities (thrust, roll/pitch, then yaw) instead of clipping per rotor.
-            uc = np.maximum(u, 0.0)
-            u = _allocate(self.vehicle, self.vehicle.mixer @ (uc * uc)).rotor_speeds_radps
+            # Clip per rotor: every motor still moves towards its allocated speed w_c
+            # (which carries the thrust > roll/pitch > yaw priorities), as fast as its
+            # limits allow. Re-allocating the compensated command instead would let
+            # a transient collective spin-up take the roll/pitch authority.
+            u = np.clip(u, self._w_min, self._w_max)
             lag_sat = True
 
         sat = (res.thrust_clamped or res.rollpitch_scale < 1.0 or tilt_limited
-               or fb_limited or lag_sat)
+               or pos_limited or fb_limited or rate_limited or lag_sat)
         frozen = False
         if sat and dt > 0.0:
             # Conditional integration: while saturated only moves that shrink |z| are
@@ -410,7 +442,8 @@ class SE3Controller:
             integral_ned_mps2=self._z.copy(), rotor_speeds_alloc_radps=w_c,
             rotor_speeds_cmd_radps=u, thrust_clamped=res.thrust_clamped,
             rollpitch_scale=res.rollpitch_scale, yaw_scale=res.yaw_scale,
-            tilt_limited=tilt_limited, feedback_limited=fb_limited,
+            tilt_limited=tilt_limited, pos_limited=pos_limited, feedback_limited=fb_limited,
+            rate_limited=rate_limited,
             lag_comp_saturated=lag_sat, integrator_frozen=frozen,
             counter_values=tuple(self._alloc._c))
         return MotorCommand(rotor_speeds_radps=u)

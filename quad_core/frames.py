@@ -57,7 +57,8 @@ FRAME_BASE_LINK = 'base_link'
 
 #: Euler extraction: below this |cos(pitch)| the attitude is treated as gimbal
 #: locked (roll := 0). Small, because the extraction below stays accurate up to
-#: it; the rotation error of forcing roll = 0 is at most ~this many radians.
+#: it; forcing roll = 0 costs at most ~2x this in rotation angle [rad]. Large
+#: enough to catch every attitude that is at +-90 deg up to rounding (~1e-15).
 EULER_GIMBAL_LOCK_TOL = 1e-13
 #: Default |cos(pitch)| below which the Euler-rate matrix T(Theta) raises
 #: :class:`GimbalLockError` (T has 1/cos(pitch) entries; at 1e-6 they are 1e6).
@@ -264,7 +265,8 @@ def quat_normalize(q) -> np.ndarray:
         raise ValueError(f'quaternion must have shape (4,), got shape {a.shape}')
     n = np.sqrt(a @ a)
     if not np.isfinite(n) or n < 1e-12:
-        raise ValueError(f'quaternion [w, x, y, z] of shape (4,) must be finite and non-zero, got {a}')
+        raise ValueError(f'quaternion [w, x, y, z] of shape (4,) must be finite and non-zero, '
+                         f'got {a}')
     return a / n
 
 
@@ -539,7 +541,8 @@ def euler_rate_matrix_inv(rpy_rad) -> np.ndarray:
                      [0.0, -sf, cf * ct]])
 
 
-def euler_rates_from_body_rates(rpy_rad, omega_b_radps, tol: float = EULER_RATE_COS_TOL) -> np.ndarray:
+def euler_rates_from_body_rates(rpy_rad, omega_b_radps,
+                                tol: float = EULER_RATE_COS_TOL) -> np.ndarray:
     """d/dt [roll, pitch, yaw] [rad/s] = T(Theta) omega_b (doc 002 eq. 20).
     Raises GimbalLockError near pitch = +-90 deg."""
     return euler_rate_matrix(rpy_rad, tol) @ check_vector(omega_b_radps, 3, 'omega_b_radps')

@@ -61,7 +61,8 @@ class GeoPoint:
 
 def _check_point(p, name):
     if not isinstance(p, GeoPoint):
-        raise ValueError(f'{name} must be a GeoPoint(lat_rad, lon_rad, alt_m), got {type(p).__name__}')
+        raise ValueError(f'{name} must be a GeoPoint(lat_rad, lon_rad, alt_m), '
+                         f'got {type(p).__name__}')
     return p
 
 
@@ -78,7 +79,8 @@ def prime_vertical_radius_m(lat_rad: float) -> float:
 
 def geodetic_to_ecef(point: GeoPoint) -> np.ndarray:
     """GeoPoint -> p_ecef_m (3,):
-    x = (N + h) cos(lat) cos(lon), y = (N + h) cos(lat) sin(lon), z = (N (1 - e^2) + h) sin(lat)."""
+    x = (N + h) cos(lat) cos(lon), y = (N + h) cos(lat) sin(lon),
+    z = (N (1 - e^2) + h) sin(lat)."""
     _check_point(point, 'point')
     sl, cl = math.sin(point.lat_rad), math.cos(point.lat_rad)
     n = WGS84_A_M / math.sqrt(1.0 - WGS84_E2 * sl * sl)
@@ -104,6 +106,8 @@ def ecef_to_geodetic(p_ecef_m) -> GeoPoint:
     if p == 0.0 and z == 0.0:
         raise ValueError('p_ecef_m of shape (3,) must not be the Earth centre (0, 0, 0)')
     lon = math.atan2(y, x)
+    if lon == -math.pi:     # keep the documented range (-pi, pi]
+        lon = math.pi
     a, b = WGS84_A_M, WGS84_B_M
     beta = math.atan2(a * z, b * p)
     lat = beta

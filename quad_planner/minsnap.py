@@ -439,12 +439,24 @@ class MinSnapTrajectory(Trajectory):
                     **kwargs) -> 'MinSnapTrajectory':
         """Plan from the current reference state (position, velocity, acceleration,
         jerk, yaw and its rate/acceleration of ``current``) through waypoints_ned_m
-        ((N, 3), the current position is prepended). Per-waypoint yaw (N,) gets the
-        current yaw prepended."""
+        ((N, 3); the current position is prepended, so segment_times_s is (N,)).
+
+        yaw: None keeps the current yaw (a yaw polynomial from the current yaw rate
+        and acceleration to rest at the current angle), a number turns to that yaw
+        by the first waypoint, a sequence of N per-waypoint yaws gets the current yaw
+        prepended; a YawMode / mode name is used as is (yaw continuity is then up
+        to the mode).
+        """
         W = _check_array(waypoints_ned_m, '(N, 3)', 'waypoints_ned_m', 2)
+        if W.shape[1:] != (3,):
+            raise ValueError(f'waypoints_ned_m must have shape (N, 3), got {W.shape}')
         W = np.vstack([current.p_ned_m[None, :], W])
         yaw = kwargs.pop('yaw', None)
-        if yaw is not None and not isinstance(yaw, (int, float, str, YawMode)):
+        if yaw is None:
+            yaw = np.full(len(W), current.yaw_rad)
+        elif isinstance(yaw, (int, float)):
+            yaw = np.concatenate([[current.yaw_rad], np.full(len(W) - 1, float(yaw))])
+        elif not isinstance(yaw, (str, YawMode)):
             yaw = np.concatenate([[current.yaw_rad], np.asarray(yaw, dtype=float)])
         return cls(W, segment_times_s, start_vel_ned_mps=current.v_ned_mps,
                    start_acc_ned_mps2=current.a_ned_mps2, start_jerk_ned_mps3=current.j_ned_mps3,

@@ -49,6 +49,7 @@ import argparse
 import bisect
 import json
 import math
+import os
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -592,8 +593,11 @@ class TrackingReport:
 class MotorMonitor:
     """Saturation of the commanded rotor speeds. A command is 'at max' when
     w >= w_max - tol*(w_max - w_min), 'at min' when w <= w_min + tol*(w_max - w_min).
-    With ``infer=True`` w_max / w_min are the observed extremes (a running extreme with a
-    count of the commands within tol of it, restarted when the extreme moves beyond tol)."""
+    With ``infer=True`` w_max / w_min are the observed extremes, known only at the end: the
+    counts then come from histograms (0.5 rad/s bins over 0..20000 rad/s) of each rotor's
+    speed and of each command's largest / smallest speed, exact up to the bin width."""
+    BIN = 0.5
+    NBINS = 40000
 
     def __init__(self, w_min: float, w_max: float, tol: float, infer: bool = False,
                  series_cap: int = 4000):
@@ -606,8 +610,9 @@ class MotorMonitor:
         self.obs_min = np.full(4, np.inf)
         self.s = np.zeros(4)
         self.series = Decimator(series_cap)
-        self._imax = [-math.inf, 0]   # inferred mode: [extreme, count within tol]
-        self._imin = [math.inf, 0]
+        if infer:
+            # rows 0-3: rotors, 4: per-command max, 5: per-command min
+            self.hist = np.zeros((6, self.NBINS), dtype=np.int32)
 
     def add(self, t: int, w: np.ndarray):
         self.n += 1
@@ -616,16 +621,8 @@ class MotorMonitor:
         np.minimum(self.obs_min, w, out=self.obs_min)
         self.series.add((t * 1e-9, *w.tolist()))
         if self.infer:
-            band = self.tol * max(1.0, float(np.max(self.obs_max) - np.min(self.obs_min)))
-            hi, lo = float(w.max()), float(w.min())
-            if hi > self._imax[0] + band:
-                self._imax = [hi, 0]
-            if hi >= self._imax[0] - band:
-                self._imax[1] += 1
-            if lo < self._imin[0] - band:
-                self._imin = [lo, 0]
-            if lo <= self._imin[0] + band:
-                self._imin[1] += 1
+            b = np.clip((np.append(w, (w.max(), w.min())) / self.BIN).astype(np.int64), 0, self.NBINS - 1)
+            self.hist[np.arange(6), b] += 1
             return
         band = self.tol * (self.w_max - self.w_min)
         mx = w >= self.w_max - band
@@ -634,6 +631,21 @@ class MotorMonitor:
         self.at_min += mn
         if mx.any() or mn.any():
             self.any_sat += 1
+
+    def inferred(self) -> tuple[float, float, list, list, float]:
+        """(w_min, w_max, frac_at_max per rotor, frac_at_min per rotor, frac_any) from the
+        histograms; a bin counts when its centre lies in the band."""
+        w_max, w_min = float(self.obs_max.max()), float(self.obs_min.min())
+        band = max(self.tol * (w_max - w_min), self.BIN)
+        centre = (np.arange(self.NBINS) + 0.5) * self.BIN
+        hi = centre >= w_max - band
+        lo = centre <= w_min + band
+        h = self.hist
+        fmax = (h[:4, hi].sum(axis=1) / self.n).tolist()
+        fmin = (h[:4, lo].sum(axis=1) / self.n).tolist()
+        # a command with both a rotor at max and one at min is counted twice (range ~ 0 only)
+        fany = min(1.0, (int(h[4, hi].sum()) + int(h[5, lo].sum())) / self.n)
+        return w_min, w_max, fmax, fmin, fany
 
 
 @dataclass(frozen=True)
@@ -980,8 +992,8 @@ class FlightAnalyzer:
                 self.timing.add_clock(self.decoder.clock(msg), m.log_time_ns, m.publish_time_ns)
             elif role == 'plan':
                 self.plan = self.decoder.plan(msg)
-        except (ValueError, TypeError, AttributeError, IndexError) as e:
-            # rclpy raises plain exceptions for bytes that do not deserialize
+        except (ValueError, TypeError, AttributeError, IndexError, RuntimeError) as e:
+            # rclpy raises RMWError (a RuntimeError) for bytes that do not deserialize
             n = self.decode_errors.get(ch.topic, 0)
             self.decode_errors[ch.topic] = n + 1
             if n == 0:
@@ -1007,7 +1019,7 @@ class FlightAnalyzer:
                 tm.intervals.max_gap_ns * 1e-9 if tm.count >= 2 else None, gaps)
         tr = self.tracking
         tracking = None
-        if tr.e_p.n or any(tr.how.values()):
+        if tr.timeline.latest_stamp_ns is not None:   # no setpoint at all: nothing to track
             tracking = TrackingReport(dict(tr.how), self.opts.match_tolerance_s,
                                       VectorErrorReport.of(tr.e_p), VectorErrorReport.of(tr.e_v),
                                       ScalarErrorReport.of(tr.e_att), ScalarErrorReport.of(tr.e_yaw))
@@ -1015,10 +1027,7 @@ class FlightAnalyzer:
         motors = None
         if mm.n:
             if mm.infer:
-                w_max, w_min = float(mm.obs_max.max()), float(mm.obs_min.min())
-                fmax = fmin = None
-                fany = (mm._imax[1] + mm._imin[1]) / mm.n if mm.n else None
-                fany = min(1.0, fany)
+                w_min, w_max, fmax, fmin, fany = mm.inferred()
             else:
                 w_max, w_min = mm.w_max, mm.w_min
                 fmax, fmin = (mm.at_max / mm.n).tolist(), (mm.at_min / mm.n).tolist()
@@ -1080,9 +1089,11 @@ def analyze_recording(path, opts: AnalysisOptions = AnalysisOptions(), label: st
     can be analysed; a truncated file gives a report with complete=False."""
     rec = Recording(path)
     channels = rec.scan_channels()
-    if rec.truncation is not None and not channels:
-        raise RecordingError('corrupt', path, f'truncated at byte {rec.truncation.size}: nothing '
-                             'readable before the cut (no complete chunk/record)')
+    if not channels:
+        if rec.scan_truncation is not None:
+            raise RecordingError('corrupt', path, f'truncated at byte {rec.scan_truncation.size}: '
+                                 'nothing readable before the cut (no complete chunk/record)')
+        raise RecordingError('empty', path, 'the recording holds no topic')
     ns = choose_namespace(channels, opts.namespace)
     an = FlightAnalyzer(opts, ns, label)
     prog = Progress(rec.total_bytes, 'analyze', opts.progress)
@@ -1147,11 +1158,8 @@ def format_report(r: AnalysisReport) -> str:
     if mo is not None:
         L.append(f'motors: {mo.n} commands, limits [{mo.rotor_speed_min_radps:.0f}, '
                  f'{mo.rotor_speed_max_radps:.0f}] rad/s ({mo.limits_source})')
-        if mo.frac_at_max is not None:
-            L.append(f'  at max {_f(mo.frac_at_max, "{:.3f}")}  at min {_f(mo.frac_at_min, "{:.3f}")}  '
-                     f'any saturated {mo.frac_any_saturated:.3f}')
-        else:
-            L.append(f'  at an observed extreme: {mo.frac_any_saturated:.3f}')
+        L.append(f'  at max {_f(mo.frac_at_max, "{:.3f}")}  at min {_f(mo.frac_at_min, "{:.3f}")}  '
+                 f'any saturated {mo.frac_any_saturated:.3f}')
         L.append(f'  observed max {_f(mo.observed_max_radps, "{:.0f}")}  min '
                  f'{_f(mo.observed_min_radps, "{:.0f}")}  mean {_f(mo.mean_radps, "{:.0f}")}')
     g = r.ground
@@ -1303,9 +1311,14 @@ def main(argv=None) -> int:
         return 130
     except BrokenPipeError:
         # stdout closed early (| head): not an error; silence the flush at exit
-        import os
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
+    except Exception as e:  # noqa: BLE001  last resort: one line, never a traceback
+        if os.environ.get('QUAD_DEBUG'):
+            raise
+        print(f'analyze: error: unexpected {type(e).__name__}: {e} (QUAD_DEBUG=1 shows the traceback)',
+              file=sys.stderr)
+        return EXIT_ERROR
     problems = [('A: ' if b else '') + p for p in a.problems] + ([f'B: {p}' for p in b.problems] if b else [])
     if problems:
         more = f' (+{len(problems) - 1} more, see the report)' if len(problems) > 1 else ''

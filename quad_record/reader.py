@@ -231,6 +231,7 @@ class Recording:
         self.truncation: Truncation | None = None
         self.profile = ''
         self.message_count = 0
+        self.scan_truncation: Truncation | None = None   # a cut met by scan_channels
 
     @staticmethod
     def _check_file(f: Path):
@@ -379,12 +380,41 @@ class Recording:
         self.channels[rec.topic] = info
 
     def scan_channels(self) -> dict[str, ChannelInfo]:
-        """Channels of the recording without reading every message: reads records until the
-        first message (rosbag2 writes all schemas/channels up front; a channel first seen
-        later still shows up in :attr:`channels` during :meth:`messages`)."""
-        for _ in self._messages(None):
-            break
-        return dict(self.channels)
+        """All channels of the recording, cheaply: from each file's summary section when it
+        has one (a complete file), else by streaming up to the first message (rosbag2 writes
+        the channels known at start up front; a channel first seen later still shows up in
+        :attr:`channels` during :meth:`messages`)."""
+        found: dict[str, ChannelInfo] = {}
+        for f in self.files:
+            chans = self._summary_channels(f)
+            if chans is None:
+                for _ in self._file_messages(f, None, 0):
+                    break
+                if self.truncation is not None and self.scan_truncation is None:
+                    self.scan_truncation = self.truncation
+                self.truncation = None
+                chans = dict(self.channels)
+            found.update(chans)
+        self.channels.update(found)
+        return dict(found)
+
+    @staticmethod
+    def _summary_channels(path: Path) -> dict[str, ChannelInfo] | None:
+        from mcap.reader import SeekingReader
+        try:
+            with open(path, 'rb') as fh:
+                summary = SeekingReader(fh).get_summary()
+        except Exception:   # no/damaged summary (truncated file): fall back to streaming
+            return None
+        if summary is None:
+            return None
+        out = {}
+        for ch in summary.channels.values():
+            s = summary.schemas.get(ch.schema_id)
+            out[ch.topic] = ChannelInfo(ch.id, ch.topic, s.name if s else '', s.encoding if s else '',
+                                        bytes(s.data) if s else b'', ch.message_encoding,
+                                        tuple(sorted(ch.metadata.items())))
+        return out
 
 
 # ---------------------------------------------------------------------------

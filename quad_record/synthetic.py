@@ -87,8 +87,15 @@ def _stamp(msg_stamp, t_ns: int):
 
 
 def write_synthetic_flight(path, cfg: SyntheticFlight = SyntheticFlight(), overwrite: bool = False,
-                           options=None) -> FlightTruth:
-    """Write the recording to ``path`` (one .mcap) and return its truth."""
+                           options=None, motor_fn=None) -> FlightTruth:
+    """Write the recording to ``path`` (one .mcap) and return its truth.
+
+    motor_fn(t_s, state, setpoint) -> (4,) rad/s, optional: a stand-in controller whose
+    outputs are recorded as motor_speeds instead of the default hover + sinusoid pattern.
+    ``state`` / ``setpoint`` are decoded from the serialized odometry / setpoint exactly as
+    a node (and replay's controller-in-the-loop) decodes them; the state's
+    rotor_speeds_radps is the previous command. Needs setpoint_every == 1."""
+    from quad_core.types import VehicleState
     from builtin_interfaces.msg import Duration  # noqa: F401  (ROS types only here)
     from geometry_msgs.msg import PoseStamped, Transform, Twist
     from nav_msgs.msg import Odometry, Path
@@ -156,6 +163,12 @@ def write_synthetic_flight(path, cfg: SyntheticFlight = SyntheticFlight(), overw
         B = np.array(cfg.vel_err_amp_mps, float)
         F = np.array(cfg.err_freq_hz, float)
         PH = np.array(cfg.err_phase_rad, float)
+        prev_cmd = np.zeros(4)
+        if motor_fn is not None:
+            from quad_record.analyze import MessageDecoder
+            dec = MessageDecoder()
+            if cfg.setpoint_every != 1:
+                raise ValueError('motor_fn needs setpoint_every == 1')
         for i in range(n):
             if d0 <= i < d0 + dn:
                 continue
@@ -192,6 +205,7 @@ def write_synthetic_flight(path, cfg: SyntheticFlight = SyntheticFlight(), overw
                 pt.transforms, pt.velocities, pt.accelerations = [tr], [vel], [acc]
                 sp.points = [pt]
                 put(topics['setpoint'][0], sp, t_ns)
+                sp_msg = sp
             od = Odometry()
             od.header.frame_id = 'map_ned'
             od.child_frame_id = 'base_link_frd'
@@ -201,9 +215,17 @@ def write_synthetic_flight(path, cfg: SyntheticFlight = SyntheticFlight(), overw
             o.x, o.y, o.z, o.w = quat_to_xyzw(q)
             od.twist.twist.linear.x, od.twist.twist.linear.y, od.twist.twist.linear.z = v_frd.tolist()
             put(topics['odom_ned'][0], od, t_ns)
-            m = cfg.hover_radps + 100.0 * np.sin(2 * math.pi * 0.5 * t + np.arange(4))
-            if cfg.motor_sat_every and i % cfg.motor_sat_every == 0:
-                m[0] = cfg.motor_max_radps
+            if motor_fn is not None:
+                # decode the bytes as written, like the node / the replay harness do
+                _, st = dec.odom(dec._deser(serialize_message(od), Odometry))
+                st = VehicleState(st.p_ned_m, st.v_frd_mps, st.q_ned_frd, st.omega_frd_radps, prev_cmd)
+                _, pts = dec.setpoint(dec._deser(serialize_message(sp_msg), MultiDOFJointTrajectory))
+                m = np.asarray(motor_fn(t_ns * 1e-9, st, pts[0].setpoint), dtype=float)
+            else:
+                m = cfg.hover_radps + 100.0 * np.sin(2 * math.pi * 0.5 * t + np.arange(4))
+                if cfg.motor_sat_every and i % cfg.motor_sat_every == 0:
+                    m[0] = cfg.motor_max_radps
+            prev_cmd = m
             js = JointState()
             _stamp(js.header.stamp, t_ns)
             js.name = ['rotor_0', 'rotor_1', 'rotor_2', 'rotor_3']

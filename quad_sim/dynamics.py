@@ -170,7 +170,7 @@ def _flat_from_state(state: VehicleState) -> list:
     if abs(nq - 1.0) > 1e-6:
         raise ValueError('VehicleState.q_ned_frd must be a unit quaternion [w, x, y, z] '
                          f'of shape (4,), got norm {nq:.6g}')
-    if nq != 1.0:
+    if abs(nq - 1.0) > 1e-15:     # leave our own renormalised q alone (a few ulp)
         flat[6:10] = [qw / nq, qx / nq, qy / nq, qz / nq]
     return flat
 
@@ -378,6 +378,7 @@ class QuadDynamics:
       vehicle, config: the model.
       time_s: simulation time [s]; advanced by every step (it drives the gusts).
       crashed: True after any crash touchdown, until reset().
+      crash_time_s: time_s at the end of the step of the first crash (None if none).
       last_contact: ContactInfo of the last step.
     """
 
@@ -400,6 +401,7 @@ class QuadDynamics:
         """Clear the crash flag and contact info; set the clock to t_s [s]."""
         self.time_s = float(t_s)
         self.crashed = False
+        self.crash_time_s = None
         self._contact = (False, False, 0.0, 0.0, False)
 
     @property
@@ -525,8 +527,9 @@ class QuadDynamics:
         tilt = math.acos(max(-1.0, min(1.0, r22)))
         crash = v_down > self.config.crash_speed_mps or tilt > self.config.crash_tilt_rad
         q = tuple(n[6:10]) if crash else _level_keep_yaw(*n[6:10])
-        if crash:
+        if crash and not self.crashed:
             self.crashed = True
+            self.crash_time_s = self.time_s
         self._contact = (True, True, v_down, tilt, crash)
         return [n[0], n[1], 0.0, 0.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0] + list(W1)
 
@@ -682,9 +685,14 @@ class BatchDynamics:
             raise ValueError(f'cmds must have shape ({X.shape[0]}, 4), got {U.shape}')
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
             raise ValueError('states and cmds must be finite')
-        nq = np.sqrt(np.sum(X[:, IDX_Q] ** 2, axis=1))
+        Q = X[:, IDX_Q]
+        nq = np.sqrt(Q[:, 0] * Q[:, 0] + Q[:, 1] * Q[:, 1] + Q[:, 2] * Q[:, 2] + Q[:, 3] * Q[:, 3])
         if np.any(np.abs(nq - 1.0) > 1e-6):
             raise ValueError('states[:, 6:10] must be unit quaternions [w, x, y, z]')
+        off = np.abs(nq - 1.0) > 1e-15          # same rule as the scalar path
+        if np.any(off):
+            X = X.copy()
+            X[off, 6:10] /= nq[off, None]
         if self.crashed is None or self.crashed.shape != (X.shape[0],):
             self.crashed = np.zeros(X.shape[0], dtype=bool)
         return X, U

@@ -89,7 +89,8 @@ def test_quaternion_algebra_matches_scipy(q1, q2, v):
     r1, r2 = scipy_q(q1), scipy_q(q2)
     assert np.max(np.abs(F.quat_to_dcm(q1) - r1.as_matrix())) < 1e-14
     assert rot_angle_q(F.quat_multiply(q1, q2), from_scipy(r1 * r2)) < ROT_TOL
-    assert np.allclose(F.quat_rotate(q1, v), r1.apply(v), rtol=0, atol=1e-12 * (1 + np.abs(v).max()))
+    assert np.allclose(F.quat_rotate(q1, v), r1.apply(v), rtol=0,
+                       atol=1e-12 * (1 + np.abs(v).max()))
     assert rot_angle_q(F.dcm_to_quat(r1.as_matrix()), q1) < ROT_TOL
     assert F.dcm_to_quat(r1.as_matrix())[0] >= 0.0
     # relative angle: scipy's magnitude() of r1^-1 r2
@@ -111,8 +112,10 @@ def test_euler_matches_scipy_and_transforms3d(rpy):
     assert np.max(np.abs(F.euler_zyx_to_dcm(rpy) - r.as_matrix())) < 1e-14
     assert rot_angle_q(F.euler_zyx_to_quat(rpy), from_scipy(r)) < ROT_TOL
     # transforms3d 'sxyz' (static x, then y, then z) is the same R = Rz Ry Rx
-    assert rot_angle_q(F.euler_zyx_to_quat(rpy), t3d.euler.euler2quat(roll, pitch, yaw, 'sxyz')) < ROT_TOL
-    assert np.max(np.abs(F.euler_zyx_to_dcm(rpy) - t3d.euler.euler2mat(yaw, pitch, roll, 'rzyx'))) < 1e-14
+    q_t3d = t3d.euler.euler2quat(roll, pitch, yaw, 'sxyz')
+    assert rot_angle_q(F.euler_zyx_to_quat(rpy), q_t3d) < ROT_TOL
+    R_t3d = t3d.euler.euler2mat(yaw, pitch, roll, 'rzyx')
+    assert np.max(np.abs(F.euler_zyx_to_dcm(rpy) - R_t3d)) < 1e-14
 
 
 @given(unit_quats())
@@ -133,7 +136,8 @@ def test_axis_angle_and_rotvec_match_oracles(axis, angle):
     assert rot_angle_q(F.axis_angle_to_quat(axis, angle), from_scipy(r)) < ROT_TOL
     assert np.max(np.abs(F.axis_angle_to_dcm(axis, angle) - r.as_matrix())) < 1e-14
     assert rot_angle_q(F.rotvec_to_quat(rv), from_scipy(r)) < ROT_TOL
-    assert rot_angle_q(F.axis_angle_to_quat(axis, angle), t3d.quaternions.axangle2quat(axis, angle)) < ROT_TOL
+    q_t3d = t3d.quaternions.axangle2quat(axis, angle)
+    assert rot_angle_q(F.axis_angle_to_quat(axis, angle), q_t3d) < ROT_TOL
     q = F.axis_angle_to_quat(axis, angle)
     if angle < PI - 1e-6:   # at pi, axis and -axis are the same rotation
         assert np.allclose(F.quat_to_rotvec(q), r.as_rotvec(), rtol=0, atol=1e-14)
@@ -236,7 +240,7 @@ def test_rodrigues_rotates_and_is_orthonormal(axis, angle, v):
     axis2, ang2 = F.dcm_to_axis_angle(R)
     assert abs(ang2 - angle) < 1e-12
     assert rot_angle_R(F.axis_angle_to_dcm(axis2, ang2), R) < ROT_TOL
-    assert np.allclose(F.axis_angle_to_dcm(axis, angle) @ v, Rotation.from_rotvec(axis * angle).apply(v),
+    assert np.allclose(R @ v, Rotation.from_rotvec(axis * angle).apply(v),
                        atol=1e-12 * (1 + np.abs(v).max()))
 
 
@@ -311,7 +315,8 @@ def test_euler_rate_matrix_matches_finite_differences_along_quaternion_motion(q0
     angles along the motion and compare their central differences with T(Theta) w."""
     rpy = F.quat_to_euler_zyx(q0)
     assume(abs(math.cos(rpy[1])) > 0.05)
-    assume(abs(abs(rpy[0]) - PI) > 1e-3 and abs(abs(rpy[2]) - PI) > 1e-3)   # no wrap inside the stencil
+    # no +-pi wrap inside the difference stencil
+    assume(abs(abs(rpy[0]) - PI) > 1e-3 and abs(abs(rpy[2]) - PI) > 1e-3)
     h = 1e-5
     ep = F.quat_to_euler_zyx(F.quat_integrate(q0, w, h))
     em = F.quat_to_euler_zyx(F.quat_integrate(q0, w, -h))
@@ -327,12 +332,14 @@ def test_euler_ode_agrees_with_quaternion_ode():
     """Integrate Theta_dot = T(Theta) w(t) and q_dot = 1/2 q (x) w(t) side by side
     for a time-varying body rate that stays clear of gimbal lock: same attitude."""
     def w(t):
-        return np.array([0.8 * math.sin(1.3 * t), 0.5 * math.cos(0.7 * t), 0.9 + 0.3 * math.sin(2.1 * t)])
+        return np.array([0.8 * math.sin(1.3 * t), 0.5 * math.cos(0.7 * t),
+                         0.9 + 0.3 * math.sin(2.1 * t)])
 
     rpy0 = np.array([0.2, -0.3, 1.0])
     q0 = F.euler_zyx_to_quat(rpy0)
-    sol_e = solve_ivp(lambda t, y: F.euler_rate_matrix(y) @ w(t), (0, 4), rpy0, rtol=1e-11, atol=1e-12)
-    sol_q = solve_ivp(lambda t, y: F.quat_derivative(y, w(t)), (0, 4), q0, rtol=1e-11, atol=1e-12)
+    tol = dict(rtol=1e-11, atol=1e-12)
+    sol_e = solve_ivp(lambda t, y: F.euler_rate_matrix(y) @ w(t), (0, 4), rpy0, **tol)
+    sol_q = solve_ivp(lambda t, y: F.quat_derivative(y, w(t)), (0, 4), q0, **tol)
     assert sol_e.success and sol_q.success
     pitch = sol_e.y[1]
     assert np.max(np.abs(pitch)) < 1.2            # really clear of the singularity
@@ -389,7 +396,8 @@ def test_orientation_conversion_is_the_frame_product(q, v):
     # R_enu_flu = R_enu_ned R_ned_frd R_frd_flu
     assert np.max(np.abs(F.quat_to_dcm(qe) - F.R_ENU_NED @ F.quat_to_dcm(q) @ F.R_FLU_FRD)) < 1e-14
     # a body vector expressed in the world is the same physical vector in both conventions
-    assert np.allclose(F.quat_rotate(qe, F.frd_to_flu(v)), F.ned_to_enu(F.quat_rotate(q, v)), atol=1e-12 * 1e3)
+    assert np.allclose(F.quat_rotate(qe, F.frd_to_flu(v)), F.ned_to_enu(F.quat_rotate(q, v)),
+                       atol=1e-12 * 1e3)
     back = F.quat_enu_flu_to_ned_frd(qe)
     assert np.max(np.abs(back - q)) < 1e-15               # same sign, not only same rotation
 
@@ -408,18 +416,21 @@ def test_odometry_state_round_trip(p, q, v, w):
 
 
 D = math.radians
-# (p_ned, [roll, pitch, yaw]_ned_frd, v_frd, omega_frd) -> (p_enu, [roll, pitch, yaw]_enu_flu, v_flu, omega_flu)
+# (p_ned, [roll, pitch, yaw]_ned_frd [deg], v_frd, omega_frd)
+#   -> (p_enu, [roll, pitch, yaw]_enu_flu [deg], v_flu, omega_flu)
 # Derived by hand: ENU yaw = 90 deg - NED yaw; nose-up is +pitch in FRD but -pitch in FLU
 # (+y_FLU points left); right-wing-down is +roll in both; FLU flips y and z of body vectors.
 KNOWN = [
     ((1, 2, -3), (0, 0, 90), (1, 0, 0), (0, 0, 0), (2, 1, 3), (0, 0, 0), (1, 0, 0), (0, 0, 0)),
     ((0, 0, -10), (0, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, 10), (0, 0, 90), (0, 0, 0), (0, 0, 0)),
-    ((0, 0, -10), (0, 30, 0), (2, 0, 0), (0, 0, 0), (0, 0, 10), (0, -30, 90), (2, 0, 0), (0, 0, 0)),
+    ((0, 0, -10), (0, 30, 0), (2, 0, 0), (0, 0, 0),
+     (0, 0, 10), (0, -30, 90), (2, 0, 0), (0, 0, 0)),
     ((5, -5, 0), (20, 0, 0), (0, 1, 0), (0, 0, 0), (-5, 5, 0), (20, 0, 90), (0, -1, 0), (0, 0, 0)),
     ((0, 0, 0), (0, 0, 45), (1, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, 45), (1, 0, 0), (0, 0, 0)),
     ((0, 0, 0), (0, 0, -90), (0, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, 180), (0, 0, 0), (0, 0, 0)),
     ((0, 0, 0), (0, 0, 180), (0, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, -90), (0, 0, 0), (0, 0, 0)),
-    ((0, 0, -1), (0, 10, 90), (1, 2, 3), (0.1, 0.2, 0.3), (0, 0, 1), (0, -10, 0), (1, -2, -3), (0.1, -0.2, -0.3)),
+    ((0, 0, -1), (0, 10, 90), (1, 2, 3), (0.1, 0.2, 0.3),
+     (0, 0, 1), (0, -10, 0), (1, -2, -3), (0.1, -0.2, -0.3)),
     ((0, 0, -1), (15, 0, 90), (0, 0, -1), (0, 0, 1), (0, 0, 1), (15, 0, 0), (0, 0, 1), (0, 0, -1)),
     ((0, 0, 0), (180, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, 0), (180, 0, 90), (0, 0, 0), (0, 0, 0)),
 ]
@@ -434,7 +445,8 @@ def test_known_answers(row):
     assert np.array_equal(out.v_flu_mps, v_e)
     assert np.array_equal(out.omega_flu_radps, w_e)
     assert rot_angle_q(out.q_enu_flu, F.euler_zyx_to_quat([D(a) for a in rpy_e])) < 1e-15 * 10
-    assert abs(F.wrap_angle(F.quat_to_yaw(out.q_enu_flu) - D(rpy_e[2]))) < 1e-12 or abs(rpy_e[0]) == 180
+    if abs(rpy_e[0]) != 180:    # upside down: ZYX yaw is still defined, but compare rotations only
+        assert abs(F.wrap_angle(F.quat_to_yaw(out.q_enu_flu) - D(rpy_e[2]))) < 1e-12
     assert abs(F.wrap_angle(F.yaw_ned_to_enu(D(rpy[2])) - D(rpy_e[2]))) < 1e-15 * 10
     back = F.enu_flu_to_ned_frd(*out)
     assert np.array_equal(back.p_ned_m, p) and np.array_equal(back.v_frd_mps, v)
@@ -445,7 +457,8 @@ def test_facing_east_moving_east():
     q = F.yaw_to_quat(PI / 2)
     out = F.ned_frd_to_enu_flu([1, 2, -3], q, [1, 0, 0], [0, 0, 0])
     assert np.allclose(F.quat_rotate(q, [1, 0, 0]), [0, 1, 0], atol=1e-15)           # NED: East
-    assert np.allclose(F.quat_rotate(out.q_enu_flu, out.v_flu_mps), [1, 0, 0], atol=1e-15)  # ENU: East
+    # ENU: East
+    assert np.allclose(F.quat_rotate(out.q_enu_flu, out.v_flu_mps), [1, 0, 0], atol=1e-15)
     assert abs(F.quat_to_yaw(out.q_enu_flu)) < 1e-15
 
 
@@ -543,7 +556,8 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize('fn,args,shape', BAD, ids=[f'{b[0].__name__}-{i}' for i, b in enumerate(BAD)])
+@pytest.mark.parametrize('fn,args,shape', BAD,
+                         ids=[f'{b[0].__name__}-{i}' for i, b in enumerate(BAD)])
 def test_bad_input_raises_value_error_with_shape(fn, args, shape):
     with pytest.raises(ValueError, match=shape):
         fn(*args)
@@ -551,8 +565,8 @@ def test_bad_input_raises_value_error_with_shape(fn, args, shape):
 
 def test_hot_functions_accept_lists_and_arrays():
     q = [0.5, 0.5, -0.5, 0.5]
-    for fn, args in ((F.quat_multiply, (q, q)), (F.quat_to_dcm, (q,)), (F.quat_derivative, (q, [1, 2, 3])),
-                     (F.skew, ([1, 2, 3],))):
+    for fn, args in ((F.quat_multiply, (q, q)), (F.quat_to_dcm, (q,)),
+                     (F.quat_derivative, (q, [1, 2, 3])), (F.skew, ([1, 2, 3],))):
         a = fn(*args)
         b = fn(*[np.array(x, float) for x in args])
         assert np.array_equal(a, b) and a.dtype == float

@@ -36,7 +36,12 @@ def ground_m(p: G.GeoPoint, lat_rad, lon_rad, alt_m):
     """Distance-like error [m] between p and (lat, lon, alt): angles scaled by the radius."""
     r = WGS84_A_M + p.alt_m
     dlon = math.remainder(p.lon_rad - lon_rad, 2 * math.pi)
-    return max(abs(p.lat_rad - lat_rad) * r, abs(dlon) * r * math.cos(p.lat_rad), abs(p.alt_m - alt_m))
+    return max(abs(p.lat_rad - lat_rad) * r, abs(dlon) * r * math.cos(p.lat_rad),
+               abs(p.alt_m - alt_m))
+
+
+def dmax(a, b):
+    return float(np.max(np.abs(np.asarray(a, float) - np.asarray(b, float))))
 
 
 def offsets(dist_m, alt_m):
@@ -51,7 +56,7 @@ def offsets(dist_m, alt_m):
 
 def test_known_points():
     assert np.allclose(G.geodetic_to_ecef(G.GeoPoint(0, 0, 0)), [WGS84_A_M, 0, 0], atol=1e-9)
-    assert np.allclose(G.geodetic_to_ecef(G.GeoPoint(0, HALF_PI, 10.0)), [0, WGS84_A_M + 10, 0], atol=1e-9)
+    assert dmax(G.geodetic_to_ecef(G.GeoPoint(0, HALF_PI, 10.0)), [0, WGS84_A_M + 10, 0]) < 1e-9
     assert np.allclose(G.geodetic_to_ecef(G.GeoPoint(HALF_PI, 0, 0)), [0, 0, WGS84_B_M], atol=1e-9)
     p = G.ecef_to_geodetic([0.0, 0.0, -WGS84_B_M - 100.0])      # south pole, 100 m up
     assert p.lat_rad == -HALF_PI and p.lon_rad == 0.0 and abs(p.alt_m - 100.0) < 1e-9
@@ -108,15 +113,16 @@ def test_local_frames_match_pymap3d_near_home(home, d):
     h = (home.lat_rad, home.lon_rad, home.alt_m)
     x = pymap3d.ned2ecef(*d, *h, deg=False)
     assert np.max(np.abs(G.ned_to_ecef(d, home) - x)) < NEAR_TOL_M
-    assert np.max(np.abs(G.ecef_to_ned(x, home) - pymap3d.ecef2ned(*x, *h, deg=False))) < NEAR_TOL_M
-    assert np.max(np.abs(G.enu_to_ecef(d, home) - pymap3d.enu2ecef(*d, *h, deg=False))) < NEAR_TOL_M
-    assert np.max(np.abs(G.ecef_to_enu(x, home) - pymap3d.ecef2enu(*x, *h, deg=False))) < NEAR_TOL_M
+    assert dmax(G.ecef_to_ned(x, home), pymap3d.ecef2ned(*x, *h, deg=False)) < NEAR_TOL_M
+    assert dmax(G.enu_to_ecef(d, home), pymap3d.enu2ecef(*d, *h, deg=False)) < NEAR_TOL_M
+    assert dmax(G.ecef_to_enu(x, home), pymap3d.ecef2enu(*x, *h, deg=False)) < NEAR_TOL_M
     g = G.ned_to_geodetic(d, home)
     assert ground_m(g, *pymap3d.ned2geodetic(*d, *h, deg=False)) < NEAR_TOL_M
-    assert ground_m(G.enu_to_geodetic(d, home), *pymap3d.enu2geodetic(*d, *h, deg=False)) < NEAR_TOL_M
+    ref = pymap3d.enu2geodetic(*d, *h, deg=False)
+    assert ground_m(G.enu_to_geodetic(d, home), *ref) < NEAR_TOL_M
     gl = (g.lat_rad, g.lon_rad, g.alt_m)
-    assert np.max(np.abs(G.geodetic_to_ned(g, home) - pymap3d.geodetic2ned(*gl, *h, deg=False))) < NEAR_TOL_M
-    assert np.max(np.abs(G.geodetic_to_enu(g, home) - pymap3d.geodetic2enu(*gl, *h, deg=False))) < NEAR_TOL_M
+    assert dmax(G.geodetic_to_ned(g, home), pymap3d.geodetic2ned(*gl, *h, deg=False)) < NEAR_TOL_M
+    assert dmax(G.geodetic_to_enu(g, home), pymap3d.geodetic2enu(*gl, *h, deg=False)) < NEAR_TOL_M
 
 
 @given(homes, offsets(1e6, 1e5))
@@ -124,10 +130,12 @@ def test_local_frames_match_pymap3d_far_from_home(home, d):
     h = (home.lat_rad, home.lon_rad, home.alt_m)
     x = pymap3d.ned2ecef(*d, *h, deg=False)
     assert np.max(np.abs(G.ned_to_ecef(d, home) - x)) < NEAR_TOL_M
-    assert np.max(np.abs(G.ecef_to_ned(x, home) - pymap3d.ecef2ned(*x, *h, deg=False))) < NEAR_TOL_M
-    assert np.max(np.abs(G.enu_to_ecef(d, home) - pymap3d.enu2ecef(*d, *h, deg=False))) < NEAR_TOL_M
-    assert ground_m(G.ned_to_geodetic(d, home), *pymap3d.ned2geodetic(*d, *h, deg=False)) < FAR_INV_TOL_M
-    assert ground_m(G.enu_to_geodetic(d, home), *pymap3d.enu2geodetic(*d, *h, deg=False)) < FAR_INV_TOL_M
+    assert dmax(G.ecef_to_ned(x, home), pymap3d.ecef2ned(*x, *h, deg=False)) < NEAR_TOL_M
+    assert dmax(G.enu_to_ecef(d, home), pymap3d.enu2ecef(*d, *h, deg=False)) < NEAR_TOL_M
+    ref = pymap3d.ned2geodetic(*d, *h, deg=False)
+    assert ground_m(G.ned_to_geodetic(d, home), *ref) < FAR_INV_TOL_M
+    ref = pymap3d.enu2geodetic(*d, *h, deg=False)
+    assert ground_m(G.enu_to_geodetic(d, home), *ref) < FAR_INV_TOL_M
 
 
 # ---------------------------------------------------------------------------
@@ -186,7 +194,8 @@ def test_local_round_trips(home, d):
 
 times = st.floats(-1e6, 1e6)
 thetas = st.floats(-math.pi, math.pi)
-ecef_pts = st.tuples(st.floats(-7e6, 7e6), st.floats(-7e6, 7e6), st.floats(-7e6, 7e6)).map(np.array)
+coord = st.floats(-7e6, 7e6)
+ecef_pts = st.tuples(coord, coord, coord).map(np.array)
 
 
 @given(times, thetas, ecef_pts)

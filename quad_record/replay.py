@@ -1,0 +1,682 @@
+"""Replay a recording (``replay`` CLI): republish it, or re-run a controller against it.
+
+Republishing::
+
+    replay RUN.mcap                          # every topic at recorded speed
+    replay RUN.mcap --rate 0                 # as fast as possible (also 0.1 .. N x)
+    replay RUN.mcap --topics /quad1/odom_ned /clock --remap /quad1/odom_ned:=/odom_in
+    replay RUN_DIR --start 2.5 --loop        # rosbag2 directory, from 2.5 s, forever
+
+Each topic is published with its recorded type (the schema name, imported safely by
+:func:`quad_record.reader.import_message_type`) and the QoS its publishers offered when it
+was recorded (channel metadata ``offered_qos_profiles``, see :func:`adapt_qos`); the payload
+is the recorded CDR bytes, unchanged (rclpy 7.1 ``Publisher.publish(bytes)`` publishes
+serialized data). ``/clock`` is republished from the recording like any other topic (the
+replay node itself runs on the wall clock). Only the recorded topics (after remapping) get
+publishers: the node has rosout and parameter services disabled; rclpy still creates its
+``/parameter_events`` publisher, which it never uses here.
+
+Timing: message i is published at wall time start + (log_time_i - log_time_first - start)/rate,
+with log_time the MCAP log time (the recorder's receive time). Using the wall clock (time.monotonic)
+is deliberate here: pacing a playback is about real elapsed time, not simulated time.
+
+Controller in the loop::
+
+    replay RUN.mcap --controller-in-the-loop [--controller se3] [--vehicle crazyflie] [--json]
+
+re-runs a controller (default quad_control.se3.SE3Controller) on the recorded ``odom_ned``
+states and ``setpoint`` references, step by step at the recorded ``motor_speeds`` stamps, and
+reports per rotor how its commands differ from the recorded ones (max |diff|, RMS, rad/s).
+The core (:func:`run_controller_in_the_loop`) is a pure function of a step sequence and a
+callable, so a controller change can be regression-tested against old flights.
+
+Exit codes: 0 ok; 1 error (one line on stderr); 2 bad command line; 3 recording truncated
+(played/analysed up to the cut); 4 controller-in-the-loop difference above --max-diff.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+
+from quad_core.types import MotorCommand, Setpoint, VehicleState
+from quad_record.reader import (ChannelInfo, Progress, Recording, RecordingError,
+                                import_message_type)
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_TRUNCATED, EXIT_DIFF = 0, 1, 2, 3, 4
+
+# ROS topic names: absolute or relative tokens of [A-Za-z0-9_], '~' not supported here.
+_TOPIC_RE = re.compile(r'^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$')
+
+
+# ---------------------------------------------------------------------------
+# QoS
+# ---------------------------------------------------------------------------
+
+# Older rosbag2 (<= Humble, metadata version <= 8) wrote the rmw enum values as integers.
+_INT_POLICIES = {
+    'history': {0: 'system_default', 1: 'keep_last', 2: 'keep_all', 3: 'unknown'},
+    'reliability': {0: 'system_default', 1: 'reliable', 2: 'best_effort', 3: 'unknown',
+                    4: 'best_available'},
+    'durability': {0: 'system_default', 1: 'transient_local', 2: 'volatile', 3: 'unknown',
+                   4: 'best_available'},
+    'liveliness': {0: 'system_default', 1: 'automatic', 3: 'manual_by_topic', 4: 'unknown',
+                   5: 'best_available'},
+}
+
+
+def parse_offered_qos(text: str | None) -> list:
+    """Channel metadata ``offered_qos_profiles`` (rosbag2 YAML, v9 names or older integers)
+    -> list of quad_record.bag.QosProfile. Unparseable entries are skipped; returns [] for
+    empty/missing/invalid text (callers then use the fallback)."""
+    import yaml
+
+    from quad_record.bag import QosDuration, QosProfile
+
+    if not text:
+        return []
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return []
+    if not isinstance(data, list):
+        return []
+    out = []
+    for d in data:
+        if not isinstance(d, dict):
+            continue
+        kw = {}
+        for key in ('history', 'reliability', 'durability', 'liveliness'):
+            v = d.get(key)
+            if isinstance(v, bool):
+                continue
+            if isinstance(v, int):
+                v = _INT_POLICIES[key].get(v, 'unknown')
+            if isinstance(v, str):
+                kw[key] = v.lower()
+        if isinstance(d.get('depth'), int) and not isinstance(d.get('depth'), bool) and d['depth'] >= 0:
+            kw['depth'] = d['depth']
+        for key in ('deadline', 'lifespan', 'liveliness_lease_duration'):
+            v = d.get(key)
+            if isinstance(v, dict):
+                try:
+                    kw[key] = QosDuration(int(v.get('sec', 0)), int(v.get('nsec', 0)))
+                except (TypeError, ValueError):
+                    pass
+        try:
+            out.append(QosProfile(**kw))
+        except (TypeError, ValueError):
+            continue
+    return out
+
+
+@dataclass(frozen=True)
+class ReplayQos:
+    """The QoS a replay publisher uses (rmw policy names). depth: keep-last depth."""
+    reliability: str
+    durability: str
+    depth: int
+    source: str            # 'recorded' or 'fallback'
+
+
+FALLBACK_QOS = ReplayQos('reliable', 'volatile', 100, 'fallback')
+#: Minimum keep-last depth of a volatile replay publisher: fast replay (--rate 0) must not
+#: overwrite samples a reliable subscriber has not acknowledged yet.
+MIN_VOLATILE_DEPTH = 1000
+
+
+def adapt_qos(profiles) -> ReplayQos:
+    """rosbag2-style adaptation of the recorded publishers' QoS: reliable only if every
+    publisher was reliable, transient_local only if every one was (latched topics stay
+    latched, with their recorded depth). Volatile topics get depth >= MIN_VOLATILE_DEPTH.
+    No profiles: reliable, volatile, depth 100 (the fallback)."""
+    if not profiles:
+        return FALLBACK_QOS
+    rel = 'reliable' if all(p.reliability == 'reliable' for p in profiles) else 'best_effort'
+    dur = 'transient_local' if all(p.durability == 'transient_local' for p in profiles) else 'volatile'
+    depths = [p.depth for p in profiles if p.history == 'keep_last' and p.depth > 0]
+    depth = max(depths) if depths else 100
+    if dur == 'volatile':
+        depth = max(depth, MIN_VOLATILE_DEPTH)
+    return ReplayQos(rel, dur, depth, 'recorded')
+
+
+def to_rclpy_qos(q: ReplayQos):
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=q.depth,
+                      reliability=(ReliabilityPolicy.RELIABLE if q.reliability == 'reliable'
+                                   else ReliabilityPolicy.BEST_EFFORT),
+                      durability=(DurabilityPolicy.TRANSIENT_LOCAL if q.durability == 'transient_local'
+                                  else DurabilityPolicy.VOLATILE))
+
+
+# ---------------------------------------------------------------------------
+# plan: which topics, under which names
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ReplayTopic:
+    """A recorded topic and how it is replayed: out_name after remapping, type name, QoS."""
+    recorded: str
+    out_name: str
+    type: str
+    qos: ReplayQos
+
+
+def _norm(topic: str) -> str:
+    return '/' + topic.strip('/')
+
+
+def parse_remaps(items: Iterable[str]) -> dict[str, str]:
+    """['old:=new', ...] -> {'/old': '/new'}; RecordingError('bad_option') on bad syntax."""
+    out = {}
+    for it in items or ():
+        if ':=' not in it:
+            raise RecordingError('bad_option', '--remap', f"'{it}' is not of the form old:=new")
+        a, b = it.split(':=', 1)
+        for name in (a, b):
+            if not _TOPIC_RE.match(name):
+                raise RecordingError('bad_option', '--remap', f"'{name}' is not a valid topic name")
+        out[_norm(a)] = _norm(b)
+    return out
+
+
+def plan_replay(channels: dict[str, ChannelInfo], topics: Iterable[str] | None = None,
+                remaps: dict[str, str] | None = None) -> list[ReplayTopic]:
+    """Select and remap the recorded topics. ``topics``: names to replay (default all);
+    recorded names are compared with a leading '/' added. Raises RecordingError for a
+    selected/remapped topic that is not in the recording, a non-CDR channel, a type that is
+    not installed, or two topics remapped onto one name."""
+    by_norm = {_norm(t): t for t in channels}
+    if topics:
+        sel = []
+        for t in topics:
+            if not _TOPIC_RE.match(t):
+                raise RecordingError('bad_option', '--topics', f"'{t}' is not a valid topic name")
+            if _norm(t) not in by_norm:
+                raise RecordingError('bad_option', '--topics', f"'{t}' is not in the recording "
+                                     f"(topics: {', '.join(sorted(by_norm))})")
+            sel.append(by_norm[_norm(t)])
+    else:
+        sel = sorted(channels)
+    remaps = remaps or {}
+    for old in remaps:
+        if old not in by_norm:
+            raise RecordingError('bad_option', '--remap', f"'{old}' is not in the recording")
+    out, used = [], {}
+    for t in sel:
+        ch = channels[t]
+        if ch.message_encoding != 'cdr':
+            raise RecordingError('unsupported', t, f"message encoding '{ch.message_encoding}' "
+                                 '(only cdr can be republished)')
+        try:
+            import_message_type(ch.schema_name)
+        except RecordingError as e:
+            raise RecordingError('unknown_type', t, f'type {ch.schema_name!r}: {e.detail} '
+                                 '(leave it out with --topics)') from None
+        name = remaps.get(_norm(t), _norm(t))
+        if name in used:
+            raise RecordingError('bad_option', '--remap', f'{used[name]} and {t} would both be '
+                                 f'published on {name}')
+        used[name] = t
+        out.append(ReplayTopic(t, name, ch.schema_name,
+                               adapt_qos(parse_offered_qos(ch.meta('offered_qos_profiles')))))
+    return out
+
+
+# ---------------------------------------------------------------------------
+# pacing (pure)
+# ---------------------------------------------------------------------------
+
+class Pacer:
+    """Maps recording log times to wall-clock deadlines: deadline = wall_start +
+    (log_time - log_start) / rate. rate 0 = no waiting. Wall clock on purpose (playback)."""
+
+    def __init__(self, rate: float, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep):
+        if not (rate == 0 or (math.isfinite(rate) and rate > 0)):
+            raise RecordingError('bad_option', '--rate', f'must be 0 (as fast as possible) or > 0, got {rate}')
+        self.rate = rate
+        self.clock, self.sleep = clock, sleep
+        self.log0: int | None = None
+        self.wall0 = 0.0
+
+    def start(self, log_ns: int):
+        self.log0 = log_ns
+        self.wall0 = self.clock()
+
+    def wait(self, log_ns: int, should_stop: Callable[[], bool] = lambda: False):
+        if self.rate == 0:
+            return
+        if self.log0 is None:
+            self.start(log_ns)
+            return
+        due = self.wall0 + (log_ns - self.log0) * 1e-9 / self.rate
+        while not should_stop():
+            rest = due - self.clock()
+            if rest <= 0:
+                return
+            self.sleep(min(rest, 0.1))   # short slices so Ctrl-C / shutdown stays responsive
+
+
+# ---------------------------------------------------------------------------
+# the republishing node
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """published: messages per output topic; loops: passes done; truncated: description
+    of the cut if the recording ended early; wall_s: wall time of the playback itself
+    (after --wait-for-subscribers, before the final acknowledgement wait)."""
+    published: dict
+    loops: int
+    truncated: str | None
+    wall_s: float
+
+
+def replay(path, topics=None, remaps=None, rate: float = 1.0, start_s: float = 0.0,
+           loop: bool = False, wait_subscribers_s: float = 0.0, progress: bool | None = None,
+           ros_args: list | None = None, max_loops: int | None = None) -> ReplayResult:
+    """Republish a recording (see the module docstring). Blocks until done (or Ctrl-C).
+    Raises RecordingError for anything that prevents replaying."""
+    if not (math.isfinite(start_s) and start_s >= 0):
+        raise RecordingError('bad_option', '--start', f'must be >= 0 s, got {start_s}')
+    pacer = Pacer(rate)
+    rec = Recording(path)
+    channels = rec.scan_channels()
+    if not channels:
+        raise RecordingError('corrupt', path, 'no topic could be read from the recording')
+    plan = plan_replay(channels, topics, remaps)
+    if not plan:
+        raise RecordingError('bad_option', path, 'no topic to replay')
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=ros_args)
+    node = None
+    published = {p.out_name: 0 for p in plan}
+    loops = 0
+    t_wall0 = time.monotonic()
+    try:
+        node = rclpy.create_node('replay', enable_rosout=False, start_parameter_services=False)
+        pubs = {}
+        for p in plan:
+            pubs[p.recorded] = (node.create_publisher(import_message_type(p.type), p.out_name,
+                                                      to_rclpy_qos(p.qos)), p.out_name)
+        if wait_subscribers_s > 0:
+            # Discovery takes a moment: wait (bounded) until every publisher sees a reader,
+            # so the first messages are not lost on volatile topics.
+            t_end = time.monotonic() + wait_subscribers_s
+            while time.monotonic() < t_end and rclpy.ok():
+                if all(pub.get_subscription_count() > 0 for pub, _ in pubs.values()):
+                    break
+                time.sleep(0.02)
+        sel = set(pubs)
+        t_wall0 = time.monotonic()
+        prog = Progress(rec.total_bytes, 'replay', progress)
+        while rclpy.ok():
+            first = None
+            pacer.log0 = None
+            for i, m in enumerate(rec.messages(topics=sel, ordered=True)):
+                if first is None:
+                    first = m.log_time_ns
+                if m.log_time_ns < first + int(start_s * 1e9):
+                    continue
+                pacer.wait(m.log_time_ns, lambda: not rclpy.ok())
+                if not rclpy.ok():
+                    break
+                pub, name = pubs[m.channel.topic]
+                pub.publish(m.data)
+                published[name] += 1
+                if (i & 255) == 0:
+                    prog.update(rec.bytes_read)
+            loops += 1
+            if not loop or rec.truncation is not None or (max_loops and loops >= max_loops):
+                break
+        prog.close(rec.bytes_read)
+        wall_s = time.monotonic() - t_wall0
+        # Let reliable subscribers receive everything before the publishers go away.
+        for pub, _ in pubs.values():
+            pub.wait_for_all_acked(Duration(seconds=5.0))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        wall_s = time.monotonic() - t_wall0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return ReplayResult(published, loops,
+                        rec.truncation.describe() if rec.truncation is not None else None,
+                        wall_s)
+
+
+# ---------------------------------------------------------------------------
+# controller in the loop (pure core + recording adapter)
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LoopStep:
+    """One recorded control step: at t_ns the controller got ``state`` (from odom_ned) and
+    ``setpoint`` (the reference at t_ns) and answered ``recorded_radps`` (4,) rad/s."""
+    t_ns: int
+    state: VehicleState
+    setpoint: Setpoint
+    recorded_radps: np.ndarray
+
+
+@dataclass(frozen=True)
+class LoopReport:
+    """Controller output - recorded motor_speeds, per rotor [rad/s]: max_abs_diff, rms_diff;
+    max_abs_diff_all: over all rotors, at t_max_diff_s; n_steps compared; skipped: recorded
+    commands without an odometry / setpoint at their stamp; first_s / last_s: time span."""
+    n_steps: int
+    skipped: int
+    max_abs_diff_radps: list
+    rms_diff_radps: list
+    max_abs_diff_all_radps: float
+    t_max_diff_s: float | None
+    first_s: float | None
+    last_s: float | None
+
+
+ControllerFn = Callable[[float, VehicleState, Setpoint], object]
+
+
+def _as_speeds(out) -> np.ndarray:
+    w = out.rotor_speeds_radps if isinstance(out, MotorCommand) else out
+    w = np.asarray(w, dtype=float)
+    if w.shape != (4,):
+        raise ValueError(f'controller output must be 4 rotor speeds [rad/s] of shape (4,), got {w.shape}')
+    return w
+
+
+def run_controller_in_the_loop(steps: Iterable[LoopStep], controller: ControllerFn,
+                               skipped: int = 0) -> LoopReport:
+    """Feed every step to ``controller(t_s, state, setpoint)`` (a callable or an object with
+    ``update``; returns MotorCommand or (4,) speeds) in order and compare with the recorded
+    commands. Pure: no ROS, no clock."""
+    fn = getattr(controller, 'update', controller)
+    n = 0
+    s2 = np.zeros(4)
+    mx = np.zeros(4)
+    worst, t_worst = -1.0, None
+    first = last = None
+    for st in steps:
+        w = _as_speeds(fn(st.t_ns * 1e-9, st.state, st.setpoint))
+        d = w - np.asarray(st.recorded_radps, dtype=float)
+        n += 1
+        s2 += d * d
+        ad = np.abs(d)
+        np.maximum(mx, ad, out=mx)
+        if float(ad.max()) > worst:
+            worst, t_worst = float(ad.max()), st.t_ns * 1e-9
+        first = st.t_ns * 1e-9 if first is None else first
+        last = st.t_ns * 1e-9
+    skipped = skipped() if callable(skipped) else skipped
+    if n == 0:
+        return LoopReport(0, skipped, [0.0] * 4, [0.0] * 4, 0.0, None, None, None)
+    return LoopReport(n, skipped, mx.tolist(), np.sqrt(s2 / n).tolist(), worst, t_worst, first, last)
+
+
+class RecordedLoop:
+    """Iterates the LoopSteps of a recording: for each recorded ``motor_speeds`` command
+    (stamp t = the odometry stamp it answers) the ``odom_ned`` state at exactly t and the
+    reference at t. Reference: 'exact' (a setpoint point at t, else the step is skipped),
+    'hold' (else the latest point before t: what a node holding its last setpoint used) or
+    'match' (analyze's exact / interpolated / nearest rule).
+
+    The state's rotor_speeds_radps (Odometry has none): 'command' = the previous recorded
+    command (the controller's own last output), 'zeros', or the name of a recorded
+    JointState topic of measured rotor speeds (relative to the namespace, e.g. 'rotor_speeds').
+    Memory: bounded buffers (odometry and commands waiting for their partner, <= 10 s)."""
+
+    def __init__(self, path, namespace: str | None = None, reference: str = 'hold',
+                 rotor_speeds: str = 'command', tolerance_s: float = 0.05):
+        from quad_record.analyze import MessageDecoder, SetpointTimeline, choose_namespace, split_topic
+        if reference not in ('exact', 'hold', 'match'):
+            raise RecordingError('bad_option', '--reference', f"must be exact, hold or match, got {reference!r}")
+        self.rec = Recording(path)
+        chans = self.rec.scan_channels()
+        self.ns = choose_namespace(chans, namespace)
+        self._split = split_topic
+        self.reference = reference
+        self.rotor_source = rotor_speeds
+        self.dec = MessageDecoder()
+        self.timeline = SetpointTimeline(int(round(tolerance_s * 1e9)))
+        self.skipped = 0
+        need = {'odom_ned': 'nav_msgs/msg/Odometry',
+                'setpoint': 'trajectory_msgs/msg/MultiDOFJointTrajectory',
+                'motor_speeds': 'sensor_msgs/msg/JointState'}
+        if rotor_speeds not in ('command', 'zeros'):
+            need[rotor_speeds.strip('/')] = 'sensor_msgs/msg/JointState'
+        self.topics = {}
+        for role, typ in need.items():
+            name = f'{self.ns}/{role}'
+            ch = chans.get(name) or chans.get(name.lstrip('/'))
+            if ch is None:
+                raise RecordingError('bad_option', path, f'no {name} topic in the recording '
+                                     '(needed for --controller-in-the-loop)')
+            if ch.schema_name != typ:
+                raise RecordingError('unknown_type', name, f'type {ch.schema_name!r}, expected {typ}')
+            self.topics[ch.topic] = role
+
+    def __iter__(self) -> Iterator[LoopStep]:
+        import heapq
+        odom: dict[int, VehicleState] = {}
+        measured: dict[int, np.ndarray] = {}
+        cmds: list = []          # heap of (stamp, seq, speeds) waiting for odom/setpoint
+        seq = 0
+        last_cmd = np.zeros(4)
+        newest = 0
+        for m in self.rec.messages(topics=set(self.topics), ordered=True):
+            role = self.topics[m.channel.topic]
+            msg = self.dec.msg(m)
+            if role == 'odom_ned':
+                t, st = self.dec.odom(msg)
+                odom[t] = st
+                newest = max(newest, t)
+            elif role == 'setpoint':
+                stamp, pts = self.dec.setpoint(msg)
+                self.timeline.add(stamp, pts)
+                newest = max(newest, stamp)
+            elif role == 'motor_speeds':
+                t, w = self.dec.motor_speeds(msg)
+                heapq.heappush(cmds, (t, seq, w))
+                seq += 1
+            else:
+                t, w = self.dec.motor_speeds(msg)
+                measured[t] = w
+            # a command is ready once its odometry is there and the reference cannot change
+            while cmds:
+                t = cmds[0][0]
+                ls = self.timeline.latest_stamp_ns
+                ready = t in odom and ls is not None and ls >= t
+                if not ready and newest - t <= 1_000_000_000:
+                    break
+                _, _, w = heapq.heappop(cmds)
+                step = self._step(t, w, odom, measured, last_cmd)
+                last_cmd = w
+                if step is not None:
+                    yield step
+            if len(odom) > 20000:   # prune states nobody asked for (> 10 s at 2 kHz)
+                for k in sorted(odom)[:10000]:
+                    del odom[k]
+                self.timeline.prune(min(odom))
+        while cmds:
+            t, _, w = heapq.heappop(cmds)
+            step = self._step(t, w, odom, measured, last_cmd)
+            last_cmd = w
+            if step is not None:
+                yield step
+
+    def _step(self, t, w, odom, measured, last_cmd):
+        st = odom.pop(t, None)
+        ref, how = self.timeline.lookup(t, 'hold' if self.reference == 'hold' else 'match')
+        if self.reference == 'exact' and how != 'exact':
+            ref = None
+        if st is None or ref is None or ref.setpoint is None:
+            self.skipped += 1
+            return None
+        if self.rotor_source == 'command':
+            rs = last_cmd
+        elif self.rotor_source == 'zeros':
+            rs = np.zeros(4)
+        else:
+            rs = measured.get(t)
+            if rs is None:
+                self.skipped += 1
+                return None
+        st = VehicleState(st.p_ned_m, st.v_frd_mps, st.q_ned_frd, st.omega_frd_radps, np.array(rs, float))
+        sp = ref.setpoint
+        return LoopStep(t, st, sp, w)
+
+
+def make_controller(spec: str, vehicle: str = 'crazyflie', drag_aware: bool = True):
+    """'se3' -> quad_control.se3.SE3Controller(load_vehicle(vehicle), None, drag_aware);
+    'module.path:factory' -> factory(vehicle_params) (a callable or an object with update)."""
+    from quad_core.vehicle import load_vehicle
+    veh = load_vehicle(vehicle)
+    if spec == 'se3':
+        try:
+            from quad_control.se3 import SE3Controller
+        except ImportError as e:
+            raise RecordingError('bad_option', '--controller', f'quad_control.se3 unavailable ({e})') from None
+        return SE3Controller(veh, gains=None, drag_aware=drag_aware)
+    mod, _, attr = spec.partition(':')
+    if not attr or not re.match(r'^[A-Za-z_][\w.]*$', mod) or not attr.isidentifier():
+        raise RecordingError('bad_option', '--controller', f"'{spec}' is not 'se3' or 'module:factory'")
+    import importlib
+    try:
+        factory = getattr(importlib.import_module(mod), attr)
+    except (ImportError, AttributeError) as e:
+        raise RecordingError('bad_option', '--controller', f'cannot load {spec} ({e})') from None
+    return factory(veh)
+
+
+def controller_in_the_loop(path, controller, namespace=None, reference='hold',
+                           rotor_speeds='command', tolerance_s=0.05) -> tuple[LoopReport, str | None]:
+    """Run ``controller`` against a recording; returns (report, truncation description)."""
+    loop = RecordedLoop(path, namespace, reference, rotor_speeds, tolerance_s)
+    rep = run_controller_in_the_loop(loop, controller, skipped=lambda: loop.skipped)
+    trunc = loop.rec.truncation.describe() if loop.rec.truncation is not None else None
+    return rep, trunc
+
+
+# ---------------------------------------------------------------------------
+# CLI
+# ---------------------------------------------------------------------------
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='replay', description=__doc__.split('\n\n')[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog='Exit codes: 0 ok, 1 error, 2 usage, 3 truncated recording, '
+                                       '4 controller difference above --max-diff. '
+                                       'ROS arguments go after --ros-args.')
+    p.add_argument('recording', help='MCAP file or rosbag2 directory')
+    p.add_argument('--topics', nargs='+', metavar='TOPIC', help='replay only these topics')
+    p.add_argument('--remap', nargs='+', default=[], metavar='OLD:=NEW', help='publish OLD as NEW')
+    p.add_argument('--rate', type=float, default=1.0, help='speed factor (e.g. 0.1, 2); 0 = as fast as possible')
+    p.add_argument('--start', type=float, default=0.0, metavar='S', help='skip the first S seconds')
+    p.add_argument('--loop', action='store_true', help='start over at the end (until Ctrl-C)')
+    p.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='S',
+                   help='wait up to S seconds until every topic has a subscriber before playing')
+    p.add_argument('--progress', action='store_true', default=None, help='progress bar on stderr')
+    g = p.add_argument_group('controller in the loop')
+    g.add_argument('--controller-in-the-loop', action='store_true',
+                   help='re-run a controller on the recorded inputs and compare with motor_speeds (no ROS)')
+    g.add_argument('--controller', default='se3', help="'se3' (default) or 'module:factory(vehicle)'")
+    g.add_argument('--vehicle', default='crazyflie', help='vehicle for the controller (default crazyflie)')
+    g.add_argument('--no-drag-aware', action='store_true', help='SE3Controller(drag_aware=False)')
+    g.add_argument('--namespace', help='vehicle namespace (default: the only one)')
+    g.add_argument('--reference', default='hold', choices=('exact', 'hold', 'match'),
+                   help='setpoint at each step: exact stamp, last before (default), or interpolated')
+    g.add_argument('--rotor-speeds', default='command', metavar='SOURCE',
+                   help="state rotor speeds: 'command' (previous recorded command, default), 'zeros', "
+                        'or a recorded JointState topic name')
+    g.add_argument('--max-diff', type=float, metavar='RADPS', help='exit 4 if any |diff| exceeds this')
+    g.add_argument('--json', action='store_true', help='print the loop report as JSON')
+    return p
+
+
+def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """(own arguments, ROS arguments): the ROS ones are '--ros-args ... [--]' sections only
+    (our --remap uses 'old:=new' too, so rclpy's remove_ros_args, which also strips bare
+    'a:=b' tokens, cannot be used)."""
+    own, ros = [], []
+    i = 0
+    while i < len(argv):
+        if argv[i] == '--ros-args':
+            j = i + 1
+            while j < len(argv) and argv[j] != '--':
+                j += 1
+            ros += argv[i:j]
+            i = j + 1
+        else:
+            own.append(argv[i])
+            i += 1
+    return own, ros
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    own, ros = split_ros_args(argv)
+    ros_args = ['replay'] + ros
+    args = _parser().parse_args(own)
+    try:
+        if args.controller_in_the_loop:
+            from quad_core.vehicle import VehicleConfigError
+            try:
+                ctl = make_controller(args.controller, args.vehicle, not args.no_drag_aware)
+            except VehicleConfigError as e:
+                raise RecordingError('bad_option', '--vehicle', str(e)) from None
+            rep, trunc = controller_in_the_loop(args.recording, ctl, args.namespace, args.reference,
+                                                args.rotor_speeds)
+            if args.json:
+                print(json.dumps({'schema': 'quad_flight.replay_loop/1', **asdict(rep),
+                                  'truncated': trunc}, indent=2))
+            else:
+                print(f'controller in the loop: {rep.n_steps} steps ({rep.skipped} skipped), '
+                      f't = {rep.first_s} .. {rep.last_s} s')
+                print('  max |diff| [rad/s] ' + ', '.join(f'{v:.6g}' for v in rep.max_abs_diff_radps))
+                print('  RMS diff   [rad/s] ' + ', '.join(f'{v:.6g}' for v in rep.rms_diff_radps))
+                print(f'  worst {rep.max_abs_diff_all_radps:.6g} rad/s at t = {rep.t_max_diff_s} s')
+            if rep.n_steps == 0:
+                raise RecordingError('bad_option', args.recording, 'no control step could be '
+                                     'reconstructed (odom_ned / setpoint / motor_speeds stamps do not match)')
+            if trunc:
+                print(f'replay: warning: {trunc}', file=sys.stderr)
+                return EXIT_TRUNCATED
+            if args.max_diff is not None and rep.max_abs_diff_all_radps > args.max_diff:
+                print(f'replay: controller differs from the recording by {rep.max_abs_diff_all_radps:.6g} '
+                      f'rad/s > --max-diff {args.max_diff}', file=sys.stderr)
+                return EXIT_DIFF
+            return EXIT_OK
+        res = replay(args.recording, args.topics, parse_remaps(args.remap), args.rate, args.start,
+                     args.loop, args.wait_for_subscribers, args.progress, ros_args)
+        total = sum(res.published.values())
+        print(f'replay: published {total} messages on {len(res.published)} topics in '
+              f'{res.wall_s:.2f} s ({res.loops} pass{"es" if res.loops != 1 else ""})')
+        if res.truncated:
+            print(f'replay: warning: {res.truncated}', file=sys.stderr)
+            return EXIT_TRUNCATED
+        return EXIT_OK
+    except RecordingError as e:
+        print(f'replay: error: {e}', file=sys.stderr)
+        return EXIT_ERROR
+    except ValueError as e:   # controller rejected an input / bad output shape
+        print(f'replay: error: {e}', file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

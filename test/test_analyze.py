@@ -1,0 +1,549 @@
+"""quad_record.analyze / reader / plots: flight analysis of recordings.
+
+Recordings are synthetic flights (quad_record.synthetic, written with quad_record.bag) with
+known injected errors; the expected statistics are recomputed here independently with numpy
+and scipy.spatial.transform.Rotation (attitude / yaw errors), not with quad_core.frames.
+Error-file cases run the CLI as a subprocess: one line on stderr, non-zero exit, no traceback.
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from quad_core.types import VehicleState
+from quad_record.analyze import (AnalysisOptions, GroundMonitor, IntervalStats, RefPoint,
+                                 SetpointTimeline, analyze_recording, choose_namespace)
+from quad_record.bag import BagWriter, BagWriterOptions, CompressionType, TopicInfo
+from quad_record.reader import Recording, RecordingError, import_message_type
+from quad_record.synthetic import SyntheticFlight, write_synthetic_flight
+
+PY = sys.executable
+
+
+def run_cli(*args, env=None, **kw):
+    return subprocess.run([PY, '-m', 'quad_record.analyze', *map(str, args)], capture_output=True,
+                          text=True, timeout=120, env=env or dict(os.environ), **kw)
+
+
+def assert_one_line_error(r, code=None, contains=''):
+    assert r.returncode != 0, r
+    if code is not None:
+        assert r.returncode == code, (r.returncode, r.stderr)
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1, r.stderr
+    assert 'Traceback' not in r.stderr and 'Traceback' not in r.stdout
+    assert contains.lower() in lines[0].lower(), lines[0]
+
+
+def q_scipy(q_wxyz):
+    q = np.asarray(q_wxyz)
+    return Rotation.from_quat(q[:, [1, 2, 3, 0]])
+
+
+def expected_errors(tr, sel=slice(None)):
+    """Independent oracle: errors of odometry against the reference rows of `tr`."""
+    e_p = tr.p_odom[sel] - tr.p_ref[sel]
+    e_v = tr.v_odom_ned[sel] - tr.v_ref[sel]
+    R, Rd = q_scipy(tr.q_odom[sel]), q_scipy(tr.q_des[sel])
+    e_att = (Rd.inv() * R).magnitude()
+    yaw = R.as_euler('ZYX')[:, 0]
+    yaw_d = Rd.as_euler('ZYX')[:, 0]
+    e_yaw = (yaw - yaw_d + np.pi) % (2 * np.pi) - np.pi
+    return e_p, e_v, e_att, e_yaw
+
+
+def rms(a, axis=0):
+    return np.sqrt(np.mean(np.asarray(a) ** 2, axis=axis))
+
+
+# ---------------------------------------------------------------------------
+# recordings (module scope: written once)
+# ---------------------------------------------------------------------------
+
+CFG = SyntheticFlight(duration_s=2.0, rate_hz=500.0, drop_odom=(400, 10), rtf=2.0)
+
+
+@pytest.fixture(scope='module')
+def rec_dir():
+    d = Path(tempfile.mkdtemp(prefix='qa_analyze_'))
+    yield d
+    shutil.rmtree(d, ignore_errors=True)
+
+
+@pytest.fixture(scope='module')
+def flight(rec_dir):
+    # small chunks so that a cut file still holds complete chunks
+    opts = BagWriterOptions(chunk_size_bytes=32 * 1024)
+    path = rec_dir / 'flight.mcap'
+    truth = write_synthetic_flight(path, CFG, options=opts)
+    return path, truth
+
+
+@pytest.fixture(scope='module')
+def worse_flight(rec_dir):
+    cfg = SyntheticFlight(duration_s=1.0, pos_err_amp_m=(0.05, 0.05, 0.05), yaw_err_amp_rad=0.2)
+    path = rec_dir / 'worse.mcap'
+    return path, write_synthetic_flight(path, cfg)
+
+
+# ---------------------------------------------------------------------------
+# metrics against independent values
+# ---------------------------------------------------------------------------
+
+def test_tracking_errors_match_independent_oracle(flight):
+    path, tr = flight
+    r = analyze_recording(path)
+    assert r.complete and r.problems == []
+    t = r.tracking
+    n = len(tr.t_ns)
+    assert t.matched == {'exact': n, 'interp': 0, 'nearest': 0, 'unmatched': 0}
+    e_p, e_v, e_att, e_yaw = expected_errors(tr)
+    pe, ve = t.position_error_m, t.velocity_error_mps
+    np.testing.assert_allclose(pe.rms, rms(e_p), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(pe.max_abs, np.abs(e_p).max(axis=0), rtol=1e-9)
+    np.testing.assert_allclose(pe.mean, e_p.mean(axis=0), rtol=1e-7, atol=1e-12)
+    assert pe.rms_norm == pytest.approx(np.sqrt(np.mean(np.sum(e_p ** 2, axis=1))), rel=1e-9)
+    assert pe.max_norm == pytest.approx(np.linalg.norm(e_p, axis=1).max(), rel=1e-9)
+    np.testing.assert_allclose(ve.rms, rms(e_v), rtol=1e-9, atol=1e-12)
+    assert t.attitude_error_rad.rms == pytest.approx(rms(e_att), rel=1e-7)
+    assert t.attitude_error_rad.max_abs == pytest.approx(e_att.max(), rel=1e-7)
+    assert t.yaw_error_rad.rms == pytest.approx(rms(e_yaw), rel=1e-7)
+    assert t.yaw_error_rad.max_abs == pytest.approx(np.abs(e_yaw).max(), rel=1e-7)
+    # the injected amplitudes bound the errors (sanity of the oracle itself)
+    assert np.all(np.abs(e_p).max(axis=0) <= np.array(CFG.pos_err_amp_m) + 1e-12)
+    assert rms(e_att) > 0.5 * CFG.roll_err_amp_rad / np.sqrt(2)
+
+
+def test_interpolated_setpoints(rec_dir):
+    """Setpoints at 1/5 of the odometry rate: odometry between two setpoints is compared
+    with the linear interpolation of the reference (independently: np.interp)."""
+    cfg = SyntheticFlight(duration_s=1.0, setpoint_every=5, pos_err_amp_m=(0.0, 0.0, 0.0))
+    path = rec_dir / 'interp.mcap'
+    tr = write_synthetic_flight(path, cfg)
+    r = analyze_recording(path, AnalysisOptions(match_tolerance_s=0.01))
+    n = len(tr.t_ns)
+    sp_idx = np.arange(0, n, 5)
+    m = r.tracking.matched
+    # points after the last setpoint have no right neighbour: nearest within the tolerance
+    assert m['exact'] == len(sp_idx)
+    assert m['interp'] == sp_idx[-1] - len(sp_idx) + 1
+    assert m['nearest'] == n - 1 - sp_idx[-1]
+    assert m['unmatched'] == 0
+    t = tr.t_ns.astype(float)
+    ref_i = np.stack([np.interp(t[:sp_idx[-1] + 1], t[sp_idx], tr.p_ref[sp_idx, k]) for k in range(3)], axis=1)
+    tail = np.repeat(tr.p_ref[sp_idx[-1]][None], n - 1 - sp_idx[-1], axis=0)
+    e_p = tr.p_odom - np.concatenate([ref_i, tail])
+    np.testing.assert_allclose(r.tracking.position_error_m.rms, rms(e_p), rtol=1e-6, atol=1e-12)
+    # interpolation error of a circle chord is > 0: the comparison above is not trivial
+    assert r.tracking.position_error_m.rms_norm > 1e-6
+
+
+def test_topic_rates_gaps_and_rtf(flight):
+    path, tr = flight
+    r = analyze_recording(path)
+    period = 1.0 / CFG.rate_hz
+    n = len(tr.t_ns)
+    for name in ('/clock', '/quad1/odom_ned', '/quad1/setpoint', '/quad1/motor_speeds'):
+        t = r.topics[name]
+        assert t.count == n == tr.counts[name]
+        span = (tr.t_ns[-1] - tr.t_ns[0]) * 1e-9
+        assert t.rate_hz == pytest.approx((n - 1) / span, rel=1e-9)
+        assert t.nominal_period_s == pytest.approx(period, rel=1e-6)
+        assert t.max_gap_s == pytest.approx(np.diff(tr.t_ns).max() * 1e-9, rel=1e-9)
+        assert t.max_gap_s == pytest.approx((CFG.drop_odom[1] + 1) * period, rel=1e-6)
+        assert t.gaps_over_2x == int(np.sum(np.diff(tr.t_ns) * 1e-9 > 2 * period)) == 1
+    assert r.topics['/quad1/plan'].count == 1
+    assert r.timing.real_time_factor == pytest.approx(CFG.rtf, rel=1e-6)
+    assert r.timing.sim_span_s == pytest.approx(tr.sim_span_s, rel=1e-9)
+    assert r.timing.wall_source == 'publish_time'
+
+
+def test_motor_saturation(flight):
+    path, tr = flight
+    r = analyze_recording(path)
+    mo = r.motors
+    assert mo.n == len(tr.t_ns)
+    w_max = 2500.0  # crazyflie.yaml rotor_speed_max
+    band = 0.005 * w_max
+    np.testing.assert_allclose(mo.frac_at_max, np.mean(tr.motors >= w_max - band, axis=0))
+    assert mo.frac_at_max[0] > 0.05 and mo.frac_at_max[1] == 0.0
+    assert mo.frac_any_saturated == pytest.approx(np.mean(np.any(tr.motors >= w_max - band, axis=1)))
+    np.testing.assert_allclose(mo.observed_max_radps, tr.motors.max(axis=0))
+    # a lower --rotor-max makes more commands saturate; an option overrides the vehicle
+    r2 = analyze_recording(path, AnalysisOptions(rotor_max_radps=1850.0))
+    assert r2.motors.limits_source == 'option'
+    lo = 1850.0 - 0.005 * 1850.0
+    np.testing.assert_allclose(r2.motors.frac_at_max, np.mean(tr.motors >= lo, axis=0))
+    assert any('above the max' in w for w in r2.warnings)
+
+
+def test_motor_limits_inferred(flight):
+    path, tr = flight
+    r = analyze_recording(path, AnalysisOptions(vehicle='infer'))
+    assert r.motors.limits_source == 'inferred'
+    assert r.motors.rotor_speed_max_radps == pytest.approx(tr.motors.max())
+    assert r.motors.rotor_speed_min_radps == pytest.approx(tr.motors.min())
+    # fractions at the observed extremes, within the band (histogram: 0.5 rad/s bins)
+    w_max, w_min = tr.motors.max(), tr.motors.min()
+    band = 0.005 * (w_max - w_min)
+    np.testing.assert_allclose(r.motors.frac_at_max, np.mean(tr.motors >= w_max - band, axis=0), atol=0.01)
+    np.testing.assert_allclose(r.motors.frac_at_min, np.mean(tr.motors <= w_min + band, axis=0), atol=0.01)
+    assert r.motors.frac_at_max[0] > 0.05
+
+
+def _state(z, vz=0.0, tilt=0.0):
+    q = Rotation.from_euler('x', tilt).as_quat()  # x, y, z, w
+    # v_frd such that v_ned.z = vz
+    v_frd = Rotation.from_euler('x', tilt).inv().apply([0.0, 0.0, vz])
+    return VehicleState(np.array([0.0, 0.0, z]), v_frd, np.array([q[3], q[0], q[1], q[2]]),
+                        np.zeros(3), np.zeros(4))
+
+
+def test_ground_contacts_and_crashes():
+    g = GroundMonitor(contact_height_m=0.01, crash_speed_mps=1.0, crash_tilt_rad=np.radians(60))
+    t = 0
+    dt = 10_000_000
+    seq = ([(0.0, 0.0, 0.0)] * 5 + [(-0.5, -1.0, 0.0)] * 5        # on ground, take off
+           + [(-0.2, 0.4, 0.0), (0.0, 0.4, 0.0)] + [(0.0, 0.0, 0.0)] * 3   # gentle landing
+           + [(-1.0, 0.0, 0.0)] * 3 + [(-0.1, 3.0, 0.0), (0.0, 3.0, 0.0)]  # hard landing: crash
+           + [(-1.0, 0.0, 0.0)] * 2 + [(0.0, 0.2, 1.3)] + [(-2.0, 0.0, 0.0)])  # tip over: crash
+    for z, vz, tilt in seq:
+        g.add(t, _state(z, vz, tilt))
+        t += dt
+    g.finish()
+    assert g.started_on_ground is True
+    assert g.n_touchdowns == 3
+    assert g.n_crashes == 2
+    ev = [e for e in g.events if not e['initial']]
+    assert [e['crash'] for e in ev] == [False, True, True]
+    assert ev[0]['impact_speed_mps'] == pytest.approx(0.4)
+    assert ev[1]['impact_speed_mps'] == pytest.approx(3.0)
+    assert ev[2]['max_tilt_rad'] == pytest.approx(1.3)
+
+
+def test_ground_end_to_end(rec_dir):
+    """An odometry-only recording of a drop at 2 m/s onto the ground: one touchdown, a crash."""
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+    path = rec_dir / 'drop.mcap'
+    with BagWriter(path) as bag:
+        bag.add_topic(TopicInfo('/odom_ned', 'nav_msgs/msg/Odometry'))
+        for i in range(100):
+            z = min(0.0, -1.0 + 2.0 * i * 0.01)
+            od = Odometry()
+            od.header.stamp.sec, od.header.stamp.nanosec = 1, i * 10_000_000
+            od.pose.pose.position.z = z
+            od.pose.pose.orientation.w = 1.0
+            od.twist.twist.linear.z = 2.0 if z < 0 else 0.0
+            bag.write('/odom_ned', serialize_message(od), 1_000_000_000 + i * 10_000_000)
+    r = analyze_recording(path)
+    assert r.namespace == ''
+    assert r.ground.touchdowns == 1 and r.ground.crashes == 1
+    assert r.ground.events[0]['impact_speed_mps'] == pytest.approx(2.0)
+    assert r.tracking is None and r.motors is None
+
+
+# ---------------------------------------------------------------------------
+# pure pieces
+# ---------------------------------------------------------------------------
+
+def _pt(t_ns, x):
+    return RefPoint(t_ns, np.array([x, 0.0, 0.0]), np.zeros(3), np.zeros(3),
+                    np.array([1.0, 0.0, 0.0, 0.0]), 0.0)
+
+
+def test_timeline_newer_horizon_replaces_older_tail():
+    tl = SetpointTimeline(tolerance_ns=5)
+    tl.add(0, [_pt(0, 0.0), _pt(10, 1.0), _pt(20, 2.0), _pt(30, 3.0)])
+    tl.add(15, [_pt(15, 10.0), _pt(25, 20.0)])         # new plan from t = 15 on
+    assert tl.times == [0, 10, 15, 25]
+    assert tl.lookup(20)[1] == 'interp' and tl.lookup(20)[0].p_ned_m[0] == pytest.approx(15.0)
+    assert tl.lookup(10)[0].p_ned_m[0] == 1.0 and tl.lookup(10)[1] == 'exact'
+    tl.add(5, [_pt(5, -1.0), _pt(25, 99.0)])           # late older message: only fills gaps
+    assert tl.times == [0, 5, 10, 15, 25] and tl.lookup(25)[0].p_ned_m[0] == 20.0
+    assert tl.lookup(40)[1] == 'unmatched'              # 15 beyond the last point, tol 5
+    assert tl.lookup(28)[1] == 'nearest'
+    assert tl.lookup(27, 'hold')[0].p_ned_m[0] == 20.0
+
+
+def test_interval_stats_median_and_gaps():
+    s = IntervalStats()
+    dts = [2_000_000] * 5000 + [0] * 300 + [4_500_000, 9_000_000, 3_900_000]
+    for d in dts:
+        s.add(d)
+    med, gaps = s.finish()
+    assert med == pytest.approx(0.002, rel=1e-9)   # zero intervals do not define the period
+    assert gaps == 2                               # 4.5 and 9 ms > 4 ms; 3.9 ms is not
+    assert s.max_gap_ns == 9_000_000
+
+
+def test_choose_namespace():
+    assert choose_namespace(['/clock', '/a/odom_ned', '/a/setpoint'], None) == '/a'
+    with pytest.raises(RecordingError, match='several vehicle namespaces'):
+        choose_namespace(['/a/odom_ned', '/b/odom_ned'], None)
+    assert choose_namespace(['/a/odom_ned', '/b/odom_ned'], 'b') == '/b'
+    with pytest.raises(RecordingError, match='no stack topic'):
+        choose_namespace(['/a/odom_ned'], '/c')
+
+
+def test_safe_type_import():
+    assert import_message_type('nav_msgs/msg/Odometry').__name__ == 'Odometry'
+    for bad in ('os/msg/Path', "__import__('os')", 'nav_msgs/msg/Odometry; x', 'nav_msgs/Odometry',
+                'nav_msgs/srv/Odometry', 'Nav/msg/Odometry', 'nav_msgs/msg/NoSuchType', ''):
+        with pytest.raises(RecordingError):
+            import_message_type(bad)
+
+
+# ---------------------------------------------------------------------------
+# CLI: output formats
+# ---------------------------------------------------------------------------
+
+def test_cli_text_and_json(flight):
+    path, tr = flight
+    r = run_cli(path)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr == ''
+    assert 'position error [m]' in r.stdout and '/quad1/odom_ned' in r.stdout
+    j = run_cli(path, '--json')
+    assert j.returncode == 0, j.stderr
+    d = json.loads(j.stdout)
+    assert d['schema'] == 'quad_flight.analysis/1'
+    assert set(d) >= {'recording', 'namespace', 'complete', 'problems', 'warnings', 'messages',
+                      'bytes', 'vehicle', 'topics', 'tracking', 'motors', 'ground', 'timing'}
+    assert d['complete'] is True and d['namespace'] == '/quad1'
+    assert d['messages'] == sum(tr.counts.values())
+    pe = d['tracking']['position_error_m']
+    assert set(pe) == {'n', 'rms', 'max_abs', 'mean', 'rms_norm', 'max_norm', 't_max_norm_s'}
+    assert len(pe['rms']) == 3 and all(isinstance(x, float) for x in pe['rms'])
+    assert set(d['timing']) == {'sim_source', 'sim_span_s', 'wall_span_s', 'wall_source', 'real_time_factor'}
+    assert set(d['topics']['/clock']) == {'type', 'count', 'bytes', 'first_s', 'last_s', 'rate_hz',
+                                         'nominal_period_s', 'max_gap_s', 'gaps_over_2x'}
+    e_p = expected_errors(tr)[0]
+    np.testing.assert_allclose(pe['rms'], rms(e_p), rtol=1e-9)
+
+
+def test_cli_figures_and_no_overwrite(flight, tmp_path):
+    path, _ = flight
+    out = tmp_path / 'figs'
+    r = run_cli(path, '-o', out)
+    assert r.returncode == 0, r.stderr
+    for name in ('path3d.png', 'errors.png', 'motors.png'):
+        data = (out / name).read_bytes()
+        assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 5000
+    html = (out / 'index.html').read_text()
+    assert html.count('data:image/png;base64,') == 3 and 'pos RMS norm' in html
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    r2 = run_cli(path, '-o', out)
+    assert_one_line_error(r2, 1, 'exists')
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before   # nothing written over
+    (out / 'mine.txt').write_text('keep')
+    r3 = run_cli(path, '-o', out, '--overwrite')
+    assert r3.returncode == 0 and (out / 'mine.txt').read_text() == 'keep'
+
+
+def test_cli_compare(flight, worse_flight, tmp_path):
+    (a, ta), (b, tb) = flight, worse_flight
+    r = run_cli(a, '--compare', b, '--json', '-o', tmp_path / 'cmp')
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d['schema'] == 'quad_flight.compare/1'
+    pa = d['a']['tracking']['position_error_m']['rms_norm']
+    pb = d['b']['tracking']['position_error_m']['rms_norm']
+    ea, eb = expected_errors(ta)[0], expected_errors(tb)[0]
+    assert pa == pytest.approx(np.sqrt(np.mean(np.sum(ea ** 2, axis=1))), rel=1e-9)
+    assert pb == pytest.approx(np.sqrt(np.mean(np.sum(eb ** 2, axis=1))), rel=1e-9)
+    assert d['diff']['pos RMS norm [m]'] == pytest.approx(pb - pa)
+    assert (tmp_path / 'cmp' / 'index.html').read_text().count('<img') == 3
+    t = run_cli(a, '--compare', b)
+    assert t.returncode == 0
+    row = next(x for x in t.stdout.splitlines() if x.startswith('pos RMS norm'))
+    assert f'{pa:.4g}' in row and f'{pb:.4g}' in row
+
+
+# ---------------------------------------------------------------------------
+# recordings in other layouts
+# ---------------------------------------------------------------------------
+
+def test_rosbag2_directory_and_absolute_topics(rec_dir, flight):
+    """A rosbag2 directory (metadata.yaml + split .mcap files) of a recording made without
+    namespace: same results as for the file."""
+    cfg = SyntheticFlight(duration_s=0.5, namespace='')
+    d = rec_dir / 'bagdir'
+    d.mkdir()
+    tr = write_synthetic_flight(d / 'bagdir_0.mcap', cfg)
+    (d / 'metadata.yaml').write_text(
+        'rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n'
+        '  relative_file_paths:\n    - bagdir_0.mcap\n  compression_format: ""\n'
+        '  compression_mode: ""\n')
+    r = analyze_recording(d)
+    assert r.namespace == '' and '/odom_ned' in r.topics
+    assert r.tracking.matched['exact'] == len(tr.t_ns)
+    np.testing.assert_allclose(r.tracking.position_error_m.rms, rms(expected_errors(tr)[0]), rtol=1e-9)
+    # a directory without metadata.yaml but with .mcap files works too
+    d2 = rec_dir / 'plain_dir'
+    d2.mkdir()
+    shutil.copy(d / 'bagdir_0.mcap', d2 / 'x.mcap')
+    assert analyze_recording(d2).messages == r.messages
+    # sqlite3 bags are refused with a clear message
+    d3 = rec_dir / 'sqlite_dir'
+    d3.mkdir()
+    (d3 / 'metadata.yaml').write_text('rosbag2_bagfile_information:\n  storage_identifier: sqlite3\n')
+    assert_one_line_error(run_cli(d3), 1, 'sqlite3')
+
+
+def test_recording_with_other_writer(rec_dir):
+    """A file written by mcap-ros2-support (different library, uncompressed chunks, its own
+    CDR encoder) with schema text that differs from ours."""
+    from mcap_ros2.writer import Writer as Ros2Writer
+    from quad_record.msgdefs import full_definition
+    path = rec_dir / 'other.mcap'
+    with open(path, 'wb') as f:
+        w = Ros2Writer(f)
+        sch = w.register_msgdef('nav_msgs/Odometry', full_definition('nav_msgs/msg/Odometry').text)
+        sch_js = w.register_msgdef('sensor_msgs/JointState', full_definition('sensor_msgs/msg/JointState').text)
+        for i in range(50):
+            stamp = {'sec': 3, 'nanosec': i * 2_000_000}
+            w.write_message('/v/odom_ned', sch, {
+                'header': {'stamp': stamp, 'frame_id': 'map_ned'}, 'child_frame_id': 'base_link_frd',
+                'pose': {'pose': {'position': {'x': 0.0, 'y': 0.0, 'z': -1.0},
+                                  'orientation': {'x': 0.0, 'y': 0.0, 'z': 0.0, 'w': 1.0}}}},
+                log_time=3_000_000_000 + i * 2_000_000)
+            w.write_message('/v/motor_speeds', sch_js, {
+                'header': {'stamp': stamp}, 'name': ['rotor_0', 'rotor_1', 'rotor_2', 'rotor_3'],
+                'velocity': [2500.0, 1000.0, 1000.0, 1000.0]}, log_time=3_000_000_000 + i * 2_000_000)
+        w.finish()
+    # mcap-ros2-support names schemas 'nav_msgs/Odometry' (no /msg/): a type we do not decode
+    r = analyze_recording(path)
+    assert r.topics['/v/odom_ned'].count == 50
+    assert not r.complete and any('expected nav_msgs/msg/Odometry' in p for p in r.problems)
+
+
+# ---------------------------------------------------------------------------
+# damaged / wrong inputs: one line on stderr, non-zero exit, no traceback
+# ---------------------------------------------------------------------------
+
+def test_truncated_mid_chunk_gives_partial_results(flight, tmp_path):
+    path, tr = flight
+    data = path.read_bytes()
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(data[:len(data) // 2])
+    rec = Recording(cut)
+    n = sum(1 for _ in rec.messages())
+    assert rec.truncation is not None and rec.truncation.in_chunk and not rec.truncation.data_complete
+    assert 0 < n < sum(tr.counts.values())
+    r = run_cli(cut, '--json')
+    assert_one_line_error(r, 3, 'truncated')
+    d = json.loads(r.stdout)           # partial results are still reported
+    assert d['complete'] is False and d['messages'] == n
+    assert d['tracking']['matched']['exact'] > 0
+    assert 'truncated' in d['problems'][0]
+
+
+def test_truncated_in_summary_reads_all_messages(flight, tmp_path):
+    path, tr = flight
+    data = path.read_bytes()
+    cut = tmp_path / 'cut_summary.mcap'
+    cut.write_bytes(data[:-40])        # footer + part of the summary gone
+    rec = Recording(cut)
+    n = sum(1 for _ in rec.messages())
+    assert n == sum(tr.counts.values()) and rec.truncation.data_complete
+    assert_one_line_error(run_cli(cut), 3, 'all messages were read')
+
+
+@pytest.mark.parametrize('case', ['empty', 'not_mcap', 'directory', 'missing', 'tiny_cut',
+                                  'corrupt_chunk', 'unknown_types', 'bad_vehicle', 'ambiguous_ns'])
+def test_bad_inputs_one_line_error(case, flight, rec_dir, tmp_path):
+    path, _ = flight
+    args = []
+    code, want = 1, ''
+    if case == 'empty':
+        p = tmp_path / 'e.mcap'
+        p.write_bytes(b'')
+        want = 'empty'
+    elif case == 'not_mcap':
+        p = tmp_path / 'x.mcap'
+        p.write_text('hello, this is not MCAP\n' * 10)
+        want = 'not an MCAP file'
+    elif case == 'directory':
+        p = tmp_path / 'dir'
+        p.mkdir()
+        (p / 'notes.txt').write_text('x')
+        want = 'no .mcap'
+    elif case == 'missing':
+        p = tmp_path / 'nope.mcap'
+        want = 'no such file'
+    elif case == 'tiny_cut':
+        p = tmp_path / 't.mcap'
+        p.write_bytes(path.read_bytes()[:20])
+        want = 'truncated'
+    elif case == 'corrupt_chunk':
+        b = bytearray(path.read_bytes())
+        # zstd-compressed chunk data: overwrite bytes inside the first chunk
+        b[600:700] = b'\xff' * 100
+        p = tmp_path / 'c.mcap'
+        p.write_bytes(bytes(b))
+        want = 'decompress'
+    elif case == 'unknown_types':
+        p = rec_dir / 'unknown.mcap'
+        if not p.exists():
+            write_synthetic_flight(p, SyntheticFlight(
+                duration_s=0.2, type_overrides={'odom_ned': 'foo_msgs/msg/Odometry',
+                                                'setpoint': 'bar_msgs/msg/Setpoint'},
+                extra_topics=(('/quad1/weird', 'weird_msgs/msg/Thing'),)))
+        code, want = 3, 'foo_msgs'
+    elif case == 'bad_vehicle':
+        p = path
+        args = ['--vehicle', 'no_such_vehicle']
+        want = 'no such vehicle'
+    elif case == 'ambiguous_ns':
+        p = rec_dir / 'two_ns.mcap'
+        if not p.exists():
+            with BagWriter(p, BagWriterOptions(compression=CompressionType.NONE)) as bag:
+                for ns in ('/a', '/b'):
+                    bag.add_topic(TopicInfo(f'{ns}/odom_ned', 'nav_msgs/msg/Odometry'))
+                    bag.write(f'{ns}/odom_ned', bytes(4), 1)
+        want = '--namespace'
+    r = run_cli(p, *args)
+    assert_one_line_error(r, code, want)
+
+
+def test_unknown_types_partial_report(rec_dir):
+    p = rec_dir / 'unknown.mcap'
+    if not p.exists():
+        pytest.skip('written by test_bad_inputs_one_line_error[unknown_types]')
+    r = analyze_recording(p)
+    assert not r.complete
+    assert r.topics['/quad1/odom_ned'].count == 100       # still counted
+    assert r.topics['/quad1/weird'].count == 1            # unknown extra topic: counted, no problem
+    assert not any('weird' in x for x in r.problems)
+    assert r.motors is not None and r.motors.n == 100     # decodable topics are analysed
+
+
+def test_permission_denied(flight):
+    path, _ = flight
+    d = Path(tempfile.mkdtemp(prefix='qa_perm_'))
+    try:
+        os.chmod(d, 0o755)
+        p = d / 'locked.mcap'
+        shutil.copy(path, p)
+        os.chmod(p, 0)
+        if os.geteuid() == 0:
+            # root reads any file: drop to 'nobody' inside the child after importing
+            # everything (the interpreter lives under /root, which nobody cannot read).
+            code = ('import os, sys, locale, gettext, yaml, mcap.reader, quad_record.analyze as a, '
+                    'quad_core.vehicle, rclpy.serialization; a._parser().format_help(); '
+                    'os.setgid(65534); os.setuid(65534); '
+                    f'sys.exit(a.main([{str(p)!r}]))')
+            r = subprocess.run([PY, '-c', code], capture_output=True, text=True, timeout=60)
+        else:
+            r = run_cli(p)
+        assert_one_line_error(r, 1, 'permission denied')
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
