@@ -29,6 +29,8 @@ RANGES: dict[str, tuple[float, float, str]] = {
                       'terms [m] (approach speed about kp/kv times this)'),
     'a_fb_max_mps2': (0.1, 100.0, 'clamp of the norm of the position/velocity feedback acceleration [m/s^2]'),
     'tilt_max_rad': (0.05, 1.5, 'largest tilt of the commanded thrust axis from vertical [rad]'),
+    'thrust_max_frac': (0.3, 1.0, 'largest collective thrust the controller asks for, as a fraction '
+                        'of the vehicle maximum [-] (the rest is attitude authority)'),
     'kR': (0.0, 1.0e5, 'attitude gain per body axis (FRD) [1/s^2] (multiplied by the inertia)'),
     'kw': (0.0, 1.0e3, 'body-rate gain per body axis (FRD) [1/s] (multiplied by the inertia)'),
     'rate_max_radps': (0.1, 100.0, 'limit of the rate (kR/kw) e_R at which attitude errors are '
@@ -59,17 +61,18 @@ class SE3Gains:
     tuples of float. Ranges, units and meaning: :data:`RANGES`. Out-of-range or
     inconsistent values raise ValueError naming the field and the reason.
     """
-    kp_pos: tuple = (16.0, 16.0, 16.0)
-    kv_pos: tuple = (8.0, 8.0, 8.0)
-    ki_pos: tuple = (8.0, 8.0, 8.0)
+    kp_pos: tuple = (27.0, 27.0, 27.0)
+    kv_pos: tuple = (9.0, 9.0, 9.0)
+    ki_pos: tuple = (27.0, 27.0, 27.0)
+    pos_err_max_m: float = 0.5
     i_err_max_m: float = 0.05
     i_max_mps2: tuple = (4.0, 4.0, 4.0)
-    pos_err_max_m: float = 0.5
     a_fb_max_mps2: float = 8.0
     tilt_max_rad: float = 1.0
-    kR: tuple = (400.0, 400.0, 100.0)
-    kw: tuple = (40.0, 40.0, 20.0)
-    rate_max_radps: float = 10.0
+    thrust_max_frac: float = 0.8
+    kR: tuple = (625.0, 625.0, 156.25)
+    kw: tuple = (50.0, 50.0, 25.0)
+    rate_max_radps: float = 6.0
     k_motor: float = 0.0
     motor_lag_ff: float = 1.0
 
@@ -110,11 +113,23 @@ class SE3Gains:
                          else getattr(self, f.name)) for f in dataclasses.fields(self)}
 
 
-#: Tuned defaults per vehicle name (VehicleParams.name). Tuned in closed loop with
-#: quad_sim.dynamics (rotor drag and motor lag on), see test/test_closed_loop.py.
+# Position loop: triple pole at -4 rad/s, (s + 4)^3 = s^3 + 12 s^2 + 48 s + 64.
+# Attitude loop: critically damped at 32 rad/s (yaw at 16 rad/s), kR = 32^2, kw = 2 * 32.
+_TUNED = dict(kp_pos=48.0, kv_pos=12.0, ki_pos=64.0, kR=(1024.0, 1024.0, 256.0),
+              kw=(64.0, 64.0, 32.0), rate_max_radps=8.0, thrust_max_frac=0.8)
+
+#: Tuned defaults per vehicle name (VehicleParams.name), in closed loop with
+#: quad_sim.dynamics (rotor drag and motor lag on; test/test_closed_loop.py):
+#: * crazyflie: the 72 ms motor lag is the bottleneck; k_motor = 3 makes the rotor
+#:   speeds follow the allocation with tau / 4 = 18 ms. rate_max 8 rad/s: at 12 a
+#:   60 deg tilt recovery overshoots into a flip (the motors spin down too slowly).
+#: * x500: T/W 1.7, fast motors (12.5 / 25 ms): thrust_max_frac 0.8 keeps enough
+#:   roll/pitch authority to stop a 60 deg tilt recovery; at 0.9 it flips over.
+#: The generic SE3Gains() (any other vehicle) is a slower, more forgiving set
+#: (triple pole at -3, attitude at 25 rad/s, no rotor-speed feedback).
 DEFAULT_GAINS: dict[str, SE3Gains] = {
-    'crazyflie': SE3Gains(),
-    'x500': SE3Gains(),
+    'crazyflie': SE3Gains(**_TUNED, k_motor=3.0),
+    'x500': SE3Gains(**_TUNED, k_motor=2.0),
 }
 
 

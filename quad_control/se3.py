@@ -13,7 +13,7 @@ action and limits added, see below)::
               (z: integral term [m/s^2]; sat: norm clamps, clip: per-axis clamp)
     f    = m (a_d + a_fb - g e3) - F_drag(state)           (drag_aware=True)
     f    = -T_ff R_ff e3 + m a_fb                          (drag_aware=False)
-    b3_d = -f / |f|,   T = f . (-R e3)
+    b3_d = -f / |f|,   T = min(f . (-R e3), thrust_max_frac T_max)
 
 With drag_aware the rotor drag the simulator applies (per rotor
 -w_i diag(k_d, k_d, k_z) v_frd, Faessler et al. 2018) is predicted at the current
@@ -48,8 +48,8 @@ otherwise dominate the tracking error); dw_ff/dt is the backward difference of t
 planner's feed-forward rotor speeds between calls (smooth, unlike the feedback).
 
 Integral action and anti-windup: z is clamped to +-i_max per axis, and while the
-command saturates (thrust clamped, roll/pitch scaled, tilt, position error, feedback
-or attitude-rate limited, lag compensation clipped) z may only shrink. So a constant disturbance
+command saturates (thrust clamped or limited, roll/pitch scaled, tilt, position
+error, feedback or attitude-rate limited, lag compensation clipped) z may only shrink. So a constant disturbance
 (mass error, steady wind) is rejected with zero steady-state error, and a long
 saturation does not wind it up.
 
@@ -91,8 +91,9 @@ class ControlOutput:
     rotor_speeds_alloc_radps: (4,) allocated speeds w_c (before lag compensation).
     rotor_speeds_cmd_radps: (4,) commanded speeds u sent out.
     thrust_clamped, rollpitch_scale, yaw_scale: allocation of this update.
-    tilt_limited, pos_limited, feedback_limited, rate_limited: the tilt / position
-      error / feedback-acceleration / attitude-error-rate limit acted.
+    thrust_limited, tilt_limited, pos_limited, feedback_limited, rate_limited: the
+      thrust (thrust_max_frac) / tilt / position error / feedback-acceleration /
+      attitude-error-rate limit acted.
     lag_comp_saturated: the lag-compensated command left the speed limits and was
       clipped per rotor (each motor still heads for its allocated speed).
     integrator_frozen: the anti-windup held z back in this update.
@@ -116,6 +117,7 @@ class ControlOutput:
     thrust_clamped: bool
     rollpitch_scale: float
     yaw_scale: float
+    thrust_limited: bool
     tilt_limited: bool
     pos_limited: bool
     feedback_limited: bool
@@ -137,7 +139,8 @@ class ControlOutput:
     @property
     def saturated(self) -> bool:
         """Anything but yaw had to give in this update."""
-        return (self.thrust_clamped or self.rollpitch_scale < 1.0 or self.tilt_limited
+        return (self.thrust_clamped or self.thrust_limited or self.rollpitch_scale < 1.0
+                or self.tilt_limited
                 or self.pos_limited or self.feedback_limited or self.rate_limited
                 or self.lag_comp_saturated)
 
@@ -219,6 +222,7 @@ class SE3Controller:
         self._tau_up, self._tau_down = _motor_taus(vehicle)
         self._mg_e3 = np.array([0.0, 0.0, vehicle.mass_kg * GRAVITY_MPS2])
         self._w_min = vehicle.rotor_speed_min_radps
+        self._T_max = g.thrust_max_frac * vehicle.max_thrust_n
         self._w_max = vehicle.rotor_speed_max_radps
         self.reset()
 
@@ -366,6 +370,12 @@ class SE3Controller:
         nf = sqrt(float(f @ f))
         b3 = f * (-1.0 / nf)
         T = -float(f @ R[:, 2])
+        # The allocator keeps thrust before roll/pitch; leaving a margin below the
+        # maximum keeps some attitude authority when the position loop asks a lot
+        # (recovering a 60 deg tilt on a T/W 1.7 airframe otherwise flips it over).
+        thrust_limited = T > self._T_max
+        if thrust_limited:
+            T = self._T_max
 
         # -- desired attitude (heading from the planner's b1) -------------------
         b2 = _cross(b3, R_ff[:, 0])
@@ -425,7 +435,7 @@ class SE3Controller:
             u = np.clip(u, self._w_min, self._w_max)
             lag_sat = True
 
-        sat = (res.thrust_clamped or res.rollpitch_scale < 1.0 or tilt_limited
+        sat = (res.thrust_clamped or thrust_limited or res.rollpitch_scale < 1.0 or tilt_limited
                or pos_limited or fb_limited or rate_limited or lag_sat)
         frozen = False
         if sat and dt > 0.0:
@@ -442,7 +452,8 @@ class SE3Controller:
             integral_ned_mps2=self._z.copy(), rotor_speeds_alloc_radps=w_c,
             rotor_speeds_cmd_radps=u, thrust_clamped=res.thrust_clamped,
             rollpitch_scale=res.rollpitch_scale, yaw_scale=res.yaw_scale,
-            tilt_limited=tilt_limited, pos_limited=pos_limited, feedback_limited=fb_limited,
+            thrust_limited=thrust_limited, tilt_limited=tilt_limited, pos_limited=pos_limited,
+            feedback_limited=fb_limited,
             rate_limited=rate_limited,
             lag_comp_saturated=lag_sat, integrator_frozen=frozen,
             counter_values=tuple(self._alloc._c))

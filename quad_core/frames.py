@@ -732,19 +732,15 @@ def ned_frd_to_enu_flu(p_ned_m, q_ned_frd, v_frd_mps, omega_frd_radps) -> OdomEn
     Returns OdomEnuFlu(p_enu_m, q_enu_flu, v_flu_mps, omega_flu_radps).
     Positions and twists are exact permutations/sign flips.
     """
-    return OdomEnuFlu(ned_to_enu(check_vector(p_ned_m, 3, 'p_ned_m')),
-                      quat_ned_frd_to_enu_flu(q_ned_frd),
-                      frd_to_flu(check_vector(v_frd_mps, 3, 'v_frd_mps')),
-                      frd_to_flu(check_vector(omega_frd_radps, 3, 'omega_frd_radps')))
+    return OdomEnuFlu(ned_to_enu(p_ned_m), quat_ned_frd_to_enu_flu(q_ned_frd),
+                      frd_to_flu(v_frd_mps), frd_to_flu(omega_frd_radps))
 
 
 def enu_flu_to_ned_frd(p_enu_m, q_enu_flu, v_flu_mps, omega_flu_radps) -> OdomNedFrd:
     """Inverse of :func:`ned_frd_to_enu_flu`: map/base_link -> map_ned/base_link_frd.
     Returns OdomNedFrd(p_ned_m, q_ned_frd, v_frd_mps, omega_frd_radps)."""
-    return OdomNedFrd(enu_to_ned(check_vector(p_enu_m, 3, 'p_enu_m')),
-                      quat_enu_flu_to_ned_frd(q_enu_flu),
-                      flu_to_frd(check_vector(v_flu_mps, 3, 'v_flu_mps')),
-                      flu_to_frd(check_vector(omega_flu_radps, 3, 'omega_flu_radps')))
+    return OdomNedFrd(enu_to_ned(p_enu_m), quat_enu_flu_to_ned_frd(q_enu_flu),
+                      flu_to_frd(v_flu_mps), flu_to_frd(omega_flu_radps))
 
 
 def _permute_cov(C, perm, sign, name):

@@ -50,6 +50,7 @@ import bisect
 import json
 import math
 import os
+import struct
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -57,8 +58,8 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from quad_core.frames import (enu_to_ned, quat_angle_between, quat_from_xyzw, quat_normalize,
-                              quat_to_dcm, quat_to_yaw, wrap_angle)
+from quad_core.frames import (EULER_GIMBAL_LOCK_TOL, enu_to_ned, quat_from_xyzw, quat_normalize,
+                              quat_to_yaw)
 from quad_core.types import Setpoint, TrajectorySample, VehicleState
 from quad_record.reader import (ChannelInfo, Progress, RawMessage, Recording, RecordingError,
                                 import_message_type)
@@ -79,7 +80,6 @@ _WALL_NS_MIN = 10 ** 17   # a time stamp above this (after 1973) is wall-clock t
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_PARTIAL = 0, 1, 2, 3
 
-
 def stamp_ns(stamp) -> int:
     """builtin_interfaces/Time or Duration -> integer ns."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
@@ -93,24 +93,28 @@ def split_topic(topic: str) -> tuple[str, str]:
 
 
 # ---------------------------------------------------------------------------
-# decoding messages into core types
+# decoding: rows of plain floats (the analysis works on batches of them)
 # ---------------------------------------------------------------------------
+#
+# ODOM row (15): t_ns, p_ned_m (3), q_ned_frd [w, x, y, z] (4), v_frd_mps (3), omega_frd_radps (3)
+# REF  row (13): p_ned_m (3), v_ned_mps (3), a_ned_mps2 (3), q_ned_frd_des [w, x, y, z] (4)
+# MOTOR row (5): t_ns, rotor_0..3 [rad/s]
 
 @dataclass(frozen=True)
 class RefPoint:
     """One reference point of a setpoint message.
 
-    t_ns: sample time header.stamp + time_from_start [ns]; p_ned_m, v_ned_mps, a_ned_mps2:
-    (3,) NED; q_ned_frd_des: (4,) [w, x, y, z]; yaw_des_rad: ZYX yaw of q_ned_frd_des;
-    setpoint: the full core Setpoint (feed-forward for a controller).
+    t_ns: sample time header.stamp + time_from_start [ns]; row: REF row (p_ned_m, v_ned_mps,
+    a_ned_mps2, q_ned_frd_des [w, x, y, z]); setpoint: the full core Setpoint (controller
+    feed-forward) when decoded with :class:`MessageDecoder`, else None.
     """
     t_ns: int
-    p_ned_m: np.ndarray
-    v_ned_mps: np.ndarray
-    a_ned_mps2: np.ndarray
-    q_ned_frd_des: np.ndarray
-    yaw_des_rad: float
+    row: tuple
     setpoint: Setpoint | None = None
+
+    @property
+    def p_ned_m(self) -> np.ndarray:
+        return np.array(self.row[0:3])
 
 
 def _conversions():
@@ -122,9 +126,11 @@ def _conversions():
 
 
 class MessageDecoder:
-    """CDR bytes of the stack topics -> core types. ROS message classes are imported lazily
-    (quad_record.reader.import_message_type); the message -> core type step goes through
-    quad_ros.conversions when it provides the function, else through the fallback here."""
+    """Exact decoding: rclpy.serialization.deserialize_message into the ROS message class
+    (imported with quad_record.reader.import_message_type), then the message -> core type
+    step of quad_ros.conversions when it provides it (else the field mapping here). Used by
+    the controller-in-the-loop replay (it needs the full Setpoint) and as the reference the
+    fast decoder is tested against."""
 
     def __init__(self):
         from rclpy.serialization import deserialize_message
@@ -141,7 +147,10 @@ class MessageDecoder:
     def msg(self, raw: RawMessage):
         return self._deser(raw.data, self.cls(raw.channel.schema_name))
 
-    # -- odometry --------------------------------------------------------------
+    def _msg(self, data: bytes, type_name: str):
+        return self._deser(data, self.cls(type_name))
+
+    # -- typed access (message objects) ----------------------------------------
     def odom(self, msg) -> tuple[int, VehicleState]:
         """nav_msgs/Odometry map_ned -> base_link_frd (twist in the child frame) ->
         (stamp ns, VehicleState). Rotor speeds are not in Odometry: zeros."""
@@ -157,11 +166,10 @@ class MessageDecoder:
                               np.array([w.x, w.y, w.z]), np.zeros(4))
         return stamp_ns(msg.header.stamp), st
 
-    # -- setpoints -------------------------------------------------------------
     def setpoint(self, msg) -> tuple[int, list[RefPoint]]:
         """MultiDOFJointTrajectory (NED) -> (header stamp ns, reference points sorted by
         time). transforms[0]: position + desired attitude, velocities[0].linear: v_ned,
-        accelerations[0].linear: a_ned."""
+        accelerations[0].linear: a_ned; points without a transform are skipped."""
         base = stamp_ns(msg.header.stamp)
         c = self._conv
         f = getattr(c, 'trajectory_to_setpoints', None) if c else None
@@ -172,34 +180,31 @@ class MessageDecoder:
                 continue
             t_ns = base + stamp_ns(pt.time_from_start)
             tr = pt.transforms[0]
-            p = np.array([tr.translation.x, tr.translation.y, tr.translation.z])
             r = tr.rotation
             q = quat_normalize(quat_from_xyzw(r.x, r.y, r.z, r.w))
-            v = (np.array([pt.velocities[0].linear.x, pt.velocities[0].linear.y,
-                           pt.velocities[0].linear.z]) if pt.velocities else np.zeros(3))
-            a = (np.array([pt.accelerations[0].linear.x, pt.accelerations[0].linear.y,
-                           pt.accelerations[0].linear.z]) if pt.accelerations else np.zeros(3))
-            if sps is not None and i < len(sps):
-                sp = sps[i]
-            else:
-                sp = self._fallback_setpoint(t_ns, p, v, a, q, pt)
-            pts.append(RefPoint(t_ns, p, v, a, q, quat_to_yaw(q), sp))
+            v = pt.velocities[0].linear if pt.velocities else None
+            a = pt.accelerations[0].linear if pt.accelerations else None
+            row = (tr.translation.x, tr.translation.y, tr.translation.z,
+                   *((v.x, v.y, v.z) if v is not None else (0.0, 0.0, 0.0)),
+                   *((a.x, a.y, a.z) if a is not None else (0.0, 0.0, 0.0)), *q.tolist())
+            sp = sps[i] if sps is not None and i < len(sps) else self._fallback_setpoint(t_ns, row, pt)
+            pts.append(RefPoint(t_ns, row, sp))
         pts.sort(key=lambda r: r.t_ns)
         return base, pts
 
     @staticmethod
-    def _fallback_setpoint(t_ns, p, v, a, q, pt) -> Setpoint:
-        # Without quad_ros.conversions only what the message carries directly is known;
+    def _fallback_setpoint(t_ns, row, pt) -> Setpoint:
+        # Without quad_ros.conversions only what the message carries directly is known:
         # body rates / angular accelerations from the angular parts, no thrust feed-forward.
-        om = (np.array([pt.velocities[0].angular.x, pt.velocities[0].angular.y,
-                        pt.velocities[0].angular.z]) if pt.velocities else np.zeros(3))
-        al = (np.array([pt.accelerations[0].angular.x, pt.accelerations[0].angular.y,
-                        pt.accelerations[0].angular.z]) if pt.accelerations else np.zeros(3))
+        om = pt.velocities[0].angular if pt.velocities else None
+        al = pt.accelerations[0].angular if pt.accelerations else None
         z3 = np.zeros(3)
-        flat = TrajectorySample(t_ns * 1e-9, p, v, a, z3, z3, quat_to_yaw(q), 0.0, 0.0)
-        return Setpoint(flat, q, om, al, 0.0, z3, np.zeros(4))
+        q = np.array(row[9:13])
+        flat = TrajectorySample(t_ns * 1e-9, np.array(row[0:3]), np.array(row[3:6]),
+                                np.array(row[6:9]), z3, z3, quat_to_yaw(q), 0.0, 0.0)
+        return Setpoint(flat, q, np.array([om.x, om.y, om.z]) if om is not None else z3,
+                        np.array([al.x, al.y, al.z]) if al is not None else z3, 0.0, z3, np.zeros(4))
 
-    # -- motor speeds ----------------------------------------------------------
     def motor_speeds(self, msg) -> tuple[int, np.ndarray]:
         """sensor_msgs/JointState rotor_0..3 velocity [rad/s] -> (stamp ns, (4,) speeds in
         rotor order). Raises ValueError if a rotor is missing."""
@@ -208,31 +213,333 @@ class MessageDecoder:
         if f is not None:
             w = np.asarray(f(msg).rotor_speeds_radps, dtype=float)
         else:
-            names = list(msg.name)
-            vel = list(msg.velocity)
-            if names and len(names) == len(vel):
-                try:
-                    w = np.array([vel[names.index(n)] for n in ROTOR_NAMES], dtype=float)
-                except ValueError:
-                    raise ValueError(f'JointState names {names} lack one of {ROTOR_NAMES}') from None
-            elif len(vel) == 4:
-                w = np.array(vel, dtype=float)
-            else:
-                raise ValueError(f'JointState needs 4 rotor velocities, got {len(vel)}')
+            w = np.array(_rotor_order(tuple(msg.name), list(msg.velocity)), dtype=float)
         return stamp_ns(msg.header.stamp), w
 
-    @staticmethod
-    def clock(msg) -> int:
-        return stamp_ns(msg.clock)
+    # -- rows (the interface FlightAnalyzer uses, shared with FastDecoder) -------
+    def odom_row(self, data: bytes) -> tuple:
+        t, st = self.odom(self._msg(data, ROLE_TYPES['odom_ned']))
+        return (t, *st.p_ned_m.tolist(), *st.q_ned_frd.tolist(), *st.v_frd_mps.tolist(),
+                *st.omega_frd_radps.tolist())
 
-    @staticmethod
-    def plan(msg, max_points: int = 5000) -> np.ndarray:
-        """nav_msgs/Path in ENU 'map' -> (N, 3) positions in NED [m], decimated to at most
-        max_points."""
-        poses = msg.poses
+    def setpoint_points(self, data: bytes) -> tuple[int, list[RefPoint]]:
+        return self.setpoint(self._msg(data, ROLE_TYPES['setpoint']))
+
+    def motor_row(self, data: bytes) -> tuple:
+        t, w = self.motor_speeds(self._msg(data, ROLE_TYPES['motor_speeds']))
+        return (t, *w.tolist())
+
+    def clock_ns(self, data: bytes) -> int:
+        return stamp_ns(self._msg(data, ROLE_TYPES['clock']).clock)
+
+    def plan_ned(self, data: bytes, max_points: int = 5000) -> np.ndarray:
+        """nav_msgs/Path in ENU 'map' -> (N, 3) positions in NED [m], at most max_points."""
+        poses = self._msg(data, ROLE_TYPES['plan']).poses
         step = max(1, math.ceil(len(poses) / max_points))
         return np.array([enu_to_ned((ps.pose.position.x, ps.pose.position.y, ps.pose.position.z))
                          for ps in poses[::step]]).reshape(-1, 3)
+
+
+def _rotor_order(names: tuple, vel: list) -> list:
+    """JointState velocities in rotor_0..3 order (by name; 4 unnamed entries as they are)."""
+    if names and len(names) == len(vel):
+        try:
+            return [vel[names.index(n)] for n in ROTOR_NAMES]
+        except ValueError:
+            raise ValueError(f'JointState names {list(names)} lack one of {ROTOR_NAMES}') from None
+    if len(vel) == 4:
+        return list(vel)
+    raise ValueError(f'JointState needs 4 rotor velocities, got {len(vel)}')
+
+
+class _Cdr:
+    """Minimal reader of XCDR1 (plain CDR, as rmw_fastrtps writes ROS 2 messages): a 4-byte
+    encapsulation header (byte 1 odd = little endian), then fields aligned to their size
+    (max 8) relative to the end of that header. Every read is bounds-checked by struct."""
+    __slots__ = ('b', 'o', 'e', 'u32', 'ii', 'd3', 'd6', 'd7')
+    _S = {e: (struct.Struct(e + 'I'), struct.Struct(e + 'iI'), struct.Struct(e + '3d'),
+              struct.Struct(e + '6d'), struct.Struct(e + '7d')) for e in '<>'}
+
+    def __init__(self, b: bytes):
+        if len(b) < 4 or b[0] != 0:
+            raise ValueError('not a CDR payload (bad encapsulation header)')
+        self.b = b
+        self.o = 4
+        self.e = '<' if b[1] & 1 else '>'
+        self.u32, self.ii, self.d3, self.d6, self.d7 = self._S[self.e]
+
+    def align(self, n: int):
+        r = (self.o - 4) % n
+        if r:
+            self.o += n - r
+
+    def uint32(self) -> int:
+        self.align(4)
+        (v,) = self.u32.unpack_from(self.b, self.o)
+        self.o += 4
+        return v
+
+    def time_ns(self) -> int:
+        self.align(4)
+        s, ns = self.ii.unpack_from(self.b, self.o)
+        self.o += 8
+        return s * 1_000_000_000 + ns
+
+    def skip_string(self):
+        n = self.uint32()
+        if n > len(self.b) - self.o:
+            raise ValueError('string runs past the end of the message')
+        self.o += n
+
+    def string(self) -> str:
+        n = self.uint32()
+        if n > len(self.b) - self.o:
+            raise ValueError('string runs past the end of the message')
+        s = self.b[self.o:self.o + max(0, n - 1)].decode('utf-8')
+        self.o += n
+        return s
+
+    def doubles(self, st: struct.Struct, n: int) -> tuple:
+        self.align(8)
+        v = st.unpack_from(self.b, self.o)
+        self.o += 8 * n
+        return v
+
+    def skip_doubles(self, n: int):
+        self.align(8)
+        self.o += 8 * n
+        if self.o > len(self.b):
+            raise ValueError('message too short')
+
+    def double_seq(self) -> tuple:
+        n = self.uint32()
+        if n == 0:
+            return ()
+        self.align(8)
+        if 8 * n > len(self.b) - self.o:
+            raise ValueError('sequence runs past the end of the message')
+        v = struct.unpack_from(f'{self.e}{n}d', self.b, self.o)
+        self.o += 8 * n
+        return v
+
+    def header(self) -> int:
+        t = self.time_ns()
+        self.skip_string()     # frame_id
+        return t
+
+
+_ODOM_S = {le: (struct.Struct(e + 'I'), struct.Struct(e + 'iII'), struct.Struct(e + '7d'),
+                struct.Struct(e + '6d')) for le, e in ((1, '<'), (0, '>'))}
+_II_S = {1: struct.Struct('<iI'), 0: struct.Struct('>iI')}
+_AS_IS = object()
+
+
+def _rotor_permutation(names: tuple):
+    """Index of rotor_0..3 in a JointState name list -> (indices, names); _AS_IS for an
+    unnamed message (4 velocities in rotor order)."""
+    if not names:
+        return _AS_IS
+    try:
+        return tuple(names.index(n) for n in ROTOR_NAMES), names
+    except ValueError:
+        raise ValueError(f'JointState names {list(names)} lack one of {ROTOR_NAMES}') from None
+
+
+class FastDecoder:
+    """Direct CDR -> row decoding of the five stack types with struct (no message objects:
+    about 10x faster than deserialize_message). Same rows as :class:`MessageDecoder`
+    (test_analyze checks them against each other on random messages); it raises ValueError
+    or struct.error on anything unexpected, and FlightAnalyzer then falls back to the exact
+    decoder for that message."""
+
+    def __init__(self):
+        self._blocks: list[bytes | None] = [None, None]   # joint_names, JointState names
+        self._perm = _AS_IS
+
+    @staticmethod
+    def odom_row(data: bytes) -> tuple:
+        # Inline form of the _Cdr reads (this is the hottest path of the analysis):
+        # header.stamp, frame_id, child_frame_id, pose (7 d), covariance (36 d),
+        # twist (6 d), covariance (36 d).
+        if data[0] != 0:
+            raise ValueError('not a CDR payload (bad encapsulation header)')
+        u32, iiI, d7, d6 = _ODOM_S[data[1] & 1]
+        sec, nsec, n1 = iiI.unpack_from(data, 4)
+        o = 16 + n1
+        o += -(o - 4) % 4
+        (n2,) = u32.unpack_from(data, o)
+        o += 4 + n2
+        o += -(o - 4) % 8
+        if o + 56 + 288 + 48 + 288 > len(data):
+            raise ValueError('Odometry message too short')
+        px, py, pz, qx, qy, qz, qw = d7.unpack_from(data, o)
+        return (sec * 1_000_000_000 + nsec, px, py, pz, qw, qx, qy, qz,
+                *d6.unpack_from(data, o + 56 + 288))
+
+    def _names_end(self, data: bytes, o: int, slot: int) -> tuple[int, tuple | None]:
+        """End offset of a sequence<string> starting at o (aligned), and the names when they
+        had to be parsed. The previous message's block is remembered per slot: a message
+        whose bytes start with the same block has the same names (CDR is self-delimiting)."""
+        k = self._blocks[slot]
+        if k is not None and data.startswith(k, o):
+            return o + len(k), None
+        c = _Cdr(data)
+        c.o = o
+        names = tuple(c.string() for _ in range(c.uint32()))
+        self._blocks[slot] = data[o:c.o]
+        return c.o, names
+
+    def setpoint_points(self, data: bytes) -> tuple[int, list[RefPoint]]:
+        if data[0] != 0:
+            raise ValueError('not a CDR payload (bad encapsulation header)')
+        u32, iiI, d7, d6 = _ODOM_S[data[1] & 1]
+        ii = _II_S[data[1] & 1]
+        sec, nsec, n1 = iiI.unpack_from(data, 4)
+        base = sec * 1_000_000_000 + nsec
+        o = 16 + n1
+        o += -(o - 4) % 4
+        o, _ = self._names_end(data, o, 0)      # joint_names
+        o += -(o - 4) % 4
+        (npts,) = u32.unpack_from(data, o)
+        o += 4
+        pts = []
+        for _ in range(npts):
+            o += -(o - 4) % 4
+            (nt,) = u32.unpack_from(data, o)
+            o += 4
+            tf = None
+            if nt:
+                o += -(o - 4) % 8
+                tf = d7.unpack_from(data, o)
+                o += 56 * nt
+            o += -(o - 4) % 4
+            (nv,) = u32.unpack_from(data, o)
+            o += 4
+            v = (0.0, 0.0, 0.0)
+            if nv:
+                o += -(o - 4) % 8
+                v = d6.unpack_from(data, o)[0:3]
+                o += 48 * nv
+            o += -(o - 4) % 4
+            (na,) = u32.unpack_from(data, o)
+            o += 4
+            a = (0.0, 0.0, 0.0)
+            if na:
+                o += -(o - 4) % 8
+                a = d6.unpack_from(data, o)[0:3]
+                o += 48 * na
+            o += -(o - 4) % 4
+            ts, tns = ii.unpack_from(data, o)
+            o += 8
+            if tf is None:
+                continue
+            px, py, pz, qx, qy, qz, qw = tf
+            n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            if not (n > 1e-12 and math.isfinite(n)):
+                raise ValueError('zero or non-finite setpoint quaternion')
+            pts.append(RefPoint(base + ts * 1_000_000_000 + tns,
+                                (px, py, pz, *v, *a, qw / n, qx / n, qy / n, qz / n)))
+        if o > len(data):
+            raise ValueError('MultiDOFJointTrajectory message too short')
+        if len(pts) > 1:
+            pts.sort(key=lambda r: r.t_ns)
+        return base, pts
+
+    def motor_row(self, data: bytes) -> tuple:
+        if data[0] != 0:
+            raise ValueError('not a CDR payload (bad encapsulation header)')
+        u32, iiI, _, _ = _ODOM_S[data[1] & 1]
+        sec, nsec, n1 = iiI.unpack_from(data, 4)
+        o = 16 + n1
+        o += -(o - 4) % 4
+        o, names = self._names_end(data, o, 1)
+        if names is not None:
+            self._perm = _rotor_permutation(names)
+        order = self._perm
+        c = _Cdr(data)
+        c.o = o
+        c.double_seq()                  # position
+        vel = c.double_seq()
+        t = sec * 1_000_000_000 + nsec
+        if order is _AS_IS:
+            if len(vel) != 4:
+                raise ValueError(f'JointState needs 4 rotor velocities, got {len(vel)}')
+            return (t, *vel)
+        if len(vel) != len(order[1]):
+            raise ValueError('JointState names and velocities differ in length')
+        i0, i1, i2, i3 = order[0]
+        return (t, vel[i0], vel[i1], vel[i2], vel[i3])
+
+    @staticmethod
+    def clock_ns(data: bytes) -> int:
+        return _Cdr(data).time_ns()
+
+    @staticmethod
+    def plan_ned(data: bytes, max_points: int = 5000) -> np.ndarray:
+        c = _Cdr(data)
+        c.header()
+        n = c.uint32()
+        step = max(1, math.ceil(n / max_points))
+        out = []
+        for i in range(n):
+            c.header()
+            pose = c.doubles(c.d7, 7)
+            if i % step == 0:
+                out.append(enu_to_ned(pose[0:3]))
+        return np.array(out, dtype=float).reshape(-1, 3)
+
+
+# ---------------------------------------------------------------------------
+# batch forms of quad_core.frames functions (rows of quaternions [w, x, y, z])
+# ---------------------------------------------------------------------------
+# The same formulas as quad_core.frames.quat_to_dcm / quat_angle_between / quat_to_yaw /
+# wrap_angle, vectorised over N rows for the analysis throughput; test_analyze checks
+# them against quad_core.frames on random and gimbal-lock attitudes.
+
+def batch_quat_normalize(Q: np.ndarray) -> np.ndarray:
+    return Q / np.linalg.norm(Q, axis=1, keepdims=True)
+
+
+def batch_quat_to_dcm(Q: np.ndarray) -> np.ndarray:
+    """(N, 4) unit q_a_b -> (N, 3, 3) R_a_b (quad_core.frames.quat_to_dcm per row)."""
+    w, x, y, z = Q[:, 0], Q[:, 1], Q[:, 2], Q[:, 3]
+    R = np.empty((len(Q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - w * z)
+    R[:, 0, 2] = 2 * (x * z + w * y)
+    R[:, 1, 0] = 2 * (x * y + w * z)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - w * x)
+    R[:, 2, 0] = 2 * (x * z - w * y)
+    R[:, 2, 1] = 2 * (y * z + w * x)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def batch_quat_angle_between(Q1: np.ndarray, Q2: np.ndarray) -> np.ndarray:
+    """Rotation angle [rad] between rows of two attitude arrays: 2 atan2(|vec(q1* q2)|,
+    |w(q1* q2)|) (quad_core.frames.quat_angle_between per row)."""
+    w1, v1 = Q1[:, 0], -Q1[:, 1:4]          # conjugate of q1
+    w2, v2 = Q2[:, 0], Q2[:, 1:4]
+    w = w1 * w2 - np.sum(v1 * v2, axis=1)
+    v = w1[:, None] * v2 + w2[:, None] * v1 + np.cross(v1, v2)
+    return 2.0 * np.arctan2(np.linalg.norm(v, axis=1), np.abs(w))
+
+
+def batch_quat_to_yaw(Q: np.ndarray) -> np.ndarray:
+    """ZYX yaw [rad] of rows of q_a_b (quad_core.frames.quat_to_yaw per row, including its
+    gimbal-lock rule: roll = 0, yaw = atan2(-r01, r11))."""
+    R = batch_quat_to_dcm(Q)
+    yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+    lock = np.hypot(R[:, 0, 0], R[:, 1, 0]) < EULER_GIMBAL_LOCK_TOL
+    if lock.any():
+        yaw[lock] = np.arctan2(-R[lock, 0, 1], R[lock, 1, 1])
+    return yaw
+
+
+def batch_wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles [rad] wrapped to [-pi, pi) (quad_core.frames.wrap_angle per element)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 # ---------------------------------------------------------------------------
@@ -257,6 +564,10 @@ class Decimator:
                 self.rows = self.rows[::2]
                 self.stride *= 2
         self._i += 1
+
+    def add_batch(self, A: np.ndarray):
+        for r in A.tolist():
+            self.add(r)
 
     def array(self, width: int) -> np.ndarray:
         return np.array(self.rows, dtype=float).reshape(-1, width)
@@ -284,6 +595,22 @@ class VectorStats:
         if n2 > self.norm_max ** 2 or self.t_norm_max_ns is None:
             self.norm_max = math.sqrt(n2)
             self.t_norm_max_ns = t_ns
+
+    def add_batch(self, E: np.ndarray, t_ns: list):
+        """E: (N, n) rows of errors at integer stamps t_ns."""
+        if not len(E):
+            return
+        self.n += len(E)
+        self.s += E.sum(axis=0)
+        E2 = E * E
+        self.s2 += E2.sum(axis=0)
+        np.maximum(self.maxabs, np.abs(E).max(axis=0), out=self.maxabs)
+        n2 = E2.sum(axis=1)
+        self.norm_s2 += float(n2.sum())
+        k = int(np.argmax(n2))
+        if self.t_norm_max_ns is None or n2[k] > self.norm_max ** 2:
+            self.norm_max = math.sqrt(float(n2[k]))
+            self.t_norm_max_ns = t_ns[k]
 
 
 @dataclass(frozen=True)
@@ -438,7 +765,6 @@ class SetpointTimeline:
         self.tol = int(tolerance_ns)
         self.times: list[int] = []
         self.points: list[RefPoint] = []
-        self.src: list[int] = []
         self.latest_stamp_ns: int | None = None
 
     def add(self, stamp: int, pts: list[RefPoint]):
@@ -447,13 +773,13 @@ class SetpointTimeline:
         if self.latest_stamp_ns is None or stamp >= self.latest_stamp_ns:
             # newer message: its points replace the older plan from its first point on
             k = bisect.bisect_left(self.times, pts[0].t_ns)
-            del self.times[k:], self.points[k:], self.src[k:]
+            if k < len(self.times):
+                del self.times[k:], self.points[k:]
             for p in pts:
                 if self.times and p.t_ns <= self.times[-1]:
                     continue   # duplicate time inside one message: first wins
                 self.times.append(p.t_ns)
                 self.points.append(p)
-                self.src.append(stamp)
             self.latest_stamp_ns = stamp
         else:
             # late, older message: fill only times nobody covers
@@ -463,7 +789,6 @@ class SetpointTimeline:
                     continue
                 self.times.insert(k, p.t_ns)
                 self.points.insert(k, p)
-                self.src.insert(k, stamp)
 
     def lookup(self, t: int, mode: str = 'match') -> tuple[RefPoint | None, str]:
         """Reference at t [ns] -> (point or None, 'exact' | 'interp' | 'nearest' | 'hold' |
@@ -492,27 +817,32 @@ class SetpointTimeline:
     def prune(self, before_ns: int):
         k = bisect.bisect_left(self.times, before_ns - 2 * self.tol) - 1
         if k > 0:
-            del self.times[:k], self.points[:k], self.src[:k]
+            del self.times[:k], self.points[:k]
 
 
 def _interp(a: RefPoint, b: RefPoint, t: int) -> RefPoint:
+    """Linear interpolation of p, v, a; normalised linear interpolation of q (short way)."""
     s = (t - a.t_ns) / (b.t_ns - a.t_ns)
-    qb = b.q_ned_frd_des if float(a.q_ned_frd_des @ b.q_ned_frd_des) >= 0 else -b.q_ned_frd_des
-    q = quat_normalize((1 - s) * a.q_ned_frd_des + s * qb)
-    yaw = wrap_angle(a.yaw_des_rad + s * wrap_angle(b.yaw_des_rad - a.yaw_des_rad))
-    return RefPoint(t, (1 - s) * a.p_ned_m + s * b.p_ned_m, (1 - s) * a.v_ned_mps + s * b.v_ned_mps,
-                    (1 - s) * a.a_ned_mps2 + s * b.a_ned_mps2, q, yaw, None)
+    ra, rb = a.row, b.row
+    sign = 1.0 if sum(ra[i] * rb[i] for i in range(9, 13)) >= 0 else -1.0
+    row = [(1 - s) * ra[i] + s * rb[i] for i in range(9)]
+    q = [(1 - s) * ra[i] + s * sign * rb[i] for i in range(9, 13)]
+    n = math.sqrt(sum(x * x for x in q))
+    return RefPoint(t, (*row, *(x / n for x in q)), None)
 
 
 class TrackingMonitor:
-    """Pairs odometry with the reference timeline and accumulates the errors."""
+    """Pairs odometry rows with the reference timeline and accumulates the errors in
+    batches (vectorised): e_p = p - p_ref, e_v = R_ned_frd v_frd - v_ref (NED), attitude
+    angle(q, q_des), yaw wrap(yaw(q) - yaw(q_des))."""
 
     WAIT_NS = 1_000_000_000
+    BATCH = 4096
 
     def __init__(self, tolerance_ns: int, series_cap: int = 4000):
         self.timeline = SetpointTimeline(tolerance_ns)
-        self.pending: list[tuple[int, VehicleState]] = []
-        self._pend_head = 0
+        self.pending: list[tuple] = []
+        self._head = 0
         self.newest_odom_ns: int | None = None
         self.e_p = VectorStats(3)
         self.e_v = VectorStats(3)
@@ -521,56 +851,81 @@ class TrackingMonitor:
         self.how = {'exact': 0, 'interp': 0, 'nearest': 0, 'unmatched': 0}
         self.series = Decimator(series_cap)      # t, e_p xyz, |e_v|, e_att, e_yaw
         self.ref_path = Decimator(series_cap)    # t, p_ref xyz
+        self._odom_b: list[tuple] = []
+        self._ref_b: list[tuple] = []
 
     def add_setpoint(self, stamp: int, pts: list[RefPoint]):
         self.timeline.add(stamp, pts)
         self._resolve(final=False)
 
-    def add_odom(self, t: int, st: VehicleState):
-        self.pending.append((t, st))
-        self.newest_odom_ns = t if self.newest_odom_ns is None else max(self.newest_odom_ns, t)
-        self._resolve(final=False)
+    def add_odom(self, row: tuple):
+        self.pending.append(row)
+        t = row[0]
+        if self.newest_odom_ns is None or t > self.newest_odom_ns:
+            self.newest_odom_ns = t
+        ls = self.timeline.latest_stamp_ns
+        if ls is not None and ls >= t:
+            self._resolve(final=False)
+        elif t - self.pending[self._head][0] > self.WAIT_NS or len(self.pending) - self._head > 200_000:
+            self._resolve(final=False)
 
     def _ready(self, t: int) -> bool:
         ls = self.timeline.latest_stamp_ns
         return ((ls is not None and ls >= t) or self.newest_odom_ns - t > self.WAIT_NS
-                or len(self.pending) - self._pend_head > 200_000)
+                or len(self.pending) - self._head > 200_000)
 
     def _resolve(self, final: bool):
         P = self.pending
-        i = start = self._pend_head
+        i = start = self._head
         t = None
+        lookup = self.timeline.lookup
+        how = self.how
         while i < len(P) and (final or self._ready(P[i][0])):
-            t, st = P[i]
-            self._pair(t, st)
+            row = P[i]
+            t = row[0]
+            ref, h = lookup(t)
+            how[h] += 1
+            if ref is not None:
+                self._odom_b.append(row)
+                self._ref_b.append(ref.row)
             i += 1
         if i > start:
-            self._pend_head = i
+            self._head = i
             if i > 1024 or i == len(P):
                 del P[:i]
-                self._pend_head = 0
-            oldest = P[self._pend_head][0] if self._pend_head < len(P) else t
+                self._head = 0
+            oldest = P[self._head][0] if self._head < len(P) else t
             self.timeline.prune(oldest)
+            if len(self._odom_b) >= self.BATCH:
+                self._flush()
+
+    def _flush(self):
+        if not self._odom_b:
+            return
+        O = np.array(self._odom_b, dtype=float)
+        Rf = np.array(self._ref_b, dtype=float)
+        t_ns = [r[0] for r in self._odom_b]
+        self._odom_b, self._ref_b = [], []
+        q = batch_quat_normalize(O[:, 4:8])
+        qd = batch_quat_normalize(Rf[:, 9:13])
+        R = batch_quat_to_dcm(q)
+        v_ned = np.einsum('nij,nj->ni', R, O[:, 8:11])
+        e_p = O[:, 1:4] - Rf[:, 0:3]
+        e_v = v_ned - Rf[:, 3:6]
+        e_att = batch_quat_angle_between(q, qd)
+        e_yaw = batch_wrap_angle(batch_quat_to_yaw(q) - batch_quat_to_yaw(qd))
+        self.e_p.add_batch(e_p, t_ns)
+        self.e_v.add_batch(e_v, t_ns)
+        self.e_att.add_batch(e_att[:, None], t_ns)
+        self.e_yaw.add_batch(e_yaw[:, None], t_ns)
+        ts = O[:, 0] * 1e-9
+        ev_n = np.linalg.norm(e_v, axis=1)
+        self.series.add_batch(np.column_stack([ts, e_p, ev_n, e_att, e_yaw]))
+        self.ref_path.add_batch(np.column_stack([ts, Rf[:, 0:3]]))
 
     def finish(self):
         self._resolve(final=True)
-
-    def _pair(self, t: int, st: VehicleState):
-        ref, how = self.timeline.lookup(t)
-        self.how[how] += 1
-        if ref is None:
-            return
-        e_p = st.p_ned_m - ref.p_ned_m
-        e_v = st.v_ned_mps - ref.v_ned_mps
-        e_att = quat_angle_between(st.q_ned_frd, ref.q_ned_frd_des)
-        e_yaw = wrap_angle(quat_to_yaw(st.q_ned_frd) - ref.yaw_des_rad)
-        self.e_p.add(e_p, t)
-        self.e_v.add(e_v, t)
-        self.e_att.add(np.array([e_att]), t)
-        self.e_yaw.add(np.array([e_yaw]), t)
-        ts = t * 1e-9
-        self.series.add((ts, e_p[0], e_p[1], e_p[2], math.sqrt(float(e_v @ e_v)), e_att, e_yaw))
-        self.ref_path.add((ts, ref.p_ned_m[0], ref.p_ned_m[1], ref.p_ned_m[2]))
+        self._flush()
 
 
 @dataclass(frozen=True)
@@ -591,13 +946,15 @@ class TrackingReport:
 # ---------------------------------------------------------------------------
 
 class MotorMonitor:
-    """Saturation of the commanded rotor speeds. A command is 'at max' when
-    w >= w_max - tol*(w_max - w_min), 'at min' when w <= w_min + tol*(w_max - w_min).
-    With ``infer=True`` w_max / w_min are the observed extremes, known only at the end: the
-    counts then come from histograms (0.5 rad/s bins over 0..20000 rad/s) of each rotor's
-    speed and of each command's largest / smallest speed, exact up to the bin width."""
+    """Saturation of the commanded rotor speeds (rows t_ns, w0..w3 [rad/s], batched). A
+    command is 'at max' when w >= w_max - tol*(w_max - w_min), 'at min' when
+    w <= w_min + tol*(w_max - w_min). With ``infer=True`` w_max / w_min are the observed
+    extremes, known only at the end: the counts then come from histograms (0.5 rad/s bins
+    over 0..20000 rad/s) of each rotor's speed and of each command's largest / smallest
+    speed, exact up to the bin width."""
     BIN = 0.5
     NBINS = 40000
+    BATCH = 4096
 
     def __init__(self, w_min: float, w_max: float, tol: float, infer: bool = False,
                  series_cap: int = 4000):
@@ -610,27 +967,42 @@ class MotorMonitor:
         self.obs_min = np.full(4, np.inf)
         self.s = np.zeros(4)
         self.series = Decimator(series_cap)
+        self._b: list[tuple] = []
         if infer:
             # rows 0-3: rotors, 4: per-command max, 5: per-command min
-            self.hist = np.zeros((6, self.NBINS), dtype=np.int32)
+            self.hist = np.zeros((6, self.NBINS), dtype=np.int64)
 
-    def add(self, t: int, w: np.ndarray):
-        self.n += 1
-        self.s += w
-        np.maximum(self.obs_max, w, out=self.obs_max)
-        np.minimum(self.obs_min, w, out=self.obs_min)
-        self.series.add((t * 1e-9, *w.tolist()))
+    def add(self, row: tuple):
+        self._b.append(row)
+        if len(self._b) >= self.BATCH:
+            self._flush()
+
+    def _flush(self):
+        if not self._b:
+            return
+        M = np.array(self._b, dtype=float)
+        self._b = []
+        W = M[:, 1:5]
+        self.n += len(W)
+        self.s += W.sum(axis=0)
+        np.maximum(self.obs_max, W.max(axis=0), out=self.obs_max)
+        np.minimum(self.obs_min, W.min(axis=0), out=self.obs_min)
+        self.series.add_batch(np.column_stack([M[:, 0] * 1e-9, W]))
         if self.infer:
-            b = np.clip((np.append(w, (w.max(), w.min())) / self.BIN).astype(np.int64), 0, self.NBINS - 1)
-            self.hist[np.arange(6), b] += 1
+            V = np.column_stack([W, W.max(axis=1), W.min(axis=1)])
+            B = np.clip((V / self.BIN).astype(np.int64), 0, self.NBINS - 1)
+            for k in range(6):
+                self.hist[k] += np.bincount(B[:, k], minlength=self.NBINS)
             return
         band = self.tol * (self.w_max - self.w_min)
-        mx = w >= self.w_max - band
-        mn = w <= self.w_min + band
-        self.at_max += mx
-        self.at_min += mn
-        if mx.any() or mn.any():
-            self.any_sat += 1
+        mx = W >= self.w_max - band
+        mn = W <= self.w_min + band
+        self.at_max += mx.sum(axis=0)
+        self.at_min += mn.sum(axis=0)
+        self.any_sat += int(np.count_nonzero(mx.any(axis=1) | mn.any(axis=1)))
+
+    def finish(self):
+        self._flush()
 
     def inferred(self) -> tuple[float, float, list, list, float]:
         """(w_min, w_max, frac_at_max per rotor, frac_at_min per rotor, frac_any) from the
@@ -669,8 +1041,8 @@ class GroundMonitor:
     """Ground contacts from odometry (the simulator's ground plane is z_ned = 0 for the
     centre of mass). In contact while z_ned >= -contact_height_m. A touchdown is the first
     sample in contact after being airborne; its impact speed is the downward velocity
-    v_ned.z at that sample (or the last airborne sample, whichever is larger). A contact is
-    a crash if the impact speed exceeds crash_speed_mps or the tilt (angle between body z
+    v_ned.z at that sample (or at the last airborne sample, whichever is larger). A contact
+    is a crash if the impact speed exceeds crash_speed_mps or the tilt (angle between body z
     and NED z) exceeds crash_tilt_rad at any sample of the contact."""
 
     def __init__(self, contact_height_m: float, crash_speed_mps: float, crash_tilt_rad: float,
@@ -686,22 +1058,27 @@ class GroundMonitor:
         self._last_vz = 0.0
         self._last_t: int | None = None
         self.ground_ns = 0
-        self.total_ns = 0
         self.min_z = math.inf
-        self.max_tilt = 0.0
 
-    def add(self, t: int, st: VehicleState):
-        R = quat_to_dcm(st.q_ned_frd)
-        tilt = math.acos(max(-1.0, min(1.0, float(R[2, 2]))))
-        vz = float((R @ st.v_frd_mps)[2])
-        z = float(st.p_ned_m[2])
-        self.min_z = min(self.min_z, z)
-        contact = z >= -self.h
-        if self._last_t is not None and t > self._last_t:
-            dt = t - self._last_t
-            self.total_ns += dt
-            if contact and self._in_contact:
-                self.ground_ns += dt
+    def add_rows(self, O: np.ndarray, t_ns: list):
+        """A batch of ODOM rows (float array) with their integer stamps."""
+        if not len(O):
+            return
+        q = batch_quat_normalize(O[:, 4:8])
+        R = batch_quat_to_dcm(q)
+        vz = np.einsum('nj,nj->n', R[:, 2, :], O[:, 8:11])
+        tilt = np.arccos(np.clip(R[:, 2, 2], -1.0, 1.0))
+        z = O[:, 3]
+        self.min_z = min(self.min_z, float(z.min()))
+        for t, zi, vi, ti in zip(t_ns, z.tolist(), vz.tolist(), tilt.tolist()):
+            self.add(t, zi, vi, ti)
+
+    def add(self, t: int, z_ned: float, vz_ned: float, tilt: float):
+        """One sample: stamp [ns], z_ned [m], downward velocity v_ned.z [m/s], tilt [rad]."""
+        self.min_z = min(self.min_z, z_ned)
+        contact = z_ned >= -self.h
+        if self._last_t is not None and t > self._last_t and contact and self._in_contact:
+            self.ground_ns += t - self._last_t
         if self.started_on_ground is None:
             self.started_on_ground = contact
             self._in_contact = contact
@@ -711,15 +1088,13 @@ class GroundMonitor:
         elif contact and not self._in_contact:
             self._in_contact = True
             self.n_touchdowns += 1
-            self._cur = {'t_s': t * 1e-9, 'impact_speed_mps': max(vz, self._last_vz),
+            self._cur = {'t_s': t * 1e-9, 'impact_speed_mps': max(vz_ned, self._last_vz),
                          'max_tilt_rad': tilt, 'initial': False}
         elif not contact and self._in_contact:
             self._close(t)
-        if self._in_contact and self._cur is not None:
-            self._cur['max_tilt_rad'] = max(self._cur['max_tilt_rad'], tilt)
-        if self._in_contact:
-            self.max_tilt = max(self.max_tilt, tilt)
-        self._last_vz = vz
+        if self._in_contact and self._cur is not None and tilt > self._cur['max_tilt_rad']:
+            self._cur['max_tilt_rad'] = tilt
+        self._last_vz = vz_ned
         self._last_t = t
 
     def _close(self, t_end: int | None):
@@ -732,9 +1107,8 @@ class GroundMonitor:
         c['crash'] = bool(c['impact_speed_mps'] > self.v_crash or c['max_tilt_rad'] > self.tilt_crash)
         if c['crash']:
             self.n_crashes += 1
-        if not c['initial'] or c['crash']:
-            if len(self.events) < self.max_events:
-                self.events.append(c)
+        if (not c['initial'] or c['crash']) and len(self.events) < self.max_events:
+            self.events.append(c)
 
     def finish(self):
         if self._in_contact:
@@ -779,13 +1153,13 @@ class TimingMonitor:
             self.first = rec
         self.last = rec
 
-    def add_stamp(self, t: int):
+    def add_stamps(self, first: int, last: int):
         # fallback sim span from odometry stamps when /clock was not recorded
         if self.stamp_first is None:
-            self.stamp_first = t
-        self.stamp_last = t
+            self.stamp_first = first
+        self.stamp_last = last
 
-    def report(self, log_span: tuple[int | None, int | None]) -> 'TimingReport':
+    def report(self) -> 'TimingReport':
         if self.first is not None and self.n >= 2:
             sim = (self.last[0] - self.first[0]) * 1e-9
             wall, src = None, None
@@ -822,7 +1196,8 @@ class AnalysisOptions:
     """vehicle: name/path for quad_core.vehicle.load_vehicle, or 'infer' (rotor limits
     from the data); rotor_min/max_radps override the vehicle's; sat_tol: saturation band
     as a fraction of the speed range; match_tolerance_s: setpoint matching tolerance;
-    namespace: the vehicle namespace (None: the only one with odom_ned)."""
+    namespace: the vehicle namespace (None: the only one with odom_ned); fast_decode: decode
+    the stack messages with FastDecoder (False: MessageDecoder, exact but ~10x slower)."""
     vehicle: str = 'crazyflie'
     rotor_min_radps: float | None = None
     rotor_max_radps: float | None = None
@@ -834,6 +1209,7 @@ class AnalysisOptions:
     crash_tilt_deg: float = 60.0
     series_cap: int = 4000
     progress: bool | None = None
+    fast_decode: bool = True
 
 
 @dataclass(frozen=True)
@@ -853,7 +1229,13 @@ class FlightSeries:
 
 @dataclass(frozen=True)
 class AnalysisReport:
-    """Everything ``analyze`` reports; :meth:`to_dict` gives the --json document."""
+    """Everything ``analyze`` reports; :meth:`to_dict` gives the --json document.
+
+    complete: False when ``problems`` is not empty (truncated recording, stack topics that
+    could not be decoded): the numbers then cover only what was readable. ``warnings`` do
+    not make a report partial (e.g. commands above the vehicle's max speed).
+    log_time_is_wall: the MCAP log times are wall-clock times (else sim time).
+    """
     recording: str
     namespace: str | None
     complete: bool
@@ -861,6 +1243,7 @@ class AnalysisReport:
     warnings: list
     messages: int
     bytes: int
+    log_time_is_wall: bool | None
     topics: dict
     tracking: TrackingReport | None
     motors: MotorReport | None
@@ -872,7 +1255,7 @@ class AnalysisReport:
     def to_dict(self) -> dict:
         d = {'schema': JSON_SCHEMA}
         for k in ('recording', 'namespace', 'complete', 'problems', 'warnings', 'messages', 'bytes',
-                  'vehicle'):
+                  'log_time_is_wall', 'vehicle'):
             d[k] = getattr(self, k)
         d['topics'] = {k: asdict(v) for k, v in self.topics.items()}
         for k in ('tracking', 'motors', 'ground', 'timing'):
@@ -899,6 +1282,8 @@ class FlightAnalyzer:
     """Streaming analysis: feed RawMessage in (roughly) time order, then :meth:`report`.
     The namespace must be known before feeding (see :func:`choose_namespace`)."""
 
+    ODOM_BATCH = 4096
+
     def __init__(self, opts: AnalysisOptions, namespace: str, label: str = ''):
         self.opts = opts
         self.ns = namespace
@@ -915,7 +1300,8 @@ class FlightAnalyzer:
             w_min = opts.rotor_min_radps if opts.rotor_min_radps is not None else w_min
             src, infer = 'option', False
         self.vehicle_name = src if src in ('inferred', 'option') else opts.vehicle
-        self.decoder = MessageDecoder()
+        self.exact = MessageDecoder()
+        self.fast = FastDecoder() if opts.fast_decode else None
         self.topics: dict[str, TopicMonitor] = {}
         self.tracking = TrackingMonitor(int(round(opts.match_tolerance_s * 1e9)), opts.series_cap)
         self.motors = MotorMonitor(w_min, w_max, opts.sat_tol, infer, opts.series_cap)
@@ -924,19 +1310,18 @@ class FlightAnalyzer:
                                     math.radians(opts.crash_tilt_deg))
         self.timing = TimingMonitor()
         self.odom_path = Decimator(opts.series_cap)
+        self._odom_b: list[tuple] = []
         self.plan: np.ndarray | None = None
-        self._roles: dict[str, str | None] = {}
+        self._handlers: dict = {}
         self.undecodable: dict[str, str] = {}    # topic -> reason
         self.decode_errors: dict[str, int] = {}
         self.first_decode_error: dict[str, str] = {}
+        self.fast_fallbacks = 0
         self.n = 0
         self.first_log_ns: int | None = None
         self.last_log_ns: int | None = None
 
     def _role(self, ch: ChannelInfo) -> str | None:
-        r = self._roles.get(ch.topic, False)
-        if r is not False:
-            return r
         ns, base = split_topic(ch.topic)
         role = None
         if base == 'clock' and ns in ('', self.ns):
@@ -952,55 +1337,108 @@ class FlightAnalyzer:
                 why = f"type '{ch.schema_name or '<none>'}' (expected {want})"
             else:
                 try:
-                    self.decoder.cls(want)
+                    self.exact.cls(want)
                 except RecordingError as e:
                     why = e.detail
             if why:
                 self.undecodable[ch.topic] = why
                 role = None
-        self._roles[ch.topic] = role
         return role
+
+    def _decoder(self, method: str):
+        """The decode function for a row method: FastDecoder's, falling back to the exact
+        decoder for a message it does not understand."""
+        exact = getattr(self.exact, method)
+        if self.fast is None:
+            return exact
+        fast = getattr(self.fast, method)
+
+        def dec(data):
+            try:
+                return fast(data)
+            except (ValueError, struct.error, UnicodeDecodeError, IndexError):
+                self.fast_fallbacks += 1   # unexpected layout: the exact decoder decides
+                return exact(data)
+        return dec
+
+    def _handler(self, role: str):
+        """A function handling one RawMessage of the role (decode + feed the monitors)."""
+        if role == 'odom_ned':
+            dec = self._decoder('odom_row')
+            buf = self._odom_b
+            add = self.tracking.add_odom
+
+            def h(m):
+                row = dec(m.data)
+                buf.append(row)
+                if len(buf) >= self.ODOM_BATCH:
+                    self._flush_odom()
+                add(row)
+        elif role == 'motor_speeds':
+            dec = self._decoder('motor_row')
+            add = self.motors.add
+
+            def h(m):
+                add(dec(m.data))
+        elif role == 'setpoint':
+            dec = self._decoder('setpoint_points')
+            add = self.tracking.add_setpoint
+
+            def h(m):
+                add(*dec(m.data))
+        elif role == 'clock':
+            dec = self._decoder('clock_ns')
+            add = self.timing.add_clock
+
+            def h(m):
+                add(dec(m.data), m.log_time_ns, m.publish_time_ns)
+        else:  # plan
+            dec = self._decoder('plan_ned')
+
+            def h(m):
+                self.plan = dec(m.data)
+        return h
 
     def feed(self, m: RawMessage):
         self.n += 1
-        ch = m.channel
-        tm = self.topics.get(ch.topic)
+        topic = m.channel.topic
+        log = m.log_time_ns
+        tm = self.topics.get(topic)
         if tm is None:
-            tm = self.topics[ch.topic] = TopicMonitor(ch)
-        tm.add(m.log_time_ns, len(m.data))
-        if self.first_log_ns is None:
-            self.first_log_ns = m.log_time_ns
-        self.last_log_ns = m.log_time_ns
-        role = self._role(ch)
-        if role is None:
+            tm = self.topics[topic] = TopicMonitor(m.channel)
+            role = self._role(m.channel)
+            self._handlers[topic] = None if role is None else self._handler(role)
+            if self.first_log_ns is None:
+                self.first_log_ns = log
+        tm.add(log, len(m.data))
+        self.last_log_ns = log
+        h = self._handlers[topic]
+        if h is None:
             return
         try:
-            msg = self.decoder.msg(m)
-            if role == 'odom_ned':
-                t, st = self.decoder.odom(msg)
-                self.odom_path.add((t * 1e-9, *st.p_ned_m.tolist()))
-                self.ground.add(t, st)
-                self.timing.add_stamp(t)
-                self.tracking.add_odom(t, st)
-            elif role == 'setpoint':
-                stamp, pts = self.decoder.setpoint(msg)
-                self.tracking.add_setpoint(stamp, pts)
-            elif role == 'motor_speeds':
-                t, w = self.decoder.motor_speeds(msg)
-                self.motors.add(t, w)
-            elif role == 'clock':
-                self.timing.add_clock(self.decoder.clock(msg), m.log_time_ns, m.publish_time_ns)
-            elif role == 'plan':
-                self.plan = self.decoder.plan(msg)
-        except (ValueError, TypeError, AttributeError, IndexError, RuntimeError) as e:
+            h(m)
+        except (ValueError, TypeError, AttributeError, IndexError, RuntimeError, struct.error) as e:
             # rclpy raises RMWError (a RuntimeError) for bytes that do not deserialize
-            n = self.decode_errors.get(ch.topic, 0)
-            self.decode_errors[ch.topic] = n + 1
+            n = self.decode_errors.get(topic, 0)
+            self.decode_errors[topic] = n + 1
             if n == 0:
-                self.first_decode_error[ch.topic] = f'{type(e).__name__}: {e}'
+                self.first_decode_error[topic] = f'{type(e).__name__}: {e}'
+
+    def _flush_odom(self):
+        if not self._odom_b:
+            return
+        rows = list(self._odom_b)
+        self._odom_b.clear()      # same list object: the odom handler holds it
+        O = np.array(rows, dtype=float)
+        t_ns = [r[0] for r in rows]
+        self.ground.add_rows(O, t_ns)
+        self.timing.add_stamps(t_ns[0], t_ns[-1])
+        self.odom_path.add_batch(np.column_stack([O[:, 0] * 1e-9, O[:, 1:4]]))
 
     def report(self, recording: Recording, problems: list[str]) -> AnalysisReport:
+        self._flush_odom()
         self.tracking.finish()
+        self.motors.finish()
         self.ground.finish()
         problems = list(problems)
         for topic, why in sorted(self.undecodable.items()):
@@ -1044,16 +1482,22 @@ class FlightAnalyzer:
             ground = GroundReport(g.h, g.v_crash, g.tilt_crash, g.started_on_ground,
                                   g.n_touchdowns, g.n_crashes, g.ground_ns * 1e-9,
                                   g.min_z if math.isfinite(g.min_z) else None, list(g.events))
-        timing = self.timing.report((self.first_log_ns, self.last_log_ns))
+        timing = self.timing.report()
         if recording.truncation is not None:
             problems.insert(0, recording.truncation.describe())
+        if tracking is not None and tracking.matched['unmatched'] and not any(
+                tracking.matched[k] for k in ('exact', 'interp', 'nearest')):
+            warnings.append('no odometry stamp matched a setpoint time (within '
+                            f'{self.opts.match_tolerance_s} s): try --match-tolerance')
+        w_lim = (mm.w_max, mm.w_min) if not mm.infer or not mm.n else (
+            float(mm.obs_max.max()), float(mm.obs_min.min()))
         series = FlightSeries(self.label or str(recording.path), self.odom_path.array(4),
                               tr.ref_path.array(4), tr.series.array(7), mm.series.array(5),
-                              self.plan, mm.w_max if not mm.infer else float(mm.obs_max.max(initial=1.0)),
-                              mm.w_min if not mm.infer else float(mm.obs_min.min(initial=0.0)))
-        return AnalysisReport(str(recording.path), self.ns, not problems, problems, warnings, self.n,
-                              recording.total_bytes, topics, tracking, motors, ground, timing,
-                              self.vehicle_name, series)
+                              self.plan, w_lim[0], w_lim[1])
+        wall = None if self.first_log_ns is None else self.first_log_ns > _WALL_NS_MIN
+        return AnalysisReport(str(recording.path), self.ns, not problems, problems, warnings,
+                              self.n, recording.total_bytes, wall, topics, tracking, motors,
+                              ground, timing, self.vehicle_name, series)
 
 
 def _s(ns):

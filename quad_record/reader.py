@@ -38,13 +38,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, NamedTuple
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
-from mcap.stream_reader import breakup_chunk
+from mcap.records import Channel, Footer, Header, Schema
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 
@@ -93,9 +92,8 @@ class ChannelInfo:
         return default
 
 
-@dataclass(frozen=True)
-class RawMessage:
-    """One serialized message.
+class RawMessage(NamedTuple):
+    """One serialized message (a NamedTuple: created once per message, so cheap).
 
     log_time_ns: MCAP log time [ns] (rosbag2: the time the recorder received it).
     publish_time_ns: MCAP publish time [ns] (rosbag2: the send time, when known).
@@ -133,6 +131,32 @@ class Truncation:
 
 class _ShortRead(Exception):
     pass
+
+
+_REC_HEAD = struct.Struct('<BQ')        # opcode, record length
+_MSG_HEAD = struct.Struct('<HIQQ')      # channel id, sequence, log time, publish time (22 bytes)
+_CHUNK_HEAD = struct.Struct('<QQQII')   # start, end, uncompressed size, crc, compression length
+
+
+def _chunk_payload(path, body: bytes, offset: int) -> bytes:
+    """The (decompressed) records of a Chunk record body (MCAP spec: Chunk)."""
+    _, _, usize, _, clen = _CHUNK_HEAD.unpack_from(body, 0)
+    o = 32 + clen
+    comp = body[32:o].decode('utf-8')
+    (dlen,) = struct.unpack_from('<Q', body, o)
+    data = body[o + 8:o + 8 + dlen]
+    if len(data) != dlen:
+        raise RecordingError('corrupt', path, f'chunk at byte {offset}: data length mismatch')
+    if comp == '':
+        return data
+    if comp == 'zstd':
+        import zstandard
+        return zstandard.decompress(data, usize)
+    if comp == 'lz4':
+        import lz4.frame
+        return lz4.frame.decompress(data)
+    raise RecordingError('unsupported', path, f"chunk at byte {offset}: compression '{comp}' "
+                         'is not supported (zstd, lz4 or none)')
 
 
 def resolve_recording(path) -> tuple[list[Path], dict | None]:
@@ -315,27 +339,34 @@ class Recording:
                         raise _ShortRead()  # record claims more bytes than the file has left
                     body = r.read(length)
                     self.bytes_read = done_before + r.pos
-                    if op == Opcode.MESSAGE or op == Opcode.CHUNK:
+                    if op == Opcode.CHUNK or op == Opcode.MESSAGE:
                         if op == Opcode.CHUNK:
-                            chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
-                            recs = breakup_chunk(chunk, validate_crc=False)
+                            payload = _chunk_payload(path, body, rec_start)
                         else:
-                            recs = [Message.read(ReadDataStream(io.BytesIO(body)), length)]
-                        for rec in recs:
-                            if isinstance(rec, Message):
-                                ch = chans.get(rec.channel_id)
+                            payload = head + body   # a lone message record: same loop
+                        o, end = 0, len(payload)
+                        while o < end:
+                            rop, rlen = _REC_HEAD.unpack_from(payload, o)
+                            o += 9
+                            if o + rlen > end:
+                                raise RecordingError('corrupt', path, f'chunk at byte {rec_start}: '
+                                                     'record runs past the end of the chunk')
+                            if rop == Opcode.MESSAGE:
+                                cid, seq, lt, pt = _MSG_HEAD.unpack_from(payload, o)
+                                ch = chans.get(cid)
                                 if ch is None:
                                     raise RecordingError('corrupt', path, f'message at byte {rec_start} '
-                                                         f'refers to unknown channel id {rec.channel_id}')
-                                if topics is not None and ch.topic not in topics:
-                                    continue
-                                self.message_count += 1
-                                yield RawMessage(ch, rec.log_time, rec.publish_time, rec.sequence,
-                                                 rec.data)
-                            elif isinstance(rec, Schema):
-                                schemas[rec.id] = rec
-                            elif isinstance(rec, Channel):
-                                self._add_channel(path, rec, schemas, chans)
+                                                         f'refers to unknown channel id {cid}')
+                                if topics is None or ch.topic in topics:
+                                    self.message_count += 1
+                                    yield RawMessage(ch, lt, pt, seq, payload[o + 22:o + rlen])
+                            elif rop == Opcode.SCHEMA:
+                                sc = Schema.read(ReadDataStream(io.BytesIO(payload[o:o + rlen])))
+                                schemas[sc.id] = sc
+                            elif rop == Opcode.CHANNEL:
+                                self._add_channel(path, Channel.read(ReadDataStream(
+                                    io.BytesIO(payload[o:o + rlen]))), schemas, chans)
+                            o += rlen
                     elif op == Opcode.SCHEMA:
                         s = Schema.read(ReadDataStream(io.BytesIO(body)))
                         schemas[s.id] = s

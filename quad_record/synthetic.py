@@ -96,7 +96,6 @@ def write_synthetic_flight(path, cfg: SyntheticFlight = SyntheticFlight(), overw
     a node (and replay's controller-in-the-loop) decodes them; the state's
     rotor_speeds_radps is the previous command. Needs setpoint_every == 1."""
     from quad_core.types import VehicleState
-    from builtin_interfaces.msg import Duration  # noqa: F401  (ROS types only here)
     from geometry_msgs.msg import PoseStamped, Transform, Twist
     from nav_msgs.msg import Odometry, Path
     from rclpy.serialization import serialize_message
@@ -116,15 +115,14 @@ def write_synthetic_flight(path, cfg: SyntheticFlight = SyntheticFlight(), overw
     rel = QosProfile(depth=10)
     latched = QosProfile(depth=1, durability='transient_local')
     counts = {}
+    from quad_record.msgdefs import MessageDefinition
     with BagWriter(path, opts) as bag:
         for role, (name, typ) in topics.items():
             typ = cfg.type_overrides.get(role, typ)
-            from quad_record.msgdefs import MessageDefinition
             d = None if typ == topics[role][1] else MessageDefinition(typ, 'ros2msg', '# unknown\n')
             bag.add_topic(TopicInfo(name, typ, (latched if role == 'plan' else rel,), definition=d))
             counts[name] = 0
         for name, typ in cfg.extra_topics:
-            from quad_record.msgdefs import MessageDefinition
             bag.add_topic(TopicInfo(name, typ, (rel,), definition=MessageDefinition(typ, 'ros2msg', '')))
             counts[name] = 0
 

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from quad_core.types import VehicleState
 from quad_record.analyze import (AnalysisOptions, GroundMonitor, IntervalStats, RefPoint,
                                  SetpointTimeline, analyze_recording, choose_namespace)
 from quad_record.bag import BagWriter, BagWriterOptions, CompressionType, TopicInfo
@@ -198,12 +197,11 @@ def test_motor_limits_inferred(flight):
     assert r.motors.frac_at_max[0] > 0.05
 
 
-def _state(z, vz=0.0, tilt=0.0):
+def _odom_row(t, z, vz=0.0, tilt=0.0):
     q = Rotation.from_euler('x', tilt).as_quat()  # x, y, z, w
     # v_frd such that v_ned.z = vz
     v_frd = Rotation.from_euler('x', tilt).inv().apply([0.0, 0.0, vz])
-    return VehicleState(np.array([0.0, 0.0, z]), v_frd, np.array([q[3], q[0], q[1], q[2]]),
-                        np.zeros(3), np.zeros(4))
+    return (t, 0.0, 0.0, z, q[3], q[0], q[1], q[2], *v_frd, 0.0, 0.0, 0.0)
 
 
 def test_ground_contacts_and_crashes():
@@ -214,9 +212,13 @@ def test_ground_contacts_and_crashes():
            + [(-0.2, 0.4, 0.0), (0.0, 0.4, 0.0)] + [(0.0, 0.0, 0.0)] * 3   # gentle landing
            + [(-1.0, 0.0, 0.0)] * 3 + [(-0.1, 3.0, 0.0), (0.0, 3.0, 0.0)]  # hard landing: crash
            + [(-1.0, 0.0, 0.0)] * 2 + [(0.0, 0.2, 1.3)] + [(-2.0, 0.0, 0.0)])  # tip over: crash
+    rows = []
     for z, vz, tilt in seq:
-        g.add(t, _state(z, vz, tilt))
+        rows.append(_odom_row(t, z, vz, tilt))
         t += dt
+    # in two batches: state carries over between batches
+    g.add_rows(np.array(rows[:7], float), [r[0] for r in rows[:7]])
+    g.add_rows(np.array(rows[7:], float), [r[0] for r in rows[7:]])
     g.finish()
     assert g.started_on_ground is True
     assert g.n_touchdowns == 3
@@ -255,8 +257,7 @@ def test_ground_end_to_end(rec_dir):
 # ---------------------------------------------------------------------------
 
 def _pt(t_ns, x):
-    return RefPoint(t_ns, np.array([x, 0.0, 0.0]), np.zeros(3), np.zeros(3),
-                    np.array([1.0, 0.0, 0.0, 0.0]), 0.0)
+    return RefPoint(t_ns, (x, 0.0, 0.0) + (0.0,) * 6 + (1.0, 0.0, 0.0, 0.0))
 
 
 def test_timeline_newer_horizon_replaces_older_tail():
@@ -264,13 +265,13 @@ def test_timeline_newer_horizon_replaces_older_tail():
     tl.add(0, [_pt(0, 0.0), _pt(10, 1.0), _pt(20, 2.0), _pt(30, 3.0)])
     tl.add(15, [_pt(15, 10.0), _pt(25, 20.0)])         # new plan from t = 15 on
     assert tl.times == [0, 10, 15, 25]
-    assert tl.lookup(20)[1] == 'interp' and tl.lookup(20)[0].p_ned_m[0] == pytest.approx(15.0)
-    assert tl.lookup(10)[0].p_ned_m[0] == 1.0 and tl.lookup(10)[1] == 'exact'
+    assert tl.lookup(20)[1] == 'interp' and tl.lookup(20)[0].row[0] == pytest.approx(15.0)
+    assert tl.lookup(10)[0].row[0] == 1.0 and tl.lookup(10)[1] == 'exact'
     tl.add(5, [_pt(5, -1.0), _pt(25, 99.0)])           # late older message: only fills gaps
-    assert tl.times == [0, 5, 10, 15, 25] and tl.lookup(25)[0].p_ned_m[0] == 20.0
+    assert tl.times == [0, 5, 10, 15, 25] and tl.lookup(25)[0].row[0] == 20.0
     assert tl.lookup(40)[1] == 'unmatched'              # 15 beyond the last point, tol 5
     assert tl.lookup(28)[1] == 'nearest'
-    assert tl.lookup(27, 'hold')[0].p_ned_m[0] == 20.0
+    assert tl.lookup(27, 'hold')[0].row[0] == 20.0
 
 
 def test_interval_stats_median_and_gaps():

@@ -1,0 +1,493 @@
+"""Planner node (``planner_node``): trajectory from parameters, setpoint horizons on the
+control grid, the whole plan as a latched nav_msgs/Path, replanning to goal poses.
+
+Topics (names relative to the node namespace):
+
+* sub ``odom_ned`` (nav_msgs/Odometry, map_ned -> base_link_frd): current state and
+  the time base (its integer-nanosecond header stamps, sim time in lockstep).
+* sub ``goal_pose`` (geometry_msgs/PoseStamped, frame 'map' = ENU or 'map_ned', a
+  frame prefix such as 'uav1/map' allowed): replan a minimum-snap path to the goal.
+* pub ``setpoint`` (trajectory_msgs/MultiDOFJointTrajectory): a horizon of full
+  Setpoints (quad_ros.conversions encoding) at t_i = t_start + i * horizon_dt.
+* pub ``planned_path`` (nav_msgs/Path, frame 'map' ENU, transient-local depth 1).
+
+Lockstep protocol (planner side):
+
+* The plan's time origin is the stamp of the first odom_ned message after start-up;
+  the setpoint for a time t is ``flat_to_setpoint(trajectory.sample((t - t0) / 1e9))``,
+  a pure function of (plan, t), so overlapping horizons agree bit for bit and a
+  lockstep run is deterministic.
+* The first horizon starts at t0; a new one is published whenever an odom_ned stamp
+  reaches the middle of the last one, starting at the grid time at or before that
+  stamp (grid: t0 + k * horizon_dt). Setpoints are cached per grid time, so the
+  overlapping half is not recomputed.
+* A new plan (goal_pose, or a parameter change at run time) starts at the next grid
+  time after the latest odom stamp, from the current plan's reference state there
+  (position, velocity, acceleration, jerk, yaw and its rates: continuous), and its
+  first horizon is published at once.
+
+Start-up: every parameter is validated (descriptor ranges, frames, array shapes,
+cross checks), the vehicle loaded and the trajectory built and checked for
+feasibility (quad_planner.feasibility) and against the geofence; any failure is one
+line on stderr and exit status 2. At the first odometry the plan is rebuilt from the
+actual start state (an approach segment is prepended when the vehicle is not at the
+shape's start) and checked again; if that fails the node logs the reason and holds
+the start position instead.
+
+Run-time parameter changes are validated the same way; a change that is invalid or
+gives an infeasible plan is refused with the reason (the old plan continues); an
+accepted one replans from the current reference. ``vehicle`` is read-only.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from quad_core.frames import (FRAME_MAP, FRAME_MAP_NED, enu_to_ned, quat_enu_flu_to_ned_frd,
+                              quat_ned_frd_to_enu_flu, quat_to_yaw, wrap_angle, yaw_enu_to_ned)
+from quad_core.types import Setpoint, TrajectorySample
+from quad_core.vehicle import VehicleParams, load_vehicle
+from quad_planner.feasibility import FeasibilityError, FeasibilityLimits, ensure_feasible
+from quad_planner.flatness import flat_to_setpoint
+from quad_planner.minsnap import MinSnapTrajectory
+from quad_planner.trajectories import (Circle, Figure8, Helix, Hover, Line, TakeoffLand,
+                                       Trajectory, TrajectorySequence, YawMode)
+
+__all__ = ['PlannerSettings', 'PlanError', 'PARAMETERS', 'settings_from_values',
+           'build_plan', 'plan_from_goal', 'Plan', 'PlannerNode', 'main']
+
+TRAJECTORY_TYPES = ('hover', 'takeoff_land', 'waypoints', 'circle', 'figure8', 'helix', 'line')
+YAW_MODES = ('fixed', 'follow_velocity', 'spin')
+INPUT_FRAMES = ('ned', 'enu')
+
+# Default positions in map_ned; converted to ENU numbers when input_frame is 'enu', so
+# the defaults mean the same place in both frames.
+_DEFAULT_CENTER_NED = (0.0, 0.0, -1.0)
+_DEFAULT_LINE_END_NED = (2.0, 0.0, -1.0)
+_DEFAULT_WAYPOINTS_NED = (1.0, 0.0, -1.0, 1.0, 1.0, -1.0, 0.0, 1.0, -1.0, 0.0, 0.0, -1.0)
+_DEFAULT_FENCE_MIN_NED = (-100.0, -100.0, -100.0)
+_DEFAULT_FENCE_MAX_NED = (100.0, 100.0, 0.5)   # z_ned <= 0.5 m: the ground plane z = 0 and a margin
+
+#: Parameter table: name -> (default, (min, max) or choices or None, description).
+#: Positions are in the frame named by ``input_frame`` unless the name says otherwise.
+#: Defaults of the frame-dependent arrays are given in NED here (converted for 'enu').
+PARAMETERS: dict[str, tuple] = {
+    'vehicle': ('crazyflie', None, 'built-in vehicle name (crazyflie, x500) or YAML file '
+                '(same as the sim); read-only'),
+    'trajectory': ('hover', TRAJECTORY_TYPES, 'trajectory type'),
+    'input_frame': ('ned', INPUT_FRAMES, "frame of center, line_end, waypoints, geofence and "
+                    "yaw parameters: 'ned' (map_ned) or 'enu' (map, REP-103)"),
+    'center': (_DEFAULT_CENTER_NED, 'vec3', 'hover point; centre of circle / figure8 / helix; '
+               'start of line [m] (input_frame)'),
+    'radius_m': (1.0, (0.01, 1000.0), 'circle / helix radius, figure8 x amplitude (y amplitude '
+                 'radius/2) [m]'),
+    'speed_mps': (1.0, (0.01, 100.0), 'circle / helix / figure8 rate: phase rate = speed / radius '
+                  '(the circle speed) [m/s]'),
+    'height_m': (1.0, (0.01, 1000.0), 'takeoff_land: climb height above the start position [m]'),
+    'hover_s': (2.0, (0.0, 1.0e6), 'takeoff_land: hover time at the top [s]'),
+    'climb_rate_mps': (0.2, (-100.0, 100.0), 'helix: climb rate (negative descends) [m/s]'),
+    'duration_s': (0.0, (0.0, 1.0e7), 'hover / circle / figure8 / helix duration [s]; 0 = endless '
+                   '(finite shapes then hold their end point)'),
+    'ramp_s': (2.0, (0.0, 600.0), 'circle / figure8 / helix / spin: smooth ramp of the phase rate '
+               'from and to rest [s]'),
+    'line_end': (_DEFAULT_LINE_END_NED, 'vec3', 'line: end point [m] (input_frame)'),
+    'waypoints': (_DEFAULT_WAYPOINTS_NED, 'vec3list', 'waypoints: flat list x1, y1, z1, x2, ... [m] '
+                  '(input_frame); the path starts at the current position'),
+    'waypoint_yaws_rad': ((), 'list', 'waypoints: optional yaw per waypoint [rad] (input_frame '
+                          'heading); empty = yaw_mode'),
+    'yaw_mode': ('fixed', YAW_MODES, 'yaw reference: fixed (yaw_rad), follow_velocity (heading of '
+                 'the velocity + yaw_rad), spin (yaw_rad + yaw_rate_radps t)'),
+    'yaw_rad': (0.0, (-2.0 * math.pi, 2.0 * math.pi), "fixed yaw / offset / initial yaw [rad] "
+                "(ned: 0 = North, + towards East; enu: 0 = East, + towards North)"),
+    'yaw_rate_radps': (0.0, (-20.0, 20.0), 'spin rate [rad/s] (sign per input_frame heading)'),
+    'v_max_mps': (2.0, (0.01, 100.0), 'speed limit: min-snap time allocation and feasibility '
+                  '[m/s]'),
+    'a_max_mps2': (3.0, (0.01, 100.0), 'acceleration limit: min-snap time allocation and '
+                   'feasibility [m/s^2]'),
+    'tilt_max_rad': (0.785, (0.01, 1.5), 'feasibility: largest tilt of the reference attitude '
+                     '[rad]'),
+    'body_rate_max_radps': (10.0, (0.01, 100.0), 'feasibility: largest |body rate| of the '
+                            'reference [rad/s]'),
+    'yaw_rate_max_radps': (1.0, (0.01, 20.0), 'yaw rate used to time approach / goal yaw turns '
+                           '[rad/s]'),
+    'rotor_speed_headroom': (0.1, (0.0, 0.49), 'feasibility: fraction of the rotor speed range '
+                             'kept free at both ends for feedback [-]'),
+    'slow_down_if_infeasible': (False, None, 'time-scale an infeasible plan (up to 10x slower) '
+                                'instead of refusing it'),
+    'drag': (False, None, 'use the rotor-drag flatness map for the feed-forward (about 4x the '
+             'CPU per setpoint)'),
+    'horizon_dt': (0.002, (1.0e-4, 0.1), 'setpoint horizon spacing [s] (sim control period)'),
+    'horizon_s': (0.5, (0.01, 10.0), 'setpoint horizon length [s]'),
+    'path_dt': (0.05, (0.001, 10.0), 'nav_msgs/Path sample spacing [s]'),
+    'approach_tolerance_m': (0.05, (0.0, 100.0), 'distance from the shape start above which an '
+                             'approach segment is prepended [m]'),
+    'geofence_min': (_DEFAULT_FENCE_MIN_NED, 'vec3', 'geofence box lower corner [m] (input_frame)'),
+    'geofence_max': (_DEFAULT_FENCE_MAX_NED, 'vec3', 'geofence box upper corner [m] (input_frame)'),
+}
+
+#: Parameters whose default depends on input_frame (position vectors / lists).
+_FRAME_DEPENDENT = ('center', 'line_end', 'waypoints', 'geofence_min', 'geofence_max')
+
+_APPROACH_V_TOL_MPS = 0.05
+_APPROACH_YAW_TOL_RAD = 0.05
+_GEOFENCE_DT_S = 0.01
+_FEASIBILITY_DT_S = 0.005
+_LIMIT_SLACK = 1.01    # min-snap time refinement meets v/a limits to ~0.5 %
+
+
+class PlanError(ValueError):
+    """A plan cannot be built or breaks a limit / the geofence (one line)."""
+
+
+def ned_default(name: str, input_frame: str):
+    """Default value of a parameter in the given input frame (position arrays converted)."""
+    d = PARAMETERS[name][0]
+    if name in _FRAME_DEPENDENT and input_frame == 'enu':
+        a = np.asarray(d, dtype=float).reshape(-1, 3)
+        return tuple(float(x) for x in np.array([enu_to_ned(r) for r in a]).ravel())
+    return d
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """Validated planner parameters, positions converted to map_ned [m], yaw to the
+    NED heading convention [rad]."""
+    trajectory: str
+    input_frame: str
+    center_ned_m: np.ndarray
+    radius_m: float
+    speed_mps: float
+    height_m: float
+    hover_s: float
+    climb_rate_mps: float
+    duration_s: float             # inf = endless
+    ramp_s: float
+    line_end_ned_m: np.ndarray
+    waypoints_ned_m: np.ndarray   # (N, 3)
+    waypoint_yaws_ned_rad: np.ndarray | None
+    yaw_mode: str
+    yaw_ned_rad: float
+    yaw_rate_ned_radps: float
+    v_max_mps: float
+    a_max_mps2: float
+    tilt_max_rad: float
+    body_rate_max_radps: float
+    yaw_rate_max_radps: float
+    rotor_speed_headroom: float
+    slow_down_if_infeasible: bool
+    drag: bool
+    horizon_dt_ns: int
+    horizon_points: int
+    path_dt_s: float
+    approach_tolerance_m: float
+    geofence_min_ned_m: np.ndarray
+    geofence_max_ned_m: np.ndarray
+
+    @property
+    def yaw(self) -> YawMode:
+        return YawMode(self.yaw_mode, yaw0_rad=self.yaw_ned_rad,
+                       rate_radps=self.yaw_rate_ned_radps)
+
+    @property
+    def limits(self) -> FeasibilityLimits:
+        return FeasibilityLimits(rotor_speed_headroom=self.rotor_speed_headroom,
+                                 tilt_max_rad=self.tilt_max_rad,
+                                 body_rate_max_radps=self.body_rate_max_radps,
+                                 speed_max_mps=self.v_max_mps * _LIMIT_SLACK,
+                                 acc_max_mps2=self.a_max_mps2 * _LIMIT_SLACK)
+
+    def inside_geofence(self, p_ned_m) -> bool:
+        p = np.asarray(p_ned_m, dtype=float)
+        return bool(np.all(p >= self.geofence_min_ned_m) and np.all(p <= self.geofence_max_ned_m))
+
+
+def _vec3(name, v) -> np.ndarray:
+    a = np.asarray(v, dtype=float).ravel()
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f'{name}: must be 3 finite numbers [x, y, z], got {list(a)}')
+    return a
+
+
+def _to_ned(frame: str, p) -> np.ndarray:
+    return enu_to_ned(p) if frame == 'enu' else np.asarray(p, dtype=float)
+
+
+def _yaw_to_ned(frame: str, yaw: float) -> float:
+    return yaw_enu_to_ned(yaw) if frame == 'enu' else wrap_angle(yaw)
+
+
+def settings_from_values(values: dict) -> PlannerSettings:
+    """PlannerSettings from a mapping name -> value (every name of PARAMETERS).
+    Raises ValueError('<name>: <reason>') for the first bad value."""
+    for name, (_, rng, _) in PARAMETERS.items():
+        v = values[name]
+        if isinstance(rng, tuple) and len(rng) == 2 and all(isinstance(x, float) for x in rng):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f'{name}: must be a finite number, got {v!r}')
+            if not rng[0] <= v <= rng[1]:
+                raise ValueError(f'{name}: {v!r} out of range [{rng[0]:g}, {rng[1]:g}]')
+        elif isinstance(rng, tuple) and all(isinstance(x, str) for x in rng):
+            if v not in rng:
+                raise ValueError(f"{name}: must be one of {', '.join(rng)}, got {v!r}")
+    fr = values['input_frame']
+    center = _to_ned(fr, _vec3('center', values['center']))
+    line_end = _to_ned(fr, _vec3('line_end', values['line_end']))
+    wp = np.asarray(values['waypoints'], dtype=float).ravel()
+    if wp.size == 0 or wp.size % 3 or not np.all(np.isfinite(wp)):
+        raise ValueError(f'waypoints: must be a non-empty flat list x1, y1, z1, x2, ... of finite '
+                         f'numbers (a multiple of 3), got {wp.size} values')
+    wp = np.array([_to_ned(fr, r) for r in wp.reshape(-1, 3)])
+    yaws = np.asarray(values['waypoint_yaws_rad'] or [], dtype=float).ravel()
+    if yaws.size and (yaws.size != len(wp) or not np.all(np.isfinite(yaws))):
+        raise ValueError(f'waypoint_yaws_rad: must be empty or one finite yaw per waypoint '
+                         f'({len(wp)}), got {yaws.size}')
+    yaws_ned = np.array([_yaw_to_ned(fr, y) for y in yaws]) if yaws.size else None
+    g0 = _to_ned(fr, _vec3('geofence_min', values['geofence_min']))
+    g1 = _to_ned(fr, _vec3('geofence_max', values['geofence_max']))
+    gmin, gmax = np.minimum(g0, g1), np.maximum(g0, g1)
+    raw0 = _vec3('geofence_min', values['geofence_min'])
+    raw1 = _vec3('geofence_max', values['geofence_max'])
+    if np.any(raw0 >= raw1):
+        raise ValueError('geofence_min: must be below geofence_max on every axis, got '
+                         f'{list(raw0)} and {list(raw1)}')
+    dur = float(values['duration_s'])
+    dur = math.inf if dur == 0.0 else dur
+    ramp = float(values['ramp_s'])
+    if math.isfinite(dur) and values['trajectory'] in ('circle', 'figure8', 'helix') \
+            and dur < 2.0 * ramp:
+        raise ValueError(f'duration_s: {dur:g} s must be 0 (endless) or at least 2 * ramp_s '
+                         f'= {2 * ramp:g} s')
+    dt = float(values['horizon_dt'])
+    dt_ns = int(round(dt * 1e9))
+    n = int(round(float(values['horizon_s']) / dt)) + 1
+    if n < 3:
+        raise ValueError(f'horizon_s: must cover at least 2 horizon_dt ({2 * dt:g} s)')
+    yaw_rate = float(values['yaw_rate_radps'])
+    s = PlannerSettings(
+        trajectory=values['trajectory'], input_frame=fr, center_ned_m=center,
+        radius_m=float(values['radius_m']), speed_mps=float(values['speed_mps']),
+        height_m=float(values['height_m']), hover_s=float(values['hover_s']),
+        climb_rate_mps=float(values['climb_rate_mps']), duration_s=dur, ramp_s=ramp,
+        line_end_ned_m=line_end, waypoints_ned_m=wp, waypoint_yaws_ned_rad=yaws_ned,
+        yaw_mode=values['yaw_mode'], yaw_ned_rad=_yaw_to_ned(fr, float(values['yaw_rad'])),
+        yaw_rate_ned_radps=-yaw_rate if fr == 'enu' else yaw_rate,
+        v_max_mps=float(values['v_max_mps']), a_max_mps2=float(values['a_max_mps2']),
+        tilt_max_rad=float(values['tilt_max_rad']),
+        body_rate_max_radps=float(values['body_rate_max_radps']),
+        yaw_rate_max_radps=float(values['yaw_rate_max_radps']),
+        rotor_speed_headroom=float(values['rotor_speed_headroom']),
+        slow_down_if_infeasible=bool(values['slow_down_if_infeasible']),
+        drag=bool(values['drag']), horizon_dt_ns=dt_ns, horizon_points=n,
+        path_dt_s=float(values['path_dt']),
+        approach_tolerance_m=float(values['approach_tolerance_m']),
+        geofence_min_ned_m=gmin, geofence_max_ned_m=gmax)
+    return s
+
+
+# ---------------------------------------------------------------------------
+# building and checking plans (pure)
+# ---------------------------------------------------------------------------
+
+
+def rest_sample(p_ned_m, yaw_ned_rad: float = 0.0, v_ned_mps=(0.0, 0.0, 0.0)) -> TrajectorySample:
+    """Flat outputs of a vehicle at p_ned_m moving with v_ned_mps, zero higher derivatives."""
+    z = np.zeros(3)
+    return TrajectorySample(0.0, np.array(p_ned_m, dtype=float), np.array(v_ned_mps, dtype=float),
+                            z, z, z, float(yaw_ned_rad), 0.0, 0.0)
+
+
+def _shape(s: PlannerSettings, start: TrajectorySample) -> tuple[Trajectory, bool]:
+    """The configured shape, and whether it already starts at ``start`` (so no
+    approach segment is needed)."""
+    t, yaw = s.trajectory, s.yaw
+    kw = dict(ramp_s=s.ramp_s, duration_s=s.duration_s, yaw=yaw)
+    if t == 'hover':
+        return Hover(s.center_ned_m, yaw, duration_s=s.duration_s,
+                     ramp_s=s.ramp_s if s.yaw_mode == 'spin' else 0.0), False
+    if t == 'circle':
+        return Circle(s.center_ned_m, s.radius_m, speed_mps=s.speed_mps, **kw), False
+    if t == 'figure8':
+        return Figure8(s.center_ned_m, s.radius_m, 0.5 * s.radius_m, s.speed_mps / s.radius_m,
+                       **kw), False
+    if t == 'helix':
+        return Helix(s.center_ned_m, s.radius_m, s.speed_mps / s.radius_m, s.climb_rate_mps,
+                     **kw), False
+    if t == 'line':
+        return Line(s.center_ned_m, s.line_end_ned_m, v_max_mps=s.v_max_mps,
+                    a_max_mps2=s.a_max_mps2, yaw=yaw), False
+    if t == 'takeoff_land':
+        return TakeoffLand(start.p_ned_m, s.height_m, s.hover_s, v_max_mps=s.v_max_mps,
+                           a_max_mps2=s.a_max_mps2, yaw_rad=s.yaw_ned_rad), False
+    if t == 'waypoints':
+        W = s.waypoints_ned_m
+        yaws = s.waypoint_yaws_ned_rad
+        if np.linalg.norm(W[0] - start.p_ned_m) < 1e-3:      # first waypoint = start: skip it
+            W = W[1:]
+            yaws = None if yaws is None else yaws[1:]
+        if len(W) == 0:
+            return Hover(start.p_ned_m, start.yaw_rad), True
+        yaw_arg = yaws if yaws is not None else (
+            np.full(len(W), s.yaw_ned_rad) if s.yaw_mode == 'fixed' else yaw)
+        tr = MinSnapTrajectory.replan_from(start, W, v_max_mps=s.v_max_mps,
+                                           a_max_mps2=s.a_max_mps2, yaw=yaw_arg)
+        return _slow_enough_for_yaw(tr, start.yaw_rad, yaws if yaws is not None else
+                                    ([s.yaw_ned_rad] if s.yaw_mode == 'fixed' else []), s), True
+    raise ValueError(f'trajectory: unknown type {t!r}')
+
+
+def _yaw_time_s(dyaw: float, s: PlannerSettings) -> float:
+    # A rest-to-rest minimum-jerk turn peaks at 1.875 * dyaw / T.
+    return 1.875 * abs(dyaw) / s.yaw_rate_max_radps
+
+
+def _slow_enough_for_yaw(tr: MinSnapTrajectory, yaw0: float, yaws, s: PlannerSettings):
+    """Stretch a min-snap trajectory so its first yaw turn stays within yaw_rate_max."""
+    if len(yaws) == 0:
+        return tr
+    d = abs(wrap_angle(float(yaws[0]) - yaw0))
+    t_need = _yaw_time_s(d, s)
+    first = float(tr.segment_times_s[0])
+    if t_need > first:
+        tr = tr.time_scaled(t_need / first)
+    return tr
+
+
+def _approach(start: TrajectorySample, end: TrajectorySample, s: PlannerSettings) -> Trajectory:
+    """Minimum-snap segment from ``start`` (any p, v, a, j, yaw) to ``end`` matching its
+    position, velocity, acceleration and jerk (yaw turned within yaw_rate_max)."""
+    d = float(np.linalg.norm(end.p_ned_m - start.p_ned_m))
+    dyaw = wrap_angle(end.yaw_rad - start.yaw_rad)
+    W = np.array([start.p_ned_m, end.p_ned_m])
+    yaws = [start.yaw_rad, start.yaw_rad + dyaw]
+    common = dict(start_vel_ned_mps=start.v_ned_mps, start_acc_ned_mps2=start.a_ned_mps2,
+                  start_jerk_ned_mps3=start.j_ned_mps3, end_vel_ned_mps=end.v_ned_mps,
+                  end_acc_ned_mps2=end.a_ned_mps2, end_jerk_ned_mps3=end.j_ned_mps3,
+                  yaw=yaws, start_yaw_rate_radps=start.yaw_rate_radps,
+                  start_yaw_acc_radps2=start.yaw_acc_radps2)
+    if d > 1e-3:
+        tr = MinSnapTrajectory(W, v_max_mps=s.v_max_mps, a_max_mps2=s.a_max_mps2, **common)
+        T = float(tr.duration_s)
+    else:
+        # No distance to allocate time from: time by the velocity change and the yaw turn.
+        tr, T = None, 0.0
+    dv = float(np.linalg.norm(end.v_ned_mps - start.v_ned_mps))
+    T_need = max(_yaw_time_s(dyaw, s), 2.0 * dv / s.a_max_mps2, 0.5 if tr is None else 0.0)
+    if tr is None or T_need > T:
+        tr = MinSnapTrajectory(W, [max(T, T_need)], **common)
+    return tr
+
+
+def build_plan(s: PlannerSettings, start: TrajectorySample) -> Trajectory:
+    """The configured trajectory flown from the reference state ``start`` (NED): the
+    shape, with a minimum-snap approach segment first when ``start`` is not at the
+    shape's start (position within approach_tolerance_m, velocity within 0.05 m/s,
+    yaw within 0.05 rad). Not yet checked (see :func:`check_plan`)."""
+    shape, starts_here = _shape(s, start)
+    if starts_here:
+        return shape
+    s0 = shape.sample(0.0)
+    if (np.linalg.norm(s0.p_ned_m - start.p_ned_m) <= s.approach_tolerance_m
+            and np.linalg.norm(s0.v_ned_mps - start.v_ned_mps) <= _APPROACH_V_TOL_MPS
+            and abs(wrap_angle(s0.yaw_rad - start.yaw_rad)) <= _APPROACH_YAW_TOL_RAD
+            and np.linalg.norm(start.a_ned_mps2) <= 1e-6):
+        return shape
+    return TrajectorySequence([_approach(start, s0, s), shape])
+
+
+def _horizon_of(tr: Trajectory) -> float:
+    return float(tr.check_horizon_s)
+
+
+def check_plan(tr: Trajectory, s: PlannerSettings, vehicle: VehicleParams) -> Trajectory:
+    """Feasibility (quad_planner.feasibility, the settings' limits; slowed down if
+    slow_down_if_infeasible) and geofence check of a plan. Returns the (possibly
+    time-scaled) plan; raises PlanError naming the limit and where."""
+    try:
+        tr = ensure_feasible(tr, vehicle, s.limits, slow_down=s.slow_down_if_infeasible,
+                             drag=s.drag, dt_s=_FEASIBILITY_DT_S)
+    except FeasibilityError as e:
+        raise PlanError(str(e)) from None
+    H = _horizon_of(tr)
+    for t in np.linspace(0.0, H, max(2, int(math.ceil(H / _GEOFENCE_DT_S)) + 1)):
+        p = tr.sample(float(t)).p_ned_m
+        if not s.inside_geofence(p):
+            raise PlanError(f'geofence: plan leaves the box {list(s.geofence_min_ned_m)} .. '
+                            f'{list(s.geofence_max_ned_m)} (map_ned) at t = {t:.3f} s, '
+                            f'p_ned = {np.round(p, 3).tolist()} m')
+    return tr
+
+
+def plan_from_goal(s: PlannerSettings, vehicle: VehicleParams, start: TrajectorySample,
+                   goal_ned_m, goal_yaw_ned_rad: float) -> Trajectory:
+    """Rest-at-goal minimum-snap path from the reference state ``start`` to the goal
+    (NED, yaw), checked. Raises PlanError."""
+    g = np.asarray(goal_ned_m, dtype=float)
+    if not s.inside_geofence(g):
+        raise PlanError(f'goal p_ned = {np.round(g, 3).tolist()} m is outside the geofence '
+                        f'{list(s.geofence_min_ned_m)} .. {list(s.geofence_max_ned_m)} (map_ned)')
+    yaw_goal = start.yaw_rad + wrap_angle(goal_yaw_ned_rad - start.yaw_rad)
+    end = rest_sample(g, yaw_goal)
+    tr = _approach(start, end, s)
+    return check_plan(tr, s, vehicle)
+
+
+class Plan:
+    """A trajectory started at ``origin_ns`` (integer ns on the odometry clock).
+
+    ``setpoint(t_ns)`` = flat_to_setpoint(trajectory.sample((t_ns - origin_ns) / 1e9)):
+    a pure function of (plan, t); cached per time (the horizons overlap)."""
+
+    def __init__(self, trajectory: Trajectory, origin_ns: int, vehicle: VehicleParams,
+                 drag: bool = False, dt_ns: int = 2_000_000):
+        self.trajectory = trajectory
+        self.origin_ns = int(origin_ns)
+        self.vehicle = vehicle
+        self.drag = bool(drag)
+        self.dt_ns = int(dt_ns)
+        self._cache: dict[int, Setpoint] = {}
+
+    def t_s(self, t_ns: int) -> float:
+        return (int(t_ns) - self.origin_ns) / 1e9
+
+    def sample(self, t_ns: int) -> TrajectorySample:
+        return self.trajectory.sample(self.t_s(t_ns))
+
+    def setpoint(self, t_ns: int) -> Setpoint:
+        sp = self._cache.get(t_ns)
+        if sp is None:
+            sp = flat_to_setpoint(self.sample(t_ns), self.vehicle, self.drag)
+            self._cache[t_ns] = sp
+        return sp
+
+    def grid_floor(self, t_ns: int) -> int:
+        """Latest grid time origin + k dt <= t_ns (k >= 0)."""
+        k = max(0, (int(t_ns) - self.origin_ns) // self.dt_ns)
+        return self.origin_ns + k * self.dt_ns
+
+    def grid_after(self, t_ns: int) -> int:
+        """First grid time strictly after t_ns."""
+        return self.grid_floor(t_ns) + self.dt_ns if t_ns >= self.origin_ns else self.origin_ns
+
+    def horizon(self, t_start_ns: int, n: int) -> tuple[list[int], list[Setpoint]]:
+        """Grid times t_start + i dt (i < n) and their setpoints; drops cache entries
+        before t_start."""
+        times = [t_start_ns + i * self.dt_ns for i in range(n)]
+        sps = [self.setpoint(t) for t in times]
+        for k in [k for k in self._cache if k < t_start_ns]:
+            del self._cache[k]
+        return times, sps
+
+    def path_times_s(self, dt_s: float, max_poses: int = 20000) -> np.ndarray:
+        """Sample times [s from origin] for drawing the whole plan (one period of
+        endless shapes after their ramp)."""
+        H = _horizon_of(self.trajectory)
+        n = min(max_poses - 1, max(1, int(math.ceil(H / dt_s))))
+        return np.linspace(0.0, H, n + 1)
+
+
+# ---------------------------------------------------------------------------
+# ROS node
+# ---------------------------------------------------------------------------
