@@ -13,7 +13,7 @@ motor lag, ground, constant wind):
   * BatchDynamics throughput [vehicle-steps/s] at N = 1, 64, 1024.
 Writes bench/results/dynamics.json and prints a table.
 
-Usage: python bench/bench_dynamics.py [--repeats 7] [--steps 2000] [--quick]
+Usage: python bench/bench_dynamics.py [--repeats 9] [--steps 2000] [--quick]
 """
 from __future__ import annotations
 
@@ -40,14 +40,18 @@ from quad_sim.dynamics import (BatchDynamics, DynamicsConfig, QuadDynamics,  # n
 DT = 1e-3
 
 
-def timed(fn, n, repeats):
-    """Per-call times [us] of fn() (n calls per repeat): min, median, max."""
-    per = []
+def timed(cases, repeats):
+    """cases: {name: (fn, n)}; fn(n) makes n calls. Repeats run round-robin over the
+    cases (so a load burst on the shared machine hits all of them alike); returns
+    {name: per-call min / median / max [us]}."""
+    per = {name: [] for name in cases}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn(n)
-        per.append((time.perf_counter() - t0) / n * 1e6)
-    return {'min_us': min(per), 'median_us': statistics.median(per), 'max_us': max(per)}
+        for name, (fn, n) in cases.items():
+            t0 = time.perf_counter()
+            fn(n)
+            per[name].append((time.perf_counter() - t0) / n * 1e6)
+    return {name: {'min_us': min(p), 'median_us': statistics.median(p), 'max_us': max(p)}
+            for name, p in per.items()}
 
 
 class NaiveNumpyRK4:
@@ -101,7 +105,7 @@ class NaiveNumpyRK4:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    ap.add_argument('--repeats', type=int, default=7)
+    ap.add_argument('--repeats', type=int, default=9)
     ap.add_argument('--steps', type=int, default=2000, help='steps per repeat (scalar)')
     ap.add_argument('--quick', action='store_true', help='fewer steps (smoke run)')
     ap.add_argument('--out', default=str(Path(__file__).parent / 'results' / 'dynamics.json'))
@@ -119,9 +123,10 @@ def main(argv=None):
     c_arr = np.array([1.02 * wh, 0.99 * wh, 1.01 * wh, 0.98 * wh])
     cmd = MotorCommand(c_arr)
     results = {'vehicle': veh.name, 'dt_s': DT, 'repeats': repeats, 'steps_per_repeat': steps,
-               'python': sys.version.split()[0], 'numpy': np.__version__,
-               'machine': platform.machine(), 'cpu_count': os.cpu_count(), 'scalar': {},
-               'batch': {}}
+               'machine': {'arch': platform.machine(), 'cpu_count': os.cpu_count(),
+                           'python': sys.version.split()[0], 'numpy': np.__version__,
+                           'date_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())},
+               'scalar': {}, 'batch': {}}
 
     def run_step(n):
         d = QuadDynamics(veh, cfg)
@@ -155,11 +160,10 @@ def main(argv=None):
         x_naive = naive.step(x_naive, c_arr, DT)
     results['naive_vs_ours_max_abs_diff_200_steps'] = float(np.max(np.abs(x_naive - x_ours)))
 
-    sc = results['scalar']
-    sc['QuadDynamics.step'] = timed(run_step, steps, repeats)
-    sc['QuadDynamics.step_flat'] = timed(run_flat, steps, repeats)
-    sc['QuadDynamics.simulate (per substep)'] = timed(run_simulate, steps, repeats)
-    sc['baseline: naive numpy RK4'] = timed(run_naive, max(50, steps // 10), repeats)
+    cases = {'QuadDynamics.step': (run_step, steps),
+             'QuadDynamics.step_flat': (run_flat, steps),
+             'QuadDynamics.simulate (per substep)': (run_simulate, steps),
+             'baseline: naive numpy RK4': (run_naive, max(50, steps // 10))}
     try:
         from rotorpy.vehicles.crazyflie_params import quad_params
         from rotorpy.vehicles.multirotor import Multirotor
@@ -174,13 +178,17 @@ def main(argv=None):
             for _ in range(n):
                 s = rp.step(s, ctrl, DT)
 
-        sc['baseline: RotorPy Multirotor.step (solve_ivp RK45)'] = timed(
-            run_rotorpy, max(50, steps // 10), repeats)
+        cases['baseline: RotorPy Multirotor.step (solve_ivp RK45)'] = (
+            run_rotorpy, max(50, steps // 10))
+        import rotorpy
+        results['rotorpy'] = getattr(rotorpy, '__version__', 'installed')
     except ImportError:
         results['rotorpy'] = 'not installed'
-    base = sc['QuadDynamics.step']['median_us']
+    sc = results['scalar'] = timed(cases, repeats)
+    # Ratios from the minima: the least disturbed runs on a shared machine.
+    base = sc['QuadDynamics.step']['min_us']
     for k, v in sc.items():
-        v['ratio_to_step'] = v['median_us'] / base
+        v['ratio_to_step'] = v['min_us'] / base
 
     rng = np.random.default_rng(0)
     for N in (1, 64, 1024):
@@ -196,7 +204,7 @@ def main(argv=None):
             for _ in range(k):
                 x = b.step(x, U, DT)
 
-        t = timed(run_batch, n, repeats)
+        t = timed({'b': (run_batch, n)}, repeats)['b']
         results['batch'][str(N)] = {
             'step_min_us': t['min_us'], 'step_median_us': t['median_us'],
             'step_max_us': t['max_us'],
@@ -204,6 +212,7 @@ def main(argv=None):
             'vehicle_steps_per_s_best': N / (t['min_us'] * 1e-6)}
     flat_us = sc['QuadDynamics.step_flat']['median_us']
     results['scalar_vehicle_steps_per_s_step_flat'] = 1e6 / flat_us
+    results['machine']['load_average_1min'] = os.getloadavg()[0]
 
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -211,17 +220,22 @@ def main(argv=None):
 
     print(f"quad_sim.dynamics benchmark ({veh.name}, dt = {DT * 1e3:g} ms, all terms on; "
           f"{repeats} repeats x {steps} steps)")
-    print(f"{'per step':52s} {'min us':>9s} {'median':>9s} {'max':>9s} {'x step':>8s}")
+    print(f"{'per step':52s} {'min us':>9s} {'median':>9s} {'max':>9s} {'x step':>8s}"
+          "  (x step: ratio of minima)")
     for k, v in sc.items():
         print(f"{k:52s} {v['min_us']:9.1f} {v['median_us']:9.1f} {v['max_us']:9.1f} "
               f"{v['ratio_to_step']:8.2f}")
     print(f"naive baseline agrees with step_flat to "
           f"{results['naive_vs_ours_max_abs_diff_200_steps']:.1e} after 200 steps")
-    print(f"\n{'BatchDynamics N':>16s} {'us/step':>10s} {'vehicle-steps/s':>16s}")
+    print(f"\n{'BatchDynamics N':>16s} {'us/step min':>12s} {'median':>9s} "
+          f"{'vehicle-steps/s best':>21s} {'median':>9s}")
     for N, v in results['batch'].items():
-        print(f"{N:>16s} {v['step_median_us']:10.1f} {v['vehicle_steps_per_s_median']:16.3g}")
-    print(f"{'scalar step_flat':>16s} {sc['QuadDynamics.step_flat']['median_us']:10.1f} "
-          f"{results['scalar_vehicle_steps_per_s_step_flat']:16.3g}")
+        print(f"{N:>16s} {v['step_min_us']:12.1f} {v['step_median_us']:9.1f} "
+              f"{v['vehicle_steps_per_s_best']:21.3g} {v['vehicle_steps_per_s_median']:9.3g}")
+    f = sc['QuadDynamics.step_flat']
+    print(f"{'scalar step_flat':>16s} {f['min_us']:12.1f} {f['median_us']:9.1f} "
+          f"{1e6 / f['min_us']:21.3g} {1e6 / f['median_us']:9.3g}")
+    print(f"machine load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus")
     print(f'\nwrote {out}')
     return 0
 

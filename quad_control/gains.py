@@ -20,27 +20,39 @@ import numpy as np
 
 #: name -> (min, max, description). Vector gains: the range applies per component.
 RANGES: dict[str, tuple[float, float, str]] = {
-    'kp_pos': (0.0, 1.0e3, 'position gain per axis (NED) [1/s^2] (acceleration per metre of error)'),
-    'kv_pos': (0.0, 1.0e2, 'velocity gain per axis (NED) [1/s] (acceleration per m/s of error)'),
-    'ki_pos': (0.0, 1.0e4, 'position integral gain per axis (NED) [1/s^3]; must stay below kp*kv'),
-    'i_err_max_m': (1e-4, 10.0, 'per-axis clamp of the position error fed to the integrator [m]'),
+    'kp_pos': (0.0, 1.0e3, 'position gain per axis (NED) [1/s^2] '
+               '(acceleration per metre of error)'),
+    'kv_pos': (0.0, 1.0e2, 'velocity gain per axis (NED) [1/s] '
+               '(acceleration per m/s of error)'),
+    'ki_pos': (0.0, 1.0e4, 'position integral gain per axis (NED) [1/s^3]; '
+               'must stay below kp*kv'),
+    'pos_err_max_m': (0.01, 100.0, 'clamp of the norm of the position error in the P term '
+                      '[m] (approach speed about kp/kv times this)'),
+    'i_err_max_m': (1e-4, 10.0, 'per-axis clamp of the position error fed to the '
+                    'integrator [m]'),
     'i_max_mps2': (0.0, 20.0, 'clamp of the integral term per axis (NED) [m/s^2]'),
-    'pos_err_max_m': (0.01, 100.0, 'clamp of the norm of the position error used by the P and I '
-                      'terms [m] (approach speed about kp/kv times this)'),
-    'a_fb_max_mps2': (0.1, 100.0, 'clamp of the norm of the position/velocity feedback acceleration [m/s^2]'),
-    'tilt_max_rad': (0.05, 1.5, 'largest tilt of the commanded thrust axis from vertical [rad]'),
-    'thrust_max_frac': (0.3, 1.0, 'largest collective thrust the controller asks for, as a fraction '
-                        'of the vehicle maximum [-] (the rest is attitude authority)'),
-    'kR': (0.0, 1.0e5, 'attitude gain per body axis (FRD) [1/s^2] (multiplied by the inertia)'),
-    'kw': (0.0, 1.0e3, 'body-rate gain per body axis (FRD) [1/s] (multiplied by the inertia)'),
-    'rate_max_radps': (0.1, 100.0, 'limit of the rate (kR/kw) e_R at which attitude errors are '
-                       'closed [rad/s]'),
-    'k_motor': (0.0, 20.0, 'rotor-speed feedback gain on the measured rotor speeds [-] (0 = off)'),
-    'motor_lag_ff': (0.0, 1.5, 'fraction of the motor time constant used for lag feed-forward '
-                     '(1 = exact inverse of the first-order motor model, 0 = off) [-]'),
+    'a_fb_max_mps2': (0.1, 100.0, 'clamp of the norm of the position/velocity feedback '
+                      'acceleration [m/s^2]'),
+    'tilt_max_rad': (0.05, 1.5, 'largest tilt of the commanded thrust axis from '
+                     'vertical [rad]'),
+    'thrust_max_frac': (0.3, 1.0, 'largest collective thrust the controller asks for, as a '
+                        'fraction of the vehicle maximum [-] (the rest is attitude authority)'),
+    'kR': (0.0, 1.0e5, 'attitude gain per body axis (FRD) [1/s^2] (multiplied by the '
+           'inertia)'),
+    'kw': (0.0, 1.0e3, 'body-rate gain per body axis (FRD) [1/s] (multiplied by the '
+           'inertia)'),
+    'rate_max_radps': (0.1, 100.0, 'limit of the rate (kR/kw) e_R at which attitude errors '
+                       'are closed [rad/s]'),
+    'k_motor': (0.0, 20.0, 'rotor-speed feedback gain on the measured rotor speeds [-] '
+                '(0 = off)'),
+    'motor_lag_ff': (0.0, 1.5, 'fraction of the motor time constant used for lag '
+                     'feed-forward (1 = exact inverse of the first-order motor model, '
+                     '0 = off) [-]'),
 }
 
-_VECTOR = ('kp_pos', 'kv_pos', 'ki_pos', 'i_max_mps2', 'kR', 'kw')
+#: The gains that are 3-vectors (a scalar is broadcast); the others are floats.
+VECTOR_GAINS = ('kp_pos', 'kv_pos', 'ki_pos', 'i_max_mps2', 'kR', 'kw')
+_VECTOR = VECTOR_GAINS
 
 
 def _as_vec3(name: str, v) -> tuple[float, float, float]:

@@ -73,6 +73,10 @@ CONTROLLER_PARAMETERS: dict[str, tuple] = {
                              'ever (planner not discovered yet) [s]'),
     'setpoint_timeout': (0.1, (0.0, 3600.0), 'sim time after the end of the latest horizon '
                          'after which the setpoint is stale and the vehicle holds [s]'),
+    'rotor_speed_model': ('lag', ('lag', 'command', 'zero'), 'rotor speeds the controller '
+                          'assumes (Odometry carries none): lag = first-order motor model of '
+                          'the vehicle driven by the commands sent, command = the last command, '
+                          'zero = none (no rotor-drag prediction)'),
     'integral_reset_jump_m': (0.5, (0.0, 1.0e6), 'reset the integrator when the setpoint '
                               'position jumps by more than this between two steps [m] '
                               '(0 = never)'),
@@ -185,6 +189,52 @@ class HorizonStore:
         self._h = [h for h in self._h if h.seq > seq]
 
 
+class RotorSpeedModel:
+    """Rotor speeds [rad/s] assumed at each control step, from the commands sent.
+
+    nav_msgs/Odometry has no rotor speeds, but the controller's drag prediction and
+    motor-lag compensation use them. Mode 'lag' runs the vehicle's first-order motor
+    model on the commands (clamped to the speed limits, held between steps: the
+    closed form w(t + dt) = u + (w - u) exp(-dt / tau), tau = spin-up or spin-down
+    constant by the sign of u - w), which is what quad_sim does, so in the loop with
+    the sim the estimate is exact once it has converged; the first step assumes the
+    setpoint's feed-forward speeds. 'command': the last command; 'zero': zeros.
+    """
+
+    def __init__(self, vehicle: VehicleParams, mode: str = 'lag'):
+        if mode not in ('lag', 'command', 'zero'):
+            raise ValueError(f"rotor_speed_model must be lag, command or zero, got {mode!r}")
+        self.mode = mode
+        taus = vehicle.motor_time_constants_s
+        self._tau_up, self._tau_down = float(taus[0]), float(taus[1])
+        self._lo, self._hi = vehicle.rotor_speed_min_radps, vehicle.rotor_speed_max_radps
+        self.reset()
+
+    def reset(self):
+        self._w = None
+        self._u = None
+        self._t_ns = None
+
+    def estimate(self, t_ns: int, fallback) -> np.ndarray:
+        """Speeds at t_ns; ``fallback`` before the first command."""
+        if self.mode == 'zero':
+            return np.zeros(4)
+        if self._w is None:
+            return np.array(fallback, dtype=float)
+        if self.mode == 'command':
+            return self._u.copy()
+        dt = max(0.0, (t_ns - self._t_ns) / 1e9)
+        u, w = self._u, self._w
+        tau = np.where(u > w, self._tau_up, self._tau_down)
+        return u + (w - u) * np.exp(-dt / tau)
+
+    def commanded(self, t_ns: int, w_radps, u_radps):
+        """Record the command u sent at t_ns when the speeds were w."""
+        self._w = np.array(w_radps, dtype=float)
+        self._u = np.clip(np.array(u_radps, dtype=float), self._lo, self._hi)
+        self._t_ns = int(t_ns)
+
+
 def hold_setpoint(p_ned_m, yaw_ned_rad: float, vehicle: VehicleParams) -> Setpoint:
     """Hover at p_ned_m with heading yaw_ned_rad (flatness map of a point at rest)."""
     z = np.zeros(3)
@@ -212,3 +262,266 @@ def gains_from_values(values: dict) -> SE3Gains:
 # ---------------------------------------------------------------------------
 # ROS node
 # ---------------------------------------------------------------------------
+
+import rclpy  # noqa: E402  (ROS below this line only)
+from geometry_msgs.msg import QuaternionStamped, WrenchStamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rcl_interfaces.msg import SetParametersResult  # noqa: E402
+from rclpy.clock import Clock, ClockType  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from trajectory_msgs.msg import MultiDOFJointTrajectory  # noqa: E402
+
+from quad_core.frames import FRAME_BASE_LINK_FRD, FRAME_MAP_NED  # noqa: E402
+from quad_ros import common, conversions, qos  # noqa: E402
+
+
+def parameter_specs(vehicle_name: str = 'crazyflie') -> list:
+    """quad_ros.common.ParamSpec list of the controller; gain defaults for the vehicle
+    (quad_control.gains.default_gains), ranges from quad_control.gains.RANGES (per
+    component for the 3-vector gains)."""
+    specs = []
+    for name, (default, rng, desc) in CONTROLLER_PARAMETERS.items():
+        kw = {}
+        if isinstance(rng, tuple) and all(isinstance(x, str) for x in rng):
+            kw['choices'] = rng
+        elif rng is not None:
+            kw['min'], kw['max'] = rng
+        specs.append(common.ParamSpec(name, default, desc, read_only=(name == 'vehicle'), **kw))
+    g = default_gains(vehicle_name).to_dict()
+    for name in GAIN_NAMES:
+        lo, hi, desc = RANGES[name]
+        if name in _VECTOR_GAINS:
+            def check(v, name=name, lo=lo, hi=hi):
+                if len(v) not in (1, 3):
+                    return f'{name} must have 1 or 3 values (x, y, z), got {len(v)}'
+                bad = [x for x in v if not lo <= x <= hi]
+                return f'{name} = {list(v)} out of range [{lo:g}, {hi:g}]' if bad else None
+            specs.append(common.ParamSpec(name, [float(x) for x in g[name]],
+                                          f'{desc}; 1 or 3 values, each in [{lo:g}, {hi:g}]',
+                                          validator=check))
+        else:
+            specs.append(common.ParamSpec(name, float(g[name]), desc, min=lo, max=hi))
+    return specs
+
+
+class ControllerNode(Node):
+    """Thin ROS wrapper around SE3Controller (see module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('controller', **kwargs)
+        self._values = self._declare_all()
+        try:
+            self.gains = gains_from_values(self._values)   # cross checks (Routh-Hurwitz, > 0)
+        except ValueError as e:
+            raise common.StartupError(str(e)) from None
+        self.controller = SE3Controller(self.vehicle, self.gains,
+                                        bool(self._values['drag_aware']))
+        self.rotor_model = RotorSpeedModel(self.vehicle, self._values['rotor_speed_model'])
+        self.horizons = HorizonStore()
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._pending: tuple[int, VehicleState] | None = None
+        self._pending_since_ns = 0
+        self._pending_timeout_s = 0.0
+        self._holding = False
+        self._hold_sp: Setpoint | None = None
+        self._last_sp: Setpoint | None = None
+        self._last_t_ns: int | None = None
+        self._last_answer: tuple[int, JointState] | None = None
+        self._seq_at_last_odom = 0
+        self._pending_values = None
+        self.steps = 0
+        self._odom_rejects = common.RejectionCounter(self.get_logger(), 'odom_ned')
+        self._sp_rejects = common.RejectionCounter(self.get_logger(), 'setpoint')
+
+        self._pub = self.create_publisher(JointState, 'motor_speeds', qos.COMMAND_QOS)
+        self._pub_att = self._pub_wrench = None
+        if self._values['publish_debug']:
+            self._pub_att = self.create_publisher(QuaternionStamped, 'attitude_setpoint', 10)
+            self._pub_wrench = self.create_publisher(WrenchStamped, 'commanded_wrench', 10)
+        self.create_subscription(MultiDOFJointTrajectory, 'setpoint', self._on_setpoint,
+                                 qos.SETPOINT_QOS)
+        self.create_subscription(Odometry, 'odom_ned', self._on_odom, qos.STATE_QOS)
+        # Steady (wall) clock: the only wall-time use, detecting a dead planner.
+        self.create_timer(0.01, self._on_wait_timer, clock=self._steady)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self.get_logger().info(f'controller ready for {self.vehicle.name} '
+                               f'(drag_aware={self.controller.drag_aware}, rotor speeds: '
+                               f'{self.rotor_model.mode})')
+
+    # -- parameters -----------------------------------------------------------
+    def _declare_all(self) -> dict:
+        v = [s for s in parameter_specs() if s.name == 'vehicle']
+        name = common.declare_parameters(self, v)['vehicle']
+        self.vehicle = load_vehicle(name)      # VehicleConfigError: one line, exit 2
+        specs = [s for s in parameter_specs(self.vehicle.name) if s.name != 'vehicle']
+        return {'vehicle': name, **common.declare_parameters(self, specs)}
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        """Validate a run-time change as a whole (applied in _after_set_parameters)."""
+        values = dict(self._values)
+        for p in params:
+            if p.name in values:
+                values[p.name] = list(p.value) if p.name in _VECTOR_GAINS else p.value
+        try:
+            gains = gains_from_values(values)
+        except ValueError as e:
+            self.get_logger().warning(f'parameter change refused: {e}')
+            return SetParametersResult(successful=False, reason=str(e))
+        self._pending_values = (values, gains)
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, params):
+        if self._pending_values is None:
+            return
+        (values, gains), self._pending_values = self._pending_values, None
+        self._values = values
+        if gains != self.gains or bool(values['drag_aware']) != self.controller.drag_aware:
+            old = self.controller
+            new = SE3Controller(self.vehicle, gains, bool(values['drag_aware']))
+            # Keep the controller's memory (integrator, previous time and feed-forward) so a
+            # gain change is bumpless; SE3Controller has no public setter for it.
+            new._z, new._t_prev, new._w_ff_prev = old._z.copy(), old._t_prev, old._w_ff_prev
+            self.controller, self.gains = new, gains
+            self.get_logger().info(f'controller gains / drag_aware changed: {gains}')
+        if values['rotor_speed_model'] != self.rotor_model.mode:
+            self.rotor_model = RotorSpeedModel(self.vehicle, values['rotor_speed_model'])
+
+    # -- setpoints ------------------------------------------------------------
+    def _on_setpoint(self, msg: MultiDOFJointTrajectory):
+        try:
+            h = conversions.trajectory_to_setpoints(msg, self.vehicle)
+            self.horizons.add(h.times_ns, h.setpoints)
+        except conversions.MessageRejected as e:
+            self._sp_rejects.reject(e.kind, str(e))
+            return
+        except ValueError as e:
+            self._sp_rejects.reject('time', str(e))
+            return
+        if self._pending is not None:
+            t_ns, state = self._pending
+            h = self.horizons.find(t_ns)
+            if h is not None:
+                self._pending = None
+                self._answer(t_ns, state, h.at(t_ns))
+
+    def _on_wait_timer(self):
+        if self._pending is None:
+            return
+        waited = (self._steady.now().nanoseconds - self._pending_since_ns) / 1e9
+        if waited >= self._pending_timeout_s:
+            t_ns, state = self._pending
+            self._pending = None
+            self._answer_hold(t_ns, state, f'no setpoint covering t = {t_ns / 1e9:.3f} s after '
+                                           f'waiting {waited:.2f} s (wall)')
+
+    # -- control steps ----------------------------------------------------------
+    def _on_odom(self, msg: Odometry):
+        try:
+            t_ns = conversions.odometry_stamp_ns(msg)
+            state = conversions.odometry_ned_to_state(msg)
+        except conversions.MessageRejected as e:
+            self._odom_rejects.reject(e.kind, str(e))
+            return
+        if self._last_answer is not None and t_ns == self._last_answer[0]:
+            self._pub.publish(self._last_answer[1])   # repeated odometry: same answer
+            return
+        if self._last_t_ns is not None and t_ns < self._last_t_ns:
+            self.get_logger().warning(f'odometry time went back to {t_ns / 1e9:.3f} s: '
+                                      'controller reset')
+            self.controller.reset()
+            self.rotor_model.reset()
+            self.horizons.drop_through(self._seq_at_last_odom)
+            self._last_sp = None
+        self._seq_at_last_odom = self.horizons.seq
+        h = self.horizons.find(t_ns)
+        if h is not None:
+            self._pending = None
+            self._answer(t_ns, state, h.at(t_ns))
+            return
+        if self._holding:
+            self._answer_hold(t_ns, state, '')
+            return
+        end = self.horizons.latest_end_ns()
+        timeout = self._values['setpoint_timeout']
+        if end is not None and (t_ns - end) / 1e9 > timeout:
+            self._answer_hold(t_ns, state, f'latest horizon ended at {end / 1e9:.3f} s, more than '
+                                           f'setpoint_timeout = {timeout:g} s before '
+                                           f't = {t_ns / 1e9:.3f} s')
+            return
+        if self.horizons.seq == 0:
+            wait = self._values['startup_wait_timeout']
+        elif self.count_publishers('setpoint') > 0:
+            wait = self._values['setpoint_wait_timeout']
+        else:
+            self._answer_hold(t_ns, state, 'no setpoint publisher')
+            return
+        if self._pending is None:
+            self._pending_since_ns = self._steady.now().nanoseconds
+        self._pending = (t_ns, state)      # keep only the newest
+        self._pending_timeout_s = float(wait)
+
+    def _answer_hold(self, t_ns: int, state: VehicleState, reason: str):
+        if not self._holding:
+            if self._last_sp is not None:
+                p, yaw = self._last_sp.flat.p_ned_m, self._last_sp.flat.yaw_rad
+            else:
+                p, yaw = state.p_ned_m, quat_to_yaw(state.q_ned_frd)
+            self._hold_sp = hold_setpoint(p, yaw, self.vehicle)
+            self._holding = True
+            self.get_logger().warning(f'setpoint stale ({reason}): holding p_ned = '
+                                      f'{np.round(p, 3).tolist()} m, yaw {yaw:.3f} rad')
+        self._step(t_ns, state, self._hold_sp)
+
+    def _answer(self, t_ns: int, state: VehicleState, sp: Setpoint):
+        if self._holding:
+            self._holding = False
+            self.get_logger().info(f'fresh setpoints at t = {t_ns / 1e9:.3f} s: following again')
+        jump = self._values['integral_reset_jump_m']
+        if (jump > 0 and self._last_sp is not None
+                and float(np.linalg.norm(sp.flat.p_ned_m - self._last_sp.flat.p_ned_m)) > jump):
+            self.get_logger().info('setpoint jumped: integrator reset')
+            self.controller.reset()
+        self._last_sp = sp
+        self._step(t_ns, state, sp)
+
+    def _step(self, t_ns: int, state: VehicleState, sp: Setpoint):
+        w = self.rotor_model.estimate(t_ns, sp.rotor_speeds_radps)
+        state = VehicleState(state.p_ned_m, state.v_frd_mps, state.q_ned_frd,
+                             state.omega_frd_radps, w)
+        try:
+            cmd = self.controller.update(t_ns / 1e9, state, sp)
+        except ValueError as e:
+            self._odom_rejects.reject('step', f'control step at t = {t_ns / 1e9:.3f} s: {e}')
+            return
+        self.rotor_model.commanded(t_ns, w, cmd.rotor_speeds_radps)
+        self._last_t_ns = t_ns
+        msg = conversions.motor_command_to_joint_state(cmd, t_ns)
+        self._pub.publish(msg)
+        self._last_answer = (t_ns, msg)
+        self.steps += 1
+        if self._pub_att is not None:
+            out = self.controller.last_output
+            stamp = conversions.ns_to_time(t_ns)
+            a = QuaternionStamped()
+            a.header.stamp, a.header.frame_id = stamp, FRAME_MAP_NED
+            w, x, y, z = (float(c) for c in out.q_ned_frd_des)
+            a.quaternion.w, a.quaternion.x, a.quaternion.y, a.quaternion.z = w, x, y, z
+            self._pub_att.publish(a)
+            wr = WrenchStamped()
+            wr.header.stamp, wr.header.frame_id = stamp, FRAME_BASE_LINK_FRD
+            wr.wrench.force.z = -float(out.thrust_n)
+            tx, ty, tz = (float(c) for c in out.torque_frd_nm)
+            wr.wrench.torque.x, wr.wrench.torque.y, wr.wrench.torque.z = tx, ty, tz
+            self._pub_wrench.publish(wr)
+
+
+def main(args=None):
+    """Entry point ``controller_node``."""
+    return common.run_node(ControllerNode, args, prog='controller_node', description=__doc__,
+                           specs=parameter_specs())
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -491,3 +491,252 @@ class Plan:
 # ---------------------------------------------------------------------------
 # ROS node
 # ---------------------------------------------------------------------------
+
+import rclpy  # noqa: E402  (ROS below this line only: the planning above stays importable)
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from nav_msgs.msg import Odometry, Path  # noqa: E402
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
+from rclpy.exceptions import ParameterUninitializedException  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from trajectory_msgs.msg import MultiDOFJointTrajectory  # noqa: E402
+
+from quad_core.frames import ned_to_enu, yaw_to_quat  # noqa: E402
+from quad_ros import common, conversions, qos  # noqa: E402
+
+
+def _frame_of(frame_id: str) -> str | None:
+    """'map' / 'map_ned' from a frame id, allowing a prefix ('uav1/map', '/map')."""
+    base = frame_id.strip().strip('/').split('/')[-1]
+    return base if base in (FRAME_MAP, FRAME_MAP_NED) else None
+
+
+def goal_from_pose(msg: PoseStamped) -> tuple[np.ndarray, float]:
+    """(p_ned_m, yaw_ned_rad) of a goal PoseStamped in 'map' (ENU, q_enu_flu) or
+    'map_ned' (NED, q_ned_frd). Raises ValueError (unknown frame, NaN, non-unit q)."""
+    frame = _frame_of(msg.header.frame_id)
+    if frame is None:
+        raise ValueError(f"unknown frame {msg.header.frame_id!r} (expected 'map' (ENU) or "
+                         "'map_ned', optionally with a prefix)")
+    pp, qq = msg.pose.position, msg.pose.orientation
+    p = np.array([pp.x, pp.y, pp.z], dtype=float)
+    q = np.array([qq.w, qq.x, qq.y, qq.z], dtype=float)
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+        raise ValueError(f'non-finite goal: position {p.tolist()}, quaternion [w,x,y,z] '
+                         f'{q.tolist()}')
+    n = float(np.linalg.norm(q))
+    if abs(n - 1.0) > 1e-3:
+        raise ValueError(f'goal orientation is not a unit quaternion (norm {n:.6g})')
+    q = q / n
+    if frame == FRAME_MAP:
+        p, q = enu_to_ned(p), quat_enu_flu_to_ned_frd(q)
+    return p, quat_to_yaw(q)
+
+
+def parameter_specs(input_frame: str = 'ned') -> list:
+    """quad_ros.common.ParamSpec list of the planner (defaults in ``input_frame``),
+    without waypoint_yaws_rad (an empty double array is declared separately)."""
+    specs = []
+    for name, (_, rng, desc) in PARAMETERS.items():
+        if name == 'waypoint_yaws_rad':
+            continue
+        d = ned_default(name, input_frame)
+        kw = {}
+        if isinstance(d, tuple):
+            d = [float(x) for x in d]
+            n = 3 if rng == 'vec3' else None
+            kw['validator'] = ((lambda v, name=name: None if len(v) == 3 else
+                                f'{name} must have 3 values [x, y, z], got {len(v)}') if n else
+                               (lambda v, name=name: None if len(v) % 3 == 0 and len(v) else
+                                f'{name} must be a non-empty multiple of 3 values, got {len(v)}'))
+        elif isinstance(rng, tuple) and all(isinstance(x, str) for x in rng):
+            kw['choices'] = rng
+        elif isinstance(rng, tuple):
+            kw['min'], kw['max'] = rng
+        specs.append(common.ParamSpec(name, d, desc, read_only=(name == 'vehicle'), **kw))
+    return specs
+
+
+class PlannerNode(Node):
+    """Thin ROS wrapper around the planning functions above (see module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('planner', **kwargs)
+        self._values = self._declare_all()
+        try:
+            self.settings = settings_from_values(self._values)
+            self.vehicle = load_vehicle(self._values['vehicle'])
+            self._check_nominal(self.settings)
+        except ValueError as e:            # PlanError, FeasibilityError, VehicleConfigError
+            raise common.StartupError(str(e)) from None
+        self.plan: Plan | None = None
+        self._pending_plan = None
+        self._last_t_ns: int | None = None
+        self._last_horizon: tuple[int, int] | None = None   # (start, end) ns
+        self._rejects = common.RejectionCounter(self.get_logger(), 'odom_ned')
+
+        self._pub_sp = self.create_publisher(MultiDOFJointTrajectory, 'setpoint',
+                                             qos.SETPOINT_QOS)
+        self._pub_path = self.create_publisher(Path, 'planned_path', qos.PLAN_QOS)
+        self.create_subscription(Odometry, 'odom_ned', self._on_odom, qos.STATE_QOS)
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, 10)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self.get_logger().info(
+            f'planner ready: {self.settings.trajectory} for {self.vehicle.name}, horizon '
+            f'{self.settings.horizon_points} x {self.settings.horizon_dt_ns / 1e6:g} ms; '
+            'waiting for odom_ned')
+
+    # -- parameters -----------------------------------------------------------
+    def _declare_all(self) -> dict:
+        spec_frame = [s for s in parameter_specs() if s.name == 'input_frame']
+        frame = common.declare_parameters(self, spec_frame)['input_frame']
+        specs = [s for s in parameter_specs(frame) if s.name != 'input_frame']
+        values = {'input_frame': frame, **common.declare_parameters(self, specs)}
+        # An empty default would be typed BYTE_ARRAY: declare the type only.
+        self.declare_parameter('waypoint_yaws_rad', Parameter.Type.DOUBLE_ARRAY,
+                               ParameterDescriptor(description=PARAMETERS['waypoint_yaws_rad'][2]))
+        try:
+            values['waypoint_yaws_rad'] = list(self.get_parameter('waypoint_yaws_rad').value)
+        except ParameterUninitializedException:
+            values['waypoint_yaws_rad'] = []
+        return values
+
+    def _check_nominal(self, s: PlannerSettings):
+        """Start-up check of the configured trajectory from its own start (at rest);
+        the real start state is only known at the first odometry."""
+        if s.trajectory == 'waypoints':
+            yaw0 = (s.waypoint_yaws_ned_rad[0] if s.waypoint_yaws_ned_rad is not None
+                    else s.yaw_ned_rad)
+            start = rest_sample(s.waypoints_ned_m[0], yaw0)
+        elif s.trajectory == 'takeoff_land':
+            start = rest_sample([s.center_ned_m[0], s.center_ned_m[1], 0.0], s.yaw_ned_rad)
+        else:
+            start = _shape(s, rest_sample(s.center_ned_m))[0].sample(0.0)
+        return check_plan(build_plan(s, start), s, self.vehicle)
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        """Validate a run-time change as a whole and build the new plan (installed in
+        _after_set_parameters once rclpy has accepted the values)."""
+        values = dict(self._values)
+        for p in params:
+            if p.name in values:
+                v = p.value
+                values[p.name] = [] if v is None else (v if isinstance(v, (str, bool, int, float))
+                                                       else list(v))
+        self._pending_plan = None
+        try:
+            s = settings_from_values(values)
+            if self.plan is not None and self._last_t_ns is not None:
+                t_r = self.plan.grid_after(self._last_t_ns)
+                start = self.plan.sample(t_r)
+                self._pending_plan = (check_plan(build_plan(s, start), s, self.vehicle), t_r)
+            else:
+                self._check_nominal(s)
+        except ValueError as e:        # PlanError, FeasibilityError are ValueErrors
+            self.get_logger().warning(f'parameter change refused: {e}')
+            return SetParametersResult(successful=False, reason=str(e))
+        self._pending_values = (values, s)
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, params):
+        if getattr(self, '_pending_values', None) is None:
+            return
+        (self._values, self.settings), self._pending_values = self._pending_values, None
+        if self._pending_plan is not None:
+            tr, t_r = self._pending_plan
+            self._pending_plan = None
+            self.get_logger().info(f'parameters changed: replanning {self.settings.trajectory} '
+                                   f'from t = {t_r / 1e9:.3f} s')
+            self._install(tr, t_r)
+
+    # -- plans and horizons -------------------------------------------------
+    def _install(self, trajectory: Trajectory, origin_ns: int):
+        s = self.settings
+        self.plan = Plan(trajectory, origin_ns, self.vehicle, s.drag, s.horizon_dt_ns)
+        self._publish_path()
+        self._publish_horizon(origin_ns)
+
+    def _start_plan(self, t_ns: int, state: VehicleState):
+        yaw = quat_to_yaw(state.q_ned_frd)
+        start = rest_sample(state.p_ned_m, yaw, state.v_ned_mps)
+        try:
+            tr = check_plan(build_plan(self.settings, start), self.settings, self.vehicle)
+            self.get_logger().info(
+                f'plan {self.settings.trajectory} starts at t = {t_ns / 1e9:.3f} s from p_ned = '
+                f'{np.round(state.p_ned_m, 3).tolist()} m (duration {tr.duration_s:.3f} s)')
+        except ValueError as e:
+            self.get_logger().error(f'cannot fly {self.settings.trajectory} from the start state: '
+                                    f'{e}; holding position instead')
+            tr = Hover(state.p_ned_m, yaw)
+        self._install(tr, t_ns)
+
+    def _publish_horizon(self, t_start_ns: int):
+        s = self.settings
+        times, sps = self.plan.horizon(t_start_ns, s.horizon_points)
+        o = self.plan.origin_ns
+        self._pub_sp.publish(conversions.setpoints_to_trajectory(
+            sps, o, [t - o for t in times]))
+        self._last_horizon = (times[0], times[-1])
+
+    def _publish_path(self):
+        plan = self.plan
+        msg = Path()
+        msg.header.frame_id = FRAME_MAP
+        msg.header.stamp = conversions.ns_to_time(plan.origin_ns)
+        for t in plan.path_times_s(self.settings.path_dt_s):
+            smp = plan.trajectory.sample(float(t))
+            ps = PoseStamped()
+            ps.header.frame_id = FRAME_MAP
+            ps.header.stamp = conversions.ns_to_time(plan.origin_ns + int(round(t * 1e9)))
+            x, y, z = ned_to_enu(smp.p_ned_m)
+            ps.pose.position.x, ps.pose.position.y, ps.pose.position.z = x, y, z
+            w, qx, qy, qz = quat_ned_frd_to_enu_flu(yaw_to_quat(smp.yaw_rad))
+            o = ps.pose.orientation
+            o.w, o.x, o.y, o.z = w, qx, qy, qz
+            msg.poses.append(ps)
+        self._pub_path.publish(msg)
+
+    # -- callbacks ------------------------------------------------------------
+    def _on_odom(self, msg: Odometry):
+        try:
+            t_ns = conversions.odometry_stamp_ns(msg)
+            state = conversions.odometry_ned_to_state(msg)
+        except conversions.MessageRejected as e:
+            self._rejects.reject(e.kind, str(e))
+            return
+        if self.plan is None or (self._last_t_ns is not None and t_ns < self._last_t_ns):
+            if self.plan is not None:
+                self.get_logger().warning(f'odometry time went back to {t_ns / 1e9:.3f} s: '
+                                          'restarting the plan')
+            self._last_t_ns = t_ns
+            self._start_plan(t_ns, state)
+            return
+        self._last_t_ns = t_ns
+        start, end = self._last_horizon
+        if t_ns >= start + (end - start) // 2:
+            self._publish_horizon(self.plan.grid_floor(t_ns))
+
+    def _on_goal(self, msg: PoseStamped):
+        try:
+            p, yaw = goal_from_pose(msg)
+            if self.plan is None:
+                raise ValueError('no odometry yet: the current state is unknown')
+            t_r = self.plan.grid_after(self._last_t_ns)
+            tr = plan_from_goal(self.settings, self.vehicle, self.plan.sample(t_r), p, yaw)
+        except ValueError as e:
+            self.get_logger().warning(f'goal rejected, the current plan continues: {e}')
+            return
+        self.get_logger().info(f'new goal p_ned = {np.round(p, 3).tolist()} m, yaw {yaw:.3f} rad: '
+                               f'replanned from t = {t_r / 1e9:.3f} s ({tr.duration_s:.3f} s)')
+        self._install(tr, t_r)
+
+
+def main(args=None):
+    """Entry point ``planner_node``."""
+    return common.run_node(PlannerNode, args, prog='planner_node', description=__doc__,
+                           specs=parameter_specs())
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -58,9 +58,8 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from quad_core.frames import (EULER_GIMBAL_LOCK_TOL, enu_to_ned, quat_from_xyzw, quat_normalize,
-                              quat_to_yaw)
-from quad_core.types import Setpoint, TrajectorySample, VehicleState
+from quad_core.frames import EULER_GIMBAL_LOCK_TOL, enu_to_ned
+from quad_core.types import Setpoint, VehicleState
 from quad_record.reader import (ChannelInfo, Progress, RawMessage, Recording, RecordingError,
                                 import_message_type)
 
@@ -96,46 +95,42 @@ def split_topic(topic: str) -> tuple[str, str]:
 # decoding: rows of plain floats (the analysis works on batches of them)
 # ---------------------------------------------------------------------------
 #
-# ODOM row (15): t_ns, p_ned_m (3), q_ned_frd [w, x, y, z] (4), v_frd_mps (3), omega_frd_radps (3)
-# REF  row (13): p_ned_m (3), v_ned_mps (3), a_ned_mps2 (3), q_ned_frd_des [w, x, y, z] (4)
+# ODOM row (14): t_ns, p_ned_m (3), q_ned_frd [w, x, y, z] (4), v_frd_mps (3), omega_frd_radps (3)
+# REF  row (14): p_ned_m (3), v_ned_mps (3), a_ned_mps2 (3), q_ned_frd_des [w, x, y, z] (4),
+#                yaw_des_rad (flat output yaw)
 # MOTOR row (5): t_ns, rotor_0..3 [rad/s]
+#
+# Message layouts are quad_ros.conversions' (see its docstring); MessageDecoder decodes with
+# it, FastDecoder reads the same fields straight from the CDR bytes and applies the same
+# validation (so both accept and reject the same messages; test_analyze checks they agree).
 
 @dataclass(frozen=True)
 class RefPoint:
     """One reference point of a setpoint message.
 
     t_ns: sample time header.stamp + time_from_start [ns]; row: REF row (p_ned_m, v_ned_mps,
-    a_ned_mps2, q_ned_frd_des [w, x, y, z]); setpoint: the full core Setpoint (controller
-    feed-forward) when decoded with :class:`MessageDecoder`, else None.
+    a_ned_mps2, q_ned_frd_des [w, x, y, z], yaw_des_rad); setpoint: the full core Setpoint
+    (controller feed-forward) when decoded with :class:`MessageDecoder`, else None.
     """
     t_ns: int
     row: tuple
     setpoint: Setpoint | None = None
 
-    @property
-    def p_ned_m(self) -> np.ndarray:
-        return np.array(self.row[0:3])
-
-
-def _conversions():
-    try:
-        from quad_ros import conversions  # noqa: PLC0415  (optional: written in parallel)
-        return conversions
-    except ImportError:
-        return None
-
 
 class MessageDecoder:
     """Exact decoding: rclpy.serialization.deserialize_message into the ROS message class
-    (imported with quad_record.reader.import_message_type), then the message -> core type
-    step of quad_ros.conversions when it provides it (else the field mapping here). Used by
-    the controller-in-the-loop replay (it needs the full Setpoint) and as the reference the
-    fast decoder is tested against."""
+    (imported with quad_record.reader.import_message_type), then quad_ros.conversions.
+    ``vehicle`` (VehicleParams) lets conversions recompute the setpoints' rotor speeds (NaN
+    without one). Used by the controller-in-the-loop replay (it needs the full Setpoint) and
+    as the reference FastDecoder is tested against."""
 
-    def __init__(self):
+    def __init__(self, vehicle=None):
         from rclpy.serialization import deserialize_message
+
+        from quad_ros import conversions
         self._deser = deserialize_message
-        self._conv = _conversions()
+        self.conv = conversions
+        self.vehicle = vehicle
         self._cls: dict[str, type] = {}
 
     def cls(self, type_name: str):
@@ -152,69 +147,26 @@ class MessageDecoder:
 
     # -- typed access (message objects) ----------------------------------------
     def odom(self, msg) -> tuple[int, VehicleState]:
-        """nav_msgs/Odometry map_ned -> base_link_frd (twist in the child frame) ->
-        (stamp ns, VehicleState). Rotor speeds are not in Odometry: zeros."""
-        c = self._conv
-        f = getattr(c, 'odometry_ned_to_state', None) if c else None
-        if f is not None:
-            st = f(msg)
-        else:
-            p, o = msg.pose.pose.position, msg.pose.pose.orientation
-            v, w = msg.twist.twist.linear, msg.twist.twist.angular
-            st = VehicleState(np.array([p.x, p.y, p.z]), np.array([v.x, v.y, v.z]),
-                              quat_normalize(quat_from_xyzw(o.x, o.y, o.z, o.w)),
-                              np.array([w.x, w.y, w.z]), np.zeros(4))
-        return stamp_ns(msg.header.stamp), st
+        """nav_msgs/Odometry map_ned -> base_link_frd -> (stamp ns, VehicleState with zero
+        rotor speeds: Odometry has none). Raises conversions.MessageRejected (ValueError)."""
+        return self.conv.time_to_ns(msg.header.stamp), self.conv.odometry_ned_to_state(msg)
 
     def setpoint(self, msg) -> tuple[int, list[RefPoint]]:
-        """MultiDOFJointTrajectory (NED) -> (header stamp ns, reference points sorted by
-        time). transforms[0]: position + desired attitude, velocities[0].linear: v_ned,
-        accelerations[0].linear: a_ned; points without a transform are skipped."""
-        base = stamp_ns(msg.header.stamp)
-        c = self._conv
-        f = getattr(c, 'trajectory_to_setpoints', None) if c else None
-        sps = f(msg) if f is not None else None
+        """MultiDOFJointTrajectory horizon -> (header stamp ns, reference points in time
+        order). Raises conversions.MessageRejected (ValueError)."""
+        h = self.conv.trajectory_to_setpoints(msg, self.vehicle)
         pts = []
-        for i, pt in enumerate(msg.points):
-            if not pt.transforms:
-                continue
-            t_ns = base + stamp_ns(pt.time_from_start)
-            tr = pt.transforms[0]
-            r = tr.rotation
-            q = quat_normalize(quat_from_xyzw(r.x, r.y, r.z, r.w))
-            v = pt.velocities[0].linear if pt.velocities else None
-            a = pt.accelerations[0].linear if pt.accelerations else None
-            row = (tr.translation.x, tr.translation.y, tr.translation.z,
-                   *((v.x, v.y, v.z) if v is not None else (0.0, 0.0, 0.0)),
-                   *((a.x, a.y, a.z) if a is not None else (0.0, 0.0, 0.0)), *q.tolist())
-            sp = sps[i] if sps is not None and i < len(sps) else self._fallback_setpoint(t_ns, row, pt)
+        for t_ns, sp in zip(h.times_ns, h.setpoints):
+            f = sp.flat
+            row = (*f.p_ned_m.tolist(), *f.v_ned_mps.tolist(), *f.a_ned_mps2.tolist(),
+                   *np.asarray(sp.q_ned_frd_des, dtype=float).tolist(), float(f.yaw_rad))
             pts.append(RefPoint(t_ns, row, sp))
-        pts.sort(key=lambda r: r.t_ns)
-        return base, pts
-
-    @staticmethod
-    def _fallback_setpoint(t_ns, row, pt) -> Setpoint:
-        # Without quad_ros.conversions only what the message carries directly is known:
-        # body rates / angular accelerations from the angular parts, no thrust feed-forward.
-        om = pt.velocities[0].angular if pt.velocities else None
-        al = pt.accelerations[0].angular if pt.accelerations else None
-        z3 = np.zeros(3)
-        q = np.array(row[9:13])
-        flat = TrajectorySample(t_ns * 1e-9, np.array(row[0:3]), np.array(row[3:6]),
-                                np.array(row[6:9]), z3, z3, quat_to_yaw(q), 0.0, 0.0)
-        return Setpoint(flat, q, np.array([om.x, om.y, om.z]) if om is not None else z3,
-                        np.array([al.x, al.y, al.z]) if al is not None else z3, 0.0, z3, np.zeros(4))
+        return h.stamp_ns, pts
 
     def motor_speeds(self, msg) -> tuple[int, np.ndarray]:
-        """sensor_msgs/JointState rotor_0..3 velocity [rad/s] -> (stamp ns, (4,) speeds in
-        rotor order). Raises ValueError if a rotor is missing."""
-        c = self._conv
-        f = getattr(c, 'joint_state_to_motor_command', None) if c else None
-        if f is not None:
-            w = np.asarray(f(msg).rotor_speeds_radps, dtype=float)
-        else:
-            w = np.array(_rotor_order(tuple(msg.name), list(msg.velocity)), dtype=float)
-        return stamp_ns(msg.header.stamp), w
+        """sensor_msgs/JointState rotor_0..3 -> (stamp ns, (4,) speeds [rad/s] in rotor order)."""
+        return (self.conv.time_to_ns(msg.header.stamp),
+                np.asarray(self.conv.joint_state_to_motor_command(msg).rotor_speeds_radps, dtype=float))
 
     # -- rows (the interface FlightAnalyzer uses, shared with FastDecoder) -------
     def odom_row(self, data: bytes) -> tuple:
@@ -230,260 +182,241 @@ class MessageDecoder:
         return (t, *w.tolist())
 
     def clock_ns(self, data: bytes) -> int:
-        return stamp_ns(self._msg(data, ROLE_TYPES['clock']).clock)
+        return self.conv.time_to_ns(self._msg(data, ROLE_TYPES['clock']).clock)
 
     def plan_ned(self, data: bytes, max_points: int = 5000) -> np.ndarray:
-        """nav_msgs/Path in ENU 'map' -> (N, 3) positions in NED [m], at most max_points."""
+        """nav_msgs/Path in ENU 'map' -> (N, 3) positions in NED [m], at most max_points
+        (every k-th pose). Path is not a conversions type: the ENU -> NED map is
+        quad_core.frames.enu_to_ned."""
         poses = self._msg(data, ROLE_TYPES['plan']).poses
         step = max(1, math.ceil(len(poses) / max_points))
         return np.array([enu_to_ned((ps.pose.position.x, ps.pose.position.y, ps.pose.position.z))
                          for ps in poses[::step]]).reshape(-1, 3)
 
 
-def _rotor_order(names: tuple, vel: list) -> list:
-    """JointState velocities in rotor_0..3 order (by name; 4 unnamed entries as they are)."""
-    if names and len(names) == len(vel):
-        try:
-            return [vel[names.index(n)] for n in ROTOR_NAMES]
-        except ValueError:
-            raise ValueError(f'JointState names {list(names)} lack one of {ROTOR_NAMES}') from None
-    if len(vel) == 4:
-        return list(vel)
-    raise ValueError(f'JointState needs 4 rotor velocities, got {len(vel)}')
-
-
 class _Cdr:
     """Minimal reader of XCDR1 (plain CDR, as rmw_fastrtps writes ROS 2 messages): a 4-byte
     encapsulation header (byte 1 odd = little endian), then fields aligned to their size
-    (max 8) relative to the end of that header. Every read is bounds-checked by struct."""
-    __slots__ = ('b', 'o', 'e', 'u32', 'ii', 'd3', 'd6', 'd7')
-    _S = {e: (struct.Struct(e + 'I'), struct.Struct(e + 'iI'), struct.Struct(e + '3d'),
-              struct.Struct(e + '6d'), struct.Struct(e + '7d')) for e in '<>'}
+    (max 8) relative to the end of that header. Reads are bounds-checked by struct."""
+    __slots__ = ('b', 'o', 'e', 'u32')
+    _U32 = {'<': struct.Struct('<I'), '>': struct.Struct('>I')}
 
-    def __init__(self, b: bytes):
+    def __init__(self, b: bytes, o: int = 4):
         if len(b) < 4 or b[0] != 0:
             raise ValueError('not a CDR payload (bad encapsulation header)')
         self.b = b
-        self.o = 4
+        self.o = o
         self.e = '<' if b[1] & 1 else '>'
-        self.u32, self.ii, self.d3, self.d6, self.d7 = self._S[self.e]
-
-    def align(self, n: int):
-        r = (self.o - 4) % n
-        if r:
-            self.o += n - r
+        self.u32 = self._U32[self.e]
 
     def uint32(self) -> int:
-        self.align(4)
+        self.o += -(self.o - 4) % 4
         (v,) = self.u32.unpack_from(self.b, self.o)
         self.o += 4
         return v
 
-    def time_ns(self) -> int:
-        self.align(4)
-        s, ns = self.ii.unpack_from(self.b, self.o)
-        self.o += 8
-        return s * 1_000_000_000 + ns
-
-    def skip_string(self):
-        n = self.uint32()
-        if n > len(self.b) - self.o:
-            raise ValueError('string runs past the end of the message')
-        self.o += n
-
     def string(self) -> str:
         n = self.uint32()
-        if n > len(self.b) - self.o:
-            raise ValueError('string runs past the end of the message')
-        s = self.b[self.o:self.o + max(0, n - 1)].decode('utf-8')
+        if n == 0 or n > len(self.b) - self.o:
+            raise ValueError('bad string length')
+        s = self.b[self.o:self.o + n - 1].decode('utf-8')
         self.o += n
         return s
-
-    def doubles(self, st: struct.Struct, n: int) -> tuple:
-        self.align(8)
-        v = st.unpack_from(self.b, self.o)
-        self.o += 8 * n
-        return v
-
-    def skip_doubles(self, n: int):
-        self.align(8)
-        self.o += 8 * n
-        if self.o > len(self.b):
-            raise ValueError('message too short')
 
     def double_seq(self) -> tuple:
         n = self.uint32()
         if n == 0:
             return ()
-        self.align(8)
+        self.o += -(self.o - 4) % 8
         if 8 * n > len(self.b) - self.o:
             raise ValueError('sequence runs past the end of the message')
         v = struct.unpack_from(f'{self.e}{n}d', self.b, self.o)
         self.o += 8 * n
         return v
 
-    def header(self) -> int:
-        t = self.time_ns()
-        self.skip_string()     # frame_id
-        return t
+
+_S = {le: (struct.Struct(e + 'I'), struct.Struct(e + 'iII'), struct.Struct(e + '7d'),
+           struct.Struct(e + '6d'), struct.Struct(e + 'iI')) for le, e in ((1, '<'), (0, '>'))}
+_FINITE = math.isfinite
 
 
-_ODOM_S = {le: (struct.Struct(e + 'I'), struct.Struct(e + 'iII'), struct.Struct(e + '7d'),
-                struct.Struct(e + '6d')) for le, e in ((1, '<'), (0, '>'))}
-_II_S = {1: struct.Struct('<iI'), 0: struct.Struct('>iI')}
-_AS_IS = object()
+def _frame_ok(data: bytes, o: int, n: int, base: bytes) -> bool:
+    """The CDR string data[o:o+n] (n includes the NUL) is `base` or ends with '/' + base
+    (quad_ros.conversions' frame check with frame_prefix=None)."""
+    s = data[o:o + n - 1]
+    return s == base or s.endswith(b'/' + base)
 
 
-def _rotor_permutation(names: tuple):
-    """Index of rotor_0..3 in a JointState name list -> (indices, names); _AS_IS for an
-    unnamed message (4 velocities in rotor order)."""
-    if not names:
-        return _AS_IS
-    try:
-        return tuple(names.index(n) for n in ROTOR_NAMES), names
-    except ValueError:
-        raise ValueError(f'JointState names {list(names)} lack one of {ROTOR_NAMES}') from None
+def _joint_names_block(names) -> bytes:
+    """CDR bytes of a sequence<string> starting at a 4-aligned offset (position independent)."""
+    out = bytearray(struct.pack('<I', len(names)))
+    for nm in names:
+        while len(out) % 4:
+            out.append(0)
+        b = nm.encode() + b'\x00'
+        out += struct.pack('<I', len(b)) + b
+    return bytes(out)
 
 
 class FastDecoder:
-    """Direct CDR -> row decoding of the five stack types with struct (no message objects:
-    about 10x faster than deserialize_message). Same rows as :class:`MessageDecoder`
-    (test_analyze checks them against each other on random messages); it raises ValueError
-    or struct.error on anything unexpected, and FlightAnalyzer then falls back to the exact
-    decoder for that message."""
+    """Direct CDR -> row decoding of the five stack types with struct, no message objects
+    (about 10x faster than deserialize_message + conversions). It checks what
+    quad_ros.conversions checks (frame base names, joint names, sizes, finiteness,
+    quaternion norm within QUAT_NORM_TOL, thrust >= 0, rotor speeds >= 0, strictly
+    increasing horizon offsets) and raises ValueError otherwise; FlightAnalyzer then
+    lets the exact decoder decide (and count the rejection). Little-endian payloads
+    (what rmw_fastrtps writes on every supported platform) take the inline paths."""
 
     def __init__(self):
-        self._blocks: list[bytes | None] = [None, None]   # joint_names, JointState names
-        self._perm = _AS_IS
+        from quad_ros import conversions as c
+        self._qtol = c.QUAT_NORM_TOL
+        self._joints = _joint_names_block(c.SETPOINT_JOINTS)
+        self._rotor_set = set(c.ROTOR_NAMES)
+        self._names_blk: bytes | None = None
+        self._perm: tuple | None = None
 
-    @staticmethod
-    def odom_row(data: bytes) -> tuple:
-        # Inline form of the _Cdr reads (this is the hottest path of the analysis):
-        # header.stamp, frame_id, child_frame_id, pose (7 d), covariance (36 d),
-        # twist (6 d), covariance (36 d).
+    def _quat(self, qx, qy, qz, qw) -> tuple:
+        n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if not _FINITE(n) or abs(n - 1.0) > self._qtol:
+            raise ValueError(f'quaternion norm {n:.6g}')
+        return qw / n, qx / n, qy / n, qz / n
+
+    def odom_row(self, data: bytes) -> tuple:
+        # header.stamp, frame_id, child_frame_id, pose (7 d), covariance (36 d), twist (6 d),
+        # covariance (36 d)
         if data[0] != 0:
             raise ValueError('not a CDR payload (bad encapsulation header)')
-        u32, iiI, d7, d6 = _ODOM_S[data[1] & 1]
+        u32, iiI, d7, d6, _ = _S[data[1] & 1]
         sec, nsec, n1 = iiI.unpack_from(data, 4)
+        if not _frame_ok(data, 16, n1, b'map_ned'):
+            raise ValueError('Odometry header.frame_id is not map_ned')
         o = 16 + n1
         o += -(o - 4) % 4
         (n2,) = u32.unpack_from(data, o)
+        if not _frame_ok(data, o + 4, n2, b'base_link_frd'):
+            raise ValueError('Odometry child_frame_id is not base_link_frd')
         o += 4 + n2
         o += -(o - 4) % 8
         if o + 56 + 288 + 48 + 288 > len(data):
             raise ValueError('Odometry message too short')
         px, py, pz, qx, qy, qz, qw = d7.unpack_from(data, o)
-        return (sec * 1_000_000_000 + nsec, px, py, pz, qw, qx, qy, qz,
-                *d6.unpack_from(data, o + 56 + 288))
-
-    def _names_end(self, data: bytes, o: int, slot: int) -> tuple[int, tuple | None]:
-        """End offset of a sequence<string> starting at o (aligned), and the names when they
-        had to be parsed. The previous message's block is remembered per slot: a message
-        whose bytes start with the same block has the same names (CDR is self-delimiting)."""
-        k = self._blocks[slot]
-        if k is not None and data.startswith(k, o):
-            return o + len(k), None
-        c = _Cdr(data)
-        c.o = o
-        names = tuple(c.string() for _ in range(c.uint32()))
-        self._blocks[slot] = data[o:c.o]
-        return c.o, names
+        tw = d6.unpack_from(data, o + 56 + 288)
+        if not _FINITE(px + py + pz + sum(tw)):
+            raise ValueError('non-finite Odometry')
+        return (sec * 1_000_000_000 + nsec, px, py, pz, *self._quat(qx, qy, qz, qw), *tw)
 
     def setpoint_points(self, data: bytes) -> tuple[int, list[RefPoint]]:
         if data[0] != 0:
             raise ValueError('not a CDR payload (bad encapsulation header)')
-        u32, iiI, d7, d6 = _ODOM_S[data[1] & 1]
-        ii = _II_S[data[1] & 1]
+        u32, iiI, d7, d6, ii = _S[data[1] & 1]
         sec, nsec, n1 = iiI.unpack_from(data, 4)
+        if not _frame_ok(data, 16, n1, b'map_ned'):
+            raise ValueError('setpoint header.frame_id is not map_ned')
         base = sec * 1_000_000_000 + nsec
         o = 16 + n1
         o += -(o - 4) % 4
-        o, _ = self._names_end(data, o, 0)      # joint_names
+        if not data.startswith(self._joints, o) or not data[1] & 1:
+            raise ValueError('setpoint joint_names differ (or big-endian payload)')
+        o += len(self._joints)
         o += -(o - 4) % 4
         (npts,) = u32.unpack_from(data, o)
         o += 4
+        if npts == 0:
+            raise ValueError('empty setpoint horizon')
         pts = []
+        prev = -1
         for _ in range(npts):
+            # transforms[2], velocities[2], accelerations[2] (joint 0, joint 1), time_from_start
             o += -(o - 4) % 4
-            (nt,) = u32.unpack_from(data, o)
+            if u32.unpack_from(data, o)[0] != 2:
+                raise ValueError('setpoint point needs 2 transforms')
             o += 4
-            tf = None
-            if nt:
-                o += -(o - 4) % 8
-                tf = d7.unpack_from(data, o)
-                o += 56 * nt
+            o += -(o - 4) % 8
+            px, py, pz, qx, qy, qz, qw = d7.unpack_from(data, o)
+            jerk = d7.unpack_from(data, o + 56)[0:3]
+            o += 112
             o += -(o - 4) % 4
-            (nv,) = u32.unpack_from(data, o)
+            if u32.unpack_from(data, o)[0] != 2:
+                raise ValueError('setpoint point needs 2 velocities')
             o += 4
-            v = (0.0, 0.0, 0.0)
-            if nv:
-                o += -(o - 4) % 8
-                v = d6.unpack_from(data, o)[0:3]
-                o += 48 * nv
+            o += -(o - 4) % 8
+            v0 = d6.unpack_from(data, o)
+            v1 = d6.unpack_from(data, o + 48)
+            o += 96
             o += -(o - 4) % 4
-            (na,) = u32.unpack_from(data, o)
+            if u32.unpack_from(data, o)[0] != 2:
+                raise ValueError('setpoint point needs 2 accelerations')
             o += 4
-            a = (0.0, 0.0, 0.0)
-            if na:
-                o += -(o - 4) % 8
-                a = d6.unpack_from(data, o)[0:3]
-                o += 48 * na
+            o += -(o - 4) % 8
+            a0 = d6.unpack_from(data, o)
+            a1 = d6.unpack_from(data, o + 48)
+            o += 96
             o += -(o - 4) % 4
             ts, tns = ii.unpack_from(data, o)
             o += 8
-            if tf is None:
-                continue
-            px, py, pz, qx, qy, qz, qw = tf
-            n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            if not (n > 1e-12 and math.isfinite(n)):
-                raise ValueError('zero or non-finite setpoint quaternion')
-            pts.append(RefPoint(base + ts * 1_000_000_000 + tns,
-                                (px, py, pz, *v, *a, qw / n, qx / n, qy / n, qz / n)))
-        if o > len(data):
-            raise ValueError('MultiDOFJointTrajectory message too short')
-        if len(pts) > 1:
-            pts.sort(key=lambda r: r.t_ns)
+            off = ts * 1_000_000_000 + tns
+            if off <= prev:
+                raise ValueError('setpoint time_from_start not strictly increasing')
+            prev = off
+            if not _FINITE(px + py + pz + sum(jerk) + sum(v0) + sum(v1) + sum(a0) + sum(a1)):
+                raise ValueError('non-finite setpoint')
+            if a1[0] < 0.0:
+                raise ValueError('negative setpoint thrust')
+            pts.append(RefPoint(base + off, (px, py, pz, v0[0], v0[1], v0[2], a0[0], a0[1], a0[2],
+                                             *self._quat(qx, qy, qz, qw), v1[3])))
         return base, pts
 
     def motor_row(self, data: bytes) -> tuple:
         if data[0] != 0:
             raise ValueError('not a CDR payload (bad encapsulation header)')
-        u32, iiI, _, _ = _ODOM_S[data[1] & 1]
+        u32, iiI, _, _, _ = _S[data[1] & 1]
         sec, nsec, n1 = iiI.unpack_from(data, 4)
         o = 16 + n1
         o += -(o - 4) % 4
-        o, names = self._names_end(data, o, 1)
-        if names is not None:
-            self._perm = _rotor_permutation(names)
-        order = self._perm
-        c = _Cdr(data)
-        c.o = o
+        k = self._names_blk
+        if k is not None and data.startswith(k, o):
+            o += len(k)        # same name block as the previous message: same order
+        else:
+            c = _Cdr(data, o)
+            names = tuple(c.string() for _ in range(c.uint32()))
+            if len(names) != 4 or set(names) != self._rotor_set:
+                raise ValueError(f'JointState names {list(names)} are not rotor_0..rotor_3')
+            self._perm = tuple(names.index(n) for n in ROTOR_NAMES)
+            self._names_blk = data[o:c.o]
+            o = c.o
+        c = _Cdr(data, o)
         c.double_seq()                  # position
         vel = c.double_seq()
-        t = sec * 1_000_000_000 + nsec
-        if order is _AS_IS:
-            if len(vel) != 4:
-                raise ValueError(f'JointState needs 4 rotor velocities, got {len(vel)}')
-            return (t, *vel)
-        if len(vel) != len(order[1]):
-            raise ValueError('JointState names and velocities differ in length')
-        i0, i1, i2, i3 = order[0]
-        return (t, vel[i0], vel[i1], vel[i2], vel[i3])
+        if len(vel) != 4:
+            raise ValueError(f'JointState needs 4 velocities, got {len(vel)}')
+        i0, i1, i2, i3 = self._perm
+        w0, w1, w2, w3 = vel[i0], vel[i1], vel[i2], vel[i3]
+        if not _FINITE(w0 + w1 + w2 + w3) or min(w0, w1, w2, w3) < 0.0:
+            raise ValueError('rotor speeds must be finite and >= 0')
+        return (sec * 1_000_000_000 + nsec, w0, w1, w2, w3)
 
     @staticmethod
     def clock_ns(data: bytes) -> int:
-        return _Cdr(data).time_ns()
+        if data[0] != 0:
+            raise ValueError('not a CDR payload (bad encapsulation header)')
+        sec, nsec = _S[data[1] & 1][4].unpack_from(data, 4)
+        return sec * 1_000_000_000 + nsec
 
     @staticmethod
     def plan_ned(data: bytes, max_points: int = 5000) -> np.ndarray:
-        c = _Cdr(data)
-        c.header()
+        c = _Cdr(data, 12)
+        c.o += c.uint32()               # header.frame_id (length includes the NUL)
         n = c.uint32()
         step = max(1, math.ceil(n / max_points))
+        d7 = _S[data[1] & 1][2]
         out = []
         for i in range(n):
-            c.header()
-            pose = c.doubles(c.d7, 7)
+            c.uint32()
+            c.uint32()                  # stamp sec, nanosec
+            c.o += c.uint32()           # frame_id
+            c.o += -(c.o - 4) % 8
+            pose = d7.unpack_from(data, c.o)
+            c.o += 56
             if i % step == 0:
                 out.append(enu_to_ned(pose[0:3]))
         return np.array(out, dtype=float).reshape(-1, 3)
@@ -821,20 +754,23 @@ class SetpointTimeline:
 
 
 def _interp(a: RefPoint, b: RefPoint, t: int) -> RefPoint:
-    """Linear interpolation of p, v, a; normalised linear interpolation of q (short way)."""
+    """Linear interpolation of p, v, a; normalised linear interpolation of q (b's sign
+    aligned to a's); yaw along the shorter arc (as the controller node interpolates)."""
     s = (t - a.t_ns) / (b.t_ns - a.t_ns)
     ra, rb = a.row, b.row
     sign = 1.0 if sum(ra[i] * rb[i] for i in range(9, 13)) >= 0 else -1.0
     row = [(1 - s) * ra[i] + s * rb[i] for i in range(9)]
     q = [(1 - s) * ra[i] + s * sign * rb[i] for i in range(9, 13)]
     n = math.sqrt(sum(x * x for x in q))
-    return RefPoint(t, (*row, *(x / n for x in q)), None)
+    d = (rb[13] - ra[13] + math.pi) % (2 * math.pi) - math.pi
+    yaw = (ra[13] + s * d + math.pi) % (2 * math.pi) - math.pi
+    return RefPoint(t, (*row, *(x / n for x in q), yaw), None)
 
 
 class TrackingMonitor:
     """Pairs odometry rows with the reference timeline and accumulates the errors in
     batches (vectorised): e_p = p - p_ref, e_v = R_ned_frd v_frd - v_ref (NED), attitude
-    angle(q, q_des), yaw wrap(yaw(q) - yaw(q_des))."""
+    angle(q, q_des), yaw wrap(yaw(q) - yaw_des) (yaw_des: the setpoint's flat output yaw)."""
 
     WAIT_NS = 1_000_000_000
     BATCH = 4096
@@ -913,7 +849,7 @@ class TrackingMonitor:
         e_p = O[:, 1:4] - Rf[:, 0:3]
         e_v = v_ned - Rf[:, 3:6]
         e_att = batch_quat_angle_between(q, qd)
-        e_yaw = batch_wrap_angle(batch_quat_to_yaw(q) - batch_quat_to_yaw(qd))
+        e_yaw = batch_wrap_angle(batch_quat_to_yaw(q) - Rf[:, 13])
         self.e_p.add_batch(e_p, t_ns)
         self.e_v.add_batch(e_v, t_ns)
         self.e_att.add_batch(e_att[:, None], t_ns)
@@ -932,7 +868,8 @@ class TrackingMonitor:
 class TrackingReport:
     """Odometry - reference errors. position_error_m / velocity_error_mps: NED per axis;
     attitude_error_rad: rotation angle between actual and desired attitude; yaw_error_rad:
-    wrap(yaw - yaw_des). matched: counts per matching rule (exact/interp/nearest/unmatched)."""
+    wrap(yaw(q_ned_frd) - yaw_des) with yaw_des the flat output yaw of the setpoint.
+    matched: counts per matching rule (exact/interp/nearest/unmatched)."""
     matched: dict
     match_tolerance_s: float
     position_error_m: VectorErrorReport | None

@@ -194,7 +194,32 @@ def qos_profiles_to_yaml(profiles: Sequence[QosProfile]) -> str:
 _YAML_SPECIAL_WORDS = frozenset(
     w for base in ('y', 'yes', 'n', 'no', 'true', 'false', 'on', 'off', 'null', '~')
     for w in (base, base.upper(), base.capitalize()))
-_YAML_PLAIN_OK = re.compile(r'[A-Za-z0-9_./()+\-][A-Za-z0-9_./()+\- =,;@$%^&*!?<>\'"]*')
+# Conservative plain-scalar alphabet (ASCII, no YAML indicators that matter mid-string).
+_YAML_PLAIN_OK = re.compile(r"[A-Za-z0-9_./][A-Za-z0-9_./()+\- ,;@<>']*")
+# Strings a YAML reader would turn into numbers: quoted so that they stay strings.
+_YAML_NUMBER_LIKE = re.compile(
+    r'[-+]?(\.?[0-9][0-9_]*(\.[0-9_]*)?([eE][-+]?[0-9]+)?|0[xob][0-9a-fA-F_]+|\.(inf|nan|Inf|NaN|INF|NAN))'
+    r'|[0-9]{4}-[0-9]{1,2}-[0-9]{1,2}.*')  # the last one: YAML 1.1 timestamps
+
+
+def _yaml_quote(value: str) -> str:
+    out = []
+    for ch in value:
+        if ch == '\\':
+            out.append('\\\\')
+        elif ch == '"':
+            out.append('\\"')
+        elif ch == '\n':
+            out.append('\\n')
+        elif ch == '\t':
+            out.append('\\t')
+        elif ch.isprintable() and ch not in '\u2028\u2029\ufeff':
+            out.append(ch)
+        elif ord(ch) <= 0xFFFF:
+            out.append(f'\\u{ord(ch):04x}')
+        else:
+            out.append(f'\\U{ord(ch):08x}')
+    return '"' + ''.join(out) + '"'
 
 
 def _yaml_scalar(value: Any) -> str:
@@ -213,13 +238,9 @@ def _yaml_scalar(value: Any) -> str:
     if not isinstance(value, str):
         raise TypeError(f'cannot emit {type(value).__name__} as YAML scalar')
     plain = (value and value not in _YAML_SPECIAL_WORDS and _YAML_PLAIN_OK.fullmatch(value)
-             and not value.endswith(' ') and not value.startswith('- ')
-             and ': ' not in value and ' #' not in value)
-    if plain:
-        return value
-    escaped = (value.replace('\\', '\\\\').replace('"', '\\"').replace('\n', '\\n')
-               .replace('\t', '\\t').replace('\r', '\\r'))
-    return f'"{escaped}"'
+             and not _YAML_NUMBER_LIKE.fullmatch(value)
+             and not value.endswith(' ') and ' #' not in value)
+    return value if plain else _yaml_quote(value)
 
 
 def _yaml_lines(node: Any, indent: int) -> list:

@@ -377,11 +377,13 @@ class RecorderNode(Node):
         if self._finished:
             return None
         self._finished = True
+        # Not the node logger: the context may be shut down already (no /rosout then).
+        logger = rclpy.logging.get_logger(self.get_name())
         for timer in (self._flush_timer, self._discovery_timer, self._stop_timer):
             if timer is not None:
                 timer.cancel()
         if self._prestart:
-            self.get_logger().error(
+            logger.error(
                 f'use_sim_time is set but no /clock arrived: {len(self._prestart)} messages '
                 'received before it are not recorded')
             self._prestart.clear()
@@ -392,10 +394,10 @@ class RecorderNode(Node):
             summary = self._writer.finish()
         except BagError as exc:
             self.failed = exc
-            self.get_logger().error(f'could not finish {self._writer.path}: {exc}')
+            logger.error(f'could not finish {self._writer.path}: {exc}')
             return None
         counts = ', '.join(f'{k}: {v}' for k, v in summary.topic_message_counts.items())
-        self.get_logger().info(f'wrote {summary.message_count} messages to {summary.path} '
+        logger.info(f'wrote {summary.message_count} messages to {summary.path} '
                                f'({summary.size_bytes} bytes) [{counts}]')
         return summary
 
@@ -425,7 +427,11 @@ def main(args=None) -> int:
         executor = _make_executor(node.executor_kind)
         executor.add_node(node)
         try:
-            executor.spin()
+            # spin_once in a loop rather than spin(): the EventsExecutor build shipped with
+            # these rclpy 7.1 wheels never returns from spin() (it ignores SIGINT/SIGTERM and
+            # does not fire timers there), while spin_once works for both executors.
+            while node.context.ok():
+                executor.spin_once(timeout_sec=0.25)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:

@@ -426,32 +426,77 @@ def run_controller_in_the_loop(steps: Iterable[LoopStep], controller: Controller
     return LoopReport(n, skipped, mx.tolist(), np.sqrt(s2 / n).tolist(), worst, t_worst, first, last)
 
 
+class _NodeReference:
+    """The controller node's setpoint rule (quad_control.node.HorizonStore: the most
+    recently received horizon covering t; its grid point, or interpolate_setpoint between
+    two), reused so the harness picks exactly what the node picked."""
+
+    def __init__(self):
+        from quad_control.node import HorizonStore
+        self.store = HorizonStore()
+
+    def add(self, pts):
+        self.store.add([p.t_ns for p in pts], [p.setpoint for p in pts])
+
+    def at(self, t_ns: int):
+        h = self.store.find(t_ns)
+        return None if h is None else h.at(t_ns)
+
+
+class _TimelineReference:
+    """'exact': a point exactly at t; 'hold': the latest point at or before t (<= 1 s)."""
+
+    def __init__(self, mode: str, tolerance_ns: int):
+        from quad_record.analyze import SetpointTimeline
+        self.mode = mode
+        self.tl = SetpointTimeline(tolerance_ns)
+        self._stamp = 0
+
+    def add(self, pts):
+        self._stamp += 1     # receive order decides which message is newer
+        self.tl.add(self._stamp, pts)
+
+    def at(self, t_ns: int):
+        ref, how = self.tl.lookup(t_ns, 'hold' if self.mode == 'hold' else 'match')
+        if ref is None or (self.mode == 'exact' and how != 'exact'):
+            return None
+        return ref.setpoint
+
+
 class RecordedLoop:
-    """Iterates the LoopSteps of a recording: for each recorded ``motor_speeds`` command
-    (stamp t = the odometry stamp it answers) the ``odom_ned`` state at exactly t and the
-    reference at t. Reference: 'exact' (a setpoint point at t, else the step is skipped),
-    'hold' (else the latest point before t: what a node holding its last setpoint used) or
-    'match' (analyze's exact / interpolated / nearest rule).
+    """Iterates the LoopSteps of a recording, replaying what the controller node saw, in
+    log-time (receive) order: each ``setpoint`` horizon is stored when it arrives; each
+    ``odom_ned`` state at stamp t is a control step with the reference the store gives for
+    t at that moment (if none covers t yet, the newest such odometry waits for a covering
+    horizon, as the node keeps it pending); the step is compared with the recorded
+    ``motor_speeds`` command stamped t.
 
-    The state's rotor_speeds_radps (Odometry has none): 'command' = the previous recorded
-    command (the controller's own last output), 'zeros', or the name of a recorded
-    JointState topic of measured rotor speeds (relative to the namespace, e.g. 'rotor_speeds').
-    Memory: bounded buffers (odometry and commands waiting for their partner, <= 10 s)."""
+    reference: 'node' (quad_control.node's HorizonStore rule, default), 'exact' (a point at
+    exactly t) or 'hold' (the latest point at or before t). Steps the node would have
+    answered with its hold-position fallback (no covering horizon) are skipped and counted.
+    rotor_speeds: the state's rotor_speeds_radps (Odometry has none): 'zeros' (what
+    quad_ros.conversions gives the node, default), 'command' (the previous recorded
+    command), or the name of a recorded JointState topic of measured speeds (relative to
+    the namespace). Setpoints are decoded with ``vehicle`` (conversions recomputes their
+    rotor speeds with its mixer). Memory: bounded (steps / commands waiting for their
+    partner are dropped after 10 s of stamps)."""
 
-    def __init__(self, path, namespace: str | None = None, reference: str = 'hold',
-                 rotor_speeds: str = 'command', tolerance_s: float = 0.05):
-        from quad_record.analyze import MessageDecoder, SetpointTimeline, choose_namespace, split_topic
-        if reference not in ('exact', 'hold', 'match'):
-            raise RecordingError('bad_option', '--reference', f"must be exact, hold or match, got {reference!r}")
+    WAIT_NS = 10_000_000_000
+
+    def __init__(self, path, namespace: str | None = None, reference: str = 'node',
+                 rotor_speeds: str = 'zeros', vehicle=None, tolerance_s: float = 0.05):
+        from quad_record.analyze import MessageDecoder, choose_namespace
+        if reference not in ('node', 'exact', 'hold'):
+            raise RecordingError('bad_option', '--reference', f"must be node, exact or hold, got {reference!r}")
         self.rec = Recording(path)
         chans = self.rec.scan_channels()
         self.ns = choose_namespace(chans, namespace)
-        self._split = split_topic
         self.reference = reference
         self.rotor_source = rotor_speeds
-        self.dec = MessageDecoder()
-        self.timeline = SetpointTimeline(int(round(tolerance_s * 1e9)))
+        self.dec = MessageDecoder(vehicle)
+        self.tolerance_ns = int(round(tolerance_s * 1e9))
         self.skipped = 0
+        self.rejected = 0
         need = {'odom_ned': 'nav_msgs/msg/Odometry',
                 'setpoint': 'trajectory_msgs/msg/MultiDOFJointTrajectory',
                 'motor_speeds': 'sensor_msgs/msg/JointState'}
@@ -468,75 +513,92 @@ class RecordedLoop:
                 raise RecordingError('unknown_type', name, f'type {ch.schema_name!r}, expected {typ}')
             self.topics[ch.topic] = role
 
+    def _reference(self):
+        if self.reference == 'node':
+            return _NodeReference()
+        return _TimelineReference(self.reference, self.tolerance_ns)
+
     def __iter__(self) -> Iterator[LoopStep]:
-        import heapq
-        odom: dict[int, VehicleState] = {}
+        ref = self._reference()
+        steps: dict[int, tuple] = {}      # stamp -> (state, setpoint) built at odometry time
+        cmds: dict[int, tuple] = {}       # stamp -> (recorded command, the one before it)
         measured: dict[int, np.ndarray] = {}
-        cmds: list = []          # heap of (stamp, seq, speeds) waiting for odom/setpoint
-        seq = 0
+        pending = None                    # newest odometry without a covering horizon
         last_cmd = np.zeros(4)
         newest = 0
-        for m in self.rec.messages(topics=set(self.topics), ordered=True):
-            role = self.topics[m.channel.topic]
-            msg = self.dec.msg(m)
-            if role == 'odom_ned':
-                t, st = self.dec.odom(msg)
-                odom[t] = st
-                newest = max(newest, t)
-            elif role == 'setpoint':
-                stamp, pts = self.dec.setpoint(msg)
-                self.timeline.add(stamp, pts)
-                newest = max(newest, stamp)
-            elif role == 'motor_speeds':
-                t, w = self.dec.motor_speeds(msg)
-                heapq.heappush(cmds, (t, seq, w))
-                seq += 1
-            else:
-                t, w = self.dec.motor_speeds(msg)
-                measured[t] = w
-            # a command is ready once its odometry is there and the reference cannot change
-            while cmds:
-                t = cmds[0][0]
-                ls = self.timeline.latest_stamp_ns
-                ready = t in odom and ls is not None and ls >= t
-                if not ready and newest - t <= 1_000_000_000:
-                    break
-                _, _, w = heapq.heappop(cmds)
-                step = self._step(t, w, odom, measured, last_cmd)
-                last_cmd = w
-                if step is not None:
-                    yield step
-            if len(odom) > 20000:   # prune states nobody asked for (> 10 s at 2 kHz)
-                for k in sorted(odom)[:10000]:
-                    del odom[k]
-                self.timeline.prune(min(odom))
-        while cmds:
-            t, _, w = heapq.heappop(cmds)
-            step = self._step(t, w, odom, measured, last_cmd)
-            last_cmd = w
-            if step is not None:
-                yield step
+        out: list[LoopStep] = []
 
-    def _step(self, t, w, odom, measured, last_cmd):
-        st = odom.pop(t, None)
-        ref, how = self.timeline.lookup(t, 'hold' if self.reference == 'hold' else 'match')
-        if self.reference == 'exact' and how != 'exact':
-            ref = None
-        if st is None or ref is None or ref.setpoint is None:
-            self.skipped += 1
-            return None
-        if self.rotor_source == 'command':
-            rs = last_cmd
-        elif self.rotor_source == 'zeros':
-            rs = np.zeros(4)
-        else:
-            rs = measured.get(t)
+        def make_step(t, st):
+            sp = ref.at(t)
+            if sp is None:
+                return False
+            steps[t] = (st, sp)
+            return True
+
+        def pair(t):
+            st, sp = steps.pop(t)
+            w, prev = cmds.pop(t)
+            if self.rotor_source == 'command':
+                rs = prev
+            elif self.rotor_source == 'zeros':
+                rs = np.zeros(4)
+            else:
+                rs = measured.pop(t, None)
             if rs is None:
                 self.skipped += 1
-                return None
-        st = VehicleState(st.p_ned_m, st.v_frd_mps, st.q_ned_frd, st.omega_frd_radps, np.array(rs, float))
-        sp = ref.setpoint
-        return LoopStep(t, st, sp, w)
+                return
+            st = VehicleState(st.p_ned_m, st.v_frd_mps, st.q_ned_frd, st.omega_frd_radps,
+                              np.array(rs, dtype=float))
+            out.append(LoopStep(t, st, sp, w))
+
+        for m in self.rec.messages(topics=set(self.topics), ordered=True):
+            role = self.topics[m.channel.topic]
+            try:
+                msg = self.dec.msg(m)
+                if role == 'setpoint':
+                    _, pts = self.dec.setpoint(msg)
+                    ref.add(pts)
+                    if pending is not None and make_step(*pending):
+                        t = pending[0]
+                        pending = None
+                        if t in cmds:
+                            pair(t)
+                    continue
+                if role == 'odom_ned':
+                    t, st = self.dec.odom(msg)
+                    newest = max(newest, t)
+                    if make_step(t, st):
+                        if pending is not None and pending[0] < t:
+                            pending = None
+                        if t in cmds:
+                            pair(t)
+                    else:
+                        if pending is not None:
+                            self.skipped += 1   # the node keeps only the newest pending odometry
+                        pending = (t, st)
+                elif role == 'motor_speeds':
+                    t, w = self.dec.motor_speeds(msg)
+                    cmds[t] = (w, last_cmd)
+                    last_cmd = w
+                    if t in steps:
+                        pair(t)
+                else:
+                    t, w = self.dec.motor_speeds(msg)
+                    measured[t] = w
+            except ValueError:
+                self.rejected += 1      # a message the node would have rejected as well
+                continue
+            yield from out
+            out.clear()
+            # drop partners that never came (bounded memory)
+            for d in (steps, cmds, measured):
+                if d and len(d) > 64:
+                    for k in [k for k in d if newest - k > self.WAIT_NS]:
+                        del d[k]
+                        if d is cmds:
+                            self.skipped += 1
+        yield from out
+        self.skipped += len(cmds)
 
 
 def make_controller(spec: str, vehicle: str = 'crazyflie', drag_aware: bool = True):
@@ -561,10 +623,15 @@ def make_controller(spec: str, vehicle: str = 'crazyflie', drag_aware: bool = Tr
     return factory(veh)
 
 
-def controller_in_the_loop(path, controller, namespace=None, reference='hold',
-                           rotor_speeds='command', tolerance_s=0.05) -> tuple[LoopReport, str | None]:
-    """Run ``controller`` against a recording; returns (report, truncation description)."""
-    loop = RecordedLoop(path, namespace, reference, rotor_speeds, tolerance_s)
+def controller_in_the_loop(path, controller, namespace=None, reference='node',
+                           rotor_speeds='zeros', vehicle='crazyflie',
+                           tolerance_s=0.05) -> tuple[LoopReport, str | None]:
+    """Run ``controller`` (callable(t_s, state, setpoint) or object with update) against a
+    recording (see RecordedLoop); returns (report, truncation description or None).
+    vehicle: name/path or VehicleParams used to decode the setpoints."""
+    from quad_core.vehicle import VehicleParams, load_vehicle
+    veh = vehicle if isinstance(vehicle, VehicleParams) else load_vehicle(vehicle)
+    loop = RecordedLoop(path, namespace, reference, rotor_speeds, veh, tolerance_s)
     rep = run_controller_in_the_loop(loop, controller, skipped=lambda: loop.skipped)
     trunc = loop.rec.truncation.describe() if loop.rec.truncation is not None else None
     return rep, trunc
@@ -596,11 +663,12 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument('--vehicle', default='crazyflie', help='vehicle for the controller (default crazyflie)')
     g.add_argument('--no-drag-aware', action='store_true', help='SE3Controller(drag_aware=False)')
     g.add_argument('--namespace', help='vehicle namespace (default: the only one)')
-    g.add_argument('--reference', default='hold', choices=('exact', 'hold', 'match'),
-                   help='setpoint at each step: exact stamp, last before (default), or interpolated')
-    g.add_argument('--rotor-speeds', default='command', metavar='SOURCE',
-                   help="state rotor speeds: 'command' (previous recorded command, default), 'zeros', "
-                        'or a recorded JointState topic name')
+    g.add_argument('--reference', default='node', choices=('node', 'exact', 'hold'),
+                   help="setpoint at each step: the controller node's rule (default), a point at "
+                        'exactly the stamp, or the last point before it')
+    g.add_argument('--rotor-speeds', default='zeros', metavar='SOURCE',
+                   help="state rotor speeds: 'zeros' (as the node gets them, default), 'command' "
+                        '(previous recorded command) or a recorded JointState topic name')
     g.add_argument('--max-diff', type=float, metavar='RADPS', help='exit 4 if any |diff| exceeds this')
     g.add_argument('--json', action='store_true', help='print the loop report as JSON')
     return p
@@ -638,7 +706,7 @@ def main(argv=None) -> int:
             except VehicleConfigError as e:
                 raise RecordingError('bad_option', '--vehicle', str(e)) from None
             rep, trunc = controller_in_the_loop(args.recording, ctl, args.namespace, args.reference,
-                                                args.rotor_speeds)
+                                                args.rotor_speeds, args.vehicle)
             if args.json:
                 print(json.dumps({'schema': 'quad_flight.replay_loop/1', **asdict(rep),
                                   'truncated': trunc}, indent=2))

@@ -156,12 +156,17 @@ def _flat_from_state(state: VehicleState) -> list:
     non-unit quaternion (normalised if within 1e-6)."""
     if not isinstance(state, VehicleState):
         raise ValueError(f'state must be a VehicleState, got {type(state).__name__}')
-    flat = []
-    for name, n in _FIELDS:
-        a = getattr(state, name)
-        if type(a) is not np.ndarray or a.shape != (n,) or a.dtype != np.float64:
-            a = check_vector(a, n, f'VehicleState.{name}')
-        flat += a.tolist()
+    try:
+        arrays = tuple(getattr(state, name) for name, _ in _FIELDS)
+        fast = all(a.shape == (n,) for a, (_, n) in zip(arrays, _FIELDS))
+    except AttributeError:      # lists or tuples: the checked conversion below
+        fast = False
+    if fast:
+        flat = np.concatenate(arrays).astype(float, copy=False).tolist()
+    else:
+        flat = []
+        for name, n in _FIELDS:
+            flat += check_vector(getattr(state, name), n, f'VehicleState.{name}').tolist()
     if not math.isfinite(sum(flat)):
         for name, n in _FIELDS:
             check_vector(getattr(state, name), n, f'VehicleState.{name}')
@@ -176,8 +181,10 @@ def _flat_from_state(state: VehicleState) -> list:
 
 
 def _state_from_flat(s) -> VehicleState:
-    return VehicleState(np.array(s[0:3]), np.array(s[3:6]), np.array(s[6:10]),
-                        np.array(s[10:13]), np.array(s[13:17]))
+    # One array, five non-overlapping views: cheaper than five arrays, and no field
+    # can change another.
+    a = np.array(s)
+    return VehicleState(a[0:3], a[3:6], a[6:10], a[10:13], a[13:17])
 
 
 def _cmd_list(cmd: MotorCommand) -> list:
@@ -212,7 +219,7 @@ def state_from_array(a) -> VehicleState:
 
 
 # ---------------------------------------------------------------------------
-# the derivative, scalar Python floats (about 8 us per call)
+# the derivative, scalar Python floats (about 3.5 us per call)
 # ---------------------------------------------------------------------------
 
 def _model_constants(vehicle: VehicleParams, config: DynamicsConfig) -> dict:

@@ -8,6 +8,7 @@ Error-file cases run the CLI as a subprocess: one line on stderr, non-zero exit,
 import json
 import os
 import shutil
+import struct
 import subprocess
 import sys
 import tempfile
@@ -15,10 +16,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from quad_record.analyze import (AnalysisOptions, GroundMonitor, IntervalStats, RefPoint,
-                                 SetpointTimeline, analyze_recording, choose_namespace)
+from quad_core import frames
+from quad_record.analyze import (AnalysisOptions, FastDecoder, GroundMonitor, IntervalStats,
+                                 MessageDecoder, RefPoint, SetpointTimeline, analyze_recording,
+                                 batch_quat_angle_between, batch_quat_to_dcm, batch_quat_to_yaw,
+                                 batch_wrap_angle, choose_namespace)
 from quad_record.bag import BagWriter, BagWriterOptions, CompressionType, TopicInfo
 from quad_record.reader import Recording, RecordingError, import_message_type
 from quad_record.synthetic import SyntheticFlight, write_synthetic_flight
@@ -548,3 +554,181 @@ def test_permission_denied(flight):
         assert_one_line_error(r, 1, 'permission denied')
     finally:
         shutil.rmtree(d, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------
+# fast decoder and batch math against the exact / scalar references
+# ---------------------------------------------------------------------------
+
+
+_f = st.floats(-1e6, 1e6, allow_nan=False)
+_name = st.text(st.characters(codec='utf-8', exclude_characters='\x00'), max_size=9)
+_quat = st.tuples(_f, _f, _f, _f).filter(lambda q: sum(x * x for x in q) > 1e-6)
+_stamp = st.tuples(st.integers(0, 2 ** 31 - 1), st.integers(0, 999_999_999))
+
+_EXACT = MessageDecoder()
+_FAST = FastDecoder()
+
+
+def _set_stamp(h, s):
+    h.stamp.sec, h.stamp.nanosec = s
+
+
+@settings(max_examples=60)
+@given(_stamp, _name, _name, st.lists(_f, min_size=13, max_size=13), _quat)
+def test_fast_odometry_matches_exact(stamp, frame, child, vals, q):
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+    m = Odometry()
+    _set_stamp(m.header, stamp)
+    m.header.frame_id, m.child_frame_id = frame, child
+    p = m.pose.pose.position
+    p.x, p.y, p.z = vals[0:3]
+    o = m.pose.pose.orientation
+    o.x, o.y, o.z, o.w = q
+    m.pose.covariance = [float(i) for i in range(36)]
+    t = m.twist.twist
+    t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z = vals[3:9]
+    b = serialize_message(m)
+    fr, er = _FAST.odom_row(b), _EXACT.odom_row(b)
+    assert fr[0] == er[0] == stamp[0] * 1_000_000_000 + stamp[1]
+    assert fr[1:4] == er[1:4] and fr[8:] == er[8:]
+    qf = np.array(fr[4:8]) / np.linalg.norm(fr[4:8])
+    np.testing.assert_allclose(qf, er[4:8], rtol=0, atol=1e-15)
+
+
+@settings(max_examples=60)
+@given(_stamp, _name, st.permutations(['rotor_0', 'rotor_1', 'rotor_2', 'rotor_3']),
+       st.lists(_f, min_size=4, max_size=4), st.integers(0, 3))
+def test_fast_joint_state_matches_exact(stamp, frame, names, vel, npos):
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    m = JointState()
+    _set_stamp(m.header, stamp)
+    m.header.frame_id = frame
+    m.name = list(names)
+    m.position = [1.0] * npos
+    m.velocity = vel
+    b = serialize_message(m)
+    assert _FAST.motor_row(b) == _EXACT.motor_row(b)
+    assert _FAST.motor_row(b) == _EXACT.motor_row(b)     # second time: cached names block
+    m.name = []
+    b2 = serialize_message(m)
+    assert _FAST.motor_row(b2) == _EXACT.motor_row(b2) == (stamp[0] * 10 ** 9 + stamp[1], *vel)
+
+
+@settings(max_examples=40)
+@given(_stamp, _name, st.lists(_name, max_size=3),
+       st.lists(st.tuples(st.integers(0, 2), st.integers(0, 2), st.integers(0, 2), _stamp,
+                          st.lists(_f, min_size=15, max_size=15), _quat), max_size=3))
+def test_fast_trajectory_matches_exact(stamp, frame, joints, points):
+    from geometry_msgs.msg import Transform, Twist
+    from rclpy.serialization import serialize_message
+    from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+    m = MultiDOFJointTrajectory()
+    _set_stamp(m.header, stamp)
+    m.header.frame_id = frame
+    m.joint_names = joints
+    for nt, nv, na, tfs, v, q in points:
+        pt = MultiDOFJointTrajectoryPoint()
+        for _ in range(nt):
+            tr = Transform()
+            tr.translation.x, tr.translation.y, tr.translation.z = v[0:3]
+            tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w = q
+            pt.transforms.append(tr)
+        for _ in range(nv):
+            tw = Twist()
+            tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.x = v[3:7]
+            pt.velocities.append(tw)
+        for _ in range(na):
+            tw = Twist()
+            tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.z = v[7:11]
+            pt.accelerations.append(tw)
+        pt.time_from_start.sec, pt.time_from_start.nanosec = tfs[0] % 1000, tfs[1]
+        m.points.append(pt)
+    b = serialize_message(m)
+    for _ in range(2):      # second pass: cached joint_names block
+        fs, fp = _FAST.setpoint_points(b)
+        es, ep = _EXACT.setpoint_points(b)
+        assert fs == es and [p.t_ns for p in fp] == [p.t_ns for p in ep]
+        for a, e in zip(fp, ep):
+            np.testing.assert_allclose(a.row, e.row, rtol=1e-15, atol=1e-300)
+
+
+def test_fast_plan_and_clock_match_exact():
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+    c = Clock()
+    c.clock.sec, c.clock.nanosec = 12, 345
+    b = serialize_message(c)
+    assert _FAST.clock_ns(b) == _EXACT.clock_ns(b) == 12_000_000_345
+    m = PathMsg()
+    m.header.frame_id = 'map'
+    rng = np.random.default_rng(1)
+    for i in range(7):
+        ps = PoseStamped()
+        ps.header.frame_id = 'x' * i
+        ps.pose.position.x, ps.pose.position.y, ps.pose.position.z = rng.normal(size=3).tolist()
+        m.poses.append(ps)
+    b = serialize_message(m)
+    np.testing.assert_array_equal(_FAST.plan_ned(b), _EXACT.plan_ned(b))
+    # ENU (x East, y North, z Up) -> NED
+    assert _FAST.plan_ned(b)[3].tolist() == [m.poses[3].pose.position.y, m.poses[3].pose.position.x,
+                                              -m.poses[3].pose.position.z]
+    with pytest.raises((ValueError, struct.error)):
+        _FAST.odom_row(b[:40])
+
+
+def test_batch_frames_match_quad_core_frames():
+    rng = np.random.default_rng(7)
+    Q = rng.normal(size=(300, 4))
+    Q /= np.linalg.norm(Q, axis=1, keepdims=True)
+    # gimbal lock (pitch +-90 deg) and pure yaw rows
+    Q[0] = frames.euler_zyx_to_quat((0.3, np.pi / 2, 1.0))
+    Q[1] = frames.euler_zyx_to_quat((-0.2, -np.pi / 2, -2.0))
+    Q[2] = frames.yaw_to_quat(3.1)
+    Q2 = rng.normal(size=(300, 4))
+    Q2 /= np.linalg.norm(Q2, axis=1, keepdims=True)
+    R = batch_quat_to_dcm(Q)
+    yaw = batch_quat_to_yaw(Q)
+    ang = batch_quat_angle_between(Q, Q2)
+    for i in range(len(Q)):
+        np.testing.assert_allclose(R[i], frames.quat_to_dcm(Q[i]), atol=1e-15)
+        assert yaw[i] == pytest.approx(frames.quat_to_yaw(Q[i]), abs=1e-12)
+        assert ang[i] == pytest.approx(frames.quat_angle_between(Q[i], Q2[i]), abs=1e-12)
+    a = rng.uniform(-20, 20, 100)
+    np.testing.assert_allclose(batch_wrap_angle(a), [frames.wrap_angle(x) for x in a], atol=1e-15)
+
+
+def test_exact_decoder_gives_same_report(flight):
+    path, _ = flight
+    a = analyze_recording(path).to_dict()
+    b = analyze_recording(path, AnalysisOptions(fast_decode=False)).to_dict()
+    # the quaternions are normalised in a different order: last-digit differences only
+    ta, tb = a.pop('tracking'), b.pop('tracking')
+    assert a == b
+
+    def close(x, y):
+        if isinstance(x, dict):
+            assert x.keys() == y.keys()
+            for k in x:
+                close(x[k], y[k])
+        elif isinstance(x, list):
+            assert len(x) == len(y)
+            for u, v in zip(x, y):
+                close(u, v)
+        elif isinstance(x, float):
+            assert x == pytest.approx(y, rel=1e-12, abs=1e-15)
+        else:
+            assert x == y
+    close(ta, tb)
+
+
+def test_progress_bar_only_when_asked(flight):
+    path, _ = flight
+    r = run_cli(path, '--json', '--progress')
+    assert r.returncode == 0
+    assert 'analyze [' in r.stderr and '100.0%' in r.stderr
+    assert json.loads(r.stdout)['complete'] is True

@@ -102,6 +102,22 @@ def test_gain_shapes_and_consistency():
     assert SE3Gains(**d) == SE3Gains()
 
 
+def test_attitude_gains_checked_against_the_motor_lag():
+    """tau s^3 + s^2 + kw s + kR (torque lagging by the motor time constant) must be
+    stable: the controller refuses gains that are not, for this vehicle."""
+    tau = CF.motor_tau_s
+    g = SE3Gains(kR=1024.0, kw=64.0, k_motor=0.0)       # 64 < 0.072 * 1024 = 73.7
+    assert np.max(np.roots([tau, 1.0, 64.0, 1024.0]).real) > 0
+    with pytest.raises(ValueError, match=r'kw\[0\].*Routh-Hurwitz'):
+        SE3Controller(CF, gains=g)
+    # Rotor-speed feedback k_motor = 3 makes the motors 4x faster: stable again.
+    SE3Controller(CF, gains=g.replace(k_motor=3.0))
+    assert np.max(np.roots([tau / 4, 1.0, 64.0, 1024.0]).real) < 0
+    for name, v in VEHICLES.items():
+        SE3Controller(v)                                 # the defaults pass
+        SE3Controller(v, gains=SE3Gains())
+
+
 @given(st.floats(0.1, 100), st.floats(0.1, 50), st.floats(0.001, 2.0))
 def test_routh_hurwitz_bound_is_the_stability_bound(kp, kv, frac):
     """Accepted (kp, kv, ki > 0) <=> s^3 + kv s^2 + kp s + ki is stable (numpy roots)."""
@@ -178,14 +194,25 @@ def test_attitude_error_is_lees_and_restoring(axis, angle):
     v = no_drag(CF)
     R_d = Rotation.from_euler('z', 0.3).as_matrix()
     R = R_d @ Rotation.from_rotvec(angle * n).as_matrix()
-    c = SE3Controller(v, gains=SE3Gains(kR=(300.0, 300.0, 300.0)))
+    g = SE3Gains(kR=300.0, kw=30.0, rate_max_radps=100.0)
+    c = SE3Controller(v, gains=g)
     c.update(0.0, state(q=q_of(R), vehicle=v), setpoint(q=q_of(R_d), vehicle=v))
     out = c.last_output
+    J = v.inertia_frd_kg_m2
     np.testing.assert_allclose(out.R_ned_frd_des, R_d, atol=1e-12)
     np.testing.assert_allclose(out.e_R, np.sin(angle) * n, atol=1e-12)
-    np.testing.assert_allclose(out.torque_frd_nm,
-                               -v.inertia_frd_kg_m2 @ (300.0 * np.sin(angle) * n), rtol=1e-9,
+    np.testing.assert_allclose(out.torque_frd_nm, -J @ (300.0 * np.sin(angle) * n), rtol=1e-9,
                                atol=1e-16)
+    assert not out.rate_limited
+    # With the error-closing rate (kR / kw) |e_R| above rate_max, the torque keeps its
+    # direction and is J kw rate_max.
+    c = SE3Controller(v, gains=g.replace(rate_max_radps=0.1))
+    c.update(0.0, state(q=q_of(R), vehicle=v), setpoint(q=q_of(R_d), vehicle=v))
+    out = c.last_output
+    assert out.rate_limited == (10.0 * np.sin(angle) > 0.1)
+    if out.rate_limited:
+        np.testing.assert_allclose(out.torque_frd_nm, -J @ (30.0 * 0.1 * n), rtol=1e-9,
+                                   atol=1e-16)
 
 
 def test_position_and_velocity_errors_push_back():
@@ -247,7 +274,8 @@ def test_drag_aware_cancels_the_predicted_rotor_and_body_drag():
         # Without drag awareness the same case leaves the drag uncompensated.
         c2 = SE3Controller(v, drag_aware=False)
         c2.update(0.0, state(v_frd=v_frd, q=q, omega=om, rotor=w, vehicle=v), sp)
-        assert np.linalg.norm(c2.last_output.torque_frd_nm - out.torque_frd_nm) > 0.5 * np.linalg.norm(M)
+        dM = c2.last_output.torque_frd_nm - out.torque_frd_nm
+        assert np.linalg.norm(dM) > 0.5 * np.linalg.norm(M)
 
 
 # ---------------------------------------------------------------------------
@@ -285,17 +313,39 @@ def test_integrator_frozen_while_saturated_but_may_shrink():
         c.update(k * dt, state(p=np.array([0, 0, -1.0]) + e, vehicle=v), setpoint(vehicle=v))
     z0 = c.integral_ned_mps2
     assert z0[2] > 0
-    # An unreachable upward acceleration saturates thrust: z must not move further.
+    # An unreachable upward acceleration saturates thrust (at thrust_max_frac = 0.8
+    # of the maximum): z must not move further.
     sp_sat = setpoint(a=(0, 0, -30.0), vehicle=v)
     for k in range(50, 100):
         c.update(k * dt, state(p=np.array([0, 0, -1.0]) + e, vehicle=v), sp_sat)
-        assert c.last_output.thrust_clamped
+        out = c.last_output
+        assert out.thrust_limited and out.saturated
+        np.testing.assert_allclose(out.thrust_n, 0.8 * v.max_thrust_n, rtol=1e-12)
     assert c.last_output.integrator_frozen
     np.testing.assert_allclose(c.integral_ned_mps2, z0, rtol=0, atol=1e-15)
     # Still saturated, but an error of the other sign shrinks z.
     for k in range(100, 110):
         c.update(k * dt, state(p=np.array([0, 0, -1.0]) - e, vehicle=v), sp_sat)
     assert c.integral_ned_mps2[2] < z0[2]
+
+
+def test_set_gains_is_bumpless_and_validated():
+    v = no_drag(CF)
+    c = SE3Controller(v, gains=SE3Gains(ki_pos=20.0))
+    st_ = state(p=(0.01, 0.0, -1.0), vehicle=v)
+    for k in range(20):
+        c.update(k * 0.002, st_, setpoint(vehicle=v))
+    z = c.integral_ned_mps2
+    assert z[0] > 0
+    c.set_gains(SE3Gains(ki_pos=5.0, i_max_mps2=(z[0] / 2, 1.0, 1.0)))
+    np.testing.assert_allclose(c.integral_ned_mps2, [z[0] / 2, 0, 0])   # clamped, kept
+    assert c.gains.ki_pos == (5.0, 5.0, 5.0) and c.counters.calls == 20
+    bad = SE3Gains(kR=1024.0, kw=64.0, k_motor=0.0)     # unstable with the 72 ms lag
+    with pytest.raises(ValueError, match='Routh-Hurwitz'):
+        c.set_gains(bad)
+    assert c.gains.ki_pos == (5.0, 5.0, 5.0)             # unchanged
+    c.set_gains(c.gains, drag_aware=False)
+    assert not c.drag_aware
 
 
 def test_tilt_and_feedback_limits():
@@ -325,7 +375,7 @@ def test_lag_feed_forward_inverts_the_first_order_motor(name):
     or spin-down constant by the sign (x500 has different ones)."""
     v = VEHICLES[name]
     tau_up, tau_down = v.motor_time_constants_s
-    c = SE3Controller(v, gains=default_gains(name).replace(k_motor=0.0, motor_lag_ff=1.0))
+    c = SE3Controller(v, gains=SE3Gains(k_motor=0.0, motor_lag_ff=1.0))
     wh = v.hover_rotor_speed_radps
     dt = 0.002
     for rate, tau in ((+100.0, tau_up), (-100.0, tau_down)):

@@ -1,0 +1,601 @@
+"""The one module converting between the core dataclasses (quad_core.types) and
+ROS messages. Nodes call only these functions; no other module touches message
+fields of these types or crosses the quaternion order boundary (messages store
+``x, y, z, w``, the core ``[w, x, y, z]``: :func:`quad_core.frames.quat_from_xyzw` /
+:func:`quad_core.frames.quat_to_xyzw` are called here only).
+
+Frame conversions come from :mod:`quad_core.frames` and geodesy from
+:mod:`quad_core.geodesy`; nothing is re-derived here.
+
+Time
+----
+Stamps are **integer nanoseconds** (``int``) everywhere outside messages
+(:func:`time_to_ns`, :func:`ns_to_time`, :func:`duration_to_ns`,
+:func:`ns_to_duration`), so lockstep stamps compare exactly.
+
+Frame ids
+---------
+``map_ned``, ``base_link_frd``, ``map``, ``base_link`` (quad_core.frames
+FRAME_*), optionally prefixed per vehicle, REP-105 style: ``frame_prefix='uav1/'``
+gives ``uav1/map_ned`` (:func:`frame_id`; a prefix without the trailing ``/`` gets
+one). Decoders check the frame ids when given a ``frame_prefix`` (exact match);
+with ``frame_prefix=None`` (default) they accept any prefix but still require the
+right base name (so an ENU message is never decoded as NED).
+
+Messages
+--------
+* nav_msgs/Odometry NED: header.frame_id ``map_ned``, child_frame_id
+  ``base_link_frd``; pose = (p_ned_m, q_ned_frd); twist in the child frame:
+  linear = v_frd_mps, angular = omega_frd_radps. Covariances: pose in the parent
+  frame [x, y, z, rotX, rotY, rotZ], twist in the child frame (nav_msgs).
+* nav_msgs/Odometry ENU/FLU: ``map`` -> ``base_link``, the same state through
+  :func:`quad_core.frames.ned_frd_to_enu_flu` and covariances through
+  :func:`quad_core.frames.covariance_ned_frd_to_enu_flu`.
+  Odometry carries no rotor speeds: decoders take them as an argument (default 0).
+* sensor_msgs/JointState motor speeds: name = ``rotor_0`` .. ``rotor_3`` (any
+  order on decode, always this order on encode), velocity [rad/s], position and
+  effort empty, header.stamp = the odometry stamp the command answers (lockstep).
+* sensor_msgs/Imu: frame ``base_link`` (FLU), angular_velocity [rad/s],
+  linear_acceleration = specific force (accelerometer reading, gravity not
+  removed: +9.81 m/s^2 up at rest) [m/s^2]; no orientation estimate
+  (orientation_covariance[0] = -1, orientation = identity).
+* sensor_msgs/NavSatFix: from a :class:`quad_core.geodesy.GeoPoint`; latitude and
+  longitude in degrees, altitude = height above the WGS-84 ellipsoid [m] (as
+  NavSatFix defines it); frame ``base_link``.
+* rosgraph_msgs/Clock: :func:`clock_message`.
+
+Setpoints: trajectory_msgs/MultiDOFJointTrajectory (exact encoding)
+--------------------------------------------------------------------
+* header.stamp = plan time origin t0 (sim time), header.frame_id = ``map_ned``
+  (prefixed).
+* joint_names = ``['base_link_frd', 'flat_derivatives']`` (not prefixed: joint
+  names, not frames).
+* one point per Setpoint, in time order (strictly increasing), a horizon of any
+  length >= 1 (the planner publishes the next N control steps);
+  time_from_start = t_i - t0. By default t_i - t0 = ``setpoint.flat.t_s`` (the
+  trajectory time since the plan origin), rounded to the nanosecond; the encoder
+  takes exact integer offsets ``offsets_ns`` instead when given. On decode
+  ``flat.t_s = time_from_start`` [s] and the exact integers are kept in
+  :class:`SetpointHorizon`.
+* joint 0 ``base_link_frd`` (index 0 of transforms / velocities / accelerations):
+    transforms[0].translation = p_ned_m, transforms[0].rotation = q_ned_frd_des,
+    velocities[0].linear = v_ned_mps, velocities[0].angular = omega_frd_des_radps,
+    accelerations[0].linear = a_ned_mps2, accelerations[0].angular = alpha_frd_des_radps2.
+* joint 1 ``flat_derivatives`` (index 1):
+    transforms[1].translation = j_ned_mps3 (jerk), transforms[1].rotation = identity
+    (0, 0, 0, 1), velocities[1].linear = s_ned_mps4 (snap),
+    velocities[1].angular = (yaw_rad, yaw_rate_radps, yaw_acc_radps2),
+    accelerations[1].linear = (thrust_n, 0, 0), accelerations[1].angular = torque_frd_nm.
+* Rotor speeds are not carried: on decode they are recomputed through the
+  vehicle mixer, w = sqrt(max(0, mixer_inv [T, tau])) (``vehicle`` argument; the
+  same relation the flatness map uses). Without a vehicle they are NaN (unknown).
+
+Validation on decode
+--------------------
+Every decoder raises :class:`MessageRejected` (a ``ValueError``) with a short
+``kind`` for counting: ``'non_finite'`` (NaN/inf), ``'size'`` (wrong array or
+sequence sizes, empty horizon), ``'names'`` (joint names), ``'negative_speed'``,
+``'quaternion'`` (norm off by more than :data:`QUAT_NORM_TOL`; within it the
+quaternion is normalised), ``'frame'`` (frame ids), ``'time'`` (time order,
+out-of-range stamps), ``'range'`` (other out-of-range values: negative thrust,
+latitude). Nodes catch it and count/log throttled (quad_ros.common).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import Transform, Twist
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState, NavSatFix, NavSatStatus
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+
+from quad_core import frames
+from quad_core.frames import (FRAME_BASE_LINK, FRAME_BASE_LINK_FRD, FRAME_MAP, FRAME_MAP_NED,
+                              quat_from_xyzw, quat_to_xyzw)
+from quad_core.geodesy import GeoPoint
+from quad_core.types import MotorCommand, Setpoint, TrajectorySample, VehicleState
+from quad_core.vehicle import VehicleParams
+
+__all__ = [
+    'MessageRejected', 'REJECT_KINDS', 'QUAT_NORM_TOL', 'ROTOR_NAMES', 'SETPOINT_JOINTS',
+    'frame_id', 'time_to_ns', 'ns_to_time', 'duration_to_ns', 'ns_to_duration',
+    'clock_message', 'state_to_odometry_ned', 'odometry_ned_to_state',
+    'state_to_odometry_enu', 'odometry_enu_to_state', 'odometry_stamp_ns',
+    'motor_command_to_joint_state', 'joint_state_to_motor_command', 'motor_speeds_from_joint_state',
+    'SetpointHorizon', 'setpoints_to_trajectory', 'trajectory_to_setpoints',
+    'ImuReading', 'imu_message', 'imu_to_frd', 'navsat_fix_message', 'navsat_fix_to_geopoint',
+]
+
+#: Rejection kinds (MessageRejected.kind).
+REJECT_KINDS = ('non_finite', 'size', 'names', 'negative_speed', 'quaternion', 'frame',
+                'time', 'range')
+#: Largest accepted | |q| - 1 | of a message quaternion (float32 sources, hand-typed
+#: values); within it the quaternion is normalised.
+QUAT_NORM_TOL = 1e-3
+ROTOR_NAMES = ('rotor_0', 'rotor_1', 'rotor_2', 'rotor_3')
+SETPOINT_JOINTS = ('base_link_frd', 'flat_derivatives')
+
+_NS = 1_000_000_000
+_INT32_MAX = 2 ** 31 - 1
+_ZERO36 = np.zeros(36)
+_UNKNOWN9 = np.array([-1.0] + [0.0] * 8)
+
+
+class MessageRejected(ValueError):
+    """A message failed validation on decode. ``kind`` is one of REJECT_KINDS."""
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
+
+
+def _reject(kind, message):
+    raise MessageRejected(kind, message)
+
+
+# ---------------------------------------------------------------------------
+# frames and time
+# ---------------------------------------------------------------------------
+
+
+def frame_id(name: str, frame_prefix: str = '') -> str:
+    """Frame id with an optional per-vehicle prefix: frame_id('map', 'uav1') ==
+    frame_id('map', 'uav1/') == 'uav1/map'."""
+    if not frame_prefix:
+        return name
+    return frame_prefix + name if frame_prefix.endswith('/') else f'{frame_prefix}/{name}'
+
+
+def _check_frame(got: str, name: str, frame_prefix, what: str):
+    if frame_prefix is None:
+        ok = got == name or got.endswith('/' + name)
+    else:
+        ok = got == frame_id(name, frame_prefix)
+    if not ok:
+        want = name if frame_prefix is None else frame_id(name, frame_prefix)
+        _reject('frame', f'{what} must be {want!r}, got {got!r}')
+
+
+def time_to_ns(t) -> int:
+    """builtin_interfaces/Time (or Duration) -> integer nanoseconds."""
+    return t.sec * _NS + t.nanosec
+
+
+def ns_to_time(ns: int, out: Time | None = None) -> Time:
+    """Integer nanoseconds -> builtin_interfaces/Time (filled into ``out`` if given)."""
+    sec, nsec = divmod(int(ns), _NS)
+    if not -_INT32_MAX - 1 <= sec <= _INT32_MAX:
+        raise ValueError(f'time {ns} ns does not fit builtin_interfaces/Time (int32 seconds)')
+    t = Time() if out is None else out
+    t.sec = sec
+    t.nanosec = nsec
+    return t
+
+
+duration_to_ns = time_to_ns
+
+
+def ns_to_duration(ns: int, out: Duration | None = None) -> Duration:
+    """Integer nanoseconds -> builtin_interfaces/Duration (nanosec in [0, 1e9))."""
+    sec, nsec = divmod(int(ns), _NS)
+    if not -_INT32_MAX - 1 <= sec <= _INT32_MAX:
+        raise ValueError(f'duration {ns} ns does not fit builtin_interfaces/Duration')
+    d = Duration() if out is None else out
+    d.sec = sec
+    d.nanosec = nsec
+    return d
+
+
+def clock_message(stamp_ns: int, out: Clock | None = None) -> Clock:
+    """rosgraph_msgs/Clock at stamp_ns."""
+    msg = Clock() if out is None else out
+    ns_to_time(stamp_ns, msg.clock)
+    return msg
+
+
+# ---------------------------------------------------------------------------
+# small field helpers (hot path: plain floats, no numpy scalars)
+# ---------------------------------------------------------------------------
+
+
+def _set_xyz(m, v):
+    m.x, m.y, m.z = float(v[0]), float(v[1]), float(v[2])
+
+
+def _set_quat(m, q_wxyz):
+    m.x, m.y, m.z, m.w = quat_to_xyzw(q_wxyz)
+
+
+def _xyz(m, what):
+    x, y, z = m.x, m.y, m.z
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        _reject('non_finite', f'{what} must be finite, got ({x}, {y}, {z})')
+    return np.array([x, y, z])
+
+
+def _quat(m, what):
+    x, y, z, w = m.x, m.y, m.z, m.w
+    if not all(math.isfinite(c) for c in (x, y, z, w)):
+        _reject('non_finite', f'{what} must be finite')
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if abs(n - 1.0) > QUAT_NORM_TOL:
+        _reject('quaternion', f'{what} must be a unit quaternion (x, y, z, w), got norm {n:.6g}')
+    return quat_from_xyzw(x / n, y / n, z / n, w / n)
+
+
+def _covariance(c, n, what):
+    if c is None:
+        return None
+    a = np.asarray(c, dtype=float)
+    if a.shape == (n, n):
+        a = a.reshape(n * n)
+    if a.shape != (n * n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f'{what} must be finite with shape ({n}, {n}) or ({n * n},)')
+    return a
+
+
+# ---------------------------------------------------------------------------
+# nav_msgs/Odometry
+# ---------------------------------------------------------------------------
+
+
+def _fill_odometry(msg, stamp_ns, parent, child, p, q, v, w, pose_cov, twist_cov):
+    ns_to_time(stamp_ns, msg.header.stamp)
+    msg.header.frame_id = parent
+    msg.child_frame_id = child
+    pose = msg.pose.pose
+    _set_xyz(pose.position, p)
+    _set_quat(pose.orientation, q)
+    tw = msg.twist.twist
+    _set_xyz(tw.linear, v)
+    _set_xyz(tw.angular, w)
+    if pose_cov is not None:
+        msg.pose.covariance = pose_cov
+    if twist_cov is not None:
+        msg.twist.covariance = twist_cov
+    return msg
+
+
+def state_to_odometry_ned(state: VehicleState, stamp_ns: int, frame_prefix: str = '',
+                          pose_covariance=None, twist_covariance=None,
+                          out: Odometry | None = None) -> Odometry:
+    """VehicleState -> nav_msgs/Odometry map_ned -> base_link_frd at stamp_ns.
+
+    Covariances (optional, (6, 6) or (36,)): pose in NED [x, y, z, rotX, rotY,
+    rotZ], twist in FRD. ``out``: a message to fill in place (reused by the
+    simulator; fields not written here keep their values, covariances included)."""
+    msg = Odometry() if out is None else out
+    return _fill_odometry(msg, stamp_ns, frame_id(FRAME_MAP_NED, frame_prefix),
+                          frame_id(FRAME_BASE_LINK_FRD, frame_prefix), state.p_ned_m,
+                          state.q_ned_frd, state.v_frd_mps, state.omega_frd_radps,
+                          _covariance(pose_covariance, 6, 'pose_covariance'),
+                          _covariance(twist_covariance, 6, 'twist_covariance'))
+
+
+def odometry_ned_to_state(msg: Odometry, rotor_speeds_radps=None,
+                          frame_prefix: str | None = None) -> VehicleState:
+    """nav_msgs/Odometry map_ned -> base_link_frd -> VehicleState (rotor speeds from
+    the argument, default zeros: Odometry has none). Raises MessageRejected."""
+    _check_frame(msg.header.frame_id, FRAME_MAP_NED, frame_prefix, 'header.frame_id')
+    _check_frame(msg.child_frame_id, FRAME_BASE_LINK_FRD, frame_prefix, 'child_frame_id')
+    pose, tw = msg.pose.pose, msg.twist.twist
+    return VehicleState(_xyz(pose.position, 'pose.position'),
+                        _xyz(tw.linear, 'twist.linear'),
+                        _quat(pose.orientation, 'pose.orientation'),
+                        _xyz(tw.angular, 'twist.angular'),
+                        _rotor_speeds_arg(rotor_speeds_radps))
+
+
+def _rotor_speeds_arg(w):
+    if w is None:
+        return np.zeros(4)
+    return frames.check_vector(w, 4, 'rotor_speeds_radps')
+
+
+def state_to_odometry_enu(state: VehicleState, stamp_ns: int, frame_prefix: str = '',
+                          pose_covariance_ned=None, twist_covariance_frd=None,
+                          out: Odometry | None = None) -> Odometry:
+    """VehicleState -> nav_msgs/Odometry map -> base_link (ENU / FLU, REP-103/105)
+    at stamp_ns, through quad_core.frames.ned_frd_to_enu_flu. Covariances are given
+    in NED/FRD (as for the NED message) and converted with
+    frames.covariance_ned_frd_to_enu_flu."""
+    o = frames.ned_frd_to_enu_flu(state.p_ned_m, state.q_ned_frd, state.v_frd_mps,
+                                  state.omega_frd_radps)
+    pc = _covariance(pose_covariance_ned, 6, 'pose_covariance_ned')
+    tc = _covariance(twist_covariance_frd, 6, 'twist_covariance_frd')
+    if pc is not None:
+        pc = frames.pose_covariance_ned_to_enu(pc)
+    if tc is not None:
+        tc = frames.twist_covariance_frd_to_flu(tc)
+    msg = Odometry() if out is None else out
+    return _fill_odometry(msg, stamp_ns, frame_id(FRAME_MAP, frame_prefix),
+                          frame_id(FRAME_BASE_LINK, frame_prefix), o.p_enu_m, o.q_enu_flu,
+                          o.v_flu_mps, o.omega_flu_radps, pc, tc)
+
+
+def odometry_enu_to_state(msg: Odometry, rotor_speeds_radps=None,
+                          frame_prefix: str | None = None) -> VehicleState:
+    """nav_msgs/Odometry map -> base_link (ENU/FLU) -> VehicleState (NED/FRD)."""
+    _check_frame(msg.header.frame_id, FRAME_MAP, frame_prefix, 'header.frame_id')
+    _check_frame(msg.child_frame_id, FRAME_BASE_LINK, frame_prefix, 'child_frame_id')
+    pose, tw = msg.pose.pose, msg.twist.twist
+    o = frames.enu_flu_to_ned_frd(_xyz(pose.position, 'pose.position'),
+                                  _quat(pose.orientation, 'pose.orientation'),
+                                  _xyz(tw.linear, 'twist.linear'),
+                                  _xyz(tw.angular, 'twist.angular'))
+    return VehicleState(o.p_ned_m, o.v_frd_mps, o.q_ned_frd, o.omega_frd_radps,
+                        _rotor_speeds_arg(rotor_speeds_radps))
+
+
+def odometry_stamp_ns(msg) -> int:
+    """header.stamp of any stamped message as integer nanoseconds."""
+    return time_to_ns(msg.header.stamp)
+
+
+# ---------------------------------------------------------------------------
+# sensor_msgs/JointState motor speeds
+# ---------------------------------------------------------------------------
+
+
+def motor_command_to_joint_state(cmd: MotorCommand, stamp_ns: int,
+                                 out: JointState | None = None) -> JointState:
+    """MotorCommand -> JointState rotor_0..rotor_3, velocity [rad/s], stamp =
+    the odometry stamp the command answers."""
+    msg = JointState() if out is None else out
+    ns_to_time(stamp_ns, msg.header.stamp)
+    if out is None or list(msg.name) != list(ROTOR_NAMES):
+        msg.name = list(ROTOR_NAMES)
+    w = cmd.rotor_speeds_radps
+    msg.velocity = [float(w[0]), float(w[1]), float(w[2]), float(w[3])]
+    return msg
+
+
+_ORDER_CACHE: dict = {}
+
+
+def motor_speeds_from_joint_state(msg: JointState) -> list[float]:
+    """Validated rotor speeds [rad/s] (4 floats, rotor order) from a JointState.
+    Fast path for the simulator; raises MessageRejected ('names', 'size',
+    'non_finite', 'negative_speed')."""
+    names = tuple(msg.name)
+    order = _ORDER_CACHE.get(names)
+    if order is None:
+        if len(names) != 4 or set(names) != set(ROTOR_NAMES):
+            _reject('names', f'name must be rotor_0..rotor_3 (any order), got {list(names)}')
+        order = _ORDER_CACHE[names] = tuple(names.index(n) for n in ROTOR_NAMES)
+    vel = msg.velocity
+    if len(vel) != 4:
+        _reject('size', f'velocity must have 4 entries (rotor_0..rotor_3), got {len(vel)}')
+    w = [vel[order[0]], vel[order[1]], vel[order[2]], vel[order[3]]]
+    s = w[0] + w[1] + w[2] + w[3]
+    if not math.isfinite(s):
+        _reject('non_finite', f'rotor speeds must be finite, got {w}')
+    if w[0] < 0.0 or w[1] < 0.0 or w[2] < 0.0 or w[3] < 0.0:
+        _reject('negative_speed', f'rotor speeds must be >= 0 rad/s, got {w}')
+    return w
+
+
+def joint_state_to_motor_command(msg: JointState) -> MotorCommand:
+    """JointState rotor_0..rotor_3 -> MotorCommand (stamp: odometry_stamp_ns(msg))."""
+    return MotorCommand(np.array(motor_speeds_from_joint_state(msg)))
+
+
+# ---------------------------------------------------------------------------
+# trajectory_msgs/MultiDOFJointTrajectory setpoint horizons
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SetpointHorizon:
+    """A decoded setpoint message: header stamp t0 (plan origin, sim time) [ns],
+    exact per-point offsets t_i - t0 [ns], and the Setpoints (flat.t_s = offset [s]).
+    Behaves as a sequence of its setpoints (len, index, iterate)."""
+    stamp_ns: int
+    offsets_ns: tuple
+    setpoints: tuple
+
+    @property
+    def times_ns(self) -> tuple:
+        """Absolute sim times t_i [ns]."""
+        return tuple(self.stamp_ns + o for o in self.offsets_ns)
+
+    def __len__(self):
+        return len(self.setpoints)
+
+    def __getitem__(self, i):
+        return self.setpoints[i]
+
+    def __iter__(self):
+        return iter(self.setpoints)
+
+
+def setpoints_to_trajectory(setpoints: Sequence[Setpoint], stamp_ns: int,
+                            offsets_ns: Sequence[int] | None = None, frame_prefix: str = '',
+                            out: MultiDOFJointTrajectory | None = None) -> MultiDOFJointTrajectory:
+    """Setpoints -> MultiDOFJointTrajectory (encoding in the module docstring).
+
+    stamp_ns: plan time origin t0 [ns]. offsets_ns: exact t_i - t0 [ns] per point;
+    default round(sp.flat.t_s * 1e9). Offsets must be >= 0 and strictly increasing
+    (ValueError otherwise)."""
+    if len(setpoints) == 0:
+        raise ValueError('setpoints must hold at least one Setpoint')
+    if offsets_ns is None:
+        offsets_ns = [round(sp.flat.t_s * _NS) for sp in setpoints]
+    elif len(offsets_ns) != len(setpoints):
+        raise ValueError(f'offsets_ns must have one entry per setpoint ({len(setpoints)}), '
+                         f'got {len(offsets_ns)}')
+    prev = -1
+    for o in offsets_ns:
+        if int(o) <= prev:
+            raise ValueError('setpoint offsets must be >= 0 and strictly increasing, '
+                             f'got {list(offsets_ns)}')
+        prev = int(o)
+    msg = MultiDOFJointTrajectory() if out is None else out
+    ns_to_time(stamp_ns, msg.header.stamp)
+    msg.header.frame_id = frame_id(FRAME_MAP_NED, frame_prefix)
+    msg.joint_names = list(SETPOINT_JOINTS)
+    msg.points = [_setpoint_point(sp, int(o)) for sp, o in zip(setpoints, offsets_ns)]
+    return msg
+
+
+def _setpoint_point(sp: Setpoint, offset_ns: int) -> MultiDOFJointTrajectoryPoint:
+    f = sp.flat
+    pt = MultiDOFJointTrajectoryPoint()
+    ns_to_duration(offset_ns, pt.time_from_start)
+    t0, t1 = Transform(), Transform()
+    _set_xyz(t0.translation, f.p_ned_m)
+    _set_quat(t0.rotation, sp.q_ned_frd_des)
+    _set_xyz(t1.translation, f.j_ned_mps3)
+    t1.rotation.x = t1.rotation.y = t1.rotation.z = 0.0
+    t1.rotation.w = 1.0
+    v0, v1, a0, a1 = Twist(), Twist(), Twist(), Twist()
+    _set_xyz(v0.linear, f.v_ned_mps)
+    _set_xyz(v0.angular, sp.omega_frd_des_radps)
+    _set_xyz(a0.linear, f.a_ned_mps2)
+    _set_xyz(a0.angular, sp.alpha_frd_des_radps2)
+    _set_xyz(v1.linear, f.s_ned_mps4)
+    _set_xyz(v1.angular, (f.yaw_rad, f.yaw_rate_radps, f.yaw_acc_radps2))
+    _set_xyz(a1.linear, (sp.thrust_n, 0.0, 0.0))
+    _set_xyz(a1.angular, sp.torque_frd_nm)
+    pt.transforms = [t0, t1]
+    pt.velocities = [v0, v1]
+    pt.accelerations = [a0, a1]
+    return pt
+
+
+def trajectory_to_setpoints(msg: MultiDOFJointTrajectory, vehicle: VehicleParams | None = None,
+                            frame_prefix: str | None = None) -> SetpointHorizon:
+    """MultiDOFJointTrajectory -> SetpointHorizon (encoding in the module docstring).
+    Rotor speeds are recomputed through ``vehicle``'s mixer (NaN without one).
+    Raises MessageRejected."""
+    _check_frame(msg.header.frame_id, FRAME_MAP_NED, frame_prefix, 'header.frame_id')
+    if tuple(msg.joint_names) != SETPOINT_JOINTS:
+        _reject('names', f'joint_names must be {list(SETPOINT_JOINTS)}, got {list(msg.joint_names)}')
+    if len(msg.points) == 0:
+        _reject('size', 'a setpoint trajectory needs at least one point')
+    stamp = time_to_ns(msg.header.stamp)
+    offsets, sps = [], []
+    prev = -1
+    for i, pt in enumerate(msg.points):
+        if len(pt.transforms) != 2 or len(pt.velocities) != 2 or len(pt.accelerations) != 2:
+            _reject('size', f'point {i}: transforms, velocities and accelerations must have 2 '
+                    f'entries (joints {list(SETPOINT_JOINTS)}), got {len(pt.transforms)}, '
+                    f'{len(pt.velocities)}, {len(pt.accelerations)}')
+        off = duration_to_ns(pt.time_from_start)
+        if off <= prev:
+            _reject('time', f'point {i}: time_from_start must be >= 0 and strictly increasing')
+        prev = off
+        offsets.append(off)
+        sps.append(_point_setpoint(pt, off, vehicle, i))
+    return SetpointHorizon(stamp, tuple(offsets), tuple(sps))
+
+
+def _point_setpoint(pt, offset_ns, vehicle, i) -> Setpoint:
+    t0, t1 = pt.transforms
+    v0, v1 = pt.velocities
+    a0, a1 = pt.accelerations
+    w = f'point {i}'
+    yaw = _xyz(v1.angular, f'{w} yaw (velocities[1].angular)')
+    thrust = _xyz(a1.linear, f'{w} thrust (accelerations[1].linear)')
+    if thrust[0] < 0.0:
+        _reject('range', f'{w}: thrust must be >= 0 N, got {thrust[0]}')
+    torque = _xyz(a1.angular, f'{w} torque (accelerations[1].angular)')
+    flat = TrajectorySample(
+        t_s=offset_ns * 1e-9, p_ned_m=_xyz(t0.translation, f'{w} position'),
+        v_ned_mps=_xyz(v0.linear, f'{w} velocity'), a_ned_mps2=_xyz(a0.linear, f'{w} acceleration'),
+        j_ned_mps3=_xyz(t1.translation, f'{w} jerk'), s_ned_mps4=_xyz(v1.linear, f'{w} snap'),
+        yaw_rad=float(yaw[0]), yaw_rate_radps=float(yaw[1]), yaw_acc_radps2=float(yaw[2]))
+    if vehicle is None:
+        speeds = np.full(4, np.nan)
+    else:
+        w2 = vehicle.rotor_speeds_sq_from_wrench([thrust[0], *torque])
+        speeds = np.sqrt(np.maximum(w2, 0.0))
+    return Setpoint(flat=flat, q_ned_frd_des=_quat(t0.rotation, f'{w} attitude'),
+                    omega_frd_des_radps=_xyz(v0.angular, f'{w} body rates'),
+                    alpha_frd_des_radps2=_xyz(a0.angular, f'{w} angular acceleration'),
+                    thrust_n=float(thrust[0]), torque_frd_nm=torque, rotor_speeds_radps=speeds)
+
+
+# ---------------------------------------------------------------------------
+# sensor_msgs/Imu and NavSatFix
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ImuReading:
+    """A decoded IMU sample in the body frame FRD: body rates [rad/s] and
+    specific force (accelerometer reading) [m/s^2]."""
+    stamp_ns: int
+    omega_frd_radps: np.ndarray
+    specific_force_frd_mps2: np.ndarray
+
+
+def imu_message(stamp_ns: int, omega_frd_radps, specific_force_frd_mps2, frame_prefix: str = '',
+                gyro_variance_radps2: float | None = None,
+                accel_variance_mps4: float | None = None, out: Imu | None = None) -> Imu:
+    """IMU reading (FRD) -> sensor_msgs/Imu in base_link (FLU) at stamp_ns:
+    angular_velocity = frd_to_flu(omega), linear_acceleration = frd_to_flu(specific
+    force). Optional per-axis variances fill diagonal covariances. No orientation
+    estimate (orientation_covariance[0] = -1)."""
+    msg = Imu() if out is None else out
+    ns_to_time(stamp_ns, msg.header.stamp)
+    msg.header.frame_id = frame_id(FRAME_BASE_LINK, frame_prefix)
+    _set_xyz(msg.angular_velocity, frames.frd_to_flu(omega_frd_radps))
+    _set_xyz(msg.linear_acceleration, frames.frd_to_flu(specific_force_frd_mps2))
+    if out is None:
+        msg.orientation.w = 1.0
+        msg.orientation_covariance = _UNKNOWN9.copy()
+    if gyro_variance_radps2 is not None:
+        msg.angular_velocity_covariance = np.diag([float(gyro_variance_radps2)] * 3).reshape(9)
+    if accel_variance_mps4 is not None:
+        msg.linear_acceleration_covariance = np.diag([float(accel_variance_mps4)] * 3).reshape(9)
+    return msg
+
+
+def imu_to_frd(msg: Imu, frame_prefix: str | None = None) -> ImuReading:
+    """sensor_msgs/Imu (FLU base_link) -> ImuReading (FRD). Raises MessageRejected."""
+    _check_frame(msg.header.frame_id, FRAME_BASE_LINK, frame_prefix, 'header.frame_id')
+    return ImuReading(time_to_ns(msg.header.stamp),
+                      frames.flu_to_frd(_xyz(msg.angular_velocity, 'angular_velocity')),
+                      frames.flu_to_frd(_xyz(msg.linear_acceleration, 'linear_acceleration')))
+
+
+def navsat_fix_message(stamp_ns: int, point: GeoPoint, frame_prefix: str = '',
+                       position_std_m: float | None = None,
+                       out: NavSatFix | None = None) -> NavSatFix:
+    """GeoPoint -> sensor_msgs/NavSatFix (degrees, ellipsoidal altitude [m]), status
+    FIX / GPS. position_std_m: per-axis standard deviation [m] -> diagonal
+    covariance (type DIAGONAL_KNOWN); None = covariance unknown."""
+    msg = NavSatFix() if out is None else out
+    ns_to_time(stamp_ns, msg.header.stamp)
+    msg.header.frame_id = frame_id(FRAME_BASE_LINK, frame_prefix)
+    msg.status.status = NavSatStatus.STATUS_FIX
+    msg.status.service = NavSatStatus.SERVICE_GPS
+    msg.latitude = point.lat_deg
+    msg.longitude = point.lon_deg
+    msg.altitude = point.alt_m
+    if position_std_m is None:
+        msg.position_covariance_type = NavSatFix.COVARIANCE_TYPE_UNKNOWN
+    else:
+        s2 = float(position_std_m) ** 2
+        msg.position_covariance = np.diag([s2, s2, s2]).reshape(9)
+        msg.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
+    return msg
+
+
+def navsat_fix_to_geopoint(msg: NavSatFix) -> GeoPoint:
+    """sensor_msgs/NavSatFix -> GeoPoint (radians). Raises MessageRejected for a
+    message without a fix ('range') or with non-finite / out-of-range values."""
+    lat, lon, alt = msg.latitude, msg.longitude, msg.altitude
+    if msg.status.status < NavSatStatus.STATUS_FIX:
+        _reject('range', f'NavSatFix has no fix (status {msg.status.status})')
+    if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)):
+        _reject('non_finite', f'latitude/longitude/altitude must be finite, got {lat}, {lon}, {alt}')
+    if abs(lat) > 90.0:
+        _reject('range', f'latitude must be in [-90, 90] deg, got {lat}')
+    return GeoPoint.from_deg(lat, lon, alt)

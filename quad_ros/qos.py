@@ -1,0 +1,48 @@
+"""QoS profiles of quad_flight's topics, chosen on purpose (use these, not a bare depth).
+
+* STATE_QOS (odom_ned, odom, imu, gps): RELIABLE, KEEP_LAST 100, VOLATILE.
+  Lockstep needs every state delivered (a lost odom_ned stalls the handshake until
+  the simulator re-sends it); the deep queue absorbs a slow subscriber such as the
+  recorder without blocking the simulator (keep-last never blocks the writer).
+  A best-effort subscriber (e.g. rviz's default sensor QoS) still matches a
+  reliable publisher.
+* COMMAND_QOS (motor_speeds): RELIABLE, KEEP_LAST 10, VOLATILE. One command per
+  state; the sim consumes them in order, so a few in flight is all there is.
+* SETPOINT_QOS (setpoint horizons): RELIABLE, KEEP_LAST 10, VOLATILE. Horizons are
+  superseded by newer ones; old ones are not worth replaying to a late joiner.
+* PLAN_QOS (planned_path and other latched data): RELIABLE, TRANSIENT_LOCAL,
+  KEEP_LAST 1: a late subscriber gets the current plan. Subscribers must ask for
+  TRANSIENT_LOCAL too to receive it.
+* CLOCK_PUB_QOS (/clock publisher): RELIABLE, KEEP_LAST 1, VOLATILE. rclpy's own
+  TimeSource subscribes to /clock with BEST_EFFORT depth 1
+  (rclpy/time_source.py: QoSProfile(depth=1, reliability=BEST_EFFORT)), as does
+  rclcpp's ClockQoS; a RELIABLE writer matches both BEST_EFFORT and RELIABLE readers
+  (e.g. a recorder asking for reliable), whereas a BEST_EFFORT writer would not
+  match the latter. Depth 1: only the newest time matters.
+* CLOCK_SUB_QOS: what TimeSource uses, for nodes subscribing /clock themselves.
+"""
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+__all__ = ['STATE_QOS', 'COMMAND_QOS', 'SETPOINT_QOS', 'PLAN_QOS', 'CLOCK_PUB_QOS',
+           'CLOCK_SUB_QOS', 'STATE_DEPTH']
+
+STATE_DEPTH = 100
+
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_DEPTH,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+PLAN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CLOCK_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
+CLOCK_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                           reliability=ReliabilityPolicy.BEST_EFFORT,
+                           durability=DurabilityPolicy.VOLATILE)
