@@ -56,6 +56,10 @@ setup(
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        # Scenario params files: package data of quad_mission for the CLI, and
+        # installed to share/ for `ros2 launch quad_flight sim.launch.py`.
+        ('share/' + PACKAGE + '/scenarios', glob('quad_mission/scenarios/*.yaml')),
+        ('share/' + PACKAGE + '/vehicles', glob('quad_core/vehicles/*.yaml')),
     ],
     install_requires=INSTALL_REQUIRES,
     extras_require=EXTRAS,

@@ -11,14 +11,14 @@ motor lag, ground, constant wind):
     installed (pip install rotorpy, the 'bench' extra), RotorPy's
     Multirotor.step (scipy solve_ivp RK45 per step);
   * BatchDynamics throughput [vehicle-steps/s] at N = 1, 64, 1024.
-Writes bench/results/dynamics.json and prints a table.
+Writes bench/results/dynamics.json, prints a table and regenerates the 'dynamics'
+section of BENCHMARKS.md (bench/common.py).
 
-Usage: python bench/bench_dynamics.py [--repeats 9] [--steps 2000] [--quick]
+Usage: .venv/bin/python bench/bench_dynamics.py [--repeats 9] [--steps 2000] [--quick] [--no-md]
 """
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -30,6 +30,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.common import (machine_info, md_table, section_header,  # noqa: E402
+                          update_section, write_json)
 from quad_core.constants import GRAVITY_MPS2  # noqa: E402
 from quad_core.frames import quat_to_dcm  # noqa: E402
 from quad_core.types import MotorCommand, VehicleState  # noqa: E402
@@ -109,6 +111,7 @@ def main(argv=None):
     ap.add_argument('--steps', type=int, default=2000, help='steps per repeat (scalar)')
     ap.add_argument('--quick', action='store_true', help='fewer steps (smoke run)')
     ap.add_argument('--out', default=str(Path(__file__).parent / 'results' / 'dynamics.json'))
+    ap.add_argument('--no-md', action='store_true', help='do not update BENCHMARKS.md')
     a = ap.parse_args(argv)
     steps = 200 if a.quick else a.steps
     repeats = 3 if a.quick else a.repeats
@@ -123,9 +126,7 @@ def main(argv=None):
     c_arr = np.array([1.02 * wh, 0.99 * wh, 1.01 * wh, 0.98 * wh])
     cmd = MotorCommand(c_arr)
     results = {'vehicle': veh.name, 'dt_s': DT, 'repeats': repeats, 'steps_per_repeat': steps,
-               'machine': {'arch': platform.machine(), 'cpu_count': os.cpu_count(),
-                           'python': sys.version.split()[0], 'numpy': np.__version__,
-                           'date_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())},
+               'machine': {**machine_info(), 'arch': platform.machine()},
                'scalar': {}, 'batch': {}}
 
     def run_step(n):
@@ -214,9 +215,7 @@ def main(argv=None):
     results['scalar_vehicle_steps_per_s_step_flat'] = 1e6 / flat_us
     results['machine']['load_average_1min'] = os.getloadavg()[0]
 
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2) + '\n')
+    out = write_json('dynamics', results, a.out)
 
     print(f"quad_sim.dynamics benchmark ({veh.name}, dt = {DT * 1e3:g} ms, all terms on; "
           f"{repeats} repeats x {steps} steps)")
@@ -236,8 +235,39 @@ def main(argv=None):
     print(f"{'scalar step_flat':>16s} {f['min_us']:12.1f} {f['median_us']:9.1f} "
           f"{1e6 / f['min_us']:21.3g} {1e6 / f['median_us']:9.3g}")
     print(f"machine load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus")
-    print(f'\nwrote {out}')
+    if not a.no_md:
+        update_section('dynamics', render_markdown(results))
+    print(f'\nwrote {out}' + ('' if a.no_md else ' and BENCHMARKS.md'))
     return 0
+
+
+def render_markdown(results: dict) -> str:
+    """The 'dynamics' section of BENCHMARKS.md from this script's results."""
+    sc = results['scalar']
+    lines = [section_header('quad_sim.dynamics step cost and BatchDynamics throughput',
+                            results['machine']),
+             f"Crazyflie, every model term on (rotor drag, body drag, motor lag, ground, "
+             f"constant wind), dt = {results['dt_s'] * 1e3:g} ms; {results['repeats']} "
+             f"repeats (round-robin over the cases) of {results['steps_per_repeat']} steps "
+             "(baselines: a tenth of that). Per-step cost, min / median / max; ratio = "
+             "ratio of the minima to QuadDynamics.step.", '']
+    lines.append(md_table(['per step', 'min [us]', 'median [us]', 'max [us]', 'x step'],
+                          [[k, f"{v['min_us']:.1f}", f"{v['median_us']:.1f}",
+                            f"{v['max_us']:.1f}", f"{v['ratio_to_step']:.2f}"]
+                           for k, v in sc.items()]))
+    lines += ['', 'The naive numpy baseline integrates the same model: it agrees with '
+              f"step_flat to {results['naive_vs_ours_max_abs_diff_200_steps']:.1e} after "
+              '200 steps.', '']
+    rows = [[N, f"{v['step_min_us']:.1f}", f"{v['step_median_us']:.1f}",
+             f"{v['step_max_us']:.1f}", f"{v['vehicle_steps_per_s_best']:.3g}",
+             f"{v['vehicle_steps_per_s_median']:.3g}"] for N, v in results['batch'].items()]
+    f = sc['QuadDynamics.step_flat']
+    rows.append(['scalar step_flat (1 vehicle)', f"{f['min_us']:.1f}", f"{f['median_us']:.1f}",
+                 f"{f['max_us']:.1f}", f"{1e6 / f['min_us']:.3g}", f"{1e6 / f['median_us']:.3g}"])
+    lines.append(md_table(['BatchDynamics N', 'step min [us]', 'median [us]', 'max [us]',
+                           'vehicle-steps/s (best)', 'vehicle-steps/s (median)'], rows))
+    lines.append('')
+    return '\n'.join(lines)
 
 
 if __name__ == '__main__':

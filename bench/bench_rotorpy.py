@@ -55,7 +55,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import (fmt_stats, machine_info, md_table, section_header,  # noqa: E402
+from bench.common import (machine_info, md_table, section_header,  # noqa: E402
                           summarize, update_section, write_json)
 from quad_core import frames as F  # noqa: E402
 from quad_core.constants import GRAVITY_MPS2  # noqa: E402
@@ -242,6 +242,51 @@ class RotorPyAdapter:
                 'yaw_ddot': -s.yaw_acc_radps2}
 
 
+def check_adapter_physics(adapter: RotorPyAdapter, vehicle: VehicleParams, n: int = 50,
+                          seed: int = 0) -> dict:
+    """Cross-check of the adapter and the two models: for random states and rotor
+    speeds (seeded), RotorPy's Multirotor.statedot (aero on) against our
+    QuadDynamics.state_derivative on the converted state. Compares the world
+    acceleration (ours a_ned = R (v_dot_frd + omega x v_frd), converted to ENU, with
+    the gravity difference removed) and the body angular acceleration (FLU -> FRD).
+    Returns the largest differences relative to the largest magnitudes; raises
+    RuntimeError above 1e-9 (a wrong rotor map or frame shows up at order 1)."""
+    Multirotor, quad_params, _ = import_rotorpy()
+    mr = Multirotor(quad_params, aero=True)
+    dyn = QuadDynamics(vehicle, DynamicsConfig(rotor_drag=True, body_drag=True,
+                                               motor_lag=True, ground=False))
+    rng = np.random.default_rng(seed)
+    dg_enu = np.array([0.0, 0.0, -(mr.g - GRAVITY_MPS2)])
+    ea = eb = sa = sb = 0.0
+    for _ in range(n):
+        q = rng.normal(size=4)
+        st = VehicleState(rng.normal(size=3), rng.normal(size=3) * 2.0, q / np.linalg.norm(q),
+                          rng.normal(size=3) * 3.0,
+                          rng.uniform(500.0, 2400.0, 4))
+        cmd = MotorCommand(rng.uniform(500.0, 2400.0, 4))
+        back = adapter.state_from_rotorpy(adapter.state_to_rotorpy(st))
+        rt = max(float(np.max(np.abs(getattr(back, f) - getattr(st, f))))
+                 for f in ('p_ned_m', 'v_frd_mps', 'omega_frd_radps', 'rotor_speeds_radps'))
+        rt = max(rt, float(min(np.max(np.abs(back.q_ned_frd - st.q_ned_frd)),
+                               np.max(np.abs(back.q_ned_frd + st.q_ned_frd)))))
+        if rt > 1e-12 * 2500.0:
+            raise RuntimeError(f'adapter state round trip is off by {rt:.3g}')
+        rp = mr.statedot(adapter.state_to_rotorpy(st), adapter.control_to_rotorpy(cmd), 0.01)
+        d = dyn.state_derivative(st, cmd)
+        R = st.R_ned_frd
+        om, v = st.omega_frd_radps, st.v_frd_mps
+        a_enu = F.ned_to_enu(R @ (d[3:6] + np.cross(om, v))) + dg_enu
+        alpha = d[10:13]
+        ea = max(ea, float(np.max(np.abs(a_enu - rp['vdot']))))
+        eb = max(eb, float(np.max(np.abs(alpha - F.flu_to_frd(rp['wdot'])))))
+        sa = max(sa, float(np.max(np.abs(a_enu))))
+        sb = max(sb, float(np.max(np.abs(alpha))))
+    out = {'samples': n, 'max_rel_err_accel': ea / sa, 'max_rel_err_angular_accel': eb / sb}
+    if out['max_rel_err_accel'] > 1e-9 or out['max_rel_err_angular_accel'] > 1e-9:
+        raise RuntimeError(f'adapter / model cross-check failed: {out}')
+    return out
+
+
 # ---------------------------------------------------------------------------
 # closed loops; each returns a dict with the position history on the 0.01 s grid
 # ---------------------------------------------------------------------------
@@ -316,6 +361,28 @@ def fly_ours(traj, drag: bool, start: VehicleState, vehicle: VehicleParams,
     return _result(ps, refs, time.perf_counter() - t0,
                    {'rollpitch_scaled': c.rollpitch_scaled, 'thrust_clamped': c.thrust_clamped,
                     'crashed': dyn.crashed})
+
+
+def fly_ours_unaware(traj, vehicle: VehicleParams, duration_s: float = 10.0) -> dict:
+    """B with rotor drag in the plant but not in the planner / controller model."""
+    vc = case_vehicle(vehicle, False)
+    sp = SetpointCache(traj, vc, False, GRAVITY_MPS2)
+    dyn = QuadDynamics(vehicle, DynamicsConfig(rotor_drag=True))
+    ctl = SE3Controller(vc, drag_aware=True)
+    n, every = _steps(duration_s, 0.002)
+    st = reference_state(traj, vehicle, True, GRAVITY_MPS2)
+    ps, refs = [], []
+    t0 = time.perf_counter()
+    for k in range(n + 1):
+        t = k * 0.002
+        s = sp(t)
+        if k % every == 0:
+            ps.append(st.p_ned_m)
+            refs.append(s.flat.p_ned_m)
+        if k == n:
+            break
+        st = dyn.simulate(st, ctl.update(t, st, s), 0.002, 0.001)
+    return _result(ps, refs, time.perf_counter() - t0)
 
 
 def fly_ours_in_rotorpy(traj, drag: bool, start: VehicleState, vehicle: VehicleParams,
@@ -413,12 +480,15 @@ def main(argv=None):
     vehicle = load_vehicle('crazyflie')
     adapter = RotorPyAdapter(vehicle, quad_params)
     g_rp = float(Multirotor(quad_params).g)
+    xcheck = check_adapter_physics(adapter, vehicle)
+    print(f'adapter cross-check: {xcheck}', flush=True)
 
     cases = [(tn, drag) for tn in ('circle', 'figure8') for drag in (True, False)]
     results = {'duration_s': duration, 'repeats': a.repeats, 'grid_dt_s': GRID_DT_S,
                'gravity_rotorpy_mps2': g_rp, 'gravity_ours_mps2': GRAVITY_MPS2,
                'rotor_map_ours_to_rotorpy': [f'r{j + 1}' for j in adapter.rotorpy_index],
-               'machine': info, 'cases': {}, 'native_check': {}}
+               'machine': info, 'adapter_cross_check': xcheck, 'cases': {},
+               'native_check': {}}
     for tn, drag in cases:
         runs = [run_case(tn, drag, vehicle, adapter, g_rp, duration) for _ in range(a.repeats)]
         key = f'{tn}/drag_{"on" if drag else "off"}'
@@ -450,6 +520,17 @@ def main(argv=None):
                                 plant_gravity_mps2=GRAVITY_MPS2)
         results['gravity_diagnostic'][f'{tn}/drag_on'] = {'rms_m': r['rms_m'],
                                                           'max_m': r['max_m']}
+
+    # Sensitivity: B with a planner and controller that do not know the rotor drag
+    # the plant has (flatness without drag, SE3Controller on the drag-free model).
+    results['drag_unaware'] = {}
+    for tn, drag in cases:
+        if not drag:
+            continue
+        r = fly_ours_unaware(make_trajectory(tn), vehicle, duration)
+        results['drag_unaware'][f'{tn}/drag_on'] = {
+            'rms_m': r['rms_m'], 'max_m': r['max_m'],
+            'ratio_to_A': r['rms_m'] / results['cases'][f'{tn}/drag_on']['A']['rms_m']['median']}
 
     if not a.quick:
         # Reproduce the issue's orientation numbers: RotorPy's own trajectory classes
@@ -521,6 +602,12 @@ def render_markdown(res: dict, info: dict) -> str:
                      '; '.join(f"{k}: RMS {v['rms_m'] * 1e3:.3g} mm, max {v['max_m'] * 1e3:.3g} mm"
                                for k, v in res['gravity_diagnostic'].items()) + '.')
         lines.append('')
+    if res.get('drag_unaware'):
+        lines.append('Sensitivity (not part of the goal): B with rotor drag in the plant but '
+                     'neither in the flatness map nor in the controller model: ' + '; '.join(
+                         f"{k}: RMS {v['rms_m'] * 1e3:.3g} mm ({v['ratio_to_A']:.2f} of A)"
+                         for k, v in res['drag_unaware'].items()) + '.')
+        lines.append('')
     if res.get('native_check'):
         lines.append('Setup check, RotorPy alone with its own trajectory classes '
                      '(`ThreeDCircularTraj`, `TwoDLissajous`, ENU, yaw 0) and its usual '
@@ -538,7 +625,12 @@ def render_markdown(res: dict, info: dict) -> str:
         '- C / C100: the same controller and setpoints flying RotorPy\'s `Multirotor` through '
         '`RotorPyAdapter` (ENU/FLU <-> NED/FRD with `quad_core.frames`, rotors matched by '
         f"position: ours 0..3 = RotorPy {', '.join(res['rotor_map_ours_to_rotorpy'])}, spins "
-        'checked), `Multirotor.step(dt=0.002)` resp. `(dt=0.01)`.',
+        'checked), `Multirotor.step(dt=0.002)` resp. `(dt=0.01)`. Start-up cross-check of '
+        f"adapter and models on {res['adapter_cross_check']['samples']} random states: "
+        "RotorPy's `statedot` vs our `state_derivative`, largest relative difference "
+        f"{res['adapter_cross_check']['max_rel_err_accel']:.1e} (acceleration) / "
+        f"{res['adapter_cross_check']['max_rel_err_angular_accel']:.1e} (angular "
+        'acceleration), gravity difference removed.',
         f"- Gravity: RotorPy {res['gravity_rotorpy_mps2']:g} m/s^2, ours "
         f"{res['gravity_ours_mps2']:g}. In C the flatness setpoints and the start use "
         "RotorPy's value; `SE3Controller` has no gravity parameter and keeps 9.80665 (a "

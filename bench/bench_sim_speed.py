@@ -38,7 +38,6 @@ import io
 import json
 import math
 import pstats
-import statistics
 import sys
 import time
 from pathlib import Path

@@ -199,7 +199,8 @@ def md_table(headers, rows, align=None) -> str:
 def _locked(path: Path):
     # Several bench scripts may finish at the same time: serialise the
     # read-modify-write of BENCHMARKS.md.
-    lock = path.with_name('.' + path.name + '.lock')
+    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
+    lock = RESULTS_DIR / f'.{path.name}.lock'
     with open(lock, 'w') as fh:
         fcntl.flock(fh, fcntl.LOCK_EX)
         try:

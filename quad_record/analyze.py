@@ -405,7 +405,8 @@ class FastDecoder:
     @staticmethod
     def plan_ned(data: bytes, max_points: int = 5000) -> np.ndarray:
         c = _Cdr(data, 12)
-        c.o += c.uint32()               # header.frame_id (length includes the NUL)
+        k = c.uint32()                  # header.frame_id (length includes the NUL)
+        c.o += k
         n = c.uint32()
         step = max(1, math.ceil(n / max_points))
         d7 = _S[data[1] & 1][2]
@@ -413,7 +414,8 @@ class FastDecoder:
         for i in range(n):
             c.uint32()
             c.uint32()                  # stamp sec, nanosec
-            c.o += c.uint32()           # frame_id
+            k = c.uint32()              # frame_id
+            c.o += k
             c.o += -(c.o - 4) % 8
             pose = d7.unpack_from(data, c.o)
             c.o += 56

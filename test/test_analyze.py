@@ -237,7 +237,8 @@ def test_ground_contacts_and_crashes():
 
 
 def test_ground_end_to_end(rec_dir):
-    """An odometry-only recording of a drop at 2 m/s onto the ground: one touchdown, a crash."""
+    """An odometry-only recording of a drop at 2 m/s onto the ground: one touchdown, a
+    crash. A few messages in the wrong frame (ENU 'map') are rejected and reported."""
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
     path = rec_dir / 'drop.mcap'
@@ -247,6 +248,9 @@ def test_ground_end_to_end(rec_dir):
             z = min(0.0, -1.0 + 2.0 * i * 0.01)
             od = Odometry()
             od.header.stamp.sec, od.header.stamp.nanosec = 1, i * 10_000_000
+            od.header.frame_id, od.child_frame_id = 'map_ned', 'base_link_frd'
+            if i in (3, 4):
+                od.header.frame_id = 'map'
             od.pose.pose.position.z = z
             od.pose.pose.orientation.w = 1.0
             od.twist.twist.linear.z = 2.0 if z < 0 else 0.0
@@ -256,6 +260,9 @@ def test_ground_end_to_end(rec_dir):
     assert r.ground.touchdowns == 1 and r.ground.crashes == 1
     assert r.ground.events[0]['impact_speed_mps'] == pytest.approx(2.0)
     assert r.tracking is None and r.motors is None
+    assert not r.complete and r.problems == [
+        "/odom_ned: 2 message(s) could not be decoded (first: MessageRejected: "
+        "header.frame_id must be 'map_ned', got 'map')"]
 
 
 # ---------------------------------------------------------------------------
@@ -263,7 +270,7 @@ def test_ground_end_to_end(rec_dir):
 # ---------------------------------------------------------------------------
 
 def _pt(t_ns, x):
-    return RefPoint(t_ns, (x, 0.0, 0.0) + (0.0,) * 6 + (1.0, 0.0, 0.0, 0.0))
+    return RefPoint(t_ns, (x, 0.0, 0.0) + (0.0,) * 6 + (1.0, 0.0, 0.0, 0.0, 0.0))
 
 
 def test_timeline_newer_horizon_replaces_older_tail():
@@ -438,9 +445,14 @@ def test_recording_with_other_writer(rec_dir):
 
 def test_truncated_mid_chunk_gives_partial_results(flight, tmp_path):
     path, tr = flight
+    from mcap.reader import make_reader
+    with open(path, 'rb') as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    mid = chunks[len(chunks) // 2]
+    assert len(chunks) > 3
     data = path.read_bytes()
     cut = tmp_path / 'cut.mcap'
-    cut.write_bytes(data[:len(data) // 2])
+    cut.write_bytes(data[:mid.chunk_start_offset + mid.chunk_length // 2])   # mid-chunk
     rec = Recording(cut)
     n = sum(1 for _ in rec.messages())
     assert rec.truncation is not None and rec.truncation.in_chunk and not rec.truncation.data_complete
