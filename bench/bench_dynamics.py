@@ -110,9 +110,16 @@ def main(argv=None):
     ap.add_argument('--repeats', type=int, default=9)
     ap.add_argument('--steps', type=int, default=2000, help='steps per repeat (scalar)')
     ap.add_argument('--quick', action='store_true', help='fewer steps (smoke run)')
-    ap.add_argument('--out', default=str(Path(__file__).parent / 'results' / 'dynamics.json'))
+    ap.add_argument('--out', default=None,
+                    help='JSON output (default bench/results/dynamics.json; '
+                         'dynamics.quick.json with --quick)')
     ap.add_argument('--no-md', action='store_true', help='do not update BENCHMARKS.md')
     a = ap.parse_args(argv)
+    if a.out is None:
+        a.out = str(Path(__file__).parent / 'results' /
+                    ('dynamics.quick.json' if a.quick else 'dynamics.json'))
+    if a.quick:             # a smoke run does not replace the section in BENCHMARKS.md
+        a.no_md = True
     steps = 200 if a.quick else a.steps
     repeats = 3 if a.quick else a.repeats
 
@@ -245,7 +252,7 @@ def render_markdown(results: dict) -> str:
     """The 'dynamics' section of BENCHMARKS.md from this script's results."""
     sc = results['scalar']
     lines = [section_header('quad_sim.dynamics step cost and BatchDynamics throughput',
-                            results['machine']),
+                            results['machine']).rstrip('\n'), '',
              f"Crazyflie, every model term on (rotor drag, body drag, motor lag, ground, "
              f"constant wind), dt = {results['dt_s'] * 1e3:g} ms; {results['repeats']} "
              f"repeats (round-robin over the cases) of {results['steps_per_repeat']} steps "

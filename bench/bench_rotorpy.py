@@ -475,7 +475,8 @@ def main(argv=None):
     duration = 2.0 if a.quick else a.duration
     t_start = time.perf_counter()
 
-    Multirotor, quad_params, _ = import_rotorpy()
+    Multirotor, quad_params, SE3Control = import_rotorpy()
+    rp_ctl = SE3Control(quad_params)
     info = machine_info()
     vehicle = load_vehicle('crazyflie')
     adapter = RotorPyAdapter(vehicle, quad_params)
@@ -487,6 +488,11 @@ def main(argv=None):
     results = {'duration_s': duration, 'repeats': a.repeats, 'grid_dt_s': GRID_DT_S,
                'gravity_rotorpy_mps2': g_rp, 'gravity_ours_mps2': GRAVITY_MPS2,
                'rotor_map_ours_to_rotorpy': [f'r{j + 1}' for j in adapter.rotorpy_index],
+               'rotorpy_tau_m_s': float(quad_params['tau_m']),
+               'rotorpy_gains': {k: list(map(float, getattr(rp_ctl, k)))
+                                 for k in ('kp_pos', 'kd_pos')},
+               'our_gains': {k: list(getattr(SE3Controller(vehicle).gains, k))
+                             for k in ('kp_pos', 'kv_pos', 'ki_pos')},
                'machine': info, 'adapter_cross_check': xcheck, 'cases': {},
                'native_check': {}}
     for tn, drag in cases:
@@ -552,18 +558,19 @@ def main(argv=None):
         e[c]['rms_m']['max'] - e[c]['rms_m']['min']
         for e in results['cases'].values() for c in CONFIGS)
     results['total_wall_s'] = time.perf_counter() - t_start
-    out = write_json(NAME, results)
+    # A smoke run (--quick) neither replaces the real results nor BENCHMARKS.md.
+    out = write_json(NAME + ('.quick' if a.quick else ''), results)
     md = render_markdown(results, info)
     print(md)
-    if not a.no_md:
+    if not (a.no_md or a.quick):
         update_section(NAME, md)
-    print(f'wrote {out}' + ('' if a.no_md else ' and BENCHMARKS.md'))
+    print(f'wrote {out}' + ('' if (a.no_md or a.quick) else ' and BENCHMARKS.md'))
     return 0
 
 
 def render_markdown(res: dict, info: dict) -> str:
     dur = res['duration_s']
-    lines = [section_header('Tracking vs RotorPy (issue 8, benchmark 1)', info), '']
+    lines = [section_header('Tracking vs RotorPy (issue 8, benchmark 1)', info).rstrip('\n'), '']
     lines.append(
         f'Crazyflie (RotorPy 3.0 `crazyflie_params`, checked equal at start-up), {dur:g} s '
         'flights starting on the reference (flat state at t = 0: position, velocity, '
@@ -637,6 +644,17 @@ def render_markdown(res: dict, info: dict) -> str:
         '0.034 % weight error, removed by its integral term).',
         '- With drag off our planner/controller get the vehicle with k_d = k_z = 0 (as the '
         'plant); RotorPy\'s controller has no drag model in either case.',
+        "- Why the gap is this large: RotorPy's `SE3Control` uses kp = "
+        f"{res['rotorpy_gains']['kp_pos']}, kd = {res['rotorpy_gains']['kd_pos']}, feeds "
+        'forward only the acceleration (desired '
+        'body rate (0, 0, yaw rate), no angular acceleration), and neither compensates the '
+        f"{res['rotorpy_tau_m_s'] * 1e3:g} ms motor lag nor the rotor drag. Ours "
+        f"(kp {res['our_gains']['kp_pos']}, kv {res['our_gains']['kv_pos']}, ki "
+        f"{res['our_gains']['ki_pos']}) feeds forward the full flat state (attitude, body rates, "
+        'angular acceleration, rotor speeds) of a model equal to the plant, inverts the motor '
+        'lag and cancels the predicted drag, so what is left is discretisation (B) and the '
+        'gravity mismatch (C, see the diagnostic). The sensitivity line shows how much of the '
+        'margin rests on knowing the drag model.',
     ]
     return '\n'.join(lines)
 

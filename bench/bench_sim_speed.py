@@ -53,7 +53,7 @@ from bench.common import (RESULTS_DIR, fmt_stats, machine_info, md_table,  # noq
 from quad_core.constants import GRAVITY_MPS2  # noqa: E402
 from quad_core.vehicle import load_vehicle  # noqa: E402
 from quad_control.se3 import SE3Controller  # noqa: E402
-from quad_planner.flatness import flat_to_setpoint  # noqa: E402
+from quad_planner.flatness import flat_state, flat_to_setpoint  # noqa: E402
 from quad_sim.dynamics import DynamicsConfig, QuadDynamics  # noqa: E402
 
 NAME = 'sim_speed'
@@ -270,13 +270,16 @@ def main(argv=None):
         res['scalar_step_flat_median_us'] = flat.get('median_us') or (
             flat.get('median') * 1e6 if flat.get('median') else None)
 
+    smp = make_trajectory('circle').sample(1.0)
+    res['flatness_iterations'] = flat_state(smp, vehicle, True).iterations
     res['total_wall_s'] = time.perf_counter() - t_start
-    out = write_json(NAME, res)
+    # A smoke run (--quick) neither replaces the real results nor BENCHMARKS.md.
+    out = write_json(NAME + ('.quick' if a.quick else ''), res)
     md = render_markdown(res, info)
     print(md)
-    if not a.no_md:
+    if not (a.no_md or a.quick):
         update_section(NAME, md)
-    print(f'wrote {out}' + ('' if a.no_md else ' and BENCHMARKS.md'))
+    print(f'wrote {out}' + ('' if (a.no_md or a.quick) else ' and BENCHMARKS.md'))
     return 0
 
 
@@ -284,7 +287,7 @@ def render_markdown(res: dict, info: dict) -> str:
     T = res['timing']
     rp = T['rotorpy']['wall_per_sim_s']
     lines = [section_header('Closed-loop simulation speed vs RotorPy (issue 8, benchmark 2)',
-                            info), '']
+                            info).rstrip('\n'), '']
     lines.append(
         f"Crazyflie, circle r = 1 m at 1 m/s, rotor drag on; {res['repeats']} repeats of "
         f"{res['sim_seconds_per_repeat']:g} simulated seconds each (interleaved). Wall time "
@@ -293,7 +296,7 @@ def render_markdown(res: dict, info: dict) -> str:
     lines.append('')
     hdr = ['loop', 'step', 'wall s per simulated s (min / median / max)',
            'speed-up vs RotorPy (median; range)', 'goal >= 10x']
-    rows = [['RotorPy bare loop: trajectory + SE3Control + Multirotor.step', '10 ms',
+    rows = [['RotorPy bare loop: trajectory + SE3Control + Multirotor.step', '10 ms (RK45 inside)',
              fmt_stats(rp, '{:.4f}'), '1', '']]
     names = {'ours_full': 'ours, full loop: Circle.sample + flat_to_setpoint(drag) + '
                           'SE3Controller.update (500 Hz) + QuadDynamics.simulate',
@@ -307,6 +310,33 @@ def render_markdown(res: dict, info: dict) -> str:
                      'met' if s >= 10 else f'NOT met ({s:.2f}x)'])
     lines.append(md_table(hdr, rows, 'llrrl'))
     lines.append('')
+    best = max(T[k]['speedup_vs_rotorpy'] for k in ('ours_full', 'ours_no_planner'))
+    if best < 10:
+        budget = rp['median'] / 10.0
+        pf = T['ours_full']['parts_per_sim_s_median_run']
+        n_ctl = 1.0 / res['ours_dt_ctrl_s']
+        n_phys = 1.0 / res['ours_dt_phys_s']
+        b = res.get('batch_from_dynamics_json') or {}
+        b1024 = b.get('1024')
+        lines.append(
+            f"**Goal not met.** What limits it: 10x RotorPy's median leaves {budget * 1e3:.1f} ms "
+            f"per simulated second, i.e. {budget / n_phys * 1e6:.1f} us per 1 ms physics step "
+            'including half a controller update. Measured (median full-loop run): dynamics '
+            f"{pf['dynamics'] * 1e3:.0f} ms ({pf['dynamics'] / n_phys * 1e6:.0f} us per RK4 step: "
+            'four pure-Python derivative evaluations), controller '
+            f"{pf['controller'] * 1e3:.0f} ms "
+            f"({pf['controller'] / n_ctl * 1e6:.0f} us per update), "
+            f"flatness {pf['flatness'] * 1e3:.0f} ms ({pf['flatness'] / n_ctl * 1e6:.0f} us per "
+            f"call, {res['flatness_iterations']} drag fixed-point iterations). What would move it: "
+            '(1) setpoints computed ahead (a planner-side table or interpolation; this is the '
+            '"setpoints precomputed" row), or a warm start of the drag iteration from the previous '
+            'tick plus scalar-float arithmetic in the flatness map; (2) compiled kernels (numba, '
+            'Cython or C) for the RK4 derivative and the controller update: CPython interpreter '
+            'overhead, not arithmetic, sets the per-step cost here, and the budget above needs '
+            'a step of a few microseconds; (3) for many vehicles, BatchDynamics with a vectorised '
+            'controller' + (f" (N = 1024: {1e6 / b1024['vehicle_steps_per_s_median']:.1f} us per "
+                            'vehicle-step of physics)' if b1024 else '') + '.')
+        lines.append('')
     lines.append('Breakdown of the median run [ms per simulated second]:')
     lines.append('')
     parts = ['trajectory', 'flatness', 'controller', 'dynamics']

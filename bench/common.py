@@ -145,7 +145,8 @@ def command_line() -> str:
 
 
 def section_header(title: str, info: dict, command: str | None = None) -> str:
-    """Markdown heading and the 'how / where / when' lines of a section."""
+    """Markdown heading and the 'how / where / when' lines of a section, ending with
+    a blank line (so a table or paragraph can follow directly)."""
     pk = ', '.join(f'{k} {info[k]}' for k in ('python', 'numpy', 'scipy', 'rotorpy')
                    if info.get(k))
     load = info.get('loadavg_1_5_15')
@@ -155,8 +156,8 @@ def section_header(title: str, info: dict, command: str | None = None) -> str:
              f'- Command: `{command or command_line()}`',
              f'- Date: {info["date_utc"]}, git {info.get("git_commit") or "unknown"}',
              f'- Machine: {info["cpu"]}, {info["cpu_count"]} cores, {info["os"]}{load_s}',
-             f'- Software: {pk}', '']
-    return '\n'.join(lines)
+             f'- Software: {pk}']
+    return '\n'.join(lines) + '\n\n'
 
 
 # ---------------------------------------------------------------------------
@@ -198,15 +199,14 @@ def md_table(headers, rows, align=None) -> str:
 @contextlib.contextmanager
 def _locked(path: Path):
     # Several bench scripts may finish at the same time: serialise the
-    # read-modify-write of BENCHMARKS.md.
-    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    lock = RESULTS_DIR / f'.{path.name}.lock'
-    with open(lock, 'w') as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+    # read-modify-write of BENCHMARKS.md with a lock on its directory (no lock file).
+    fd = os.open(path.resolve().parent, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
 
 
 def markers(name: str) -> tuple[str, str]:

@@ -41,25 +41,32 @@ throttled warning) and never reach the controller; rejected odometry gets no ans
 from __future__ import annotations
 
 import bisect
-import math
 import sys
-import time
 from dataclasses import dataclass
 
 import numpy as np
+from geometry_msgs.msg import QuaternionStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from quad_core.frames import quat_to_yaw, wrap_angle
+from quad_core.frames import FRAME_BASE_LINK_FRD, FRAME_MAP_NED, quat_to_yaw, wrap_angle
 from quad_core.types import Setpoint, TrajectorySample, VehicleState
 from quad_core.vehicle import VehicleParams, load_vehicle
-from quad_control.gains import RANGES, SE3Gains, default_gains
+from quad_control.gains import RANGES, VECTOR_GAINS, SE3Gains, default_gains
 from quad_control.se3 import SE3Controller
 from quad_planner.flatness import flat_to_setpoint
+from quad_ros import common, conversions, qos
 
 __all__ = ['Horizon', 'HorizonStore', 'interpolate_setpoint', 'hold_setpoint',
-           'ControllerNode', 'main', 'GAIN_NAMES', 'CONTROLLER_PARAMETERS']
+           'RotorSpeedModel', 'gains_from_values', 'parameter_specs', 'ControllerNode', 'main',
+           'GAIN_NAMES', 'CONTROLLER_PARAMETERS']
 
 GAIN_NAMES = tuple(RANGES)
-_VECTOR_GAINS = ('kp_pos', 'kv_pos', 'ki_pos', 'i_max_mps2', 'kR', 'kw')
+_VECTOR_GAINS = VECTOR_GAINS
 
 #: Non-gain parameters: name -> (default, (min, max) or None, description).
 CONTROLLER_PARAMETERS: dict[str, tuple] = {
@@ -263,19 +270,6 @@ def gains_from_values(values: dict) -> SE3Gains:
 # ROS node
 # ---------------------------------------------------------------------------
 
-import rclpy  # noqa: E402  (ROS below this line only)
-from geometry_msgs.msg import QuaternionStamped, WrenchStamped  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from rcl_interfaces.msg import SetParametersResult  # noqa: E402
-from rclpy.clock import Clock, ClockType  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-from trajectory_msgs.msg import MultiDOFJointTrajectory  # noqa: E402
-
-from quad_core.frames import FRAME_BASE_LINK_FRD, FRAME_MAP_NED  # noqa: E402
-from quad_ros import common, conversions, qos  # noqa: E402
-
-
 def parameter_specs(vehicle_name: str = 'crazyflie') -> list:
     """quad_ros.common.ParamSpec list of the controller; gain defaults for the vehicle
     (quad_control.gains.default_gains), ranges from quad_control.gains.RANGES (per
@@ -312,11 +306,12 @@ class ControllerNode(Node):
         super().__init__('controller', **kwargs)
         self._values = self._declare_all()
         try:
-            self.gains = gains_from_values(self._values)   # cross checks (Routh-Hurwitz, > 0)
+            # cross checks: Routh-Hurwitz, > 0, attitude loop vs the vehicle's motor lag
+            self.gains = gains_from_values(self._values)
+            self.controller = SE3Controller(self.vehicle, self.gains,
+                                            bool(self._values['drag_aware']))
         except ValueError as e:
             raise common.StartupError(str(e)) from None
-        self.controller = SE3Controller(self.vehicle, self.gains,
-                                        bool(self._values['drag_aware']))
         self.rotor_model = RotorSpeedModel(self.vehicle, self._values['rotor_speed_model'])
         self.horizons = HorizonStore()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -366,6 +361,7 @@ class ControllerNode(Node):
                 values[p.name] = list(p.value) if p.name in _VECTOR_GAINS else p.value
         try:
             gains = gains_from_values(values)
+            SE3Controller(self.vehicle, gains, bool(values['drag_aware']))   # vehicle checks
         except ValueError as e:
             self.get_logger().warning(f'parameter change refused: {e}')
             return SetParametersResult(successful=False, reason=str(e))
@@ -378,12 +374,9 @@ class ControllerNode(Node):
         (values, gains), self._pending_values = self._pending_values, None
         self._values = values
         if gains != self.gains or bool(values['drag_aware']) != self.controller.drag_aware:
-            old = self.controller
-            new = SE3Controller(self.vehicle, gains, bool(values['drag_aware']))
-            # Keep the controller's memory (integrator, previous time and feed-forward) so a
-            # gain change is bumpless; SE3Controller has no public setter for it.
-            new._z, new._t_prev, new._w_ff_prev = old._z.copy(), old._t_prev, old._w_ff_prev
-            self.controller, self.gains = new, gains
+            # bumpless: integrator, previous time and feed-forward are kept
+            self.controller.set_gains(gains, bool(values['drag_aware']))
+            self.gains = gains
             self.get_logger().info(f'controller gains / drag_aware changed: {gains}')
         if values['rotor_speed_model'] != self.rotor_model.mode:
             self.rotor_model = RotorSpeedModel(self.vehicle, values['rotor_speed_model'])

@@ -1,4 +1,4 @@
-"""Differential flatness of the quadrotor, NED / FRD (pure numpy).
+"""Differential flatness of the quadrotor, NED / FRD (pure Python / numpy).
 
 From the flat outputs (position p and its derivatives v, a, j, s in map_ned,
 yaw psi with rate and acceleration) compute everything a controller needs to
@@ -48,6 +48,14 @@ kept only at the current time, not differentiated. Quadratic body drag
 Motor lag: :func:`motor_command_with_lag` gives w_cmd = w + tau w_dot (w_dot by a
 central difference along the trajectory), which makes a first-order lag
 tau w_dot = w_cmd - w reproduce w exactly.
+
+Implementation (speed): the planner and the controller tests call the map every
+control step, so the single-sample path works on Python floats (numpy costs ~1 us
+per operation on a 3-vector), and :func:`flat_state_batch` / :func:`flat_to_setpoints`
+run the same code on arrays over many samples (a planner horizon). Both are pure
+functions of the sample: the drag iteration starts from hover speeds every time
+(no warm start from an earlier call), so a setpoint does not depend on what was
+computed before it.
 """
 from __future__ import annotations
 
@@ -61,38 +69,10 @@ from quad_core.frames import check_vector, dcm_to_quat
 from quad_core.types import Setpoint, TrajectorySample
 from quad_core.vehicle import VehicleParams
 
-__all__ = ['FlatnessSingularityError', 'FlatState', 'flat_state', 'flat_to_setpoint',
+__all__ = ['FlatnessSingularityError', 'FlatState', 'FlatStateBatch', 'flat_state',
+           'flat_state_batch', 'flat_to_setpoint', 'flat_to_setpoints',
            'thrust_roll_pitch_from_acceleration', 'motor_command_with_lag',
            'open_loop_commands', 'setpoint_at']
-
-_E1 = np.array([1.0, 0.0, 0.0])
-_E2 = np.array([0.0, 1.0, 0.0])
-_E3 = np.array([0.0, 0.0, 1.0])
-
-
-def _cross(a, b) -> np.ndarray:
-    """a × b for 3-vectors (np.cross is ~10x slower on tiny arrays)."""
-    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
-    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
-def _cross_rows(a, P) -> np.ndarray:
-    """a × P[i] for each row of P (n, 3)."""
-    out = np.empty_like(P)
-    out[:, 0] = a[1] * P[:, 2] - a[2] * P[:, 1]
-    out[:, 1] = a[2] * P[:, 0] - a[0] * P[:, 2]
-    out[:, 2] = a[0] * P[:, 1] - a[1] * P[:, 0]
-    return out
-
-
-def _cross_rows_rev(F, P) -> np.ndarray:
-    """F[i] × P[i] row by row."""
-    out = np.empty_like(P)
-    out[:, 0] = F[:, 1] * P[:, 2] - F[:, 2] * P[:, 1]
-    out[:, 1] = F[:, 2] * P[:, 0] - F[:, 0] * P[:, 2]
-    out[:, 2] = F[:, 0] * P[:, 1] - F[:, 1] * P[:, 0]
-    return out
 
 
 class FlatnessSingularityError(ValueError):
@@ -134,13 +114,303 @@ class FlatState:
         return float(math.acos(min(1.0, max(-1.0, self.R_ned_frd[2, 2]))))
 
 
+@dataclass(frozen=True)
+class FlatStateBatch:
+    """:class:`FlatState` of N samples, stacked: R_ned_frd (N, 3, 3); thrust_n,
+    thrust_rate_nps, thrust_acc_nps2, rotor_speed_sum_radps (N,); omega_frd_radps,
+    alpha_frd_radps2, torque_frd_nm (N, 3); rotor_speeds_sq, rotor_speeds_radps (N, 4);
+    iterations (N,) int. Same frames and units as FlatState; row i equals
+    ``flat_state(samples[i], ...)``."""
+    R_ned_frd: np.ndarray
+    thrust_n: np.ndarray
+    thrust_rate_nps: np.ndarray
+    thrust_acc_nps2: np.ndarray
+    omega_frd_radps: np.ndarray
+    alpha_frd_radps2: np.ndarray
+    torque_frd_nm: np.ndarray
+    rotor_speeds_sq: np.ndarray
+    rotor_speeds_radps: np.ndarray
+    rotor_speed_sum_radps: np.ndarray
+    iterations: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.thrust_n)
+
+    @property
+    def tilt_rad(self) -> np.ndarray:
+        """(N,) angle between body z and NED down [rad]."""
+        return np.arccos(np.clip(self.R_ned_frd[:, 2, 2], -1.0, 1.0))
+
+
+# ---------------------------------------------------------------------------
+# Component-wise algebra, shared by the single-sample and the batch map
+# ---------------------------------------------------------------------------
+# A 3-vector is a tuple of three components, each either a Python float (one
+# sample: no numpy call overhead, ~1 us per op on 3-vectors) or a numpy array of
+# shape (N,) (N samples at once). The map below is written once on such tuples;
+# per sample both forms do the same IEEE operations in the same order, so a batch
+# row equals the single-sample result bit for bit. R_ned_frd is carried as its
+# columns (x_b, y_b, z_b): R v = x_b v_0 + y_b v_1 + z_b v_2, R^T v = (x_b·v, y_b·v, z_b·v).
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return (a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0)
+
+
+def _cross_z(a, b):
+    """e3·(a × b)."""
+    return a[0] * b[1] - a[1] * b[0]
+
+
+def _mat_vec(M, v):
+    """M v for a (3, 3) matrix given as row tuples."""
+    return (_dot(M[0], v), _dot(M[1], v), _dot(M[2], v))
+
+
+class _FloatMath:
+    """Elementary operations on Python floats; singular samples raise."""
+    sqrt = staticmethod(math.sqrt)
+
+    @staticmethod
+    def clip0(x):
+        return x if x > 0.0 else 0.0
+
+    @staticmethod
+    def half_ratio(num, w):
+        """num / (2 w) for a spinning rotor (w > 1e-6 rad/s), else 0."""
+        return num / (2.0 * w) if w > 1e-6 else 0.0
+
+    @staticmethod
+    def check_thrust(T):
+        if T < 1e-9:
+            raise FlatnessSingularityError(
+                'thrust', f'required thrust is ~0 ({T:.3g} N): free fall has no defined attitude')
+
+    @staticmethod
+    def check_heading(nx):
+        if nx < 1e-6:
+            raise FlatnessSingularityError(
+                'attitude', 'body z axis is along the heading\'s y axis (90 deg roll): '
+                            'ZYX yaw is undefined there')
+
+
+class _ArrayMath:
+    """The same on (N,) arrays; singular samples are flagged in ``bad`` (their
+    lanes hold inf/nan, and the caller redoes the batch sample by sample so the
+    first one raises exactly as :func:`flat_state` does)."""
+    sqrt = staticmethod(np.sqrt)
+
+    def __init__(self, n: int):
+        self.bad = np.zeros(n, dtype=bool)
+
+    @staticmethod
+    def clip0(x):
+        return np.where(x > 0.0, x, 0.0)
+
+    @staticmethod
+    def half_ratio(num, w):
+        on = w > 1e-6
+        return np.where(on, num / (2.0 * np.where(on, w, 1.0)), 0.0)
+
+    def check_thrust(self, T):
+        self.bad |= ~(T >= 1e-9)
+
+    def check_heading(self, nx):
+        self.bad |= ~(nx >= 1e-6)
+
+
+_FLOAT = _FloatMath()
+
+
+class _Vehicle:
+    """The vehicle quantities the map uses, as Python floats and tuples."""
+
+    def __init__(self, vehicle: VehicleParams):
+        self.m = float(vehicle.mass_kg)
+        self.J = tuple(tuple(r) for r in vehicle.inertia_frd_kg_m2.tolist())
+        # inverse of the shared mixer (VehicleParams.mixer_inv), rows and thrust column
+        self.M_inv = tuple(tuple(r) for r in vehicle.mixer_inv.tolist())
+        self.m_inv_thrust = tuple(r[0] for r in self.M_inv)
+        self.P = tuple(tuple(r) for r in vehicle.rotor_pos_frd_m.tolist())
+        self.k_d, self.k_z = float(vehicle.k_d), float(vehicle.k_z)
+        self.hover_radps = float(vehicle.hover_rotor_speed_radps)
+
+
+# VehicleParams is frozen with read-only arrays, so its derived constants can be
+# cached. Keyed by id() with a strong reference kept, so an id is never reused
+# while its entry lives; small, cleared when full.
+_VEHICLES: dict[int, tuple[VehicleParams, _Vehicle]] = {}
+
+
+def _vehicle(vehicle: VehicleParams) -> _Vehicle:
+    hit = _VEHICLES.get(id(vehicle))
+    if hit is not None and hit[0] is vehicle:
+        return hit[1]
+    c = _Vehicle(vehicle)
+    if len(_VEHICLES) >= 16:
+        _VEHICLES.clear()
+    _VEHICLES[id(vehicle)] = (vehicle, c)
+    return c
+
+
+def _rotor_speeds_sq(c: _Vehicle, T, tau):
+    """Squared rotor speeds [(rad/s)^2] for the wrench [T, tau]: the shared inverse
+    mixer (VehicleParams.rotor_speeds_sq_from_wrench) applied component-wise."""
+    return [r[0] * T + r[1] * tau[0] + r[2] * tau[1] + r[3] * tau[2] for r in c.M_inv]
+
+
+def _rigid_body_torque(c: _Vehicle, w, al):
+    """J alpha + omega × J omega [N m] (FRD)."""
+    Ja = _mat_vec(c.J, al)
+    wJw = _cross(w, _mat_vec(c.J, w))
+    return (Ja[0] + wJw[0], Ja[1] + wJw[1], Ja[2] + wJw[2])
+
+
+def _attitude(u, du, ddu, cy, sy, dyaw, ddyaw, xm):
+    """Attitude, rates, angular acceleration from u = T z_b and its derivatives
+    (NED) and yaw (cy, sy = cos, sin psi; its rate and acceleration); see the
+    module docstring. Returns R (columns x_b, y_b, z_b), T, Tdot, Tddot, omega, alpha."""
+    u0, u1, u2 = u
+    T = xm.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    xm.check_thrust(T)
+    z = (u0 / T, u1 / T, u2 / T)
+    # x_c = (cos psi, sin psi, 0), y_c = (-sin psi, cos psi, 0); x_b = y_c × z_b / |.|
+    xb = (cy * z[2], sy * z[2], -sy * z[1] - cy * z[0])
+    nx = xm.sqrt(_dot(xb, xb))
+    xm.check_heading(nx)
+    xb = (xb[0] / nx, xb[1] / nx, xb[2] / nx)
+    yb = _cross(z, xb)
+
+    Td = _dot(z, du)
+    wx = -_dot(yb, du) / T
+    wy = _dot(xb, du) / T
+    c_xx = cy * xb[0] + sy * xb[1]          # x_c·x_b
+    c_yy = cy * yb[1] - sy * yb[0]          # y_c·y_b
+    c_yz = cy * z[1] - sy * z[0]            # y_c·z_b
+    wz = (dyaw * c_xx + wy * c_yz) / c_yy
+
+    # v = R^T ü - 2 Tdot (omega × e3) - T omega × (omega × e3), omega × e3 = (w_y, -w_x, 0)
+    v0 = _dot(xb, ddu) - 2.0 * Td * wy - T * (wz * wx)
+    v1 = _dot(yb, ddu) + 2.0 * Td * wx - T * (wz * wy)
+    Tdd = _dot(z, ddu) + T * (wx * wx + wy * wy)
+    ay = v0 / T
+    ax = -v1 / T
+    # Second derivative of the yaw constraint. d/dt x_c = psi_dot y_c,
+    # d/dt y_c = -psi_dot x_c; d/dt of x_b, y_b, z_b is R (omega × e_k):
+    dxb = (wz * yb[0] - wy * z[0], wz * yb[1] - wy * z[1], wz * yb[2] - wy * z[2])
+    dyb = (wx * z[0] - wz * xb[0], wx * z[1] - wz * xb[1], wx * z[2] - wz * xb[2])
+    dz = (wy * xb[0] - wx * yb[0], wy * xb[1] - wx * yb[1], wy * xb[2] - wx * yb[2])
+    # time derivatives of c_xx, c_yy, c_yz
+    d_xx = dyaw * (cy * xb[1] - sy * xb[0]) + (cy * dxb[0] + sy * dxb[1])
+    d_yy = -dyaw * (cy * yb[0] + sy * yb[1]) + (cy * dyb[1] - sy * dyb[0])
+    d_yz = -dyaw * (cy * z[0] + sy * z[1]) + (cy * dz[1] - sy * dz[0])
+    az = (ddyaw * c_xx + dyaw * d_xx - wz * d_yy + ay * c_yz + wy * d_yz) / c_yy
+    return (xb, yb, z), T, Td, Tdd, (wx, wy, wz), (ax, ay, az)
+
+
+def _speed_sum_derivs(c: _Vehicle, speeds, Td, Tdd, xm):
+    """dS/dt, d2S/dt2 of S = sum w_i from Tdot, Tddot (thrust column of the inverse
+    mixer only; torque rates neglected, see module docstring):
+    d(w^2)/dt = 2 w w_dot, d2(w^2)/dt2 = 2 w w_ddot + 2 w_dot^2."""
+    Sd = Sdd = 0.0
+    for m0, w in zip(c.m_inv_thrust, speeds):
+        wd = xm.half_ratio(m0 * Td, w)
+        Sd = Sd + wd
+        Sdd = Sdd + xm.half_ratio(m0 * Tdd - 2.0 * (wd * wd), w)
+    return Sd, Sdd
+
+
+def _no_drag_map(c: _Vehicle, f0, mj, ms, yaw, xm):
+    """Drag-free map: u = -m (a - g e3), u̇ = -m j, ü = -m s. Returns R, T, Tdot,
+    Tddot, omega, alpha, tau, w^2, w."""
+    R, T, Td, Tdd, w, al = _attitude(f0, mj, ms, *yaw, xm)
+    tau = _rigid_body_torque(c, w, al)
+    wsq = _rotor_speeds_sq(c, T, tau)
+    return R, T, Td, Tdd, w, al, tau, wsq, [xm.sqrt(xm.clip0(x)) for x in wsq]
+
+
+def _drag_pass(c: _Vehicle, f0, mj, ms, v_rel, a, j, yaw, it, speeds, S, Sd, Sdd, rho, w, R, xm):
+    """One fixed-point iteration of the rotor-drag-aware map (module docstring):
+    from the rotor speeds w (with S, Sdot, Sddot) and, from the previous pass,
+    omega, rho = sum w_i r_i and R, to new rotor speeds. Returns (R, T, Tdot, Tddot,
+    omega, alpha, tau, w^2, new w, rho of the input speeds)."""
+    kd, kz = c.k_d, c.k_z
+    if it == 1:
+        extra = (0.0, 0.0, 0.0)
+    else:
+        # omega × rho is kept at the current time only (see module docstring).
+        e = _cross(w, rho)
+        xb, yb, zb = R
+        extra = (xb[0] * e[0] + yb[0] * e[1] + zb[0] * e[2],
+                 xb[1] * e[0] + yb[1] * e[1] + zb[1] * e[2],
+                 xb[2] * e[0] + yb[2] * e[1] + zb[2] * e[2])
+    u = [f - kd * (S * v + x) for f, v, x in zip(f0, v_rel, extra)]
+    du = [f - kd * (Sd * v + S * ak) for f, v, ak in zip(mj, v_rel, a)]
+    ddu = [f - kd * (Sdd * v + 2.0 * Sd * ak + S * jk) for f, v, ak, jk in zip(ms, v_rel, a, j)]
+    R, Te, Ted, Tedd, w, al = _attitude(u, du, ddu, *yaw, xm)
+    xb, yb, zb = R
+    v_b = (_dot(xb, v_rel), _dot(yb, v_rel), _dot(zb, v_rel))    # R^T v_rel
+    a_b = (_dot(xb, a), _dot(yb, a), _dot(zb, a))                # R^T a
+    wv = _cross(w, v_b)
+    a_b_dot = (a_b[0] - wv[0], a_b[1] - wv[1], a_b[2] - wv[2])    # d/dt (R^T v_rel) in FRD
+    # k_z - k_d correction along z_b, and its derivatives (zeta = e3·v_rel_frd)
+    zeta, dzeta = v_b[2], a_b_dot[2]
+    # second derivative of zeta: e3·d/dt [R^T a - w × v_b]
+    ddzeta = _dot(zb, j) - _cross_z(w, a_b) - _cross_z(al, v_b) - _cross_z(w, a_b_dot)
+    kk = kz - kd
+    P = c.P
+    rho = tuple(speeds[0] * P[0][k] + speeds[1] * P[1][k] + speeds[2] * P[2][k]
+                + speeds[3] * P[3][k] for k in range(3))
+    T = Te - kk * (S * zeta + _cross_z(w, rho))
+    Td = Ted - kk * (Sd * zeta + S * dzeta)
+    Tdd = Tedd - kk * (Sdd * zeta + 2.0 * Sd * dzeta + S * ddzeta)
+    # Rotor i: F_i = -w_i D u_i at the hub r_i, u_i = v_b + omega × r_i (hub
+    # velocity, FRD); tau_drag = sum r_i × F_i.
+    td = (0.0, 0.0, 0.0)
+    for wi, r in zip(speeds, P):
+        wr = _cross(w, r)
+        F = (-wi * kd * (v_b[0] + wr[0]), -wi * kd * (v_b[1] + wr[1]),
+             -wi * kz * (v_b[2] + wr[2]))
+        rF = _cross(r, F)
+        td = (td[0] + rF[0], td[1] + rF[1], td[2] + rF[2])
+    tau_rb = _rigid_body_torque(c, w, al)
+    tau = (tau_rb[0] - td[0], tau_rb[1] - td[1], tau_rb[2] - td[2])
+    wsq = _rotor_speeds_sq(c, T, tau)
+    new = [xm.sqrt(xm.clip0(x)) for x in wsq]
+    return R, T, Td, Tdd, w, al, tau, wsq, new, rho
+
+
+# ---------------------------------------------------------------------------
+# Single sample
+# ---------------------------------------------------------------------------
+
+_F64 = np.dtype(np.float64)
+_VEC_FIELDS = ('p_ned_m', 'v_ned_mps', 'a_ned_mps2', 'j_ned_mps3', 's_ned_mps4')
+_YAW_FIELDS = ('yaw_rad', 'yaw_rate_radps', 'yaw_acc_radps2')
+
+
+def _vec3(x, name: str):
+    """(x, y, z) floats of a finite 3-vector; ValueError (check_vector) otherwise."""
+    # Fast path: the float64 arrays the trajectories produce.
+    if type(x) is np.ndarray and x.shape == (3,) and x.dtype is _F64:
+        x0, x1, x2 = x.tolist()
+        if math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2):
+            return x0, x1, x2
+    return tuple(check_vector(x, 3, name).tolist())
+
+
 def _check_sample(s: TrajectorySample):
+    """((p, v, a, j, s), (yaw, yaw rate, yaw acc)) as floats, or ValueError."""
     if not isinstance(s, TrajectorySample):
         raise ValueError(f'sample must be a TrajectorySample, got {type(s).__name__}')
-    vecs = [check_vector(getattr(s, k), 3, f'sample.{k}') for k in
-            ('p_ned_m', 'v_ned_mps', 'a_ned_mps2', 'j_ned_mps3', 's_ned_mps4')]
+    vecs = tuple(_vec3(getattr(s, k), f'sample.{k}') for k in _VEC_FIELDS)
     yaw = []
-    for k in ('yaw_rad', 'yaw_rate_radps', 'yaw_acc_radps2'):
+    for k in _YAW_FIELDS:
         x = getattr(s, k)
         if not (isinstance(x, (int, float, np.floating)) and math.isfinite(x)):
             raise ValueError(f'sample.{k} must be a finite scalar, got {x!r}')
@@ -148,55 +418,50 @@ def _check_sample(s: TrajectorySample):
     return vecs, yaw
 
 
-def _attitude(u, du, ddu, yaw, dyaw, ddyaw):
-    """Attitude, rates, angular acceleration from u = T z_b and its derivatives
-    (NED) and yaw; see the module docstring. Returns R, T, Tdot, Tddot, omega, alpha."""
-    T = float(np.linalg.norm(u))
-    if T < 1e-9:
-        raise FlatnessSingularityError(
-            'thrust', f'required thrust is ~0 ({T:.3g} N): free fall has no defined attitude')
-    z = u / T
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    xc = np.array([cy, sy, 0.0])
-    yc = np.array([-sy, cy, 0.0])
-    xb = _cross(yc, z)
-    nx = float(np.linalg.norm(xb))
-    if nx < 1e-6:
-        raise FlatnessSingularityError(
-            'attitude', 'body z axis is along the heading\'s y axis (90 deg roll): '
-                        'ZYX yaw is undefined there')
-    xb /= nx
-    yb = _cross(z, xb)
-    R = np.column_stack([xb, yb, z])
-
-    Td = float(z @ du)
-    wx = -float(yb @ du) / T
-    wy = float(xb @ du) / T
-    c_xx, c_yy, c_yz = float(xc @ xb), float(yc @ yb), float(yc @ z)
-    wz = (dyaw * c_xx + wy * c_yz) / c_yy
-    w = np.array([wx, wy, wz])
-
-    wxe3 = _cross(w, _E3)
-    v = R.T @ ddu - 2.0 * Td * wxe3 - T * _cross(w, wxe3)
-    ay = v[0] / T
-    ax = -v[1] / T
-    Tdd = float(v[2])
-    dxc, dyc = dyaw * yc, -dyaw * xc
-    dxb, dyb, dz = R @ _cross(w, _E1), R @ _cross(w, _E2), R @ wxe3
-    az = (ddyaw * c_xx + dyaw * (dxc @ xb + xc @ dxb) - wz * (dyc @ yb + yc @ dyb)
-          + ay * c_yz + wy * (dyc @ z + yc @ dz)) / c_yy
-    return R, T, Td, Tdd, w, np.array([ax, ay, float(az)])
+def _wind(wind_ned_mps):
+    """Constant wind [m/s] (NED) as three floats, or None."""
+    if wind_ned_mps is None:
+        return None
+    return tuple(check_vector(wind_ned_mps, 3, 'wind_ned_mps').tolist())
 
 
-def _speed_sum_derivs(vehicle: VehicleParams, w, Td, Tdd):
-    """dS/dt, d2S/dt2 of S = sum w_i from Tdot, Tddot (thrust column of the inverse
-    mixer only; torque rates neglected, see module docstring)."""
-    m0 = vehicle.mixer_inv[:, 0]
-    on = w > 1e-6
-    du, ddu = m0 * Td, m0 * Tdd
-    wd = np.where(on, du / (2.0 * np.where(on, w, 1.0)), 0.0)
-    wdd = np.where(on, (ddu - 2.0 * wd ** 2) / (2.0 * np.where(on, w, 1.0)), 0.0)
-    return float(wd.sum()), float(wdd.sum())
+def _flat_floats(sample, vehicle, drag, gravity_mps2, wind, max_iter, tol):
+    """The map on one sample, on floats: (R columns, T, Tdot, Tddot, omega, alpha,
+    tau, w^2, w, S, iterations)."""
+    (p, v, a, j, s), (yaw, dyaw, ddyaw) = _check_sample(sample)
+    c = _vehicle(vehicle)
+    m, g = c.m, float(gravity_mps2)
+    f0 = (-m * a[0], -m * a[1], -m * (a[2] - g))       # -m (a - g e3)
+    mj = (-m * j[0], -m * j[1], -m * j[2])
+    ms = (-m * s[0], -m * s[1], -m * s[2])
+    yw = (math.cos(yaw), math.sin(yaw), dyaw, ddyaw)
+
+    if not (drag and (c.k_d > 0 or c.k_z > 0)):
+        R, T, Td, Tdd, w, al, tau, wsq, speeds = _no_drag_map(c, f0, mj, ms, yw, _FLOAT)
+        S = speeds[0] + speeds[1] + speeds[2] + speeds[3]
+        return R, T, Td, Tdd, w, al, tau, wsq, speeds, S, 0
+
+    v_rel = v if wind is None else (v[0] - wind[0], v[1] - wind[1], v[2] - wind[2])
+    h = c.hover_radps
+    speeds = [h, h, h, h]
+    S, Sd, Sdd = h + h + h + h, 0.0, 0.0
+    rho = w = R = None
+    it = 0
+    for it in range(1, max_iter + 1):
+        R, T, Td, Tdd, w, al, tau, wsq, new, rho = _drag_pass(
+            c, f0, mj, ms, v_rel, a, j, yw, it, speeds, S, Sd, Sdd, rho, w, R, _FLOAT)
+        change = max(abs(x - y) for x, y in zip(new, speeds))
+        speeds = new
+        S = speeds[0] + speeds[1] + speeds[2] + speeds[3]
+        Sd, Sdd = _speed_sum_derivs(c, speeds, Td, Tdd, _FLOAT)
+        if change <= tol * max(1.0, S):
+            break
+    return R, T, Td, Tdd, w, al, tau, wsq, speeds, S, it
+
+
+def _R_array(R) -> np.ndarray:
+    (x0, x1, x2), (y0, y1, y2), (z0, z1, z2) = R
+    return np.array([[x0, y0, z0], [x1, y1, z1], [x2, y2, z2]])
 
 
 def flat_state(sample: TrajectorySample, vehicle: VehicleParams, drag: bool = False,
@@ -211,63 +476,10 @@ def flat_state(sample: TrajectorySample, vehicle: VehicleParams, drag: bool = Fa
     Raises ValueError for malformed samples and FlatnessSingularityError where the
     attitude is undefined.
     """
-    (p, v, a, j, s), (yaw, dyaw, ddyaw) = _check_sample(sample)
-    m = vehicle.mass_kg
-    J = vehicle.inertia_frd_kg_m2
-    g = float(gravity_mps2)
-    f0 = -m * (a - g * _E3)
-    wind = np.zeros(3) if wind_ned_mps is None else check_vector(wind_ned_mps, 3, 'wind_ned_mps')
-    v_rel = v - wind
-    use_drag = drag and (vehicle.k_d > 0 or vehicle.k_z > 0)
-
-    if not use_drag:
-        R, T, Td, Tdd, w, al = _attitude(f0, -m * j, -m * s, yaw, dyaw, ddyaw)
-        tau = J @ al + _cross(w, J @ w)
-        wsq = vehicle.rotor_speeds_sq_from_wrench(np.concatenate([[T], tau]))
-        speeds = np.sqrt(np.clip(wsq, 0.0, None))
-        return FlatState(R, T, Td, Tdd, w, al, tau, wsq, speeds, float(speeds.sum()), 0)
-
-    kd, kz = vehicle.k_d, vehicle.k_z
-    D = np.array([kd, kd, kz])
-    P = vehicle.rotor_pos_frd_m
-    speeds = np.full(4, vehicle.hover_rotor_speed_radps)
-    S, Sd, Sdd = float(speeds.sum()), 0.0, 0.0
-    rho = np.zeros(3)
-    w = np.zeros(3)
-    it = 0
-    for it in range(1, max_iter + 1):
-        R_prev = None if it == 1 else R
-        # omega × rho is kept at the current time only (see module docstring).
-        extra = np.zeros(3) if R_prev is None else R_prev @ _cross(w, rho)
-        u = f0 - kd * (S * v_rel + extra)
-        du = -m * j - kd * (Sd * v_rel + S * a)
-        ddu = -m * s - kd * (Sdd * v_rel + 2.0 * Sd * a + S * j)
-        R, Te, Ted, Tedd, w, al = _attitude(u, du, ddu, yaw, dyaw, ddyaw)
-        v_b = R.T @ v_rel
-        a_b_dot = R.T @ a - _cross(w, v_b)              # d/dt (R^T v_rel) in FRD
-        # k_z - k_d correction along z_b, and its derivatives (zeta = e3·v_rel_frd)
-        zeta, dzeta = v_b[2], a_b_dot[2]
-        # second derivative of zeta: d/dt [R^T a - w × v_b]
-        ddzeta = float((R.T @ j - _cross(w, R.T @ a) - _cross(al, v_b)
-                        - _cross(w, a_b_dot))[2])
-        kk = kz - kd
-        hub = v_b[None, :] + _cross_rows(w, P)               # hub velocities, FRD (4, 3)
-        rho = speeds @ P
-        T = Te - kk * (S * zeta + _cross(w, rho)[2])
-        Td = Ted - kk * (Sd * zeta + S * dzeta)
-        Tdd = Tedd - kk * (Sdd * zeta + 2.0 * Sd * dzeta + S * ddzeta)
-        F_i = -speeds[:, None] * D[None, :] * hub
-        tau_drag = (-_cross_rows_rev(F_i, P)).sum(axis=0)
-        tau = J @ al + _cross(w, J @ w) - tau_drag
-        wsq = vehicle.rotor_speeds_sq_from_wrench(np.concatenate([[T], tau]))
-        new = np.sqrt(np.clip(wsq, 0.0, None))
-        change = float(np.max(np.abs(new - speeds)))
-        speeds = new
-        S = float(speeds.sum())
-        Sd, Sdd = _speed_sum_derivs(vehicle, speeds, Td, Tdd)
-        if change <= tol * max(1.0, S):
-            break
-    return FlatState(R, float(T), float(Td), float(Tdd), w, al, tau, wsq, speeds, S, it)
+    R, T, Td, Tdd, w, al, tau, wsq, speeds, S, it = _flat_floats(
+        sample, vehicle, drag, gravity_mps2, _wind(wind_ned_mps), max_iter, tol)
+    return FlatState(_R_array(R), T, Td, Tdd, np.array(w), np.array(al), np.array(tau),
+                     np.array(wsq), np.array(speeds), S, it)
 
 
 def flat_to_setpoint(sample: TrajectorySample, vehicle: VehicleParams, drag: bool = False,
@@ -277,17 +489,172 @@ def flat_to_setpoint(sample: TrajectorySample, vehicle: VehicleParams, drag: boo
     along -z_FRD, torque feed-forward [N m], rotor speeds [rad/s]; negative squared
     rotor speeds are clipped to 0). ``drag=True``: rotor-drag-aware map (see module
     docstring). Raises ValueError / FlatnessSingularityError."""
-    fs = flat_state(sample, vehicle, drag, gravity_mps2, wind_ned_mps=wind_ned_mps)
-    return Setpoint(flat=sample, q_ned_frd_des=dcm_to_quat(fs.R_ned_frd),
-                    omega_frd_des_radps=fs.omega_frd_radps,
-                    alpha_frd_des_radps2=fs.alpha_frd_radps2, thrust_n=fs.thrust_n,
-                    torque_frd_nm=fs.torque_frd_nm, rotor_speeds_radps=fs.rotor_speeds_radps)
+    R, T, _, _, w, al, tau, _, speeds, _, _ = _flat_floats(
+        sample, vehicle, drag, gravity_mps2, _wind(wind_ned_mps), 50, 1e-12)
+    return Setpoint(flat=sample, q_ned_frd_des=dcm_to_quat(_R_array(R)),
+                    omega_frd_des_radps=np.array(w), alpha_frd_des_radps2=np.array(al),
+                    thrust_n=T, torque_frd_nm=np.array(tau),
+                    rotor_speeds_radps=np.array(speeds))
 
 
 def setpoint_at(trajectory, t_s: float, vehicle: VehicleParams, drag: bool = False,
                 gravity_mps2: float = GRAVITY_MPS2, **kw) -> Setpoint:
     """flat_to_setpoint(trajectory.sample(t_s), ...)."""
     return flat_to_setpoint(trajectory.sample(t_s), vehicle, drag, gravity_mps2, **kw)
+
+
+# ---------------------------------------------------------------------------
+# Many samples at once (numpy over the samples)
+# ---------------------------------------------------------------------------
+
+def _gather(samples):
+    """Flat outputs of a sequence of samples as component arrays: ((p, v, a, j, s)
+    as 3-tuples of (N,) arrays, (yaw, rate, acc) lists), or None if any sample is
+    not a well-formed TrajectorySample (the caller then takes the single-sample
+    path, which raises the precise ValueError)."""
+    n = len(samples)
+    try:
+        if not all(isinstance(s, TrajectorySample) for s in samples):
+            return None
+        X = np.array([(s.p_ned_m, s.v_ned_mps, s.a_ned_mps2, s.j_ned_mps3, s.s_ned_mps4)
+                      for s in samples], dtype=float)
+        yaw = [(s.yaw_rad, s.yaw_rate_radps, s.yaw_acc_radps2) for s in samples]
+    except (TypeError, ValueError):
+        return None
+    if X.shape != (n, 5, 3) or not np.isfinite(X).all():
+        return None
+    for y in yaw:
+        for x in y:
+            if not (isinstance(x, (int, float, np.floating)) and math.isfinite(x)):
+                return None
+    X = np.ascontiguousarray(X.transpose(1, 2, 0))       # (5, 3, N)
+    vecs = tuple((X[k, 0], X[k, 1], X[k, 2]) for k in range(5))
+    return vecs, [[float(x) for x in y] for y in zip(*yaw)]
+
+
+def _batch(samples, vehicle, drag, gravity_mps2, wind, max_iter, tol):
+    """The map on all samples at once; None if the single-sample path must decide
+    (malformed or singular samples). Returns the component arrays like
+    :func:`_flat_floats` does floats, with iterations (N,)."""
+    got = _gather(samples)
+    if got is None:
+        return None
+    (p, v, a, j, s), (yaw, dyaw, ddyaw) = got
+    n = len(samples)
+    c = _vehicle(vehicle)
+    m, g = c.m, float(gravity_mps2)
+    f0 = (-m * a[0], -m * a[1], -m * (a[2] - g))       # -m (a - g e3)
+    mj = (-m * j[0], -m * j[1], -m * j[2])
+    ms = (-m * s[0], -m * s[1], -m * s[2])
+    # math.cos/sin per sample (not np.cos): identical to the single-sample path
+    yw = (np.array([math.cos(x) for x in yaw]), np.array([math.sin(x) for x in yaw]),
+          np.array(dyaw), np.array(ddyaw))
+    xm = _ArrayMath(n)
+
+    with np.errstate(divide='ignore', invalid='ignore'):
+        if not (drag and (c.k_d > 0 or c.k_z > 0)):
+            R, T, Td, Tdd, w, al, tau, wsq, speeds = _no_drag_map(c, f0, mj, ms, yw, xm)
+            if xm.bad.any():
+                return None
+            S = speeds[0] + speeds[1] + speeds[2] + speeds[3]
+            return R, T, Td, Tdd, w, al, tau, wsq, speeds, S, np.zeros(n, dtype=int)
+
+        v_rel = v if wind is None else (v[0] - wind[0], v[1] - wind[1], v[2] - wind[2])
+        h = c.hover_radps
+        speeds = [np.full(n, h)] * 4
+        S, Sd, Sdd = speeds[0] + speeds[1] + speeds[2] + speeds[3], 0.0, 0.0
+        rho = w = R = None
+        # Every sample stops at its own iteration (as flat_state would): its outputs
+        # are recorded then, later passes over it are discarded.
+        active = np.ones(n, dtype=bool)
+        out = np.empty((30, n))
+        iterations = np.zeros(n, dtype=int)
+        for it in range(1, max_iter + 1):
+            xm.bad[:] = False
+            R, T, Td, Tdd, w, al, tau, wsq, new, rho = _drag_pass(
+                c, f0, mj, ms, v_rel, a, j, yw, it, speeds, S, Sd, Sdd, rho, w, R, xm)
+            if (xm.bad & active).any():
+                return None
+            change = np.maximum(np.maximum(abs(new[0] - speeds[0]), abs(new[1] - speeds[1])),
+                                np.maximum(abs(new[2] - speeds[2]), abs(new[3] - speeds[3])))
+            speeds = new
+            S = speeds[0] + speeds[1] + speeds[2] + speeds[3]
+            Sd, Sdd = _speed_sum_derivs(c, speeds, Td, Tdd, xm)
+            stop = active & (change <= tol * np.maximum(1.0, S)) if it < max_iter else active
+            if stop.any():
+                cur = np.array([*R[0], *R[1], *R[2], T, Td, Tdd, *w, *al, *tau, *wsq, *speeds,
+                                S])
+                np.copyto(out, cur, where=stop)
+                iterations[stop] = it
+                active &= ~stop
+            if not active.any():
+                break
+    o = list(out)
+    R = (tuple(o[0:3]), tuple(o[3:6]), tuple(o[6:9]))
+    return R, o[9], o[10], o[11], o[12:15], o[15:18], o[18:21], o[21:25], o[25:29], o[29], iterations
+
+
+def _stack_states(states, n: int) -> FlatStateBatch:
+    """FlatStateBatch from a list of FlatState (the sample-by-sample fallback)."""
+    def st(name, shape):
+        return (np.array([getattr(x, name) for x in states], dtype=float) if states
+                else np.zeros((0, *shape)))
+    return FlatStateBatch(
+        st('R_ned_frd', (3, 3)), st('thrust_n', ()), st('thrust_rate_nps', ()),
+        st('thrust_acc_nps2', ()), st('omega_frd_radps', (3,)), st('alpha_frd_radps2', (3,)),
+        st('torque_frd_nm', (3,)), st('rotor_speeds_sq', (4,)), st('rotor_speeds_radps', (4,)),
+        st('rotor_speed_sum_radps', ()),
+        np.array([x.iterations for x in states], dtype=int).reshape(n))
+
+
+def flat_state_batch(samples, vehicle: VehicleParams, drag: bool = False,
+                     gravity_mps2: float = GRAVITY_MPS2, *, wind_ned_mps=None,
+                     max_iter: int = 50, tol: float = 1e-12) -> FlatStateBatch:
+    """:func:`flat_state` of every sample in ``samples`` (a sequence of
+    TrajectorySample, e.g. ``trajectory.sample_many(times_s)``), vectorised over the
+    samples: row i equals ``flat_state(samples[i], ...)`` (same operations per
+    sample; bit for bit on this machine), each sample with its own drag iterations.
+    About 1.5 us per sample without drag, 5 us with drag, for a few hundred samples.
+    Malformed or singular samples: the samples are redone one by one, so the first
+    bad one raises exactly the error of :func:`flat_state`."""
+    samples = list(samples)
+    n = len(samples)
+    wind = _wind(wind_ned_mps)
+    r = _batch(samples, vehicle, drag, gravity_mps2, wind, max_iter, tol) if n else None
+    if r is None:
+        return _stack_states([flat_state(s, vehicle, drag, gravity_mps2, wind_ned_mps=wind,
+                                         max_iter=max_iter, tol=tol) for s in samples], n)
+    R, T, Td, Tdd, w, al, tau, wsq, speeds, S, its = r
+    R_arr = np.stack([np.stack(col, axis=1) for col in R], axis=2)     # [n, row, column]
+    return FlatStateBatch(R_arr, T, Td, Tdd, np.stack(w, axis=1), np.stack(al, axis=1),
+                          np.stack(tau, axis=1), np.stack(wsq, axis=1),
+                          np.stack(speeds, axis=1), S, its)
+
+
+def flat_to_setpoints(samples, vehicle: VehicleParams, drag: bool = False,
+                      gravity_mps2: float = GRAVITY_MPS2, *, wind_ned_mps=None) -> list[Setpoint]:
+    """:func:`flat_to_setpoint` of every sample in ``samples`` (e.g. a planner
+    horizon), vectorised over the samples (:func:`flat_state_batch`); element i
+    equals ``flat_to_setpoint(samples[i], ...)``. The Setpoints' vectors are rows of
+    one (N, k) array per field. Same errors as flat_to_setpoint, for the first bad
+    sample."""
+    samples = list(samples)
+    b = flat_state_batch(samples, vehicle, drag, gravity_mps2, wind_ned_mps=wind_ned_mps)
+    return [Setpoint(flat=s, q_ned_frd_des=dcm_to_quat(R), omega_frd_des_radps=w,
+                     alpha_frd_des_radps2=al, thrust_n=T, torque_frd_nm=tau,
+                     rotor_speeds_radps=ws)
+            for s, R, w, al, T, tau, ws in zip(samples, b.R_ned_frd, b.omega_frd_radps,
+                                               b.alpha_frd_radps2, b.thrust_n.tolist(),
+                                               b.torque_frd_nm, b.rotor_speeds_radps)]
+
+
+# ---------------------------------------------------------------------------
+# Motor-lag compensation, open-loop commands, doc 000's flat representation
+# ---------------------------------------------------------------------------
+
+def _lag_taus(vehicle: VehicleParams):
+    taus = getattr(vehicle, 'motor_time_constants_s', None)
+    return taus if taus is not None else (vehicle.motor_tau_s, vehicle.motor_tau_s)
 
 
 def motor_command_with_lag(trajectory, t_s: float, vehicle: VehicleParams, drag: bool = False,
@@ -309,8 +676,7 @@ def motor_command_with_lag(trajectory, t_s: float, vehicle: VehicleParams, drag:
         hi = t_s
     w = speeds(t_s)
     wdot = (speeds(hi) - speeds(lo)) / (hi - lo) if hi > lo else np.zeros(4)
-    taus = getattr(vehicle, 'motor_time_constants_s', None)
-    tau_up, tau_down = taus if taus is not None else (vehicle.motor_tau_s, vehicle.motor_tau_s)
+    tau_up, tau_down = _lag_taus(vehicle)
     tau = np.where(wdot >= 0.0, tau_up, tau_down)
     return w + tau * wdot
 
@@ -332,16 +698,15 @@ def open_loop_commands(trajectory, vehicle: VehicleParams, dt_s: float,
         raise ValueError(f'need finite duration_s > 0 and dt_s > 0, got {T!r}, {dt_s!r}')
     n = max(1, int(round(T / dt_s)))
 
-    def speeds(t):
-        return flat_state(trajectory.sample(t), vehicle, drag, gravity_mps2,
-                          wind_ned_mps=wind_ned_mps).rotor_speeds_radps
-    mid = np.array([speeds((k + 0.5) * dt_s) for k in range(n)])
+    def speeds(times):
+        return flat_state_batch([trajectory.sample(t) for t in times], vehicle, drag,
+                                gravity_mps2, wind_ned_mps=wind_ned_mps).rotor_speeds_radps
+    mid = speeds([(k + 0.5) * dt_s for k in range(n)])
     if not motor_lag:
         return mid
-    grid = np.array([speeds(k * dt_s) for k in range(n + 1)])
+    grid = speeds([k * dt_s for k in range(n + 1)])
     wdot = np.diff(grid, axis=0) / dt_s
-    taus = getattr(vehicle, 'motor_time_constants_s', None)
-    tau_up, tau_down = taus if taus is not None else (vehicle.motor_tau_s, vehicle.motor_tau_s)
+    tau_up, tau_down = _lag_taus(vehicle)
     return mid + np.where(wdot >= 0.0, tau_up, tau_down) * wdot
 
 

@@ -45,19 +45,29 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry, Path
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from quad_core.frames import (FRAME_MAP, FRAME_MAP_NED, enu_to_ned, quat_enu_flu_to_ned_frd,
-                              quat_ned_frd_to_enu_flu, quat_to_yaw, wrap_angle, yaw_enu_to_ned)
-from quad_core.types import Setpoint, TrajectorySample
+from quad_core.frames import (FRAME_MAP, FRAME_MAP_NED, enu_to_ned, ned_to_enu,
+                              quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu, quat_to_yaw,
+                              wrap_angle, yaw_enu_to_ned, yaw_to_quat)
+from quad_core.types import Setpoint, TrajectorySample, VehicleState
 from quad_core.vehicle import VehicleParams, load_vehicle
 from quad_planner.feasibility import FeasibilityError, FeasibilityLimits, ensure_feasible
 from quad_planner.flatness import flat_to_setpoint
 from quad_planner.minsnap import MinSnapTrajectory
 from quad_planner.trajectories import (Circle, Figure8, Helix, Hover, Line, TakeoffLand,
                                        Trajectory, TrajectorySequence, YawMode)
+from quad_ros import common, conversions, qos
 
 __all__ = ['PlannerSettings', 'PlanError', 'PARAMETERS', 'settings_from_values',
-           'build_plan', 'plan_from_goal', 'Plan', 'PlannerNode', 'main']
+           'build_plan', 'check_plan', 'plan_from_goal', 'rest_sample', 'goal_from_pose',
+           'parameter_specs', 'Plan', 'PlannerNode', 'main']
 
 TRAJECTORY_TYPES = ('hover', 'takeoff_land', 'waypoints', 'circle', 'figure8', 'helix', 'line')
 YAW_MODES = ('fixed', 'follow_velocity', 'spin')
@@ -94,8 +104,8 @@ PARAMETERS: dict[str, tuple] = {
     'ramp_s': (2.0, (0.0, 600.0), 'circle / figure8 / helix / spin: smooth ramp of the phase rate '
                'from and to rest [s]'),
     'line_end': (_DEFAULT_LINE_END_NED, 'vec3', 'line: end point [m] (input_frame)'),
-    'waypoints': (_DEFAULT_WAYPOINTS_NED, 'vec3list', 'waypoints: flat list x1, y1, z1, x2, ... [m] '
-                  '(input_frame); the path starts at the current position'),
+    'waypoints': (_DEFAULT_WAYPOINTS_NED, 'vec3list', 'waypoints: flat list x1, y1, z1, x2, '
+                  '... [m] (input_frame); the path starts at the current position'),
     'waypoint_yaws_rad': ((), 'list', 'waypoints: optional yaw per waypoint [rad] (input_frame '
                           'heading); empty = yaw_mode'),
     'yaw_mode': ('fixed', YAW_MODES, 'yaw reference: fixed (yaw_rad), follow_velocity (heading of '
@@ -145,6 +155,11 @@ class PlanError(ValueError):
 def ned_default(name: str, input_frame: str):
     """Default value of a parameter in the given input frame (position arrays converted)."""
     d = PARAMETERS[name][0]
+    if name in ('geofence_min', 'geofence_max') and input_frame == 'enu':
+        # corners of the same box: the ENU lower corner is the elementwise minimum
+        c = np.array([enu_to_ned(PARAMETERS[k][0]) for k in ('geofence_min', 'geofence_max')])
+        return tuple(float(x) for x in (c.min(axis=0) if name == 'geofence_min'
+                                        else c.max(axis=0)))
     if name in _FRAME_DEPENDENT and input_frame == 'enu':
         a = np.asarray(d, dtype=float).reshape(-1, 3)
         return tuple(float(x) for x in np.array([enu_to_ned(r) for r in a]).ravel())
@@ -252,7 +267,7 @@ def settings_from_values(values: dict) -> PlannerSettings:
     raw1 = _vec3('geofence_max', values['geofence_max'])
     if np.any(raw0 >= raw1):
         raise ValueError('geofence_min: must be below geofence_max on every axis, got '
-                         f'{list(raw0)} and {list(raw1)}')
+                         f'{raw0.tolist()} and {raw1.tolist()}')
     dur = float(values['duration_s'])
     dur = math.inf if dur == 0.0 else dur
     ramp = float(values['ramp_s'])
@@ -360,8 +375,14 @@ def _approach(start: TrajectorySample, end: TrajectorySample, s: PlannerSettings
     position, velocity, acceleration and jerk (yaw turned within yaw_rate_max)."""
     d = float(np.linalg.norm(end.p_ned_m - start.p_ned_m))
     dyaw = wrap_angle(end.yaw_rad - start.yaw_rad)
-    W = np.array([start.p_ned_m, end.p_ned_m])
-    yaws = [start.yaw_rad, start.yaw_rad + dyaw]
+    # Long distances are split into segments along the straight line: one polynomial
+    # over a long time with a pinned non-zero start acceleration / jerk swings far out
+    # (the time refinement then diverges); free interior derivatives keep it local.
+    seg_m = max(2.0 * s.v_max_mps ** 2 / s.a_max_mps2, 1.0)
+    n = max(1, int(math.ceil(d / seg_m)))
+    u = np.linspace(0.0, 1.0, n + 1)
+    W = start.p_ned_m[None, :] + u[:, None] * (end.p_ned_m - start.p_ned_m)[None, :]
+    yaws = list(start.yaw_rad + u * dyaw)
     common = dict(start_vel_ned_mps=start.v_ned_mps, start_acc_ned_mps2=start.a_ned_mps2,
                   start_jerk_ned_mps3=start.j_ned_mps3, end_vel_ned_mps=end.v_ned_mps,
                   end_acc_ned_mps2=end.a_ned_mps2, end_jerk_ned_mps3=end.j_ned_mps3,
@@ -376,7 +397,10 @@ def _approach(start: TrajectorySample, end: TrajectorySample, s: PlannerSettings
     dv = float(np.linalg.norm(end.v_ned_mps - start.v_ned_mps))
     T_need = max(_yaw_time_s(dyaw, s), 2.0 * dv / s.a_max_mps2, 0.5 if tr is None else 0.0)
     if tr is None or T_need > T:
-        tr = MinSnapTrajectory(W, [max(T, T_need)], **common)
+        if tr is None:
+            tr = MinSnapTrajectory(W[[0, -1]], [T_need], **dict(common, yaw=[yaws[0], yaws[-1]]))
+        else:
+            tr = tr.time_scaled(T_need / T)
     return tr
 
 
@@ -388,6 +412,7 @@ def build_plan(s: PlannerSettings, start: TrajectorySample) -> Trajectory:
     shape, starts_here = _shape(s, start)
     if starts_here:
         return shape
+    _check_geofence(shape, s)       # before building an approach to a shape outside it
     s0 = shape.sample(0.0)
     if (np.linalg.norm(s0.p_ned_m - start.p_ned_m) <= s.approach_tolerance_m
             and np.linalg.norm(s0.v_ned_mps - start.v_ned_mps) <= _APPROACH_V_TOL_MPS
@@ -405,19 +430,45 @@ def check_plan(tr: Trajectory, s: PlannerSettings, vehicle: VehicleParams) -> Tr
     """Feasibility (quad_planner.feasibility, the settings' limits; slowed down if
     slow_down_if_infeasible) and geofence check of a plan. Returns the (possibly
     time-scaled) plan; raises PlanError naming the limit and where."""
+    _check_geofence(tr, s)
+    H = _horizon_of(tr)
+    # Long plans: at most ~1500 samples (the check costs one flatness map per sample).
+    dt = max(_FEASIBILITY_DT_S, H / 1500.0)
     try:
         tr = ensure_feasible(tr, vehicle, s.limits, slow_down=s.slow_down_if_infeasible,
-                             drag=s.drag, dt_s=_FEASIBILITY_DT_S)
+                             drag=s.drag, dt_s=dt)
     except FeasibilityError as e:
         raise PlanError(str(e)) from None
-    H = _horizon_of(tr)
-    for t in np.linspace(0.0, H, max(2, int(math.ceil(H / _GEOFENCE_DT_S)) + 1)):
-        p = tr.sample(float(t)).p_ned_m
-        if not s.inside_geofence(p):
-            raise PlanError(f'geofence: plan leaves the box {list(s.geofence_min_ned_m)} .. '
-                            f'{list(s.geofence_max_ned_m)} (map_ned) at t = {t:.3f} s, '
-                            f'p_ned = {np.round(p, 3).tolist()} m')
     return tr
+
+
+def _positions(tr: Trajectory, times_s: np.ndarray) -> np.ndarray:
+    """(n, 3) positions of a trajectory at times_s (vectorised for min-snap parts)."""
+    if isinstance(tr, MinSnapTrajectory):
+        return tr.poly.derivative_array(times_s, 0)
+    if isinstance(tr, TrajectorySequence):
+        out = np.empty((len(times_s), 3))
+        idx = np.clip(np.searchsorted(tr.starts_s, times_s, side='right') - 1, 0,
+                      len(tr.parts) - 1)
+        for i, part in enumerate(tr.parts):
+            m = idx == i
+            if np.any(m):
+                out[m] = _positions(part, times_s[m] - tr.starts_s[i])
+        return out
+    return np.array([tr.sample(float(t)).p_ned_m for t in times_s])
+
+
+def _check_geofence(tr: Trajectory, s: PlannerSettings):
+    H = _horizon_of(tr)
+    n = max(2, min(20000, int(math.ceil(H / _GEOFENCE_DT_S)) + 1))
+    times = np.linspace(0.0, H, n)
+    P = _positions(tr, times)
+    bad = np.any(P < s.geofence_min_ned_m, axis=1) | np.any(P > s.geofence_max_ned_m, axis=1)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise PlanError(f'geofence: plan leaves the box {s.geofence_min_ned_m.tolist()} .. '
+                        f'{s.geofence_max_ned_m.tolist()} (map_ned) at t = {times[i]:.3f} s, '
+                        f'p_ned = {np.round(P[i], 3).tolist()} m')
 
 
 def plan_from_goal(s: PlannerSettings, vehicle: VehicleParams, start: TrajectorySample,
@@ -427,7 +478,7 @@ def plan_from_goal(s: PlannerSettings, vehicle: VehicleParams, start: Trajectory
     g = np.asarray(goal_ned_m, dtype=float)
     if not s.inside_geofence(g):
         raise PlanError(f'goal p_ned = {np.round(g, 3).tolist()} m is outside the geofence '
-                        f'{list(s.geofence_min_ned_m)} .. {list(s.geofence_max_ned_m)} (map_ned)')
+                        f'{s.geofence_min_ned_m.tolist()} .. {s.geofence_max_ned_m.tolist()} (map_ned)')
     yaw_goal = start.yaw_rad + wrap_angle(goal_yaw_ned_rad - start.yaw_rad)
     end = rest_sample(g, yaw_goal)
     tr = _approach(start, end, s)
@@ -491,19 +542,6 @@ class Plan:
 # ---------------------------------------------------------------------------
 # ROS node
 # ---------------------------------------------------------------------------
-
-import rclpy  # noqa: E402  (ROS below this line only: the planning above stays importable)
-from geometry_msgs.msg import PoseStamped  # noqa: E402
-from nav_msgs.msg import Odometry, Path  # noqa: E402
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
-from rclpy.exceptions import ParameterUninitializedException  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from trajectory_msgs.msg import MultiDOFJointTrajectory  # noqa: E402
-
-from quad_core.frames import ned_to_enu, yaw_to_quat  # noqa: E402
-from quad_ros import common, conversions, qos  # noqa: E402
-
 
 def _frame_of(frame_id: str) -> str | None:
     """'map' / 'map_ned' from a frame id, allowing a prefix ('uav1/map', '/map')."""
@@ -628,6 +666,7 @@ class PlannerNode(Node):
         try:
             s = settings_from_values(values)
             if self.plan is not None and self._last_t_ns is not None:
+                self._extend_current()
                 t_r = self.plan.grid_after(self._last_t_ns)
                 start = self.plan.sample(t_r)
                 self._pending_plan = (check_plan(build_plan(s, start), s, self.vehicle), t_r)
@@ -670,6 +709,12 @@ class PlannerNode(Node):
                                     f'{e}; holding position instead')
             tr = Hover(state.p_ned_m, yaw)
         self._install(tr, t_ns)
+
+    def _extend_current(self):
+        """Before a (possibly long) replanning computation: a full horizon of the
+        current plan from the latest odometry, so the controller is not starved
+        meanwhile (the values are the same as in the horizons already sent)."""
+        self._publish_horizon(self.plan.grid_floor(self._last_t_ns))
 
     def _publish_horizon(self, t_start_ns: int):
         s = self.settings
@@ -722,6 +767,11 @@ class PlannerNode(Node):
             p, yaw = goal_from_pose(msg)
             if self.plan is None:
                 raise ValueError('no odometry yet: the current state is unknown')
+            if not self.settings.inside_geofence(p):
+                raise ValueError(f'goal p_ned = {np.round(p, 3).tolist()} m is outside the '
+                                 f'geofence {self.settings.geofence_min_ned_m.tolist()} .. '
+                                 f'{self.settings.geofence_max_ned_m.tolist()} (map_ned)')
+            self._extend_current()
             t_r = self.plan.grid_after(self._last_t_ns)
             tr = plan_from_goal(self.settings, self.vehicle, self.plan.sample(t_r), p, yaw)
         except ValueError as e:

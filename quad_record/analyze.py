@@ -247,15 +247,20 @@ def _frame_ok(data: bytes, o: int, n: int, base: bytes) -> bool:
     return s == base or s.endswith(b'/' + base)
 
 
-def _joint_names_block(names) -> bytes:
-    """CDR bytes of a sequence<string> starting at a 4-aligned offset (position independent)."""
-    out = bytearray(struct.pack('<I', len(names)))
-    for nm in names:
-        while len(out) % 4:
-            out.append(0)
-        b = nm.encode() + b'\x00'
-        out += struct.pack('<I', len(b)) + b
-    return bytes(out)
+def _match_strings(data: bytes, o: int, u32, expected: tuple) -> int:
+    """If the sequence<string> at offset o (4-aligned) holds exactly the strings
+    ``expected`` (bytes, each with its NUL), the offset after it, else -1. Padding bytes are
+    skipped, not compared: Fast CDR leaves them uninitialised."""
+    if u32.unpack_from(data, o)[0] != len(expected):
+        return -1
+    o += 4
+    for e in expected:
+        o += -(o - 4) % 4
+        n = u32.unpack_from(data, o)[0]
+        if n != len(e) or data[o + 4:o + 4 + n] != e:
+            return -1
+        o += 4 + n
+    return o
 
 
 class FastDecoder:
@@ -270,9 +275,9 @@ class FastDecoder:
     def __init__(self):
         from quad_ros import conversions as c
         self._qtol = c.QUAT_NORM_TOL
-        self._joints = _joint_names_block(c.SETPOINT_JOINTS)
+        self._joints = tuple(n.encode() + b'\x00' for n in c.SETPOINT_JOINTS)
         self._rotor_set = set(c.ROTOR_NAMES)
-        self._names_blk: bytes | None = None
+        self._names: tuple = ()          # JointState names of the previous message (bytes)
         self._perm: tuple | None = None
 
     def _quat(self, qx, qy, qz, qw) -> tuple:
@@ -315,9 +320,9 @@ class FastDecoder:
         base = sec * 1_000_000_000 + nsec
         o = 16 + n1
         o += -(o - 4) % 4
-        if not data.startswith(self._joints, o) or not data[1] & 1:
-            raise ValueError('setpoint joint_names differ (or big-endian payload)')
-        o += len(self._joints)
+        o = _match_strings(data, o, u32, self._joints)
+        if o < 0:
+            raise ValueError('setpoint joint_names are not base_link_frd, flat_derivatives')
         o += -(o - 4) % 4
         (npts,) = u32.unpack_from(data, o)
         o += 4
@@ -373,16 +378,16 @@ class FastDecoder:
         sec, nsec, n1 = iiI.unpack_from(data, 4)
         o = 16 + n1
         o += -(o - 4) % 4
-        k = self._names_blk
-        if k is not None and data.startswith(k, o):
-            o += len(k)        # same name block as the previous message: same order
+        end = _match_strings(data, o, u32, self._names) if self._names else -1
+        if end >= 0:
+            o = end            # same names as the previous message: same order
         else:
             c = _Cdr(data, o)
             names = tuple(c.string() for _ in range(c.uint32()))
             if len(names) != 4 or set(names) != self._rotor_set:
                 raise ValueError(f'JointState names {list(names)} are not rotor_0..rotor_3')
             self._perm = tuple(names.index(n) for n in ROTOR_NAMES)
-            self._names_blk = data[o:c.o]
+            self._names = tuple(n.encode() + b'\x00' for n in names)
             o = c.o
         c = _Cdr(data, o)
         c.double_seq()                  # position

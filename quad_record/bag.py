@@ -459,6 +459,12 @@ class BagWriter:
                                  '(set overwrite to replace it)')
         try:
             self._path.parent.mkdir(parents=True, exist_ok=True)
+        except FileExistsError as exc:  # a parent is a file
+            raise BagWriteError(errno.ENOTDIR, f'cannot create {self._path}: '
+                                f'{self._path.parent} is not a directory') from exc
+        except OSError as exc:
+            raise BagWriteError(exc.errno, _describe_os_error('create', self._path, exc)) from exc
+        try:
             self._stream = open(self._path, 'wb' if options.overwrite else 'xb')
         except FileExistsError as exc:  # created between the check and the open
             raise BagExistsError(errno.EEXIST, f'{self._path} exists; refusing to overwrite it') from exc

@@ -44,6 +44,12 @@ Errors: an existing output file is never replaced unless ``overwrite`` is true; 
 cannot be created or written (disk full, permissions) is reported as an error naming the
 cause, recording stops and the process exits with status 1 (2 if the file could not be
 opened at all).
+
+Parameters: output (str, '' = quad_flight_<date>_<time>.mcap; '.mcap' is appended if missing),
+topics / exclude_topics (string arrays), include_hidden_topics (bool), overwrite (bool),
+compression ('zstd' | 'lz4' | 'none'), chunk_size_bytes (int, 786432), flush_period_s (0.5),
+discovery_period_s (0.5), qos_depth (1000), max_prestart_messages (100000), max_duration_s
+(0 = until stopped; wall clock), executor ('events' | 'single'), fsync (bool), use_sim_time.
 """
 from __future__ import annotations
 
@@ -66,7 +72,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSPro
                        ReliabilityPolicy)
 
 from quad_record import msgdefs
-from quad_record.bag import (BagError, BagWriteError, BagWriter, BagWriterOptions,
+from quad_record.bag import (BagError, BagWriter, BagWriterOptions,
                              CompressionType, QosDuration, QosProfile, TopicInfo)
 
 __all__ = ['RecorderNode', 'main', 'qos_from_rclpy', 'decode_clock_ns']
@@ -261,6 +267,11 @@ class RecorderNode(Node):
                 if name not in self._type_warned:
                     self._type_warned.add(name)
                     self.get_logger().warning(f'cannot record {name} ({types[0]}): {exc}')
+        needed = set(self._wanted) | ({_CLOCK_TOPIC} if self._sim else set())
+        if self._wanted and needed <= set(self._topics):
+            # Like rosbag2: an explicit topic list that is complete ends discovery.
+            self._discovery_timer.cancel()
+            self.get_logger().info('all requested topics subscribed, discovery stopped')
 
     def _subscribe(self, name: str, type_name: str, record: bool) -> None:
         infos = self.get_publishers_info_by_topic(name)
@@ -378,7 +389,7 @@ class RecorderNode(Node):
             return None
         self._finished = True
         # Not the node logger: the context may be shut down already (no /rosout then).
-        logger = rclpy.logging.get_logger(self.get_name())
+        logger = rclpy.logging.get_logger('quad_record.recorder')
         for timer in (self._flush_timer, self._discovery_timer, self._stop_timer):
             if timer is not None:
                 timer.cancel()

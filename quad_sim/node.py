@@ -498,6 +498,11 @@ class DynamicsNode(Node):
             self._dyn = QuadDynamics(self._vehicle, s.dynamics)
             self._dyn.reset(t)
             self._dyn.crashed = crashed
+        if (s.gyro_noise_std_radps, s.accel_noise_std_mps2) != (old.gyro_noise_std_radps,
+                                                                 old.accel_noise_std_mps2):
+            conv.imu_message(self._t_ns, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), s.frame_prefix,
+                             s.gyro_noise_std_radps ** 2, s.accel_noise_std_mps2 ** 2,
+                             out=self._m_imu)
         if s.real_time_factor != old.real_time_factor and self._step_timer is not None:
             cb = (self._on_realtime_tick if s.mode == 'realtime' else self._on_failsafe_tick)
             self.destroy_timer(self._step_timer)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -575,8 +575,12 @@ def test_permission_denied(flight):
 
 _f = st.floats(-1e6, 1e6, allow_nan=False)
 _name = st.text(st.characters(codec='utf-8', exclude_characters='\x00'), max_size=9)
-_quat = st.tuples(_f, _f, _f, _f).filter(lambda q: sum(x * x for x in q) > 1e-6)
+_unit = st.tuples(_f, _f, _f, _f).filter(lambda q: sum(x * x for x in q) > 1e-6).map(
+    lambda q: tuple(x / np.sqrt(sum(y * y for y in q)) for x in q))
 _stamp = st.tuples(st.integers(0, 2 ** 31 - 1), st.integers(0, 999_999_999))
+# a valid message, or one with exactly one defect (None = valid)
+_mutation = st.sampled_from([None] * 6 + ['frame', 'child', 'quat_far', 'quat_near', 'nan',
+                                          'prefix', 'names', 'size', 'negative', 'order'])
 
 _EXACT = MessageDecoder()
 _FAST = FastDecoder()
@@ -586,85 +590,120 @@ def _set_stamp(h, s):
     h.stamp.sec, h.stamp.nanosec = s
 
 
-@settings(max_examples=60)
-@given(_stamp, _name, _name, st.lists(_f, min_size=13, max_size=13), _quat)
-def test_fast_odometry_matches_exact(stamp, frame, child, vals, q):
+def _both(method, b):
+    """Row of the fast and of the exact decoder, or 'rejected'."""
+    out = []
+    for dec in (_FAST, _EXACT):
+        try:
+            out.append(getattr(dec, method)(b))
+        except (ValueError, struct.error):
+            out.append('rejected')
+    return out
+
+
+def _q(q, mut):
+    # slightly off unit norm is accepted (and normalised), far off rejected
+    k = {'quat_far': 1.01, 'quat_near': 1.0 + 5e-4}.get(mut, 1.0)
+    return tuple(x * k for x in q)
+
+
+@settings(max_examples=80)
+@given(_stamp, st.lists(_f, min_size=9, max_size=9), _unit, _mutation, _name)
+def test_fast_odometry_agrees_with_exact(stamp, vals, q, mut, junk):
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
     m = Odometry()
     _set_stamp(m.header, stamp)
-    m.header.frame_id, m.child_frame_id = frame, child
+    m.header.frame_id = {'frame': 'map' + junk, 'prefix': junk + '/map_ned'}.get(mut, 'map_ned')
+    m.child_frame_id = 'base_link' if mut == 'child' else 'base_link_frd'
     p = m.pose.pose.position
-    p.x, p.y, p.z = vals[0:3]
+    p.x, p.y, p.z = vals[0], vals[1], float('nan') if mut == 'nan' else vals[2]
     o = m.pose.pose.orientation
-    o.x, o.y, o.z, o.w = q
+    o.x, o.y, o.z, o.w = _q(q, mut)
     m.pose.covariance = [float(i) for i in range(36)]
     t = m.twist.twist
     t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z = vals[3:9]
-    b = serialize_message(m)
-    fr, er = _FAST.odom_row(b), _EXACT.odom_row(b)
-    assert fr[0] == er[0] == stamp[0] * 1_000_000_000 + stamp[1]
-    assert fr[1:4] == er[1:4] and fr[8:] == er[8:]
-    qf = np.array(fr[4:8]) / np.linalg.norm(fr[4:8])
-    np.testing.assert_allclose(qf, er[4:8], rtol=0, atol=1e-15)
+    fr, er = _both('odom_row', serialize_message(m))
+    assert (fr == 'rejected') == (er == 'rejected'), (fr, er)
+    event('accepted' if fr != 'rejected' else 'rejected')
+    if fr != 'rejected':
+        assert fr[0] == er[0] == stamp[0] * 1_000_000_000 + stamp[1]
+        assert fr[1:4] == er[1:4] and fr[8:] == er[8:]
+        np.testing.assert_allclose(fr[4:8], er[4:8], rtol=0, atol=1e-15)
 
 
-@settings(max_examples=60)
+@settings(max_examples=80)
 @given(_stamp, _name, st.permutations(['rotor_0', 'rotor_1', 'rotor_2', 'rotor_3']),
-       st.lists(_f, min_size=4, max_size=4), st.integers(0, 3))
-def test_fast_joint_state_matches_exact(stamp, frame, names, vel, npos):
+       st.lists(st.floats(0, 3000), min_size=4, max_size=4), st.integers(0, 3), _mutation)
+def test_fast_joint_state_agrees_with_exact(stamp, frame, names, vel, npos, mut):
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
     m = JointState()
     _set_stamp(m.header, stamp)
     m.header.frame_id = frame
-    m.name = list(names)
+    m.name = {'names': names[:3] + ['rotor_9'], 'size': names[:3]}.get(mut, list(names))
     m.position = [1.0] * npos
-    m.velocity = vel
+    m.velocity = {'negative': [-1.0] + vel[1:], 'nan': [float('nan')] + vel[1:],
+                  'size': vel[:3]}.get(mut, vel)
     b = serialize_message(m)
-    assert _FAST.motor_row(b) == _EXACT.motor_row(b)
-    assert _FAST.motor_row(b) == _EXACT.motor_row(b)     # second time: cached names block
-    m.name = []
-    b2 = serialize_message(m)
-    assert _FAST.motor_row(b2) == _EXACT.motor_row(b2) == (stamp[0] * 10 ** 9 + stamp[1], *vel)
+    for _ in range(2):          # second time: the cached names block
+        fr, er = _both('motor_row', b)
+        assert fr == er
+    event('accepted' if fr != 'rejected' else 'rejected')
+    if mut in (None, 'frame', 'child', 'quat_far', 'quat_near', 'prefix', 'order'):
+        assert fr[1:] == tuple(vel[names.index(n)] for n in ('rotor_0', 'rotor_1', 'rotor_2', 'rotor_3'))
+    else:
+        assert fr == 'rejected'
 
 
-@settings(max_examples=40)
-@given(_stamp, _name, st.lists(_name, max_size=3),
-       st.lists(st.tuples(st.integers(0, 2), st.integers(0, 2), st.integers(0, 2), _stamp,
-                          st.lists(_f, min_size=15, max_size=15), _quat), max_size=3))
-def test_fast_trajectory_matches_exact(stamp, frame, joints, points):
+@settings(max_examples=80)
+@given(_stamp, st.lists(st.tuples(st.integers(1, 10 ** 9), st.lists(_f, min_size=16, max_size=16),
+                                  _unit), min_size=1, max_size=3), _mutation, st.integers(0, 2))
+def test_fast_trajectory_agrees_with_exact(stamp, points, mut, which):
     from geometry_msgs.msg import Transform, Twist
     from rclpy.serialization import serialize_message
     from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
     m = MultiDOFJointTrajectory()
     _set_stamp(m.header, stamp)
-    m.header.frame_id = frame
-    m.joint_names = joints
-    for nt, nv, na, tfs, v, q in points:
+    m.header.frame_id = {'frame': 'map', 'prefix': 'uav1/map_ned'}.get(mut, 'map_ned')
+    m.joint_names = ['base_link_frd'] if mut == 'names' else ['base_link_frd', 'flat_derivatives']
+    off = 0
+    which = min(which, len(points) - 1)
+    for i, (dt, v, q) in enumerate(points):
+        bad = i == which
+        off += dt
         pt = MultiDOFJointTrajectoryPoint()
-        for _ in range(nt):
+        for k in range(1 if bad and mut == 'size' else 2):
             tr = Transform()
-            tr.translation.x, tr.translation.y, tr.translation.z = v[0:3]
-            tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w = q
+            tr.translation.x, tr.translation.y, tr.translation.z = v[0:3] if k == 0 else v[13:16]
+            tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w = \
+                _q(q, mut if bad else None) if k == 0 else (0.0, 0.0, 0.0, 1.0)
             pt.transforms.append(tr)
-        for _ in range(nv):
+        for k in range(2):
             tw = Twist()
-            tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.x = v[3:7]
+            tw.linear.x, tw.linear.y, tw.linear.z = v[3:6]
+            tw.angular.x, tw.angular.y, tw.angular.z = v[6:9]
+            if bad and mut == 'nan':
+                tw.angular.y = float('nan')
             pt.velocities.append(tw)
-        for _ in range(na):
+        for k in range(2):
             tw = Twist()
-            tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.z = v[7:11]
+            tw.linear.x, tw.linear.y, tw.linear.z = v[9:12] if k == 0 else (
+                (-1.0 if bad and mut == 'negative' else 1.0) * abs(v[12]), 0.0, 0.0)
+            tw.angular.z = v[12]
             pt.accelerations.append(tw)
-        pt.time_from_start.sec, pt.time_from_start.nanosec = tfs[0] % 1000, tfs[1]
+        o = 0 if bad and mut == 'order' and i > 0 else off
+        pt.time_from_start.sec, pt.time_from_start.nanosec = o // 10 ** 9, o % 10 ** 9
         m.points.append(pt)
-    b = serialize_message(m)
-    for _ in range(2):      # second pass: cached joint_names block
-        fs, fp = _FAST.setpoint_points(b)
-        es, ep = _EXACT.setpoint_points(b)
+    fr, er = _both('setpoint_points', serialize_message(m))
+    assert (fr == 'rejected') == (er == 'rejected'), (mut, fr, er)
+    event('accepted' if fr != 'rejected' else 'rejected')
+    if fr != 'rejected':
+        (fs, fp), (es, ep) = fr, er
         assert fs == es and [p.t_ns for p in fp] == [p.t_ns for p in ep]
         for a, e in zip(fp, ep):
             np.testing.assert_allclose(a.row, e.row, rtol=1e-15, atol=1e-300)
+            assert a.row[13] == e.row[13] == e.setpoint.flat.yaw_rad
 
 
 def test_fast_plan_and_clock_match_exact():

@@ -9,8 +9,8 @@ Runtime: about 25 s (three controller processes, one sim + planner + controller)
 """
 from __future__ import annotations
 
+import copy
 import math
-import os
 import re
 import shutil
 import signal
@@ -30,6 +30,7 @@ from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
 from rcl_interfaces.msg import ParameterType, ParameterValue  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from trajectory_msgs.msg import MultiDOFJointTrajectory  # noqa: E402
 
@@ -68,11 +69,15 @@ def _exe(name: str) -> list[str]:
 class Proc:
     """A node process; stdout+stderr collected line by line in a thread."""
 
-    def __init__(self, name: str, params: dict, env: dict):
+    @staticmethod
+    def args(name: str, params: dict) -> list[str]:
         args = _exe(name) + ['--ros-args']
         for k, v in params.items():
             args += ['-p', f'{k}:={_ros_value(v)}']
-        self.p = subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        return args
+
+    def __init__(self, name: str, params: dict, env: dict):
+        self.p = subprocess.Popen(self.args(name, params), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                   text=True, cwd=ROOT)
         self.lines: list[str] = []
         self._t = threading.Thread(target=self._read, daemon=True)
@@ -108,7 +113,7 @@ def _ros_value(v) -> str:
     return str(v)
 
 
-class Tester:
+class Peer:
     """This process's ROS node: publishers/subscribers of the graph under test."""
 
     def __init__(self, env: dict):
@@ -173,7 +178,7 @@ class Tester:
 
 @pytest.fixture
 def tester(ros_env):
-    t = Tester(ros_env)
+    t = Peer(ros_env)
     yield t
     t.close()
 
@@ -186,7 +191,7 @@ def procs():
         p.stop()
 
 
-def _connected(tester: Tester, n_sub: int = 1, timeout: float = 30.0):
+def _connected(tester: Peer, n_sub: int = 1, timeout: float = 30.0):
     """Wait until the controller subscribes odom_ned and setpoint and publishes motor_speeds."""
     ok = tester.spin_until(lambda: tester.odom_pub.get_subscription_count() >= n_sub
                            and tester.sp_pub.get_subscription_count() >= 1
@@ -299,19 +304,19 @@ def test_follows_horizon_like_the_core_rejects_nan_and_changes_gains(ros_env, te
                                rtol=1e-12, atol=1e-9)
 
     # gains: out of range, unstable and wrongly sized values refused with a reason
+    g0 = default_gains(VEHICLE.name)
+    ki_unstable = 1.5 * g0.kp_pos[0] * g0.kv_pos[0]
     for bad_kw, word in (({'kp_pos': [-1.0, 16.0, 16.0]}, 'range'),
-                         ({'ki_pos': [200.0, 8.0, 8.0]}, 'Routh'),
+                         ({'ki_pos': [ki_unstable, 1.0, 1.0]}, 'Routh'),
                          ({'kR': [1.0, 2.0]}, '1 or 3'),
                          ({'tilt_max_rad': 3.0}, 'range')):
         res = tester.set_parameters('controller', **bad_kw)
         assert not res[0].successful and word in res[0].reason, (bad_kw, res[0].reason)
     # an accepted change applies from the next step on, bumplessly (memory kept)
-    res = tester.set_parameters('controller', kp_pos=[20.0, 20.0, 12.0], kw=[30.0])
+    kp_new = [0.8 * g0.kp_pos[0], 0.8 * g0.kp_pos[1], 0.5 * g0.kp_pos[2]]
+    res = tester.set_parameters('controller', kp_pos=kp_new, kw=[0.9 * g0.kw[0]])
     assert res[0].successful, res[0].reason
-    new = SE3Controller(VEHICLE, default_gains(VEHICLE.name).replace(kp_pos=(20.0, 20.0, 12.0),
-                                                                      kw=30.0))
-    new._z, new._t_prev, new._w_ff_prev = oracle.c._z.copy(), oracle.c._t_prev, oracle.c._w_ff_prev
-    oracle.c = new
+    oracle.c.set_gains(g0.replace(kp_pos=tuple(kp_new), kw=0.9 * g0.kw[0]))
     for k in range(41, 50):
         t = t0 + k * DT_NS
         od = odom_msg(perturbed_state(k, CIRCLE, k * DT_NS / 1e9), t)
@@ -389,12 +394,24 @@ def test_holds_after_wall_timeout_and_resumes(ros_env, tester, procs):
     msg = horizon_msg(CIRCLE, 0, 0, 10)
     hz = decoded(msg)
     tester.sp_pub.publish(msg)
-    assert tester.spin_until(lambda: proc.count('tmp_never') == 0 and tester.node.count_subscribers(
-        'setpoint') >= 1, 5.0)
-    # the horizon may still be in flight: the node waits for it (publisher present)
+    # While holding, odometry is answered at once, so the first steps may still hold if
+    # the horizon is in flight (another topic: no ordering): follow both branches.
+    hold0 = _hold_sp(st0.p_ned_m, quat_to_yaw(st0.q_ned_frd))
     for k in range(2, 10):
-        step(k, hz[k])
-    assert tester.spin_until(lambda: proc.count('following again') == 1, 5.0)
+        t = k * DT_NS
+        od = odom_msg(perturbed_state(k, CIRCLE, t / 1e9), t)
+        tester.odom_pub.publish(od)
+        got = tester.wait_answer(t)
+        st = conversions.odometry_ned_to_state(od)
+        branches = []
+        for sp in (hz[k], hold0):
+            cc = copy.deepcopy(c)
+            branches.append((np.max(np.abs(cc.update(t / 1e9, st, sp).rotor_speeds_radps - got)),
+                             cc, sp is hz[k]))
+        err, c, followed = min(branches, key=lambda b: b[0])
+        assert err < 1e-9
+    assert followed, 'never followed the fresh horizon'
+    assert proc.count('following again') == 1
     # 3. horizon ends and the planner stays silent (its publisher still exists): the
     # controller waits setpoint_wait_timeout, then holds the last setpoint position
     last = hz[9]
@@ -406,40 +423,93 @@ def test_holds_after_wall_timeout_and_resumes(ros_env, tester, procs):
     assert waited < wait_s
 
 
-def test_lockstep_hover_with_sim_and_planner(ros_env, procs):
-    """dynamics_node + planner_node + controller_node: hover at 1 m holds within 1 mm."""
-    try:
-        import quad_sim.node  # noqa: F401
-    except ImportError:
-        pytest.skip('quad_sim.node not available')
-    t = Tester(ros_env)
+def _have_sim() -> bool:
+    import importlib.util
+    return importlib.util.find_spec('quad_sim.node') is not None
+
+
+# Deep reader queue: DDS fills it in its own threads, so a slowly spinning logger here
+# does not lose states (a lockstep run publishes ~400 per wall second).
+LOG_QOS = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _fly(env, procs, sim_params, planner_params, T_ns):
+    """Run dynamics_node + controller_node + planner_node in lockstep until sim time
+    T_ns; returns the odom_ned log [(stamp_ns, p_ned_m, wall_s)] and the processes."""
+    t = Peer(env)
     try:
         log: list[tuple[int, np.ndarray, float]] = []
-        t.node.create_subscription(
+        sub = t.node.create_subscription(
             Odometry, 'odom_ned',
             lambda m: log.append((conversions.odometry_stamp_ns(m),
                                   conversions.odometry_ned_to_state(m).p_ned_m,
-                                  time.monotonic())), qos.STATE_QOS)
-        procs.append(Proc('dynamics_node', {'initial_z_ned_m': -1.0}, ros_env))
-        procs.append(Proc('controller_node', {}, ros_env))
-        procs.append(Proc('planner_node', {'trajectory': 'hover', 'center': [0.0, 0.0, -1.0]},
-                          ros_env))
-        T_ns = 3_000_000_000
+                                  time.monotonic())), LOG_QOS)
+        run = [Proc('dynamics_node', sim_params, env)]
+        procs.extend(run)
+        # the sim waits for a controller: connect this logger first, so it sees t = 0
+        assert t.spin_until(lambda: sub.get_publisher_count() >= 1, 30.0), 'no sim'
+        run += [Proc('controller_node', {}, env), Proc('planner_node', planner_params, env)]
+        procs.extend(run[1:])
         ok = t.spin_until(lambda: bool(log) and log[-1][0] >= T_ns, 90.0)
-        assert ok, 'lockstep did not reach 3 s of sim time:\n' + '\n'.join(
-            p.output()[-2000:] for p in procs)
-        stamps = np.array([x[0] for x in log])
-        P = np.array([x[1] for x in log])
-        wall = np.array([x[2] for x in log])
-        # every control step once, on the 2 ms grid, in order
-        steps = np.unique(stamps)
-        assert np.all(np.diff(steps) == DT_NS)
-        dev = np.max(np.abs(P - np.array([0.0, 0.0, -1.0])))
-        assert dev < 1e-3, f'hover deviates by {dev} m'
-        late = stamps > 500_000_000
-        rate = (late.sum() - 1) / (wall[late][-1] - wall[late][0])
-        print(f'lockstep rate {rate:.0f} control steps per wall second, max deviation {dev:.2e} m')
-        assert not any('failsafe' in p.output().lower() and 'stepping' in p.output().lower()
-                       for p in procs[:1])
+        assert ok, f'lockstep did not reach {T_ns / 1e9} s of sim time:\n' + '\n'.join(
+            p.output()[-2000:] for p in run)
     finally:
         t.close()
+    for p in run:
+        p.stop()
+    return log, run
+
+
+@pytest.mark.skipif(not _have_sim(), reason='quad_sim.node not available')
+def test_lockstep_hover_with_sim_and_planner(ros_env, procs):
+    """dynamics_node + planner_node + controller_node: hover at 1 m holds within 1 mm."""
+    log, run = _fly(ros_env, procs, {'initial_z_ned_m': -1.0},
+                    {'trajectory': 'hover', 'center': [0.0, 0.0, -1.0]}, 3_000_000_000)
+    stamps = np.array([x[0] for x in log])
+    assert stamps[0] == 0 and len(np.unique(stamps)) == 1501, 'lost states in the log'
+    P = np.array([x[1] for x in log])
+    wall = np.array([x[2] for x in log])
+    # every control step once, on the 2 ms grid, in order
+    steps = np.unique(stamps)
+    assert np.all(np.diff(steps) == DT_NS)
+    dev = np.max(np.abs(P - np.array([0.0, 0.0, -1.0])))
+    assert dev < 1e-3, f'hover deviates by {dev} m'
+    late = stamps > 500_000_000
+    rate = (late.sum() - 1) / (wall[late][-1] - wall[late][0])
+    print(f'lockstep rate {rate:.0f} control steps per wall second, max deviation {dev:.2e} m')
+    assert run[0].count(r'failsafe \(') == 0, run[0].output()[-2000:]
+
+
+@pytest.mark.skipif(not _have_sim(), reason='quad_sim.node not available')
+def test_lockstep_runs_are_deterministic(ros_env, procs):
+    """Take-off from the ground and a circle, flown twice: the same states bit for bit
+    (plan origin = first odometry, horizons pure functions of (plan, t))."""
+    planner = {'trajectory': 'circle', 'center': [0.0, 0.0, -1.0]}
+    runs = []
+    for i in range(2):
+        env = dict(ros_env, ROS_DOMAIN_ID=str((int(ros_env['ROS_DOMAIN_ID']) + 37 * (i + 1))
+                                             % 100 + 1))
+        log, _ = _fly(env, procs, {'initial_z_ned_m': 0.0}, planner, 2_000_000_000)
+        runs.append({s: p for s, p, _ in log})
+    common = sorted(set(runs[0]) & set(runs[1]))
+    assert len(common) >= 1001 and common[0] == 0
+    assert all(np.array_equal(runs[0][k], runs[1][k]) for k in common)
+    assert runs[0][common[-1]][2] < -0.5          # it did take off
+
+
+def test_bad_parameters_exit_with_one_line(ros_env):
+    g0 = default_gains(VEHICLE.name)
+    cases = [({'kp_pos': [1.0, 2.0]}, 'kp_pos'),
+             ({'a_fb_max_mps2': 1000.0}, 'a_fb_max_mps2'),
+             ({'ki_pos': [2.0 * g0.kp_pos[0] * g0.kv_pos[0]]}, 'ki_pos'),
+             ({'vehicle': 'no_such_vehicle'}, 'no_such_vehicle'),
+             ({'rotor_speed_model': 'magic'}, 'rotor_speed_model')]
+    ps = [subprocess.Popen(Proc.args('controller_node', kw), env=ros_env, cwd=ROOT,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+          for kw, _ in cases]
+    for p, (kw, word) in zip(ps, cases):
+        out, err = p.communicate(timeout=60)
+        lines = [x for x in err.splitlines() if x.strip()]
+        assert p.returncode == 2, (kw, p.returncode, err)
+        assert len(lines) == 1 and lines[0].startswith('controller_node: error:'), (kw, err)
+        assert word in lines[0], (kw, lines[0])

@@ -1,0 +1,145 @@
+"""All quad_flight nodes in one process on one executor (``quad-flight --composed``).
+
+Run by quad-flight as ``python -m quad_mission.composed '<json>'``, the JSON being a list of
+``{"role": "sim" | "planner" | "controller" | "recorder", "args": [--ros-args ...]}``: the
+same ``--ros-args`` each node would get as its own process (namespace remap, params file,
+``-p`` overrides), given to the node alone (``cli_args``, no global arguments), so a
+composed run and a multi-process run configure the nodes identically.
+
+Order: the recorder, planners and controllers are created first; the simulators only once
+the graph shows those nodes and the recorder subscribed to their topics (the lockstep starts
+as soon as a simulator sees a controller, see quad_sim.node), exactly as quad-flight does
+with processes. All nodes then spin on one executor (the EventsExecutor through a spin_once
+loop, see quad_ros.common; QUAD_FLIGHT_EXECUTOR=single selects the SingleThreadedExecutor).
+
+SIGINT / SIGTERM end the spinning (between two callbacks); then the recorder finishes its file and every node is
+destroyed. Exit status: 0 normal, 1 the recording failed, 2 a start-up mistake (one line on
+stderr, like the single nodes).
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import sys
+import time
+
+__all__ = ['main', 'make_node', 'make_executor']
+
+STACK_TIMEOUT_S = 30.0
+
+
+def make_node(role: str, args: list):
+    """Instantiate the node class of ``role`` with its own ``--ros-args``."""
+    from quad_mission.cli import ROLES
+    _, module, cls_name, _ = ROLES[role]
+    cls = getattr(importlib.import_module(module), cls_name)
+    return cls(cli_args=list(args), use_global_arguments=False)
+
+
+def make_executor():
+    kind = os.environ.get('QUAD_FLIGHT_EXECUTOR', 'events')
+    if kind == 'single':
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor()
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor()
+
+
+def _spin_until(ex, ctx, cond, timeout_s: float, stop=()) -> bool:
+    end = time.monotonic() + timeout_s
+    while ctx.ok() and not stop and time.monotonic() < end:
+        ex.spin_once(0.05)
+        if cond():
+            return True
+    return False
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    prog = 'quad-flight --composed'
+    try:
+        doc = json.loads(argv[0]) if argv else None
+        assert isinstance(doc, list) and all(isinstance(d, dict) and 'role' in d and 'args' in d
+                                             for d in doc)
+    except (ValueError, AssertionError):
+        print(f'{prog}: error: expected one JSON argument: [{{"role": ..., "args": [...]}}]',
+              file=sys.stderr)
+        return 2
+    from quad_ros.common import StartupError, default_localhost_discovery
+    default_localhost_discovery()
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException
+
+    from quad_core.vehicle import VehicleConfigError
+    from quad_mission.cli import NodeSpec, stack_ready
+    from quad_record.bag import BagError
+
+    import signal
+
+    from rclpy.signals import SignalHandlerOptions
+
+    # Own handlers: a signal only sets a flag that the spin loop checks between callbacks,
+    # so no callback is cut off half-way (rclpy's handler would invalidate the context
+    # under a running callback and make it fail publishing).
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.append(signum))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    ctx = rclpy.get_default_context()
+    nodes, recorders = [], []
+    status = 0
+    ex = make_executor()
+    try:
+        try:
+            first = [d for d in doc if d['role'] != 'sim']
+            for d in first:
+                n = make_node(d['role'], d['args'])
+                nodes.append(n)
+                ex.add_node(n)
+                if d['role'] == 'recorder':
+                    recorders.append(n)
+            # stack_ready needs the planned node names: rebuild them from the args.
+            specs = [NodeSpec(d['role'], _namespace_of(d['args']), None) for d in first]
+            if nodes:
+                _spin_until(ex, ctx, lambda: stack_ready(nodes[0], specs), STACK_TIMEOUT_S,
+                            stop)
+            for d in doc:
+                if d['role'] == 'sim':
+                    n = make_node('sim', d['args'])
+                    nodes.append(n)
+                    ex.add_node(n)
+        except (StartupError, ParameterException, VehicleConfigError, BagError, ValueError) as e:
+            print(f'{prog}: error: {" ".join(str(e).split())}', file=sys.stderr, flush=True)
+            return 2
+        try:
+            while ctx.ok() and not stop:
+                ex.spin_once(0.1)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+    finally:
+        for r in recorders:
+            r.finish()
+            if r.failed is not None:
+                status = 1
+        for n in nodes:
+            try:
+                ex.remove_node(n)
+            except Exception:  # noqa: BLE001 - shutting down anyway
+                pass
+            n.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+def _namespace_of(args: list) -> str:
+    for i, a in enumerate(args[:-1]):
+        if a == '-r' and args[i + 1].startswith('__ns:='):
+            ns = args[i + 1][len('__ns:='):]
+            return '' if ns == '/' else ns
+    return ''
+
+
+if __name__ == '__main__':
+    sys.exit(main())

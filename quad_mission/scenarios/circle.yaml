@@ -1,0 +1,26 @@
+# circle: 1 m radius at 1 m altitude, 1 m/s, 2 s ramps from and to rest; starts airborne
+# on the circle (its start point is centre + (radius, 0, 0) in map_ned).
+/**/quad_flight:
+  ros__parameters:
+    description: "circle, 1 m radius at 1 m altitude, 1 m/s"
+    duration_s: 11.0
+/**/dynamics_node:
+  ros__parameters:
+    initial_x_ned_m: 1.0
+    initial_y_ned_m: 0.0
+    initial_z_ned_m: -1.0
+/**/planner:
+  ros__parameters:
+    trajectory: circle
+    input_frame: ned
+    center: [0.0, 0.0, -1.0]
+    radius_m: 1.0
+    speed_mps: 1.0
+    ramp_s: 2.0
+    duration_s: 10.0
+/**/controller:
+  ros__parameters:
+    drag_aware: true
+/**/recorder:
+  ros__parameters:
+    use_sim_time: true

@@ -1,0 +1,643 @@
+"""dynamics_node as a real process (the console script ``.venv/bin/dynamics_node``),
+driven by this test process acting as the controller; plus the ROS-side helpers
+of quad_ros.common and quad_ros.qos.
+
+Every ROS participant runs with the ``ros_env`` domain and localhost discovery;
+waits are conditions with timeouts (spin_once / polling the log), never sleeps
+that a result depends on.
+"""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
+from rclpy.context import Context
+from rclpy.experimental import EventsExecutor
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+from scipy.spatial.transform import Rotation
+
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState, NavSatFix
+from std_srvs.srv import Trigger
+
+from quad_core.constants import GRAVITY_MPS2
+from quad_core.types import MotorCommand
+from quad_core.vehicle import load_vehicle
+from quad_ros import conversions as conv
+from quad_ros.common import ParamSpec, RejectionCounter, StartupError, declare_parameters
+from quad_ros.qos import CLOCK_SUB_QOS, COMMAND_QOS, STATE_QOS
+
+NodeNameNonExistentError = _rclpy_impl.NodeNameNonExistentError
+BIN = Path(sys.executable).parent
+SIM = str(BIN / 'dynamics_node')
+CF = load_vehicle('crazyflie')
+HOVER = CF.hover_rotor_speed_radps
+PERIOD_NS = 2_000_000          # default control period (500 Hz)
+M_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+M_FLU_FRD = np.diag([1.0, -1.0, -1.0])
+
+
+# ---------------------------------------------------------------------------
+# harness
+# ---------------------------------------------------------------------------
+
+
+class SimProc:
+    """The simulator subprocess; output to a file that tests poll."""
+
+    def __init__(self, env, tmp_path, *ros_args, name='sim'):
+        self.log_path = tmp_path / f'{name}.log'
+        self._f = open(self.log_path, 'wb')
+        cmd = [SIM] + (['--ros-args', *ros_args] if ros_args else [])
+        self.p = subprocess.Popen(cmd, env=env, stdout=self._f, stderr=subprocess.STDOUT)
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors='replace')
+
+    def has(self, text) -> bool:
+        return text in self.log()
+
+    def cpu_s(self) -> float:
+        """User + system CPU time of the process [s] (all its threads)."""
+        f = Path(f'/proc/{self.p.pid}/stat').read_text().rsplit(')', 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK')
+
+    def stop(self, timeout=10.0) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGINT)
+            try:
+                self.p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+        self._f.close()
+        return self.p.returncode
+
+
+class Graph:
+    """This test process's ROS side: its own context in the test's domain."""
+
+    def __init__(self, env, namespace=''):
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=int(env['ROS_DOMAIN_ID']),
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('tester', namespace=namespace or None, context=self.ctx)
+        self.ex = EventsExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+
+    def spin_until(self, cond, timeout=10.0) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if cond():
+                return True
+            self.ex.spin_once(0.02)
+        return cond()
+
+    def spin_for(self, seconds):
+        """Keep processing callbacks for a while (used to check that nothing arrives)."""
+        self.spin_until(lambda: False, seconds)
+
+    def close(self):
+        self.ex.remove_node(self.node)
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
+class Recorder:
+    def __init__(self, g, topic, msg_type, qos=STATE_QOS):
+        self.msgs = []
+        self.sub = g.node.create_subscription(msg_type, topic, self.msgs.append, qos)
+
+    def stamps(self):
+        return [conv.odometry_stamp_ns(m) for m in self.msgs]
+
+
+class Answerer:
+    """The controller role: answers each new odom_ned stamp with constant speeds."""
+
+    def __init__(self, g, speed=HOVER):
+        self.g = g
+        self.speed = speed
+        self.answer = True
+        self.states = []           # (stamp, Odometry) of each new stamp
+        self.answered = set()
+        self.pub = g.node.create_publisher(JointState, 'motor_speeds', COMMAND_QOS)
+        self.sub = g.node.create_subscription(Odometry, 'odom_ned', self._cb, STATE_QOS)
+
+    def _cb(self, m):
+        t = conv.odometry_stamp_ns(m)
+        if not self.states or t != self.states[-1][0]:
+            self.states.append((t, m))
+        if self.answer and t not in self.answered:
+            self.send(t)
+
+    def send(self, t, speeds=None):
+        self.answered.add(t)
+        w = np.full(4, self.speed) if speeds is None else np.asarray(speeds, float)
+        self.pub.publish(conv.motor_command_to_joint_state(MotorCommand(w), t))
+
+    def send_raw(self, t, names, velocity):
+        m = JointState(name=list(names), velocity=[float(v) for v in velocity])
+        conv.ns_to_time(t, m.header.stamp)
+        self.pub.publish(m)
+
+    @property
+    def last(self):
+        return self.states[-1][0] if self.states else None
+
+
+@pytest.fixture
+def ros(ros_env, tmp_path):
+    made = []
+
+    def start(*ros_args, namespace='', name='sim'):
+        sim = SimProc(ros_env, tmp_path, *ros_args, name=name)
+        g = Graph(ros_env, namespace)
+        made.append((sim, g))
+        return sim, g
+
+    yield start
+    for sim, g in made:
+        if sim.p.poll() is not None and sim._f.closed:
+            continue                  # closed by the test itself
+        g.close()
+        started = 'state published at t=0' in sim.log()
+        rc = sim.stop()
+        assert rc == 0 or not started, f'dynamics_node exit status {rc} after SIGINT:\n{sim.log()[-2000:]}'
+
+
+# ---------------------------------------------------------------------------
+# lockstep: topics, frames, stamps, rejection, rate
+# ---------------------------------------------------------------------------
+
+
+def test_lockstep_topics_frames_rejections_and_rate(ros):
+    sim, g = ros('-p', 'initial_z_ned_m:=-1.0', '-p', 'failsafe_timeout_s:=5.0')
+    rec = {name: Recorder(g, name, t) for name, t in
+           (('odom', Odometry), ('imu', Imu), ('gps', NavSatFix))}
+    clock = Recorder(g, '/clock', Clock, CLOCK_SUB_QOS)
+    ans = Answerer(g)
+    ans.answer = False
+
+    # Topics and types as documented.
+    want = {'/clock': 'rosgraph_msgs/msg/Clock', '/odom_ned': 'nav_msgs/msg/Odometry',
+            '/odom': 'nav_msgs/msg/Odometry', '/imu': 'sensor_msgs/msg/Imu',
+            '/gps': 'sensor_msgs/msg/NavSatFix'}
+
+    def topics_ok():
+        try:
+            pubs = g.node.get_publisher_names_and_types_by_node('dynamics_node', '/')
+        except NodeNameNonExistentError:     # not discovered yet
+            return False
+        have = {n: t[0] for n, t in pubs}
+        return all(have.get(k) == v for k, v in want.items())
+    assert g.spin_until(topics_ok, 15), g.node.get_topic_names_and_types()
+    assert g.spin_until(lambda: g.node.count_subscribers('/motor_speeds') == 1, 10)
+    # The state at t=0 arrives (re-sent once our publisher / subscriber is seen).
+    assert g.spin_until(lambda: ans.last == 0, 10), sim.log()
+
+    # Bad commands for the current stamp: rejected, counted, the sim does not move.
+    ok = conv.ROTOR_NAMES
+    ans.send_raw(0, ok, [HOVER, math.nan, HOVER, HOVER])
+    ans.send_raw(0, ok, [HOVER, HOVER, math.inf, HOVER])
+    ans.send_raw(0, ok, [HOVER, -1.0, HOVER, HOVER])
+    ans.send_raw(0, ok, [HOVER, HOVER, HOVER])
+    ans.send_raw(0, ['a', 'b', 'c', 'd'], [HOVER] * 4)
+    ans.send_raw(10 * PERIOD_NS, ok, [HOVER] * 4)  # a stamp from the future
+    for kind in ('non_finite', 'negative_speed', 'size', 'names', 'future_stamp'):
+        assert g.spin_until(lambda: sim.has(f'rejected motor_speeds ({kind})'), 5), sim.log()
+    g.spin_for(0.1)
+    assert [t for t, _ in ans.states] == [0], 'a rejected command advanced the sim'
+
+    # Lockstep: answer with the hover speed, N cycles.
+    ans.answer = True
+    ans.send(0)
+    n = 600
+    t_start = time.perf_counter()
+    assert g.spin_until(lambda: len(ans.states) >= n + 1, 60), sim.log()
+    rate = (len(ans.states) - 1) / (time.perf_counter() - t_start)
+    print(f'\nlockstep: {rate:.0f} control cycles/s against the test-process controller '
+          f'({rate * PERIOD_NS * 1e-9:.2f}x real time)')
+    stamps = [t for t, _ in ans.states]
+    assert np.all(np.diff(stamps) == PERIOD_NS), 'stamps must advance by exactly one period'
+    assert stamps[0] == 0
+
+    # Nothing is published ahead of the answer.
+    ans.answer = False
+    g.spin_for(0.3)               # drain in-flight messages
+    t_last = ans.last
+    g.spin_for(0.15)
+    assert ans.last == t_last
+    assert all(t <= t_last for r in rec.values() for t in r.stamps())
+    assert all(conv.time_to_ns(c.clock) <= t_last for c in clock.msgs)
+    ans.answer = True
+    ans.send(t_last)
+    assert g.spin_until(lambda: ans.last == t_last + PERIOD_NS, 5)
+    assert g.spin_until(lambda: any(conv.time_to_ns(c.clock) == t_last + PERIOD_NS
+                                    for c in clock.msgs), 5)
+    ans.answer = False
+    assert g.spin_until(lambda: t_last + PERIOD_NS in rec['odom'].stamps()
+                        and t_last + PERIOD_NS in rec['imu'].stamps(), 5)
+
+    # Frames, hover physics, ENU consistency (scipy), IMU, GPS.
+    m = dict(ans.states)[t_last + PERIOD_NS]
+    assert (m.header.frame_id, m.child_frame_id) == ('map_ned', 'base_link_frd')
+    s = conv.odometry_ned_to_state(m)
+    assert np.all(np.isfinite(s.p_ned_m)) and abs(s.p_ned_m[2] + 1.0) < 1e-6   # exact hover
+    odom = {conv.odometry_stamp_ns(o): o for o in rec['odom'].msgs}
+    t_m = conv.odometry_stamp_ns(m)
+    e = odom[t_m]
+    assert (e.header.frame_id, e.child_frame_id) == ('map', 'base_link')
+    q = [m.pose.pose.orientation.x, m.pose.pose.orientation.y, m.pose.pose.orientation.z,
+         m.pose.pose.orientation.w]
+    qe = [e.pose.pose.orientation.x, e.pose.pose.orientation.y, e.pose.pose.orientation.z,
+          e.pose.pose.orientation.w]
+    np.testing.assert_allclose(Rotation.from_quat(qe).as_matrix(),
+                               M_ENU_NED @ Rotation.from_quat(q).as_matrix() @ M_FLU_FRD, atol=1e-12)
+    pe = e.pose.pose.position
+    np.testing.assert_allclose([pe.x, pe.y, pe.z], M_ENU_NED @ s.p_ned_m, atol=1e-12)
+    imu = rec['imu'].msgs[-1]
+    assert imu.header.frame_id == 'base_link'
+    assert imu.linear_acceleration.z == pytest.approx(GRAVITY_MPS2, abs=1e-6)   # hover: +g up
+    gps = rec['gps'].msgs
+    assert gps and gps[-1].header.frame_id == 'base_link'
+    gps_stamps = [conv.odometry_stamp_ns(x) for x in gps]
+    assert np.all(np.diff(gps_stamps) == 100_000_000)                          # 10 Hz sim time
+    import pymap3d
+    lat, lon, alt = pymap3d.ned2geodetic(0.0, 0.0, -1.0, 47.397742, 8.545594, 488.0)
+    assert gps[-1].latitude == pytest.approx(lat, abs=1e-9)
+    assert gps[-1].altitude == pytest.approx(alt, abs=1e-6)
+    assert sim.log().count('waiting for a /motor_speeds publisher') <= 1
+    assert 'failsafe' not in sim.log() and 'Traceback' not in sim.log()
+
+
+class AltitudeHold(Answerer):
+    """A state-dependent answer (P-D on altitude), so the run exercises the physics."""
+
+    def send(self, t, speeds=None):
+        if speeds is None and self.states and self.states[-1][0] == t:
+            s = conv.odometry_ned_to_state(self.states[-1][1])
+            e = s.p_ned_m[2] + 1.5                     # > 0: too low
+            f = 1.0 + 0.3 * e + 0.2 * s.v_ned_mps[2]
+            speeds = np.full(4, HOVER * math.sqrt(max(f, 0.0)))
+        super().send(t, speeds)
+
+
+def _lockstep_run(ros, name, n):
+    sim, g = ros('-p', 'initial_z_ned_m:=-1.0', '-p', 'gust_sigma_ned_mps:=[0.5, 0.5, 0.2]',
+                 '-p', 'gust_seed:=7', '-p', 'imu_gyro_noise_std_radps:=0.01',
+                 '-p', 'noise_seed:=3', name=name)
+    imu = Recorder(g, 'imu', Imu)
+    ans = AltitudeHold(g)
+    assert g.spin_until(lambda: len(ans.states) >= n and len(imu.msgs) >= n, 30), sim.log()
+    rows = [(t, conv.odometry_ned_to_state(m)) for t, m in ans.states[:n]]
+    gyro = [(conv.odometry_stamp_ns(m), m.angular_velocity.x) for m in imu.msgs[:n]]
+    g.close()
+    assert sim.stop() == 0
+    return rows, gyro
+
+
+def test_lockstep_is_deterministic(ros):
+    a, ga = _lockstep_run(ros, 'a', 250)
+    b, gb = _lockstep_run(ros, 'b', 250)
+    assert [t for t, _ in a] == [t for t, _ in b]
+    for (_, x), (_, y) in zip(a, b):
+        for f in ('p_ned_m', 'v_frd_mps', 'q_ned_frd', 'omega_frd_radps'):
+            np.testing.assert_array_equal(getattr(x, f), getattr(y, f))
+    assert ga == gb                                   # seeded IMU noise
+    assert a[-1][1].p_ned_m[2] < -1.2                 # it did climb towards -1.5 m
+    assert len({x for _, x in ga}) > 100              # the noise is there
+
+
+# ---------------------------------------------------------------------------
+# standalone waiting, failsafe and resynchronisation
+# ---------------------------------------------------------------------------
+
+
+def test_standalone_waits_without_cpu_and_says_so_once(ros):
+    sim, g = ros()
+    odom = Recorder(g, 'odom_ned', Odometry)
+    assert g.spin_until(lambda: sim.has('waiting for a /motor_speeds publisher'), 15), sim.log()
+    assert g.spin_until(lambda: g.node.count_publishers('/odom_ned') == 1, 10)
+    c0, w0 = sim.cpu_s(), time.monotonic()
+    g.spin_for(2.0)
+    cpu = sim.cpu_s() - c0
+    wall = time.monotonic() - w0
+    print(f'\nstandalone wait: {cpu:.3f} s CPU over {wall:.2f} s')
+    assert cpu < 0.1 * wall, f'waiting sim used {cpu:.3f} s CPU in {wall:.2f} s'
+    assert all(t == 0 for t in odom.stamps()), 'the sim advanced without a commander'
+    assert sim.log().count('waiting for a /motor_speeds publisher') == 1
+
+
+def test_failsafe_when_answers_stop_then_resync_then_publisher_gone(ros):
+    sim, g = ros('-p', 'initial_z_ned_m:=-5.0', '-p', 'failsafe_timeout_s:=0.6')
+    ans = Answerer(g)
+    assert g.spin_until(lambda: len(ans.states) >= 50, 20), sim.log()
+    # The controller stops answering (its publisher stays).
+    ans.answer = False
+    assert g.spin_until(lambda: sim.has('failsafe (zero): no /motor_speeds answer'), 5), sim.log()
+    t_stop = max(ans.answered)
+    assert g.spin_until(lambda: ans.last >= t_stop + 150 * PERIOD_NS, 10), 'no failsafe stepping'
+    stamps = [t for t, _ in ans.states]
+    assert np.all(np.diff(stamps) == PERIOD_NS)
+    # Motors off: the vehicle falls (NED down speed grows).
+    v_down = [conv.odometry_ned_to_state(m).v_ned_mps[2] for t, m in ans.states if t > t_stop]
+    assert v_down[-1] > 0.5 and v_down[-1] > v_down[len(v_down) // 2] > 0.0
+    # Answers come back: lockstep resumes (logged), nothing runs ahead of the answers.
+    ans.answer = True
+    ans.send(ans.last)
+    assert g.spin_until(lambda: sim.has('lockstep resumed'), 5), sim.log()
+    g.spin_for(0.2)
+    ans.answer = False
+    g.spin_for(0.1)             # drain in-flight states (well below the 0.6 s timeout)
+    t_hold = ans.last
+    g.spin_for(0.15)
+    assert ans.last == t_hold, 'the sim ran ahead of the answers after resynchronising'
+    assert sim.log().count('failsafe (zero)') == 1
+    # The command publisher disappears: failsafe at once (before the 0.6 s timeout
+    # would matter; the reason names the publisher).
+    ans.answer = True
+    ans.send(t_hold)
+    assert g.spin_until(lambda: ans.last > t_hold, 5)
+    ans.answer = False
+    g.node.destroy_publisher(ans.pub)
+    assert g.spin_until(lambda: sim.has('the /motor_speeds publisher disappeared'), 5), sim.log()
+
+
+# ---------------------------------------------------------------------------
+# parameters, params file, namespace, reset, realtime, start-up errors
+# ---------------------------------------------------------------------------
+
+
+def test_params_file_namespace_and_reset(ros, tmp_path):
+    pf = tmp_path / 'sim.yaml'
+    pf.write_text(textwrap.dedent('''\
+        /**:
+          ros__parameters:
+            control_rate_hz: 250
+            initial_z_ned_m: -2.0
+            initial_yaw_rad: 0.5
+            frame_prefix: uav7/
+        '''))
+    sim, g = ros('-r', '__ns:=/uav7', '--params-file', str(pf), namespace='/uav7')
+    ans = Answerer(g, speed=1.1 * HOVER)           # climbs
+    assert g.spin_until(lambda: len(ans.states) >= 100, 20), sim.log()
+    t0, m0 = ans.states[0]
+    assert (m0.header.frame_id, m0.child_frame_id) == ('uav7/map_ned', 'uav7/base_link_frd')
+    s0 = conv.odometry_ned_to_state(m0)
+    assert s0.p_ned_m[2] == -2.0
+    assert np.all(np.diff([t for t, _ in ans.states]) == 4_000_000)            # 250 Hz
+    yaw = Rotation.from_quat([m0.pose.pose.orientation.x, m0.pose.pose.orientation.y,
+                              m0.pose.pose.orientation.z, m0.pose.pose.orientation.w]
+                             ).as_euler('ZYX')[0]
+    assert yaw == pytest.approx(0.5, abs=1e-12)
+    assert conv.odometry_ned_to_state(ans.states[-1][1]).p_ned_m[2] < -2.0     # climbed
+
+    cli = g.node.create_client(Trigger, 'reset')
+    assert cli.wait_for_service(10)
+    ans.answer = False
+    g.spin_for(0.3)
+    t_before = ans.last
+    fut = cli.call_async(Trigger.Request())
+    assert g.spin_until(fut.done, 10)
+    assert fut.result().success, fut.result().message
+    assert g.spin_until(lambda: ans.last == t_before + 4_000_000, 5)           # time monotonic
+    s = conv.odometry_ned_to_state(ans.states[-1][1])
+    np.testing.assert_array_equal(s.p_ned_m, [0.0, 0.0, -2.0])
+    np.testing.assert_array_equal(s.v_frd_mps, np.zeros(3))
+    ans.answer = True
+    ans.send(ans.last)
+    assert g.spin_until(lambda: ans.last >= t_before + 10 * 4_000_000, 5)
+
+
+def test_runtime_parameter_changes(ros):
+    sim, g = ros()
+    assert g.spin_until(lambda: sim.has('waiting for a'), 15)
+    from rcl_interfaces.srv import SetParameters
+    cli = g.node.create_client(SetParameters, '/dynamics_node/set_parameters')
+    assert cli.wait_for_service(10)
+
+    def set_(name, value):
+        f = cli.call_async(SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        assert g.spin_until(f.done, 10)
+        return f.result().results[0]
+
+    assert set_('wind_ned_mps', [1.0, 0.0, 0.0]).successful
+    r = set_('real_time_factor', 500.0)                # descriptor range, enforced by rclpy
+    assert not r.successful and 'range' in r.reason
+    r = set_('failsafe_mode', 'explode')               # choices, our callback
+    assert not r.successful and 'zero' in r.reason
+    r = set_('mode', 'realtime')                        # read-only
+    assert not r.successful
+    r = set_('wind_ned_mps', [1.0, 2.0])
+    assert not r.successful and '3 entries' in r.reason
+    assert set_('failsafe_timeout_s', 1.5).successful
+
+
+def test_realtime_mode_steps_on_wall_clock(ros):
+    sim, g = ros('-p', 'mode:=realtime', '-p', 'real_time_factor:=2.0')
+    odom = Recorder(g, 'odom_ned', Odometry)
+    assert g.spin_until(lambda: len(odom.msgs) >= 5, 15), sim.log()
+    assert g.spin_until(lambda: sim.has('failsafe (zero): no command yet'), 5)
+    t0, w0 = odom.stamps()[-1], time.monotonic()
+    g.spin_for(1.0)
+    sim_dt = (odom.stamps()[-1] - t0) * 1e-9
+    wall = time.monotonic() - w0
+    assert np.all(np.diff(odom.stamps()) == PERIOD_NS)
+    # Never faster than asked (2x); not absurdly slower on a loaded machine.
+    assert 0.3 * 2.0 * wall < sim_dt < 2.0 * wall * 1.05 + 0.05, (sim_dt, wall)
+
+
+@pytest.mark.parametrize('args, words', [
+    (['-p', 'control_rate_hz:=333'], 'control_rate_hz'),
+    (['-p', 'real_time_factor:=0.0'], 'real_time_factor'),
+    (['-p', 'real_time_factor:=2'], 'floating-point'),
+    (['-p', 'mode:=fast'], 'mode'),
+    (['-p', 'vehicle:=/nonexistent/quad.yaml'], 'vehicle'),
+    (['-p', 'initial_z_ned_m:=1.0'], 'below the ground'),
+    (['-p', 'use_sim_time:=true'], 'use_sim_time'),
+    (['--params-file', '/nonexistent/params.yaml'], 'params file'),
+])
+def test_bad_startup_parameter_gives_one_line_and_nonzero_exit(ros_env, args, words):
+    r = subprocess.run([SIM, '--ros-args', *args], env=ros_env, capture_output=True, text=True,
+                       timeout=30)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith('dynamics_node: error:') and words in lines[0], lines[0]
+    assert 'Traceback' not in r.stdout + r.stderr
+
+
+def test_help_lists_parameters_without_ros(ros_env):
+    r = subprocess.run([SIM, '--help'], env=ros_env, capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0
+    for p in ('mode', 'physics_rate_hz', 'failsafe_timeout_s', 'home_lat_deg', 'wind_ned_mps'):
+        assert f'  {p} (default' in r.stdout
+
+
+def test_module_entry_point_runs(ros_env):
+    r = subprocess.run([sys.executable, '-m', 'quad_sim.node', '--help'], env=ros_env,
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0 and 'failsafe_mode' in r.stdout
+
+
+# ---------------------------------------------------------------------------
+# quad_ros.common: discovery default, parameter helpers, rejection counter
+# ---------------------------------------------------------------------------
+
+_PROBE = r'''
+import json, os, sys
+os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
+from quad_ros.common import default_localhost_discovery
+print(default_localhost_discovery(), file=sys.stderr)
+import rclpy
+rclpy.init(domain_id=int(sys.argv[1]))
+node = rclpy.create_node('probe')
+inodes = set()
+for fd in os.listdir('/proc/self/fd'):
+    try:
+        link = os.readlink(f'/proc/self/fd/{fd}')
+    except OSError:
+        continue
+    if link.startswith('socket:['):
+        inodes.add(link[8:-1])
+ports = []
+for line in open('/proc/self/net/udp').read().splitlines()[1:]:
+    f = line.split()
+    if f[9] in inodes:
+        ports.append(int(f[1].split(':')[1], 16))
+print(json.dumps(sorted(ports)))
+node.destroy_node(); rclpy.shutdown()
+'''
+
+
+def test_localhost_discovery_set_in_process_is_honoured(ros_env):
+    """default_localhost_discovery() sets the variable in os.environ after the
+    interpreter started (the ROS wheels re-exec Python at start-up, so this is the
+    environment rmw really reads). With LOCALHOST, Fast DDS does not open the
+    SPDP multicast port 7400 + 250 * domain (with the SUBNET default it does, as
+    checked by hand; not run here so that every test participant stays on
+    loopback), while its unicast ports are open."""
+    env = {k: v for k, v in ros_env.items() if k != 'ROS_AUTOMATIC_DISCOVERY_RANGE'}
+    d = int(ros_env['ROS_DOMAIN_ID'])
+    r = subprocess.run([sys.executable, '-c', _PROBE, str(d)], env=env, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert 'LOCALHOST' in r.stderr
+    ports = json.loads(r.stdout.strip().splitlines()[-1])
+    unicast_meta = 7400 + 250 * d + 10          # SPDP unicast port of participant 0
+    assert unicast_meta in ports or unicast_meta + 2 in ports, ports
+    assert 7400 + 250 * d not in ports, f'multicast discovery port open: {ports}'
+
+
+def test_default_localhost_discovery_keeps_user_choice(monkeypatch):
+    from quad_ros.common import default_localhost_discovery
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'OFF')
+    assert default_localhost_discovery() == 'OFF'
+    monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE')
+    assert default_localhost_discovery() == 'LOCALHOST'
+
+
+def test_rejection_counter_throttles_per_kind():
+    logged = []
+
+    class L:
+        def warning(self, s):
+            logged.append(s)
+
+    now = [0.0]
+    c = RejectionCounter(L(), 'motor_speeds', period_s=5.0, clock=lambda: now[0])
+    for _ in range(10):
+        c.reject('non_finite', 'nan')
+    c.reject('size', '3 entries')
+    now[0] = 4.9
+    c.reject('non_finite', 'nan')
+    assert len(logged) == 2
+    now[0] = 5.1
+    c.reject('non_finite', 'nan')
+    assert len(logged) == 3 and '[12 non_finite rejections so far]' in logged[-1]
+    assert c.counts == {'non_finite': 12, 'size': 1} and c.total == 13
+
+
+def test_declare_parameters_ranges_choices_and_messages(ros_env):
+    specs = (ParamSpec('rate_hz', 100, 'rate [Hz]', min=1, max=1000),
+             ParamSpec('gain', 0.5, 'gain [-]', min=0.0, max=1.0),
+             ParamSpec('mode', 'a', 'mode', choices=('a', 'b')),
+             ParamSpec('fixed', 1.0, 'read-only value', read_only=True))
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env['ROS_DOMAIN_ID']),
+               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        def node(**over):
+            return rclpy.create_node(
+                'p', context=ctx, start_parameter_services=False,
+                parameter_overrides=[Parameter(k, value=v) for k, v in over.items()])
+
+        n = node(gain=0.25)
+        changes = []
+        vals = declare_parameters(n, specs, on_change=lambda c: changes.append(c) or None)
+        assert vals == {'rate_hz': 100, 'gain': 0.25, 'mode': 'a', 'fixed': 1.0}
+        d = n.describe_parameter('gain')
+        assert d.floating_point_range[0].from_value == 0.0 and d.description == 'gain [-]'
+        assert n.describe_parameter('fixed').read_only
+        assert not n.set_parameters([Parameter('gain', value=2.0)])[0].successful
+        assert not n.set_parameters([Parameter('mode', value='c')])[0].successful
+        assert not n.set_parameters([Parameter('fixed', value=2.0)])[0].successful
+        assert not n.set_parameters([Parameter('gain', value=math.nan)])[0].successful
+        assert changes == []
+        assert n.set_parameters([Parameter('mode', value='b')])[0].successful
+        assert changes == [{'mode': 'b'}]
+        n.destroy_node()
+        for over, words in (({'rate_hz': 5000}, "'rate_hz'"), ({'mode': 'z'}, 'one of'),
+                            ({'gain': 1}, 'floating-point')):
+            n = node(**over)
+            with pytest.raises(StartupError) as e:
+                declare_parameters(n, specs)
+            assert words in str(e.value) and '\n' not in str(e.value)
+            n.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+def test_qos_profiles_and_clock_compatibility(ros_env):
+    from rclpy.qos import (DurabilityPolicy, QoSCompatibility, ReliabilityPolicy,
+                           qos_check_compatible)
+    from quad_ros import qos
+    assert qos.STATE_QOS.reliability == ReliabilityPolicy.RELIABLE and qos.STATE_QOS.depth == 100
+    assert qos.COMMAND_QOS.reliability == ReliabilityPolicy.RELIABLE
+    assert qos.PLAN_QOS.durability == DurabilityPolicy.TRANSIENT_LOCAL and qos.PLAN_QOS.depth == 1
+    # What rclpy's own TimeSource subscribes /clock with, read from a live node.
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env['ROS_DOMAIN_ID']),
+               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        n = rclpy.create_node('ts', context=ctx, start_parameter_services=False,
+                              parameter_overrides=[Parameter('use_sim_time', value=True)])
+        infos = n.get_subscriptions_info_by_topic('/clock')
+        assert len(infos) == 1
+        ts_qos = infos[0].qos_profile
+        assert ts_qos.reliability == ReliabilityPolicy.BEST_EFFORT
+        assert ts_qos.reliability == qos.CLOCK_SUB_QOS.reliability
+        assert ts_qos.durability == qos.CLOCK_SUB_QOS.durability
+        reliable_sub = qos.STATE_QOS
+        # (Graph-info profiles report deadline/lease as 'Infinite', which the checker
+        # misreads, so the TimeSource-like profile is compared.)
+        for sub in (qos.CLOCK_SUB_QOS, reliable_sub):
+            assert qos_check_compatible(qos.CLOCK_PUB_QOS, sub)[0] != QoSCompatibility.ERROR
+        # A best-effort /clock publisher would not serve a reliable subscriber.
+        assert qos_check_compatible(qos.CLOCK_SUB_QOS, reliable_sub)[0] == QoSCompatibility.ERROR
+        n.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)

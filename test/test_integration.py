@@ -1,0 +1,602 @@
+"""Topic-level integration tests: the real executables (dynamics_node, planner_node,
+controller_node, recorder) as subprocesses, talked to over topics from this process.
+
+Each world (a set of node processes on its own ROS_DOMAIN_ID, localhost discovery) is
+started the way quad-flight starts it: recorder, planner and controller first, then (once
+they and this test's probe node are in the graph) the simulator, whose lockstep starts as
+soon as it sees a controller. A probe node in this process, spun in a background thread,
+subscribes to every stack topic. Conditions are waited for with timeouts (no fixed sleeps);
+at the end every process gets SIGINT and must exit with status 0.
+
+Independent oracles: the tracking error is computed here from the raw message fields
+(p_odom - translation of the covering setpoint point), the ENU/NED equivalence with
+scipy's Rotation and hand-written axis permutations, determinism by comparing serialized
+bytes. The tracking bound is the controller issue's: RMS < 4.6 mm on the figure-8 (a tenth
+of RotorPy's SE3 result, the bound test_closed_loop.py holds the controller core to).
+
+Worlds (module-scoped, shared by the tests that inspect them):
+* figure8: 8 s of the figure-8 scenario, recorded (topics, frames, rates, odom vs odom_ned,
+  tracking, recording analysis);
+* a second, shorter figure-8 run for determinism (byte-identical odom_ned payloads);
+* hover: hover, a goal on goal_pose, kill -9 of the controller (sim failsafe) and a
+  restarted controller that recovers.
+"""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from conftest import next_domain_id
+
+SCENARIOS = Path(__file__).resolve().parents[1] / 'quad_mission' / 'scenarios'
+BIN = Path(sys.executable).parent
+NS = 1_000_000_000
+DT_NS = 2_000_000                   # control period of the scenarios (500 Hz)
+FIGURE8_RMS_BOUND_M = 0.0046        # controller issue / test_closed_loop.py figure-8 bound
+FIG8_FLIGHT_S = 8.0                 # planner duration_s of the figure-8 world (2 s ramps)
+WAIT_S = 90.0                       # generous wall-time limit of any single wait
+
+
+# ---------------------------------------------------------------------------
+# processes
+# ---------------------------------------------------------------------------
+
+def exe(name: str) -> list[str]:
+    p = BIN / name
+    if p.is_file():
+        return [str(p)]
+    found = shutil.which(name)
+    assert found, f'console script {name} not installed (pip install -e .)'
+    return [found]
+
+
+class Proc:
+    """One node process; output to a log file (shown when a check fails)."""
+
+    def __init__(self, name: str, argv: list, env: dict, log_dir: Path):
+        self.name = name
+        self.log = log_dir / f'{name}.log'
+        self._f = open(self.log, 'wb')
+        self.p = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=self._f,
+                                  stderr=subprocess.STDOUT, start_new_session=True)
+
+    def alive(self) -> bool:
+        return self.p.poll() is None
+
+    def text(self) -> str:
+        return self.log.read_text(errors='replace')
+
+    def stop(self, timeout_s: float = 20.0) -> int:
+        """SIGINT, wait; returns the exit status (kills and fails on a hang)."""
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGINT)
+            try:
+                self.p.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+                pytest.fail(f'{self.name} did not exit within {timeout_s} s of SIGINT:\n'
+                            + self.text()[-2000:])
+        self._f.close()
+        return self.p.returncode
+
+    def kill9(self):
+        self.p.send_signal(signal.SIGKILL)
+        self.p.wait(10)
+        self._f.close()
+
+
+def node_argv(executable: str, scenario: str, **params) -> list[str]:
+    a = exe(executable) + ['--ros-args', '--params-file', str(SCENARIOS / f'{scenario}.yaml')]
+    for k, v in params.items():
+        if isinstance(v, bool):
+            v = 'true' if v else 'false'
+        a += ['-p', f'{k}:={v}']
+    return a
+
+
+def make_env() -> dict:
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(next_domain_id())
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+# ---------------------------------------------------------------------------
+# the probe node (this process)
+# ---------------------------------------------------------------------------
+
+def stamp_ns(stamp) -> int:
+    return stamp.sec * NS + stamp.nanosec
+
+
+def cdr_stamp_ns(data: bytes) -> int:
+    """header.stamp of a serialized message that starts with a std_msgs/Header (CDR: 4-byte
+    encapsulation header, then int32 sec, uint32 nanosec; byte order from its flag)."""
+    sec, nsec = struct.unpack_from('<iI' if data[1] & 1 else '>iI', data, 4)
+    return sec * NS + nsec
+
+
+class Probe:
+    """rclpy node in its own context (the world's domain), spun in a thread; records the
+    messages of every stack topic in arrival order."""
+
+    TOPICS = ('odom_ned', 'odom', 'imu', 'gps', 'motor_speeds', 'setpoint', 'planned_path',
+              'clock', 'rosout')
+
+    def __init__(self, env: dict):
+        import rclpy
+        from nav_msgs.msg import Odometry, Path as PathMsg
+        from rcl_interfaces.msg import Log
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import Imu, JointState, NavSatFix
+        from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=int(env['ROS_DOMAIN_ID']))
+        self.node = rclpy.create_node('probe', context=self.ctx)
+        self.cv = threading.Condition()
+        self.msgs = {t: [] for t in self.TOPICS}
+        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        best_effort = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+        types = {'odom_ned': (Odometry, reliable), 'odom': (Odometry, reliable),
+                 'imu': (Imu, reliable), 'gps': (NavSatFix, reliable),
+                 'motor_speeds': (JointState, reliable),
+                 'setpoint': (MultiDOFJointTrajectory, reliable),
+                 'planned_path': (PathMsg, latched), 'clock': (Clock, best_effort),
+                 'rosout': (Log, QoSProfile(depth=1000))}
+        for t, (cls, qos) in types.items():
+            name = '/clock' if t == 'clock' else '/rosout' if t == 'rosout' else '/' + t
+            self.node.create_subscription(cls, name, self._cb(t), qos)
+        self.goal_pub = None
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        try:
+            self.ex.spin()
+        except Exception:  # noqa: BLE001 - context shut down
+            pass
+
+    def _cb(self, topic):
+        lst = self.msgs[topic]
+
+        def cb(msg):
+            with self.cv:
+                lst.append(msg)
+                self.cv.notify_all()
+        return cb
+
+    def wait_until(self, pred, timeout_s: float = WAIT_S, what: str = 'condition',
+                   procs=()) -> None:
+        end = time.monotonic() + timeout_s
+        with self.cv:
+            while not pred():
+                left = end - time.monotonic()
+                dead = [p for p in procs if not p.alive()]
+                if dead:
+                    pytest.fail(f'{dead[0].name} exited while waiting for {what}:\n'
+                                + dead[0].text()[-2000:])
+                if left <= 0:
+                    pytest.fail(f'timed out after {timeout_s} s waiting for {what}')
+                self.cv.wait(min(left, 0.2))
+
+    def latest_odom_ns(self) -> int:
+        m = self.msgs['odom_ned']
+        return stamp_ns(m[-1].header.stamp) if m else -1
+
+    def graph_has(self, node_names, subscriptions=()) -> bool:
+        names = {n for n, _ in self.node.get_node_names_and_namespaces()}
+        if not set(node_names) <= names:
+            return False
+        for topic, who in subscriptions:
+            if who not in {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}:
+                return False
+        return True
+
+    def wait_graph(self, node_names, subscriptions=(), procs=(), timeout_s=WAIT_S):
+        end = time.monotonic() + timeout_s
+        while not self.graph_has(node_names, subscriptions):
+            dead = [p for p in procs if not p.alive()]
+            if dead:
+                pytest.fail(f'{dead[0].name} exited during start-up:\n' + dead[0].text()[-2000:])
+            if time.monotonic() > end:
+                pytest.fail(f'graph incomplete after {timeout_s} s: nodes '
+                            f'{self.node.get_node_names_and_namespaces()}')
+            with self.cv:
+                self.cv.wait(0.1)
+
+    def send_goal_enu(self, p_enu, yaw_enu_rad=0.0):
+        from geometry_msgs.msg import PoseStamped
+        if self.goal_pub is None:
+            self.goal_pub = self.node.create_publisher(PoseStamped, '/goal_pose', 10)
+        m = PoseStamped()
+        m.header.frame_id = 'map'
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in p_enu)
+        m.pose.orientation.z = math.sin(yaw_enu_rad / 2)
+        m.pose.orientation.w = math.cos(yaw_enu_rad / 2)
+        self.goal_pub.publish(m)
+
+    def close(self):
+        self.ex.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+        self.thread.join(5)
+
+
+# ---------------------------------------------------------------------------
+# setpoint lookup from raw message fields (independent of quad_ros.conversions)
+# ---------------------------------------------------------------------------
+
+def reference_positions(setpoint_msgs) -> dict:
+    """{t_ns: p_ned_ref (3,)} from every received horizon (header.stamp + time_from_start,
+    transforms[0].translation). Later messages overwrite earlier ones (in lockstep the
+    horizons overlap with identical values, which is checked)."""
+    ref = {}
+    for m in setpoint_msgs:
+        t0 = stamp_ns(m.header.stamp)
+        for pt in m.points:
+            t = t0 + pt.time_from_start.sec * NS + pt.time_from_start.nanosec
+            tr = pt.transforms[0].translation
+            p = np.array([tr.x, tr.y, tr.z])
+            if t in ref:
+                assert np.array_equal(ref[t], p), f'overlapping horizons disagree at {t} ns'
+            ref[t] = p
+    return ref
+
+
+def odom_positions(odom_msgs) -> dict:
+    """{stamp ns: p_ned} (the first of repeated stamps; repeats must be identical)."""
+    out = {}
+    for m in odom_msgs:
+        t = stamp_ns(m.header.stamp)
+        p = m.pose.pose.position
+        v = np.array([p.x, p.y, p.z])
+        if t in out:
+            assert np.array_equal(out[t], v), f'two different states stamped {t} ns'
+        else:
+            out[t] = v
+    return out
+
+
+def tracking_errors(odom: dict, ref: dict, stamps) -> np.ndarray:
+    return np.array([np.linalg.norm(odom[t] - ref[t]) for t in stamps])
+
+
+# ---------------------------------------------------------------------------
+# worlds
+# ---------------------------------------------------------------------------
+
+class World:
+    def __init__(self, tmp: Path, env: dict):
+        self.tmp, self.env = tmp, env
+        self.procs: dict[str, Proc] = {}
+        self.probe = Probe(env)
+
+    def start(self, name, argv):
+        self.procs[name] = Proc(name, argv, self.env, self.tmp)
+        return self.procs[name]
+
+    def start_stack(self, scenario: str, mcap: Path | None, planner=None, sim=None,
+                    controller=None):
+        """recorder + planner + controller, wait for the graph, then the simulator."""
+        if mcap is not None:
+            self.start('recorder', node_argv('recorder', scenario, output=str(mcap),
+                                             discovery_period_s=0.1))
+        self.start('planner', node_argv('planner_node', scenario, **(planner or {})))
+        self.start('controller', node_argv('controller_node', scenario, **(controller or {})))
+        subs = [('/setpoint', 'controller')]
+        if mcap is not None:
+            subs += [('/setpoint', 'recorder'), ('/motor_speeds', 'recorder'),
+                     ('/planned_path', 'recorder')]
+        names = {'planner', 'controller'} | ({'recorder'} if mcap is not None else set())
+        self.probe.wait_graph(names, subs, list(self.procs.values()))
+        self.start('sim', node_argv('dynamics_node', scenario, **(sim or {})))
+
+    def wait_sim_time(self, t_s: float, timeout_s: float = WAIT_S):
+        t_ns = int(round(t_s * NS))
+        self.probe.wait_until(lambda: self.probe.latest_odom_ns() >= t_ns, timeout_s,
+                              f'sim time {t_s} s', list(self.procs.values()))
+
+    def stop_all(self) -> dict:
+        """Simulator, then planner / controller, then recorder; exit statuses."""
+        codes = {}
+        for name in ('sim', 'planner', 'controller', 'recorder'):
+            if name in self.procs:
+                codes[name] = self.procs[name].stop()
+        return codes
+
+    def close(self):
+        for p in self.procs.values():
+            if p.alive():
+                p.p.kill()
+                p.p.wait()
+        self.probe.close()
+
+
+@pytest.fixture(scope='module')
+def figure8(tmp_path_factory):
+    """8 s figure-8 (2 s ramps), recorded. Yields (world, mcap, exit codes)."""
+    tmp = tmp_path_factory.mktemp('figure8')
+    w = World(tmp, make_env())
+    mcap = tmp / 'figure8.mcap'
+    try:
+        w.start_stack('figure8', mcap, planner={'duration_s': FIG8_FLIGHT_S})
+        w.wait_sim_time(FIG8_FLIGHT_S + 0.2)
+        codes = w.stop_all()
+        yield w, mcap, codes
+    finally:
+        w.close()
+
+
+def test_nodes_exit_cleanly_after_sigint(figure8):
+    w, _, codes = figure8
+    assert codes == {'sim': 0, 'planner': 0, 'controller': 0, 'recorder': 0}, \
+        {k: w.procs[k].text()[-1500:] for k, c in codes.items() if c != 0}
+
+
+def test_topic_names_and_types(figure8):
+    w, mcap, _ = figure8
+    from quad_record.reader import Recording
+    channels = Recording(mcap).scan_channels()
+    want = {'/odom_ned': 'nav_msgs/msg/Odometry', '/odom': 'nav_msgs/msg/Odometry',
+            '/imu': 'sensor_msgs/msg/Imu', '/gps': 'sensor_msgs/msg/NavSatFix',
+            '/clock': 'rosgraph_msgs/msg/Clock', '/motor_speeds': 'sensor_msgs/msg/JointState',
+            '/setpoint': 'trajectory_msgs/msg/MultiDOFJointTrajectory',
+            '/planned_path': 'nav_msgs/msg/Path'}
+    got = {t: c.schema_name for t, c in channels.items()}
+    assert {t: got.get(t) for t in want} == want
+    # the probe received every stream
+    for t in ('odom_ned', 'odom', 'imu', 'gps', 'motor_speeds', 'setpoint', 'planned_path',
+              'clock'):
+        assert w.probe.msgs[t], f'probe received nothing on {t}'
+
+
+def test_frame_ids(figure8):
+    m = figure8[0].probe.msgs
+    assert {(x.header.frame_id, x.child_frame_id) for x in m['odom_ned']} == {('map_ned', 'base_link_frd')}
+    assert {(x.header.frame_id, x.child_frame_id) for x in m['odom']} == {('map', 'base_link')}
+    assert {x.header.frame_id for x in m['imu']} == {'base_link'}
+    assert {x.header.frame_id for x in m['setpoint']} == {'map_ned'}
+    assert {x.header.frame_id for x in m['planned_path']} == {'map'}
+    assert {tuple(x.name) for x in m['motor_speeds']} == {('rotor_0', 'rotor_1', 'rotor_2', 'rotor_3')}
+
+
+def test_rates_in_sim_time(figure8):
+    """500 Hz state, imu and commands, every control step exactly once (lockstep), each
+    command stamped with the state it answers, 10 Hz GPS, horizons covering every step."""
+    m = figure8[0].probe.msgs
+    odom = sorted(set(stamp_ns(x.header.stamp) for x in m['odom_ned']))
+    n = int(FIG8_FLIGHT_S * NS / DT_NS)
+    # (the first states may be published before the probe is matched: start-up, not lockstep)
+    assert odom[0] <= 50 * DT_NS and odom[-1] >= n * DT_NS
+    assert np.all(np.diff(odom) == DT_NS), 'odom_ned stamps must be every 2 ms, none missing'
+    for t in ('odom', 'imu'):
+        s = sorted(set(stamp_ns(x.header.stamp) for x in m[t]))
+        assert s == odom[:len(s)] and len(s) >= len(odom) - 2, t
+    cmd = [stamp_ns(x.header.stamp) for x in m['motor_speeds']]
+    # one command per state (those before the probe's first state included)
+    assert set(c for c in cmd if c >= odom[0]) <= set(odom) and len(set(cmd)) >= len(odom) - 1
+    assert all(c % DT_NS == 0 for c in cmd)
+    gps = [stamp_ns(x.header.stamp) for x in m['gps']]
+    assert np.all(np.diff(gps) == NS // 10) and abs(len(gps) - FIG8_FLIGHT_S * 10) <= 3
+    clock = [x.clock.sec * NS + x.clock.nanosec for x in m['clock']]
+    assert all(c % DT_NS == 0 for c in clock) and clock == sorted(clock)
+    ref = reference_positions(m['setpoint'])
+    assert set(odom) <= set(ref), 'some control step had no setpoint'
+
+
+def test_odom_and_odom_ned_are_the_same_state(figure8):
+    """ENU/FLU odom vs NED/FRD odom_ned for every stamp, with independent math: position
+    (x, y, z)_enu = (y, x, -z)_ned; R_enu_flu = P R_ned_frd F (P: NED->ENU permutation,
+    F = diag(1, -1, -1)); body twists v_flu = F v_frd, w_flu = F w_frd."""
+    m = figure8[0].probe.msgs
+    ned = {stamp_ns(x.header.stamp): x for x in m['odom_ned']}
+    enu = {stamp_ns(x.header.stamp): x for x in m['odom']}
+    common = sorted(set(ned) & set(enu))
+    assert len(common) > 1000
+    P = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    F = np.diag([1.0, -1.0, -1.0])
+    moved = 0.0
+    for t in common:
+        a, b = ned[t], enu[t]
+        pa, pb = a.pose.pose.position, b.pose.pose.position
+        np.testing.assert_allclose([pb.x, pb.y, pb.z], P @ [pa.x, pa.y, pa.z], atol=1e-12)
+        qa, qb = a.pose.pose.orientation, b.pose.pose.orientation
+        Ra = Rotation.from_quat([qa.x, qa.y, qa.z, qa.w]).as_matrix()
+        Rb = Rotation.from_quat([qb.x, qb.y, qb.z, qb.w]).as_matrix()
+        np.testing.assert_allclose(Rb, P @ Ra @ F, atol=1e-12)
+        for f in ('linear', 'angular'):
+            va, vb = getattr(a.twist.twist, f), getattr(b.twist.twist, f)
+            np.testing.assert_allclose([vb.x, vb.y, vb.z], F @ [va.x, va.y, va.z], atol=1e-12)
+        moved = max(moved, abs(pa.y))
+    assert moved > 0.4, 'the figure-8 must have moved the vehicle (else this test is vacuous)'
+
+
+def _fig8_live(w):
+    m = w.probe.msgs
+    odom = odom_positions(m['odom_ned'])
+    ref = reference_positions(m['setpoint'])
+    return odom, ref
+
+
+def test_figure8_is_tracked_within_the_controller_bound(figure8):
+    w = figure8[0]
+    odom, ref = _fig8_live(w)
+    stamps = sorted(t for t in odom if t <= int(FIG8_FLIGHT_S * NS))
+    e = tracking_errors(odom, ref, stamps)
+    span = np.ptp(np.array([ref[t] for t in stamps]), axis=0)
+    rms = float(np.sqrt(np.mean(e ** 2)))
+    print(f'\nfigure-8 live: RMS {rms * 1e3:.3f} mm, max {e.max() * 1e3:.3f} mm over '
+          f'{len(stamps)} steps (bound {FIGURE8_RMS_BOUND_M * 1e3:.1f} mm); path span {span}')
+    assert span[0] > 1.9 and span[1] > 0.9, 'the reference must be the 2 m x 1 m figure-8'
+    assert rms < FIGURE8_RMS_BOUND_M
+    assert e.max() < 2 * FIGURE8_RMS_BOUND_M
+
+
+def test_recording_analyses_to_the_live_errors(figure8):
+    """analyze (quad_record.analyze) of the recording gives the errors measured live over
+    the same steps (those the recorder has)."""
+    w, mcap, _ = figure8
+    from quad_record.analyze import AnalysisOptions, analyze_recording
+    from quad_record.reader import Recording
+    rec = Recording(mcap)
+    # every recorded message (a state re-sent while waiting is there twice, and counted
+    # twice by the analysis too)
+    recorded = [cdr_stamp_ns(mm.data) for mm in rec.messages(topics={'/odom_ned'})]
+    assert len(set(recorded)) >= int(FIG8_FLIGHT_S * NS / DT_NS) * 0.9
+    odom, ref = _fig8_live(w)
+    assert set(recorded) <= set(odom), 'the probe must have every recorded state'
+    e = tracking_errors(odom, ref, recorded)
+    rep = analyze_recording(mcap, AnalysisOptions(progress=False))
+    assert rep.complete, rep.problems
+    pe = rep.tracking.position_error_m
+    assert rep.tracking.matched['exact'] == len(recorded)
+    assert pe.rms_norm == pytest.approx(float(np.sqrt(np.mean(e ** 2))), rel=1e-9, abs=1e-15)
+    assert pe.max_norm == pytest.approx(float(e.max()), rel=1e-9, abs=1e-15)
+
+
+@pytest.fixture(scope='module')
+def figure8_again(tmp_path_factory, figure8):
+    """A second lockstep figure-8 run, shorter (3 s), recorded."""
+    tmp = tmp_path_factory.mktemp('figure8_again')
+    w = World(tmp, make_env())
+    mcap = tmp / 'again.mcap'
+    try:
+        w.start_stack('figure8', mcap, planner={'duration_s': FIG8_FLIGHT_S})
+        w.wait_sim_time(3.0)
+        codes = w.stop_all()
+        yield mcap, codes
+    finally:
+        w.close()
+
+
+def _odom_payloads(mcap) -> dict:
+    from quad_record.reader import Recording
+    out = {}
+    for mm in Recording(mcap).messages(topics={'/odom_ned'}):
+        t = cdr_stamp_ns(mm.data)
+        if t in out:
+            assert out[t] == mm.data
+        out[t] = mm.data
+    return out
+
+
+def test_two_lockstep_runs_give_byte_identical_odometry(figure8, figure8_again):
+    mcap_b, codes = figure8_again
+    assert set(codes.values()) == {0}
+    a, b = _odom_payloads(figure8[1]), _odom_payloads(mcap_b)
+    common = sorted(set(a) & set(b))
+    assert len(common) >= 1400 and common[0] <= 100 * DT_NS, (len(common), common[:3])
+    diff = [t for t in common if a[t] != b[t]]
+    assert not diff, f'{len(diff)} of {len(common)} odom_ned payloads differ, first at {diff[0]} ns'
+    # and the vehicle really moved in that window (identical hovering proves less)
+    last = a[common[-1]]
+    assert last != a[common[0]]
+
+
+# ---------------------------------------------------------------------------
+# hover, goal, failsafe and recovery
+# ---------------------------------------------------------------------------
+
+@pytest.fixture(scope='module')
+def hover(tmp_path_factory):
+    """Hover world, no recorder. The simulator's failsafe steps at 0.05x real time, so the
+    vehicle falls only a few cm while the controller is restarted."""
+    tmp = tmp_path_factory.mktemp('hover')
+    w = World(tmp, make_env())
+    try:
+        w.start_stack('hover', None, sim={'real_time_factor': 0.05, 'failsafe_timeout_s': 0.5})
+        yield w
+    finally:
+        w.close()
+
+
+def test_hover_holds_within_1mm(hover):
+    w = hover
+    w.wait_sim_time(2.0)
+    odom = odom_positions(w.probe.msgs['odom_ned'])
+    ts = [t for t in sorted(odom) if t <= 2 * NS]
+    assert len(ts) == 1001
+    err = max(np.linalg.norm(odom[t] - np.array([0.0, 0.0, -1.0])) for t in ts)
+    print(f'\nhover: max position error {err * 1e3:.6f} mm over 2 s')
+    assert err < 1e-3
+
+
+def test_goal_pose_is_reached(hover):
+    w = hover
+    w.wait_sim_time(2.0)
+    goal_enu = (1.0, 0.5, 1.5)                 # ENU: 1 m East, 0.5 m North, 1.5 m up
+    goal_ned = np.array([0.5, 1.0, -1.5])
+    t_sent = w.probe.latest_odom_ns()
+    w.probe.send_goal_enu(goal_enu, yaw_enu_rad=math.pi / 2)   # facing North = NED yaw 0
+
+    def reached():
+        m = w.probe.msgs['odom_ned']
+        if not m or stamp_ns(m[-1].header.stamp) <= t_sent:
+            return False
+        p, v = m[-1].pose.pose.position, m[-1].twist.twist.linear
+        return (np.linalg.norm([p.x - goal_ned[0], p.y - goal_ned[1], p.z - goal_ned[2]]) < 0.01
+                and np.linalg.norm([v.x, v.y, v.z]) < 0.02)
+    w.probe.wait_until(reached, WAIT_S, 'the goal', list(w.procs.values()))
+    t_reached = w.probe.latest_odom_ns()
+    assert (t_reached - t_sent) / NS < 10.0
+    assert any(r.name == 'planner' and 'new goal' in r.msg for r in w.probe.msgs['rosout'])
+
+
+def test_killed_controller_triggers_failsafe_and_restart_recovers(hover):
+    w = hover
+    w.wait_sim_time(2.0)
+    p_before = odom_positions(w.probe.msgs['odom_ned'])
+    t_kill = max(p_before)
+    n_cmd = len(w.probe.msgs['motor_speeds'])
+    w.procs['controller'].kill9()
+    rosout = w.probe.msgs['rosout']
+
+    def said(node, text, after=0):
+        return any(r.name == node and text in r.msg for r in rosout[after:])
+    w.probe.wait_until(lambda: said('dynamics_node', 'failsafe'), WAIT_S, 'the sim failsafe')
+    # the sim steps on by itself (no commands), motors off: the vehicle sinks
+    t_fs = w.probe.latest_odom_ns()
+    w.probe.wait_until(lambda: w.probe.latest_odom_ns() >= t_fs + 20 * DT_NS, WAIT_S,
+                       'failsafe stepping')
+    odom = w.probe.msgs['odom_ned']
+    z_fs = odom[-1].pose.pose.position.z
+    z_kill = p_before[t_kill][2]
+    assert z_fs > z_kill + 1e-4, 'motors off in failsafe: the vehicle must sink'
+    n_rosout = len(rosout)
+    w.start('controller', node_argv('controller_node', 'hover'))
+    w.probe.wait_until(lambda: said('dynamics_node', 'lockstep resumed', n_rosout), WAIT_S,
+                       'lockstep to resume', [w.procs['controller']])
+    assert len(w.probe.msgs['motor_speeds']) > n_cmd
+    t_res = w.probe.latest_odom_ns()
+    target = p_before[t_kill]
+
+    def recovered():
+        m = w.probe.msgs['odom_ned']
+        if stamp_ns(m[-1].header.stamp) < t_res + NS:
+            return False
+        p = m[-1].pose.pose.position
+        return np.linalg.norm([p.x - target[0], p.y - target[1], p.z - target[2]]) < 0.01
+    w.probe.wait_until(recovered, WAIT_S, 'recovery to the hold point', [w.procs['controller']])
+    codes = w.stop_all()
+    assert codes == {'sim': 0, 'planner': 0, 'controller': 0}, codes

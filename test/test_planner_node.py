@@ -1,0 +1,431 @@
+"""Planner node (issue 4) as a real process, the test playing the simulator: odom_ned
+in, setpoint horizons and the latched planned_path out, goal_pose and parameters.
+
+Oracles: the trajectory classes and the flatness map called here with the same
+numbers (so a horizon point must equal flat_to_setpoint(trajectory.sample(t))),
+quad_core.frames for ENU, geometry (circle radius, goal position) for the path.
+Waits are conditions with timeouts. Runtime: about 20 s.
+"""
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path as FsPath
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from nav_msgs.msg import Odometry, Path  # noqa: E402
+from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
+from rcl_interfaces.msg import ParameterType, ParameterValue  # noqa: E402
+from rcl_interfaces.srv import SetParameters  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from trajectory_msgs.msg import MultiDOFJointTrajectory  # noqa: E402
+
+from quad_core.frames import ned_to_enu, quat_enu_flu_to_ned_frd, quat_to_yaw  # noqa: E402
+from quad_core.types import VehicleState  # noqa: E402
+from quad_core.vehicle import load_vehicle  # noqa: E402
+from quad_planner.flatness import flat_to_setpoint  # noqa: E402
+from quad_planner.trajectories import Circle  # noqa: E402
+from quad_ros import conversions, qos  # noqa: E402
+
+ROOT = FsPath(__file__).resolve().parents[1]
+BIN = FsPath(sys.executable).parent
+DT_NS = 2_000_000
+VEHICLE = load_vehicle('crazyflie')
+
+
+def _exe() -> list[str]:
+    p = BIN / 'planner_node'
+    if p.exists():
+        return [str(p)]
+    return [shutil.which('planner_node')] if shutil.which('planner_node') else \
+        [sys.executable, '-m', 'quad_planner.node']
+
+
+def _ros_value(v) -> str:
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if isinstance(v, (list, tuple)):
+        return '[' + ','.join(_ros_value(x) for x in v) + ']'
+    return str(v)
+
+
+def _args(params: dict, params_file=None) -> list[str]:
+    a = _exe() + ['--ros-args']
+    if params_file is not None:
+        a += ['--params-file', str(params_file)]
+    for k, v in params.items():
+        a += ['-p', f'{k}:={_ros_value(v)}']
+    return a
+
+
+class Proc:
+    """planner_node process, output collected line by line."""
+
+    def __init__(self, env, params=None, params_file=None):
+        self.p = subprocess.Popen(_args(params or {}, params_file), env=env, cwd=ROOT,
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.lines: list[str] = []
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+
+    def _read(self):
+        for line in self.p.stdout:
+            self.lines.append(line.rstrip('\n'))
+
+    def count(self, pattern: str) -> int:
+        r = re.compile(pattern)
+        return sum(1 for x in list(self.lines) if r.search(x))
+
+    def stop(self):
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGINT)
+            try:
+                self.p.wait(10)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait(5)
+        self._t.join(5)
+
+
+class Peer:
+    """This process's node: plays the simulator (odom_ned) and listens."""
+
+    def __init__(self, env):
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=int(env['ROS_DOMAIN_ID']))
+        self.node = Node('sim_stand_in', context=self.ctx)
+        self.ex = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.horizons: list[MultiDOFJointTrajectory] = []
+        self.odom_pub = self.node.create_publisher(Odometry, 'odom_ned', qos.STATE_QOS)
+        self.goal_pub = self.node.create_publisher(PoseStamped, 'goal_pose', 10)
+        self.node.create_subscription(MultiDOFJointTrajectory, 'setpoint', self.horizons.append,
+                                      qos.SETPOINT_QOS)
+
+    def spin_until(self, cond, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while not cond():
+            if time.monotonic() > end:
+                return False
+            self.ex.spin_once(timeout_sec=0.02)
+        return True
+
+    def subscribe_path(self) -> list:
+        paths: list[Path] = []
+        self.node.create_subscription(Path, 'planned_path', paths.append, qos.PLAN_QOS)
+        return paths
+
+    def connected(self, timeout=30.0):
+        assert self.spin_until(lambda: self.odom_pub.get_subscription_count() >= 1
+                               and self.node.count_publishers('setpoint') >= 1, timeout), \
+            'planner did not come up'
+
+    def odom(self, p_ned, t_ns, yaw=0.0):
+        st = VehicleState.at_rest(p_ned, yaw)
+        self.odom_pub.publish(conversions.state_to_odometry_ned(st, t_ns))
+
+    def wait_horizon(self, pred, timeout=20.0):
+        assert self.spin_until(lambda: any(pred(h) for h in self.horizons), timeout), \
+            'expected horizon not received'
+        return [h for h in self.horizons if pred(h)][-1]
+
+    def set_parameters(self, **values):
+        cli = self.node.create_client(SetParameters, '/planner/set_parameters')
+        assert self.spin_until(cli.service_is_ready, 10.0)
+        req = SetParameters.Request()
+        for k, v in values.items():
+            pv = ParameterValue()
+            if isinstance(v, float):
+                pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, v
+            elif isinstance(v, str):
+                pv.type, pv.string_value = ParameterType.PARAMETER_STRING, v
+            else:
+                pv.type = ParameterType.PARAMETER_DOUBLE_ARRAY
+                pv.double_array_value = [float(x) for x in v]
+            req.parameters.append(ParameterMsg(name=k, value=pv))
+        fut = cli.call_async(req)
+        assert self.spin_until(fut.done, 30.0)
+        self.node.destroy_client(cli)
+        return fut.result().results[0]
+
+    def close(self):
+        self.node.destroy_node()
+        self.ex.shutdown()
+        rclpy.shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def peer(ros_env):
+    p = Peer(ros_env)
+    yield p
+    p.close()
+
+
+@pytest.fixture
+def procs():
+    started: list[Proc] = []
+    yield started
+    for p in started:
+        p.stop()
+
+
+def _stamp(m) -> int:
+    return conversions.odometry_stamp_ns(m)
+
+
+def _assert_setpoint_equal(got, want, tol=1e-12):
+    f, g = got.flat, want.flat
+    for name in ('p_ned_m', 'v_ned_mps', 'a_ned_mps2', 'j_ned_mps3', 's_ned_mps4'):
+        np.testing.assert_allclose(getattr(f, name), getattr(g, name), rtol=tol, atol=tol,
+                                   err_msg=name)
+    for name in ('yaw_rad', 'yaw_rate_radps', 'yaw_acc_radps2'):
+        assert getattr(f, name) == pytest.approx(getattr(g, name), rel=tol, abs=tol), name
+    assert abs(float(np.dot(got.q_ned_frd_des, want.q_ned_frd_des))) == pytest.approx(1.0, abs=tol)
+    for name in ('omega_frd_des_radps', 'alpha_frd_des_radps2', 'torque_frd_nm'):
+        np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-9, atol=1e-12,
+                                   err_msg=name)
+    assert got.thrust_n == pytest.approx(want.thrust_n, rel=tol)
+
+
+def _poses_enu(path: Path) -> np.ndarray:
+    return np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z]
+                     for p in path.poses])
+
+
+# ---------------------------------------------------------------------------
+
+
+def test_params_file_horizons_on_the_grid_latched_path_and_set_parameters(ros_env, peer, procs,
+                                                                         tmp_path):
+    center = [1.0, 2.0, -1.5]
+    r, v, ramp = 0.5, 0.5, 1.0
+    pf = tmp_path / 'planner.yaml'
+    pf.write_text('planner:\n  ros__parameters:\n'
+                  '    trajectory: circle\n'
+                  f'    center: [{center[0]}, {center[1]}, {center[2]}]\n'
+                  f'    radius_m: {r}\n    speed_mps: {v}\n    ramp_s: {ramp}\n'
+                  '    horizon_s: 0.1\n    horizon_dt: 0.002\n')
+    procs.append(Proc(ros_env, params_file=pf))
+    peer.connected()
+    circle = Circle(center, r, speed_mps=v, ramp_s=ramp)
+    start = circle.sample(0.0).p_ned_m
+    t0 = 1_500_000_000                       # plan origin = first odometry stamp
+    peer.odom(start, t0)
+    h1 = peer.wait_horizon(lambda h: _stamp(h) == t0)
+    d1 = conversions.trajectory_to_setpoints(h1, VEHICLE)
+    n = round(0.1 / 0.002) + 1
+    assert d1.offsets_ns == tuple(i * DT_NS for i in range(n))
+    for off, sp in zip(d1.offsets_ns, d1.setpoints):
+        _assert_setpoint_equal(sp, flat_to_setpoint(circle.sample(off / 1e9), VEHICLE))
+    assert np.linalg.norm(d1.setpoints[-1].flat.v_ned_mps) > 1e-4   # moving: not trivial
+
+    # odometry passing the middle of the horizon triggers the next one, on the same grid;
+    # the overlap is identical
+    k_mid = (n - 1) // 2
+    for k in range(1, k_mid + 1):
+        peer.odom(circle.sample(k * DT_NS / 1e9).p_ned_m, t0 + k * DT_NS)
+    h2 = peer.wait_horizon(lambda h: conversions.trajectory_to_setpoints(h, VEHICLE)
+                           .offsets_ns[0] == k_mid * DT_NS)
+    assert len(peer.horizons) == 2
+    d2 = conversions.trajectory_to_setpoints(h2, VEHICLE)
+    assert _stamp(h2) == t0 and d2.offsets_ns[1] - d2.offsets_ns[0] == DT_NS
+    common = set(d1.times_ns) & set(d2.times_ns)
+    assert len(common) == n - k_mid
+    a = dict(zip(d1.times_ns, d1.setpoints))
+    for t, sp in zip(d2.times_ns, d2.setpoints):
+        if t in common:
+            assert np.array_equal(sp.flat.p_ned_m, a[t].flat.p_ned_m)
+            assert np.array_equal(sp.q_ned_frd_des, a[t].q_ned_frd_des)
+
+    # a late subscriber gets the latched plan, in 'map' (ENU)
+    paths = peer.subscribe_path()
+    assert peer.spin_until(lambda: len(paths) >= 1, 10.0)
+    P = _poses_enu(paths[0])
+    c_enu = ned_to_enu(center)
+    assert paths[0].header.frame_id == 'map' and _stamp(paths[0]) == t0
+    np.testing.assert_allclose(P[0], ned_to_enu(start), atol=1e-12)
+    np.testing.assert_allclose(np.hypot(*(P[:, :2] - c_enu[:2]).T), r, atol=1e-9)
+    np.testing.assert_allclose(P[:, 2], 1.5, atol=1e-12)
+    assert len(P) > 50
+
+    # set_parameters: bad values refused with a reason, the plan continues
+    for kw, word in (({'radius_m': -1.0}, 'range'), ({'trajectory': 'zigzag'}, 'one of'),
+                     ({'center': [1.0, 2.0]}, '3'), ({'speed_mps': 30.0}, 'limit'),
+                     ({'center': [1.0, 2.0, -500.0]}, 'geofence')):
+        res = peer.set_parameters(**kw)
+        assert not res.successful and word in res.reason, (kw, res.reason)
+    assert len(paths) == 1
+    # an accepted change replans (approach from the current reference, then the new circle)
+    res = peer.set_parameters(radius_m=0.6)
+    assert res.successful, res.reason
+    assert peer.spin_until(lambda: len(paths) >= 2, 20.0)
+    P = _poses_enu(paths[1])
+    assert np.hypot(*(P[-1, :2] - c_enu[:2])) == pytest.approx(0.6, abs=1e-9)
+    np.testing.assert_allclose(P[0], ned_to_enu(circle.sample(k_mid * DT_NS / 1e9 + 0.002)
+                                                .p_ned_m), atol=1e-9)
+    assert _stamp(paths[1]) == t0 + (k_mid + 1) * DT_NS       # next grid time
+
+
+def _goal(frame, p, q_wxyz=(1.0, 0.0, 0.0, 0.0)) -> PoseStamped:
+    g = PoseStamped()
+    g.header.frame_id = frame
+    g.pose.position.x, g.pose.position.y, g.pose.position.z = (float(x) for x in p)
+    o = g.pose.orientation
+    o.w, o.x, o.y, o.z = (float(x) for x in q_wxyz)
+    return g
+
+
+def test_goal_pose_replans_and_bad_goals_are_rejected(ros_env, peer, procs):
+    procs.append(Proc(ros_env, {'trajectory': 'hover', 'v_max_mps': 1.0, 'a_max_mps2': 2.0}))
+    proc = procs[0]
+    paths = peer.subscribe_path()
+    peer.connected()
+    peer.odom([0.0, 0.0, -1.0], 0)
+    peer.wait_horizon(lambda h: _stamp(h) == 0)
+    assert peer.spin_until(lambda: len(paths) == 1, 10.0)
+
+    # goal in 'map' (ENU), heading East (identity q_enu_flu) = yaw pi/2 in NED
+    goal_enu = np.array([1.0, 0.5, 2.0])
+    peer.goal_pub.publish(_goal('map', goal_enu))
+    assert peer.spin_until(lambda: len(paths) == 2, 20.0), '\n'.join(proc.lines[-10:])
+    P = _poses_enu(paths[1])
+    np.testing.assert_allclose(P[-1], goal_enu, atol=1e-9)
+    np.testing.assert_allclose(P[0], [0.0, 0.0, 1.0], atol=1e-12)
+    q_end = paths[1].poses[-1].pose.orientation
+    yaw_end = quat_to_yaw(quat_enu_flu_to_ned_frd([q_end.w, q_end.x, q_end.y, q_end.z]))
+    assert yaw_end == pytest.approx(math.pi / 2, abs=1e-9)
+    # the new plan starts at the next grid time after the latest odometry (t = 0)
+    t_r = DT_NS
+    assert _stamp(paths[1]) == t_r
+    h = peer.wait_horizon(lambda h: _stamp(h) == t_r)
+    d = conversions.trajectory_to_setpoints(h, VEHICLE)
+    assert d.offsets_ns[0] == 0
+    np.testing.assert_allclose(d.setpoints[0].flat.p_ned_m, [0.0, 0.0, -1.0], atol=1e-12)
+    np.testing.assert_allclose(d.setpoints[0].flat.v_ned_mps, 0.0, atol=1e-12)
+    assert np.linalg.norm(d.setpoints[-1].flat.v_ned_mps) > 1e-3     # on its way
+
+    # bad goals: a warning each, no new plan
+    bad = [_goal('map', [float('nan'), 0.0, 1.0]),
+           _goal('map', [500.0, 0.0, 1.0]),                      # outside the geofence
+           _goal('odom', [1.0, 0.0, 1.0]),                       # unknown frame
+           _goal('map_ned', [1.0, 0.0, -1.0], (0.5, 0.0, 0.0, 0.0))]   # non-unit quaternion
+    for i, g in enumerate(bad):
+        peer.goal_pub.publish(g)
+        assert peer.spin_until(lambda: proc.count('goal rejected') == i + 1, 10.0), \
+            '\n'.join(proc.lines[-10:])
+    reasons = '\n'.join(x for x in proc.lines if 'goal rejected' in x)
+    for word in ('non-finite', 'geofence', "unknown frame 'odom'", 'unit quaternion'):
+        assert word in reasons
+    # the current plan continues: odometry past the middle gives a horizon of the goal plan
+    n = len(d.setpoints)
+    for k in range(1, n // 2 + 2):
+        peer.odom([0.0, 0.0, -1.0], k * DT_NS)
+    h = peer.wait_horizon(lambda h: _stamp(h) == t_r
+                          and conversions.trajectory_to_setpoints(h, VEHICLE).offsets_ns[0] > 0)
+    assert len(paths) == 2
+    # a goal with a frame prefix, in map_ned
+    peer.goal_pub.publish(_goal('uav1/map_ned', [0.0, 0.0, -1.5]))
+    assert peer.spin_until(lambda: len(paths) == 3, 20.0)
+    np.testing.assert_allclose(_poses_enu(paths[2])[-1], [0.0, 0.0, 1.5], atol=1e-9)
+
+
+def test_bad_parameters_exit_with_one_line(ros_env, tmp_path):
+    cases = [({'radius_m': -1.0}, 'radius_m'),
+             ({'trajectory': 'zigzag'}, 'trajectory'),
+             ({'radius_m': 1}, 'radius_m'),                        # integer for a double
+             ({'trajectory': 'waypoints', 'waypoints': [1.0, 2.0]}, 'waypoints'),
+             ({'trajectory': 'circle', 'radius_m': 0.5, 'speed_mps': 20.0}, 'limit'),
+             ({'trajectory': 'line', 'line_end': [0.0, 0.0, -300.0]}, 'geofence')]
+    ps = [subprocess.Popen(_args(kw), env=ros_env, cwd=ROOT, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True) for kw, _ in cases]
+    for p, (kw, word) in zip(ps, cases):
+        out, err = p.communicate(timeout=60)
+        lines = [x for x in err.splitlines() if x.strip()]
+        assert p.returncode == 2, (kw, p.returncode, err)
+        assert len(lines) == 1, (kw, err)
+        assert lines[0].startswith('planner_node: error:') and word in lines[0], (kw, lines[0])
+
+
+# ---------------------------------------------------------------------------
+# the node's pure planning functions (no ROS)
+# ---------------------------------------------------------------------------
+
+from quad_planner import node as pn  # noqa: E402
+from quad_planner.minsnap import MinSnapTrajectory  # noqa: E402
+from quad_core.frames import enu_to_ned, yaw_enu_to_ned  # noqa: E402
+
+
+def _values(frame='ned', **kw):
+    v = {k: pn.ned_default(k, frame) for k in pn.PARAMETERS}
+    v['input_frame'] = frame
+    v.update(kw)
+    return v
+
+
+def test_enu_input_frame_gives_the_same_plan_as_ned():
+    wp_ned = np.array([[1.0, 0.0, -1.0], [2.0, 3.0, -2.0], [0.0, 1.0, -1.5]])
+    yaws_ned = [0.1, 1.2, -2.0]
+    wp_enu = np.array([ned_to_enu(p) for p in wp_ned])
+    yaws_enu = [yaw_enu_to_ned(y) for y in yaws_ned]          # the map is its own inverse
+    a = pn.settings_from_values(_values('ned', trajectory='waypoints',
+                                        waypoints=list(wp_ned.ravel()),
+                                        waypoint_yaws_rad=yaws_ned))
+    b = pn.settings_from_values(_values('enu', trajectory='waypoints',
+                                        waypoints=list(wp_enu.ravel()),
+                                        waypoint_yaws_rad=yaws_enu))
+    np.testing.assert_allclose(a.waypoints_ned_m, b.waypoints_ned_m, atol=1e-15)
+    np.testing.assert_allclose(a.waypoint_yaws_ned_rad, b.waypoint_yaws_ned_rad, atol=1e-12)
+    # frame-dependent defaults mean the same place (1 m up, fence below ground at 0.5 m)
+    np.testing.assert_allclose(a.center_ned_m, b.center_ned_m)
+    np.testing.assert_allclose(a.geofence_min_ned_m, b.geofence_min_ned_m)
+    np.testing.assert_allclose(a.geofence_max_ned_m, b.geofence_max_ned_m)
+    np.testing.assert_allclose(enu_to_ned(pn.ned_default('center', 'enu')), [0.0, 0.0, -1.0])
+    # the waypoints plan from the first waypoint passes through all of them, with their yaws
+    start = pn.rest_sample(wp_ned[0], yaws_ned[0])
+    tr = pn.check_plan(pn.build_plan(a, start), a, VEHICLE)
+    assert isinstance(tr, MinSnapTrajectory)
+    for t, p, y in zip(tr.breakpoints_s, wp_ned, yaws_ned):
+        s = tr.sample(float(t))
+        np.testing.assert_allclose(s.p_ned_m, p, atol=1e-9)
+        assert math.cos(s.yaw_rad - y) == pytest.approx(1.0, abs=1e-9)
+    # ENU yaw rate has the opposite sign
+    c = pn.settings_from_values(_values('enu', yaw_mode='spin', yaw_rate_radps=0.5))
+    assert c.yaw_rate_ned_radps == -0.5
+
+
+def test_approach_from_a_moving_state_is_continuous_and_reaches_the_shape():
+    s = pn.settings_from_values(_values(trajectory='circle', center=[3.0, -2.0, -2.0]))
+    circle = Circle(s.center_ned_m, s.radius_m, speed_mps=s.speed_mps, ramp_s=s.ramp_s)
+    # a reference state in motion (as at a replan): position, velocity, acceleration, jerk
+    moving = Circle([0.0, 0.0, -1.0], 1.0, speed_mps=1.0, ramp_s=2.0).sample(1.0)
+    tr = pn.check_plan(pn.build_plan(s, moving), s, VEHICLE)
+    s0 = tr.sample(0.0)
+    for name in ('p_ned_m', 'v_ned_mps', 'a_ned_mps2', 'j_ned_mps3'):
+        np.testing.assert_allclose(getattr(s0, name), getattr(moving, name), atol=1e-9,
+                                   err_msg=name)
+    assert math.cos(s0.yaw_rad - moving.yaw_rad) == pytest.approx(1.0, abs=1e-12)
+    T = tr.starts_s[1]                    # approach done: on the circle from its start
+    for dt in (0.0, 0.5, 3.0):
+        np.testing.assert_allclose(tr.sample(T + dt).p_ned_m, circle.sample(dt).p_ned_m,
+                                   atol=1e-9)
+    # the limits hold along the approach (feasibility used v_max, a_max)
+    ts = np.linspace(0.0, T, 400)
+    assert max(np.linalg.norm(tr.sample(t).v_ned_mps) for t in ts) <= s.v_max_mps * 1.01
+    # far away and too fast: refused naming the limit
+    bad = pn.settings_from_values(_values(trajectory='circle', radius_m=0.3, speed_mps=5.0))
+    with pytest.raises(pn.PlanError, match='limit'):
+        pn.check_plan(pn.build_plan(bad, moving), bad, VEHICLE)
+    slow = pn.settings_from_values(_values(trajectory='line', slow_down_if_infeasible=True,
+                                           v_max_mps=0.5, line_end=[6.0, 0.0, -1.0]))
+    tr = pn.check_plan(pn.build_plan(slow, pn.rest_sample([0.0, 0.0, -1.0])), slow, VEHICLE)
+    assert tr.sample(tr.duration_s).p_ned_m == pytest.approx([6.0, 0.0, -1.0])

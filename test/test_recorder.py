@@ -1,0 +1,324 @@
+"""quad_record.recorder_node: a recorder process against publishers in this test process.
+
+Checks no drop at 1 kHz (counts per topic equal to what was published), field-by-field
+equality through two independent readers (rosbags, mcap-ros2-support), QoS/type-hash channel
+metadata against what the publishers' endpoints report, latched topics, sim-time stamping
+(including messages that arrive before the first /clock), SIGINT/SIGTERM finishing the file,
+SIGKILL leaving everything up to the last flush readable, and refusing to overwrite.
+Runtime ~25 s.
+"""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+from rclpy.duration import Duration
+import yaml
+from mcap.reader import make_reader
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
+from mcap_ros2.decoder import DecoderFactory
+from nav_msgs.msg import Odometry, Path as PathMsg
+from geometry_msgs.msg import PoseStamped
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.highlevel import AnyReader
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState
+
+from test_bag import assert_msg_equal
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def ros_node(ros_env):
+    """An rclpy node of this process in the test's own ROS domain."""
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']))
+    node = rclpy.create_node('test_publisher', context=context)
+    yield node
+    node.destroy_node()
+    context.try_shutdown()
+
+
+def start_recorder(ros_env, tmp_path, *params, name='rec'):
+    log = open(tmp_path / f'{name}.log', 'w')
+    args = [sys.executable, '-m', 'quad_record.recorder_node', '--ros-args']
+    for p in params:
+        args += ['-p', p]
+    proc = subprocess.Popen(args, env=ros_env, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    proc.log_path = tmp_path / f'{name}.log'
+    return proc
+
+
+def stop(proc, sig=signal.SIGINT, timeout=20.0):
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        return proc.wait(timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def wait_for(condition, timeout, what, proc=None):
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f'recorder exited ({proc.returncode}) while waiting for {what}:\n'
+                                 + proc.log_path.read_text())
+        if time.monotonic() > deadline:
+            raise AssertionError(f'timeout waiting for {what}'
+                                 + (f':\n{proc.log_path.read_text()}' if proc else ''))
+        time.sleep(0.02)
+
+
+def flushed_counts(path):
+    """Messages per topic already in the (possibly unfinished) file, via a non-seeking read."""
+    topics, counts = {}, {}
+    try:
+        with open(path, 'rb') as f:
+            for record in StreamReader(f).records:
+                if isinstance(record, Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message):
+                    topic = topics.get(record.channel_id)
+                    counts[topic] = counts.get(topic, 0) + 1
+    except Exception:  # noqa: BLE001 - the unfinished end of a file being written
+        pass
+    return counts
+
+
+def wait_for_counts(path, expected, proc, timeout=20.0):
+    """Wait until the recorder has flushed at least `expected` messages per topic."""
+    wait_for(lambda: all(flushed_counts(path).get(k, 0) >= v for k, v in expected.items()),
+             timeout, f'{expected} in {path.name}', proc)
+
+
+def publish_paced(publishers_and_makers, n, rate_hz, on_step=None):
+    """Publish n rounds at rate_hz (sleep-paced, no busy wait); returns send times [s]."""
+    period = 1.0 / rate_hz
+    t0 = time.perf_counter()
+    sent = []
+    for i in range(n):
+        for pub, make in publishers_and_makers:
+            pub.publish(make(i))
+        sent.append(time.perf_counter())
+        if on_step is not None and on_step(i):
+            break
+        delay = t0 + (i + 1) * period - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+    return sent
+
+
+def make_odom(i):
+    m = Odometry()
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(i * 1_000_000, 1_000_000_000)
+    m.header.frame_id = 'map_ned'
+    m.child_frame_id = 'base_link_frd'
+    m.pose.pose.position.x = float(i)
+    m.pose.pose.orientation.w = 1.0
+    m.pose.covariance[7] = 0.5 * i
+    m.twist.twist.linear.z = -0.001 * i
+    return m
+
+
+def make_imu(i):
+    m = Imu()
+    m.header.frame_id = 'base_link_frd'
+    m.linear_acceleration.z = -9.80665 + 1e-3 * i
+    return m
+
+
+def make_joints(i):
+    m = JointState()
+    m.name = ['rotor_0', 'rotor_1', 'rotor_2', 'rotor_3']
+    m.velocity = [1000.0 + i, -1000.0 - i, 1000.5 + i, -1000.5 - i]
+    return m
+
+
+def read_all(path):
+    """{topic: [(log_time, publish_time, decoded)]} via mcap-ros2-support, plus the reader."""
+    out = {}
+    with open(path, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append(
+                (message.log_time, message.publish_time, decoded))
+        channels = {c.topic: c for c in reader.get_summary().channels.values()}
+    return out, channels
+
+
+def test_records_full_rate_without_drops(ros_env, ros_node, tmp_path):
+    n = 3000
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    pubs = {'odom': ros_node.create_publisher(Odometry, 'odom', reliable),
+            'imu': ros_node.create_publisher(Imu, 'imu', reliable),
+            'motor_speeds': ros_node.create_publisher(JointState, 'motor_speeds', reliable),
+            'plan': ros_node.create_publisher(PathMsg, 'plan', latched)}
+    plan = PathMsg()
+    plan.header.frame_id = 'map_ned'
+    plan.poses = [PoseStamped() for _ in range(3)]
+    plan.poses[2].pose.position.z = -2.0
+    pubs['plan'].publish(plan)  # before the recorder exists: must arrive as a latched message
+    out = tmp_path / 'full.mcap'
+    t_start = time.time_ns()
+    rec = start_recorder(ros_env, tmp_path, f'output:={out}', 'discovery_period_s:=0.2')
+    try:
+        wait_for(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 30,
+                 'recorder subscriptions', rec)
+        publish_paced([(pubs['odom'], make_odom), (pubs['imu'], make_imu),
+                       (pubs['motor_speeds'], make_joints)], n, 1000.0)
+        # Everything must be in the file (flushed every 0.5 s) before stopping.
+        wait_for_counts(out, {'/odom': n, '/imu': n, '/motor_speeds': n, '/plan': 1}, rec)
+    finally:
+        code = stop(rec, signal.SIGINT)
+    t_end = time.time_ns()
+    assert code == 0, rec.log_path.read_text()
+
+    data, channels = read_all(out)
+    counts = {k: len(v) for k, v in data.items()}
+    # 'All topics' includes the graph's own /rosout (the nodes' log lines) like rosbag2 -a.
+    ours = {k: v for k, v in counts.items() if k not in ('/rosout', '/parameter_events')}
+    assert ours == {'/odom': n, '/imu': n, '/motor_speeds': n, '/plan': 1}, counts
+    for i, (log_ns, pub_ns, decoded) in enumerate(data['/odom']):
+        assert_msg_equal(make_odom(i), decoded)
+        assert t_start <= pub_ns <= log_ns <= t_end  # system clock: send before receive
+    # The middleware's source timestamps were used (not a copy of the receive time).
+    assert sum(pub < log for log, pub, _ in data['/odom']) > n // 2
+    for i, (_, _, decoded) in enumerate(data['/motor_speeds']):
+        assert_msg_equal(make_joints(i), decoded)
+    assert_msg_equal(plan, data['/plan'][0][2])
+
+    with AnyReader([out]) as reader:  # second, independent reader
+        got = {}
+        for conn, _, raw in reader.messages():
+            got.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
+    assert {k: len(v) for k, v in got.items()} == counts
+    for i, msg in enumerate(got['/imu']):
+        assert_msg_equal(make_imu(i), msg)
+    for i, msg in enumerate(got['/odom']):
+        assert_msg_equal(make_odom(i), msg)
+
+    # Channel metadata against what the publishers' endpoints report to the graph.
+    for topic, pub in pubs.items():
+        (info,) = ros_node.get_publishers_info_by_topic(topic)
+        meta = channels['/' + topic].metadata
+        assert meta['topic_type_hash'] == str(info.topic_type_hash)
+        (offered,) = yaml.safe_load(meta['offered_qos_profiles'])
+        assert offered['reliability'] == info.qos_profile.reliability.name.lower()
+        assert offered['durability'] == info.qos_profile.durability.name.lower()
+        assert offered['deadline'] == {'sec': 9223372036, 'nsec': 854775807}
+    # The file was finished: summary with statistics and the final rosbag2 metadata.
+    with open(out, 'rb') as f:
+        reader = make_reader(f)
+        assert reader.get_summary().statistics.message_count == sum(counts.values())
+        final = list(reader.iter_metadata())[-1]
+    meta = yaml.safe_load(final.metadata['serialized_metadata'])
+    assert meta['message_count'] == sum(counts.values())
+
+
+def test_sim_time_stamps_and_sigterm(ros_env, ros_node, tmp_path):
+    out = tmp_path / 'sim.mcap'
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    odom_pub = ros_node.create_publisher(Odometry, 'odom', reliable)
+    rec = start_recorder(ros_env, tmp_path, f'output:={out}', 'use_sim_time:=true',
+                         'topics:=[odom, /clock]', 'discovery_period_s:=0.2', 'executor:=single')
+    try:
+        wait_for(lambda: odom_pub.get_subscription_count() > 0, 30, 'odom subscription', rec)
+        early = 5
+        for i in range(early):  # no /clock publisher yet: sim time is not valid
+            odom_pub.publish(make_odom(i))
+        # Delivered before any /clock exists (they are buffered in memory, not in the file).
+        assert odom_pub.wait_for_all_acked(Duration(seconds=10))
+        clock_pub = ros_node.create_publisher(Clock, '/clock', reliable)
+        # Two subscribers: rclpy's TimeSource (use_sim_time) and the recording one.
+        wait_for(lambda: clock_pub.get_subscription_count() >= 2, 30, 'clock subscriptions', rec)
+        t0_ns = 5_000_000_000
+
+        def make_clock(i):
+            c = Clock()
+            c.clock.sec, c.clock.nanosec = divmod(t0_ns + i * 1_000_000, 1_000_000_000)
+            return c
+        n = 300
+        publish_paced([(clock_pub, make_clock), (odom_pub, lambda i: make_odom(early + i))],
+                      n, 1000.0)
+        wait_for_counts(out, {'/clock': n, '/odom': early + n}, rec)
+    finally:
+        code = stop(rec, signal.SIGTERM)
+    assert code == 0, rec.log_path.read_text()
+    data, _ = read_all(out)
+    assert len(data['/clock']) == n and len(data['/odom']) == early + n
+    for i, (log_ns, _, decoded) in enumerate(data['/clock']):
+        assert log_ns == t0_ns + i * 1_000_000  # a /clock message carries its own time
+    odom_logs = [log for log, _, _ in data['/odom']]
+    assert odom_logs[:early] == [t0_ns] * early  # buffered, stamped with the first /clock
+    assert all(t0_ns <= t <= t0_ns + (n - 1) * 1_000_000 for t in odom_logs)
+    assert odom_logs == sorted(odom_logs)
+    # Publish time is the sender's system clock (rosbag2 does the same with sim time).
+    assert all(abs(pub - time.time_ns()) < 600e9 for _, pub, _ in data['/odom'])
+    for i, (_, _, decoded) in enumerate(data['/odom']):
+        assert_msg_equal(make_odom(i), decoded)
+
+
+def test_sigkill_keeps_flushed_messages(ros_env, ros_node, tmp_path):
+    out = tmp_path / 'killed.mcap'
+    pub = ros_node.create_publisher(Odometry, 'odom',
+                                    QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    rec = start_recorder(ros_env, tmp_path, f'output:={out}', 'topics:=[odom]',
+                         'flush_period_s:=0.5')
+    try:
+        wait_for(lambda: pub.get_subscription_count() > 0, 30, 'odom subscription', rec)
+        kill_after = 2500
+
+        def maybe_kill(i):
+            if i + 1 == kill_after:
+                rec.send_signal(signal.SIGKILL)
+                return True
+            return False
+        sent = publish_paced([(pub, make_odom)], kill_after, 1000.0, on_step=maybe_kill)
+        t_kill = time.perf_counter()
+        rec.wait(10)
+    finally:
+        stop(rec, signal.SIGKILL)
+    assert len(sent) == kill_after
+    n_before_1s = sum(1 for t in sent if t <= t_kill - 1.0)
+    logs, error = [], None
+    with open(out, 'rb') as f:  # non-seeking reader: the summary is missing
+        try:
+            for record in StreamReader(f).records:
+                if isinstance(record, Message):
+                    logs.append(record)
+        except Exception as exc:  # noqa: BLE001 - truncated end of a killed writer
+            error = exc
+    assert error is not None
+    assert n_before_1s <= len(logs) <= kill_after, (n_before_1s, len(logs))
+    decoder = DecoderFactory()
+    with open(out, 'rb') as f:
+        schema = next(r for r in StreamReader(f).records if type(r).__name__ == 'Schema')
+    decode = decoder.decoder_for('cdr', schema)
+    for i, record in enumerate(logs):  # in order, nothing missing in between
+        assert decode(record.data).pose.pose.position.x == float(i)
+
+
+def test_refuses_existing_output_and_unwritable(ros_env, tmp_path):
+    existing = tmp_path / 'old.mcap'
+    existing.write_bytes(b'precious')
+    rec = start_recorder(ros_env, tmp_path, f'output:={existing}', name='exists')
+    assert rec.wait(30) == 2
+    assert 'exists' in rec.log_path.read_text()
+    assert existing.read_bytes() == b'precious'
+    blocker = tmp_path / 'not_a_dir'
+    blocker.write_text('')
+    rec = start_recorder(ros_env, tmp_path, f'output:={blocker}/x.mcap', name='unwritable')
+    assert rec.wait(30) == 2
+    assert 'not a directory' in rec.log_path.read_text()
