@@ -180,10 +180,14 @@ def _analyze(path, fast=True):
 
 
 def _peak_rss_mb(path) -> float:
-    code = ('import resource, sys; from quad_record.analyze import main; rc = main([sys.argv[1], '
-            "'--json']); print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); "
-            'sys.exit(rc)')
-    r = subprocess.run([sys.executable, '-c', code, str(path)], capture_output=True, text=True, timeout=3600)
+    """Peak resident memory [MB] of `analyze --json <path>` in a fresh process: VmHWM of
+    its own address space (ru_maxrss would carry over this big parent's high-water mark
+    through fork + exec)."""
+    code = ('import sys; from quad_record.analyze import main; rc = main([sys.argv[1], '
+            "'--json']); hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')]; "
+            'print(hwm[0].split()[1], file=sys.stderr); sys.exit(rc)')
+    r = subprocess.run([sys.executable, '-c', code, str(path)], capture_output=True, text=True,
+                       timeout=3600)
     if r.returncode != 0:
         raise RuntimeError(r.stderr)
     return int(r.stderr.strip().splitlines()[-1]) / 1024.0

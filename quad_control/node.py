@@ -80,6 +80,8 @@ CONTROLLER_PARAMETERS: dict[str, tuple] = {
                              'ever (planner not discovered yet) [s]'),
     'setpoint_timeout': (0.1, (0.0, 3600.0), 'sim time after the end of the latest horizon '
                          'after which the setpoint is stale and the vehicle holds [s]'),
+    'frame_prefix': ('', None, "per-vehicle frame id prefix of the debug outputs, e.g. 'uav1/' "
+                     '(as the sim\'s); read-only'),
     'rotor_speed_model': ('lag', ('lag', 'command', 'zero'), 'rotor speeds the controller '
                           'assumes (Odometry carries none): lag = first-order motor model of '
                           'the vehicle driven by the commands sent, command = the last command, '
@@ -281,7 +283,8 @@ def parameter_specs(vehicle_name: str = 'crazyflie') -> list:
             kw['choices'] = rng
         elif rng is not None:
             kw['min'], kw['max'] = rng
-        specs.append(common.ParamSpec(name, default, desc, read_only=(name == 'vehicle'), **kw))
+        specs.append(common.ParamSpec(name, default, desc,
+                                      read_only=name in ('vehicle', 'frame_prefix'), **kw))
     g = default_gains(vehicle_name).to_dict()
     for name in GAIN_NAMES:
         lo, hi, desc = RANGES[name]
@@ -498,12 +501,15 @@ class ControllerNode(Node):
             out = self.controller.last_output
             stamp = conversions.ns_to_time(t_ns)
             a = QuaternionStamped()
-            a.header.stamp, a.header.frame_id = stamp, FRAME_MAP_NED
+            a.header.stamp = stamp
+            a.header.frame_id = conversions.frame_id(FRAME_MAP_NED, self._values['frame_prefix'])
             w, x, y, z = (float(c) for c in out.q_ned_frd_des)
             a.quaternion.w, a.quaternion.x, a.quaternion.y, a.quaternion.z = w, x, y, z
             self._pub_att.publish(a)
             wr = WrenchStamped()
-            wr.header.stamp, wr.header.frame_id = stamp, FRAME_BASE_LINK_FRD
+            wr.header.stamp = stamp
+            wr.header.frame_id = conversions.frame_id(FRAME_BASE_LINK_FRD,
+                                                      self._values['frame_prefix'])
             wr.wrench.force.z = -float(out.thrust_n)
             tx, ty, tz = (float(c) for c in out.torque_frd_nm)
             wr.wrench.torque.x, wr.wrench.torque.y, wr.wrench.torque.z = tx, ty, tz

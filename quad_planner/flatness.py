@@ -340,20 +340,28 @@ def _drag_pass(c: _Vehicle, f0, mj, ms, v_rel, a, j, yaw, it, speeds, S, Sd, Sdd
     omega, rho = sum w_i r_i and R, to new rotor speeds. Returns (R, T, Tdot, Tddot,
     omega, alpha, tau, w^2, new w, rho of the input speeds)."""
     kd, kz = c.k_d, c.k_z
+    v0, v1, v2 = v_rel
+    a0, a1, a2 = a
+    j0, j1, j2 = j
     if it == 1:
-        extra = (0.0, 0.0, 0.0)
+        e0 = e1 = e2 = 0.0
     else:
         # omega × rho is kept at the current time only (see module docstring).
-        e = _cross(w, rho)
+        wr = _cross(w, rho)
         xb, yb, zb = R
-        extra = (xb[0] * e[0] + yb[0] * e[1] + zb[0] * e[2],
-                 xb[1] * e[0] + yb[1] * e[1] + zb[1] * e[2],
-                 xb[2] * e[0] + yb[2] * e[1] + zb[2] * e[2])
-    u = [f - kd * (S * v + x) for f, v, x in zip(f0, v_rel, extra)]
-    du = [f - kd * (Sd * v + S * ak) for f, v, ak in zip(mj, v_rel, a)]
-    ddu = [f - kd * (Sdd * v + 2.0 * Sd * ak + S * jk) for f, v, ak, jk in zip(ms, v_rel, a, j)]
+        e0 = xb[0] * wr[0] + yb[0] * wr[1] + zb[0] * wr[2]      # R (omega × rho)
+        e1 = xb[1] * wr[0] + yb[1] * wr[1] + zb[1] * wr[2]
+        e2 = xb[2] * wr[0] + yb[2] * wr[1] + zb[2] * wr[2]
+    # u = -m (a - g e3) - k_d (S v_rel + R (omega × rho)), and its derivatives
+    u = (f0[0] - kd * (S * v0 + e0), f0[1] - kd * (S * v1 + e1), f0[2] - kd * (S * v2 + e2))
+    du = (mj[0] - kd * (Sd * v0 + S * a0), mj[1] - kd * (Sd * v1 + S * a1),
+          mj[2] - kd * (Sd * v2 + S * a2))
+    ddu = (ms[0] - kd * (Sdd * v0 + 2.0 * Sd * a0 + S * j0),
+           ms[1] - kd * (Sdd * v1 + 2.0 * Sd * a1 + S * j1),
+           ms[2] - kd * (Sdd * v2 + 2.0 * Sd * a2 + S * j2))
     R, Te, Ted, Tedd, w, al = _attitude(u, du, ddu, *yaw, xm)
     xb, yb, zb = R
+    wx, wy, wz = w
     v_b = (_dot(xb, v_rel), _dot(yb, v_rel), _dot(zb, v_rel))    # R^T v_rel
     a_b = (_dot(xb, a), _dot(yb, a), _dot(zb, a))                # R^T a
     wv = _cross(w, v_b)
@@ -363,26 +371,27 @@ def _drag_pass(c: _Vehicle, f0, mj, ms, v_rel, a, j, yaw, it, speeds, S, Sd, Sdd
     # second derivative of zeta: e3·d/dt [R^T a - w × v_b]
     ddzeta = _dot(zb, j) - _cross_z(w, a_b) - _cross_z(al, v_b) - _cross_z(w, a_b_dot)
     kk = kz - kd
-    P = c.P
-    rho = tuple(speeds[0] * P[0][k] + speeds[1] * P[1][k] + speeds[2] * P[2][k]
-                + speeds[3] * P[3][k] for k in range(3))
-    T = Te - kk * (S * zeta + _cross_z(w, rho))
+    # rho = sum w_i r_i, and the rotor drag torque tau_drag = sum r_i × F_i with
+    # F_i = -w_i D u_i at the hub r_i, u_i = v_b + omega × r_i (hub velocity, FRD)
+    rho0 = rho1 = rho2 = t0 = t1 = t2 = 0.0
+    for wi, (rx, ry, rz) in zip(speeds, c.P):
+        rho0 = rho0 + wi * rx
+        rho1 = rho1 + wi * ry
+        rho2 = rho2 + wi * rz
+        F0 = -wi * kd * (v_b[0] + (wy * rz - wz * ry))
+        F1 = -wi * kd * (v_b[1] + (wz * rx - wx * rz))
+        F2 = -wi * kz * (v_b[2] + (wx * ry - wy * rx))
+        t0 = t0 + (ry * F2 - rz * F1)
+        t1 = t1 + (rz * F0 - rx * F2)
+        t2 = t2 + (rx * F1 - ry * F0)
+    T = Te - kk * (S * zeta + (wx * rho1 - wy * rho0))
     Td = Ted - kk * (Sd * zeta + S * dzeta)
     Tdd = Tedd - kk * (Sdd * zeta + 2.0 * Sd * dzeta + S * ddzeta)
-    # Rotor i: F_i = -w_i D u_i at the hub r_i, u_i = v_b + omega × r_i (hub
-    # velocity, FRD); tau_drag = sum r_i × F_i.
-    td = (0.0, 0.0, 0.0)
-    for wi, r in zip(speeds, P):
-        wr = _cross(w, r)
-        F = (-wi * kd * (v_b[0] + wr[0]), -wi * kd * (v_b[1] + wr[1]),
-             -wi * kz * (v_b[2] + wr[2]))
-        rF = _cross(r, F)
-        td = (td[0] + rF[0], td[1] + rF[1], td[2] + rF[2])
     tau_rb = _rigid_body_torque(c, w, al)
-    tau = (tau_rb[0] - td[0], tau_rb[1] - td[1], tau_rb[2] - td[2])
+    tau = (tau_rb[0] - t0, tau_rb[1] - t1, tau_rb[2] - t2)
     wsq = _rotor_speeds_sq(c, T, tau)
     new = [xm.sqrt(xm.clip0(x)) for x in wsq]
-    return R, T, Td, Tdd, w, al, tau, wsq, new, rho
+    return R, T, Td, Tdd, w, al, tau, wsq, new, (rho0, rho1, rho2)
 
 
 # ---------------------------------------------------------------------------
@@ -450,7 +459,8 @@ def _flat_floats(sample, vehicle, drag, gravity_mps2, wind, max_iter, tol):
     for it in range(1, max_iter + 1):
         R, T, Td, Tdd, w, al, tau, wsq, new, rho = _drag_pass(
             c, f0, mj, ms, v_rel, a, j, yw, it, speeds, S, Sd, Sdd, rho, w, R, _FLOAT)
-        change = max(abs(x - y) for x, y in zip(new, speeds))
+        change = max(abs(new[0] - speeds[0]), abs(new[1] - speeds[1]),
+                     abs(new[2] - speeds[2]), abs(new[3] - speeds[3]))
         speeds = new
         S = speeds[0] + speeds[1] + speeds[2] + speeds[3]
         Sd, Sdd = _speed_sum_derivs(c, speeds, Td, Tdd, _FLOAT)

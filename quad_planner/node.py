@@ -60,7 +60,7 @@ from quad_core.types import Setpoint, TrajectorySample, VehicleState
 from quad_core.vehicle import VehicleParams, load_vehicle
 from quad_planner.feasibility import FeasibilityError, FeasibilityLimits, ensure_feasible
 from quad_planner.flatness import flat_to_setpoint
-from quad_planner.minsnap import MinSnapTrajectory
+from quad_planner.minsnap import MinSnapTrajectory, solve_min_derivative
 from quad_planner.trajectories import (Circle, Figure8, Helix, Hover, Line, TakeoffLand,
                                        Trajectory, TrajectorySequence, YawMode)
 from quad_ros import common, conversions, qos
@@ -136,6 +136,8 @@ PARAMETERS: dict[str, tuple] = {
                              'approach segment is prepended [m]'),
     'geofence_min': (_DEFAULT_FENCE_MIN_NED, 'vec3', 'geofence box lower corner [m] (input_frame)'),
     'geofence_max': (_DEFAULT_FENCE_MAX_NED, 'vec3', 'geofence box upper corner [m] (input_frame)'),
+    'frame_prefix': ('', None, "per-vehicle frame id prefix of the published frames, e.g. "
+                     "'uav1/' (as the sim's); read-only"),
 }
 
 #: Parameters whose default depends on input_frame (position vectors / lists).
@@ -370,37 +372,86 @@ def _slow_enough_for_yaw(tr: MinSnapTrajectory, yaw0: float, yaws, s: PlannerSet
     return tr
 
 
+def _moving(x: TrajectorySample) -> bool:
+    return max(float(np.linalg.norm(v)) for v in (x.v_ned_mps, x.a_ned_mps2, x.j_ned_mps3)) > 1e-6
+
+
+def _peaks(tr: MinSnapTrajectory) -> tuple[float, float]:
+    t = np.linspace(0.0, tr.duration_s, 60 * len(tr.segment_times_s) + 1)
+    return (float(np.max(np.linalg.norm(tr.poly.derivative_array(t, 1), axis=1))),
+            float(np.max(np.linalg.norm(tr.poly.derivative_array(t, 2), axis=1))))
+
+
+def _stop(start: TrajectorySample, s: PlannerSettings) -> MinSnapTrajectory:
+    """Minimum-snap segment from a moving reference state (p, v, a, j, yaw rates) to
+    rest at its natural stopping point: the end position minimising the snap cost
+    for the segment time (the cost is quadratic in it, per axis; found from three
+    solves of quad_planner.minsnap.solve_min_derivative). The time starts at
+    2 |v| / a_max and grows until the peaks meet v_max and a_max.
+
+    (Pinning the start acceleration and jerk on a long segment to a fixed far point
+    makes a 7th-order polynomial swing out, more so the longer it gets; braking
+    first and then a rest-to-rest approach avoids that.)"""
+    p0 = start.p_ned_m
+    d0 = np.array([start.v_ned_mps, start.a_ned_mps2, start.j_ned_mps3])
+    T = max(0.3, 2.0 * float(np.linalg.norm(start.v_ned_mps)) / s.a_max_mps2)
+    tr = None
+    for _ in range(25):
+        h = 1.0 + float(np.linalg.norm(start.v_ned_mps)) * T
+        end = np.empty(3)
+        for ax in range(3):
+            c = [solve_min_derivative(np.array([[0.0], [e]]), [T], 4, d0[:, ax:ax + 1]).cost(4)
+                 for e in (0.0, h, 2.0 * h)]
+            A = (c[2] - 2.0 * c[1] + c[0]) / (2.0 * h * h)
+            B = (c[1] - c[0]) / h - A * h
+            end[ax] = p0[ax] - B / (2.0 * A)
+        yaw_end = start.yaw_rad + 0.5 * start.yaw_rate_radps * T
+        tr = MinSnapTrajectory(np.array([p0, end]), [T], start_vel_ned_mps=d0[0],
+                               start_acc_ned_mps2=d0[1], start_jerk_ned_mps3=d0[2],
+                               yaw=[start.yaw_rad, yaw_end],
+                               start_yaw_rate_radps=start.yaw_rate_radps,
+                               start_yaw_acc_radps2=start.yaw_acc_radps2)
+        v, a = _peaks(tr)
+        if v <= s.v_max_mps * 1.001 and a <= s.a_max_mps2 * 1.001:
+            break
+        T *= 1.25
+    return tr
+
+
 def _approach(start: TrajectorySample, end: TrajectorySample, s: PlannerSettings) -> Trajectory:
-    """Minimum-snap segment from ``start`` (any p, v, a, j, yaw) to ``end`` matching its
-    position, velocity, acceleration and jerk (yaw turned within yaw_rate_max)."""
+    """Minimum-snap path from the reference state ``start`` to ``end`` (matching its
+    position, velocity, acceleration and jerk), within v_max / a_max, the yaw turned
+    within yaw_rate_max. A moving start brakes to rest first (:func:`_stop`)."""
+    if _moving(start):
+        brake = _stop(start, s)
+        rest = brake.sample(brake.duration_s)
+        return TrajectorySequence([brake, _approach(rest_sample(rest.p_ned_m, rest.yaw_rad),
+                                                    end, s)])
     d = float(np.linalg.norm(end.p_ned_m - start.p_ned_m))
     dyaw = wrap_angle(end.yaw_rad - start.yaw_rad)
-    # Long distances are split into segments along the straight line: one polynomial
-    # over a long time with a pinned non-zero start acceleration / jerk swings far out
-    # (the time refinement then diverges); free interior derivatives keep it local.
+    # long distances: split along the straight line (keeps the path straight)
     seg_m = max(2.0 * s.v_max_mps ** 2 / s.a_max_mps2, 1.0)
     n = max(1, int(math.ceil(d / seg_m)))
     u = np.linspace(0.0, 1.0, n + 1)
     W = start.p_ned_m[None, :] + u[:, None] * (end.p_ned_m - start.p_ned_m)[None, :]
     yaws = list(start.yaw_rad + u * dyaw)
-    common = dict(start_vel_ned_mps=start.v_ned_mps, start_acc_ned_mps2=start.a_ned_mps2,
-                  start_jerk_ned_mps3=start.j_ned_mps3, end_vel_ned_mps=end.v_ned_mps,
-                  end_acc_ned_mps2=end.a_ned_mps2, end_jerk_ned_mps3=end.j_ned_mps3,
-                  yaw=yaws, start_yaw_rate_radps=start.yaw_rate_radps,
-                  start_yaw_acc_radps2=start.yaw_acc_radps2)
+    common = dict(end_vel_ned_mps=end.v_ned_mps, end_acc_ned_mps2=end.a_ned_mps2,
+                  end_jerk_ned_mps3=end.j_ned_mps3, yaw=yaws)
+    T_need = max(_yaw_time_s(dyaw, s), 2.0 * float(np.linalg.norm(end.v_ned_mps)) / s.a_max_mps2)
     if d > 1e-3:
         tr = MinSnapTrajectory(W, v_max_mps=s.v_max_mps, a_max_mps2=s.a_max_mps2, **common)
-        T = float(tr.duration_s)
+        if tr.duration_s < T_need:
+            tr = tr.time_scaled(T_need / tr.duration_s)
     else:
-        # No distance to allocate time from: time by the velocity change and the yaw turn.
-        tr, T = None, 0.0
-    dv = float(np.linalg.norm(end.v_ned_mps - start.v_ned_mps))
-    T_need = max(_yaw_time_s(dyaw, s), 2.0 * dv / s.a_max_mps2, 0.5 if tr is None else 0.0)
-    if tr is None or T_need > T:
-        if tr is None:
-            tr = MinSnapTrajectory(W[[0, -1]], [T_need], **dict(common, yaw=[yaws[0], yaws[-1]]))
-        else:
-            tr = tr.time_scaled(T_need / T)
+        # no distance to allocate time from: timed by the yaw turn / velocity change
+        tr = MinSnapTrajectory(W[[0, -1]], [max(T_need, 0.5)],
+                               **dict(common, yaw=[yaws[0], yaws[-1]]))
+    for _ in range(10):      # refinement is approximate when the end is not at rest
+        v, a = _peaks(tr)
+        k = max(v / s.v_max_mps, math.sqrt(a / s.a_max_mps2))
+        if k <= 1.0:
+            break
+        tr = tr.time_scaled(1.01 * k)
     return tr
 
 
@@ -591,7 +642,8 @@ def parameter_specs(input_frame: str = 'ned') -> list:
             kw['choices'] = rng
         elif isinstance(rng, tuple):
             kw['min'], kw['max'] = rng
-        specs.append(common.ParamSpec(name, d, desc, read_only=(name == 'vehicle'), **kw))
+        specs.append(common.ParamSpec(name, d, desc, read_only=name in ('vehicle', 'frame_prefix'),
+                                      **kw))
     return specs
 
 
@@ -721,18 +773,18 @@ class PlannerNode(Node):
         times, sps = self.plan.horizon(t_start_ns, s.horizon_points)
         o = self.plan.origin_ns
         self._pub_sp.publish(conversions.setpoints_to_trajectory(
-            sps, o, [t - o for t in times]))
+            sps, o, [t - o for t in times], frame_prefix=self._values['frame_prefix']))
         self._last_horizon = (times[0], times[-1])
 
     def _publish_path(self):
         plan = self.plan
         msg = Path()
-        msg.header.frame_id = FRAME_MAP
+        msg.header.frame_id = conversions.frame_id(FRAME_MAP, self._values['frame_prefix'])
         msg.header.stamp = conversions.ns_to_time(plan.origin_ns)
         for t in plan.path_times_s(self.settings.path_dt_s):
             smp = plan.trajectory.sample(float(t))
             ps = PoseStamped()
-            ps.header.frame_id = FRAME_MAP
+            ps.header.frame_id = msg.header.frame_id
             ps.header.stamp = conversions.ns_to_time(plan.origin_ns + int(round(t * 1e9)))
             x, y, z = ned_to_enu(smp.p_ned_m)
             ps.pose.position.x, ps.pose.position.y, ps.pose.position.z = x, y, z

@@ -10,12 +10,15 @@ Usage::
 What is measured
 ----------------
 * Per topic: message count, rate, largest gap and the number of gaps longer than twice the
-  nominal period (the median interval), on the MCAP log time (the recorder's receive time).
+  nominal period (the median positive interval), on the MCAP log time (the recorder's
+  receive time: sim time when it ran with use_sim_time, else the wall clock; the report
+  says which).
 * Tracking, on the vehicle's ``odom_ned`` (nav_msgs/Odometry map_ned -> base_link_frd)
   against its ``setpoint`` (trajectory_msgs/MultiDOFJointTrajectory): position error
   e_p = p - p_ref (NED, m), velocity error e_v = R_ned_frd v_frd - v_ref (NED, m/s), attitude
-  error angle(q_ned_frd, q_ned_frd_des) (rad) and yaw error wrap(yaw - yaw_des) (rad): RMS,
-  max |.| and mean per axis and of the norm.
+  error angle(q_ned_frd, q_ned_frd_des) (rad) and yaw error wrap(yaw(q_ned_frd) - yaw_des)
+  (rad, yaw_des = the setpoint's flat output yaw): RMS, max |.| and mean per axis and of
+  the norm.
 * Motor saturation: fraction of ``motor_speeds`` commands at the vehicle's rotor speed
   max / min (within ``--sat-tol`` of the range).
 * Ground contacts and crashes from odometry (see :class:`GroundMonitor`).
@@ -23,7 +26,8 @@ What is measured
 
 Matching setpoints to odometry
 ------------------------------
-Each setpoint message contributes points at ``header.stamp + time_from_start`` (integer ns).
+Each setpoint message (a horizon, quad_ros.conversions encoding) contributes points at
+``header.stamp + time_from_start`` (integer ns).
 The reference timeline holds, for each time, the point of the newest message (by header
 stamp) covering it: a message replaces the points of older messages from its first point on
 (a new horizon supersedes the old plan's tail). For an odometry message stamped t:
@@ -37,6 +41,13 @@ stamp) covering it: a message replaces the points of older messages from its fir
 
 An odometry sample is resolved once a setpoint message stamped at or after t has been read
 (so later-arriving messages of the same time are used), or 1 s of stamps later, or at the end.
+(The controller node instead takes the most recently *received* horizon covering t; in
+lockstep both give the same point. ``replay --controller-in-the-loop`` uses the node's rule.)
+
+Decoding: the stack messages are read straight from their CDR bytes (:class:`FastDecoder`,
+about 10x faster than rclpy deserialization), with the validation of quad_ros.conversions;
+``--exact-decoder`` decodes with rclpy + quad_ros.conversions instead (same results).
+Messages either decoder rejects are counted per topic and make the report partial.
 
 Exit codes: 0 complete; 1 nothing could be analysed (bad path, not MCAP, empty, corrupt,
 output dir exists...); 2 bad command line; 3 partial results (truncated recording, or stack
@@ -1513,8 +1524,10 @@ def _f(x, fmt='{:.4g}'):
 
 
 def format_report(r: AnalysisReport) -> str:
+    base = {True: 'wall clock', False: 'sim time', None: '-'}[r.log_time_is_wall]
     L = [f'recording: {r.recording}' + ('' if r.complete else '  (PARTIAL)'),
-         f'namespace: {r.namespace or "/"}   messages: {r.messages}   bytes: {r.bytes}']
+         f'namespace: {r.namespace or "/"}   messages: {r.messages}   bytes: {r.bytes}   '
+         f'log time: {base}']
     for p in r.problems:
         L.append(f'  ! {p}')
     for w in r.warnings:
@@ -1639,6 +1652,8 @@ def _parser() -> argparse.ArgumentParser:
                    help='tilt on the ground above which a contact is a crash (default 60)')
     p.add_argument('--progress', action='store_true', default=None,
                    help='progress bar on stderr even when it is not a terminal')
+    p.add_argument('--exact-decoder', action='store_true',
+                   help='decode with rclpy + quad_ros.conversions (slower) instead of the fast decoder')
     return p
 
 
@@ -1649,7 +1664,7 @@ def _opts(a) -> AnalysisOptions:
             raise RecordingError('bad_option', '--' + name.replace('_', '-'), f'must be >= 0, got {v}')
     return AnalysisOptions(a.vehicle, a.rotor_min, a.rotor_max, a.sat_tol, a.match_tolerance,
                            a.namespace, a.contact_height, a.crash_speed, a.crash_tilt,
-                           progress=a.progress)
+                           progress=a.progress, fast_decode=not a.exact_decoder)
 
 
 def _check_out(out: str | None, overwrite: bool):
@@ -1674,14 +1689,19 @@ def main(argv=None) -> int:
         except VehicleConfigError as e:
             raise RecordingError('bad_option', '--vehicle', str(e)) from None
         if b is None:
-            print(json.dumps(a.to_dict(), indent=2) if args.json else format_report(a))
+            text = json.dumps(a.to_dict(), indent=2) if args.json else format_report(a)
         elif args.json:
             doc = {'schema': JSON_COMPARE_SCHEMA, 'a': a.to_dict(), 'b': b.to_dict(),
                    'diff': {n: d for n, _, _, d in compare_rows(a, b)}}
-            print(json.dumps(_jsonable(doc), indent=2))
+            text = json.dumps(_jsonable(doc), indent=2)
         else:
-            print(format_compare(a, b))
-        sys.stdout.flush()
+            text = format_compare(a, b)
+        try:
+            print(text)
+            sys.stdout.flush()
+        except BrokenPipeError:
+            # stdout closed early (| head): not an error; the figures are still written
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         if args.out:
             from quad_record import plots
             try:
@@ -1697,10 +1717,6 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print('analyze: interrupted', file=sys.stderr)
         return 130
-    except BrokenPipeError:
-        # stdout closed early (| head): not an error; silence the flush at exit
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return EXIT_OK
     except Exception as e:  # noqa: BLE001  last resort: one line, never a traceback
         if os.environ.get('QUAD_DEBUG'):
             raise

@@ -52,6 +52,16 @@ def _path3d(ax, s, color=None, label_prefix=''):
 
 
 def _finish_3d(ax):
+    # metric aspect (a 5 mm altitude wobble must not look like a 1 m climb), with a
+    # floor on the vertical extent so a level flight still shows some height
+    lims = [ax.get_xlim3d(), ax.get_ylim3d(), ax.get_zlim3d()]
+    ext = [max(hi - lo, 1e-6) for lo, hi in lims]
+    horiz = max(ext[0], ext[1])
+    if ext[2] < 0.2 * horiz:
+        mid = 0.5 * sum(lims[2])
+        ax.set_zlim3d(mid - 0.1 * horiz, mid + 0.1 * horiz)
+        ext[2] = 0.2 * horiz
+    ax.set_box_aspect(ext)
     ax.set_xlabel('East [m]')
     ax.set_ylabel('North [m]')
     ax.set_zlabel('Altitude -z_ned [m]')

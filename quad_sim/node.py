@@ -283,14 +283,11 @@ class DynamicsNode(Node):
         self._next_gps_ns = 0
         self._flat = None
         self._set_initial()
-        self._cmd = self._failsafe_cmd()
         self._failsafe = False
-        self._failsafe_reason = ''
         self._commands_accepted = 0
         self._latest_cmd = None          # realtime: (speeds, wall time)
         self._publish_state()
         if s.mode == 'lockstep':
-            self._awaiting = True
             now = time.monotonic()
             self._wait_since = now
             self._last_send = now
@@ -302,8 +299,6 @@ class DynamicsNode(Node):
             self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog,
                                                clock=self._steady)
         else:
-            self._awaiting = False
-            self._said_no_cmd = False
             self._step_timer = self.create_timer(self._tick_period(), self._on_realtime_tick,
                                                  clock=self._steady)
         self.get_logger().info(
@@ -312,7 +307,10 @@ class DynamicsNode(Node):
 
     # -- state ------------------------------------------------------------
     def _set_initial(self):
+        """Initial state (crash flag cleared, sim time kept); the held command is the
+        initial rotor speeds (it only matters for the IMU with motor_lag off)."""
         self._flat = state_to_array(initial_state(self._settings, self._vehicle)).tolist()
+        self._cmd = self._flat[13:17]
         self._dyn.reset(self._t_ns * 1e-9)
 
     def _failsafe_cmd(self):
@@ -377,7 +375,7 @@ class DynamicsNode(Node):
         if self._settings.mode == 'realtime':
             self._latest_cmd = (w, time.monotonic())
             return
-        if stamp != self._t_ns or not self._awaiting:
+        if stamp != self._t_ns:
             if stamp > self._t_ns:
                 self._rejections.reject('future_stamp', f'stamp {stamp} ns is ahead of the '
                                         f'latest state t={self._t_ns} ns')
@@ -428,7 +426,6 @@ class DynamicsNode(Node):
 
     def _enter_failsafe(self, reason):
         self._failsafe = True
-        self._failsafe_reason = reason
         self.get_logger().warning(
             f'failsafe ({self._settings.failsafe_mode}): {reason}; stepping on at '
             f'{self._settings.real_time_factor:g}x real time until commands answer the '
@@ -474,10 +471,8 @@ class DynamicsNode(Node):
             # is the state at t_{k+1}.
             self._t_ns += self._settings.control_period_ns
         self._set_initial()
-        self._cmd = self._failsafe_cmd()
         self._publish_state()
         if self._settings.mode == 'lockstep':
-            self._awaiting = True
             self._wait_since = self._last_send = time.monotonic()
         response.success = True
         response.message = f'reset to the initial state at t={self._t_ns * 1e-9:.3f} s'

@@ -405,6 +405,17 @@ def test_rosbag2_directory_and_absolute_topics(rec_dir, flight):
     d2.mkdir()
     shutil.copy(d / 'bagdir_0.mcap', d2 / 'x.mcap')
     assert analyze_recording(d2).messages == r.messages
+    # split bag: two files listed in metadata.yaml, read in that order (channel ids per file)
+    d4 = rec_dir / 'split_dir'
+    d4.mkdir()
+    t1 = write_synthetic_flight(d4 / 'split_0.mcap', SyntheticFlight(duration_s=0.3, t0_s=10.0))
+    t2 = write_synthetic_flight(d4 / 'split_1.mcap', SyntheticFlight(duration_s=0.3, t0_s=10.3))
+    (d4 / 'metadata.yaml').write_text('rosbag2_bagfile_information:\n  storage_identifier: mcap\n'
+                                      '  relative_file_paths: [split_0.mcap, split_1.mcap]\n')
+    rs = analyze_recording(d4)
+    assert rs.messages == sum(t1.counts.values()) + sum(t2.counts.values())
+    assert rs.tracking.matched['exact'] == len(t1.t_ns) + len(t2.t_ns)
+    assert rs.topics['/quad1/odom_ned'].gaps_over_2x == 0     # continuous across the split
     # sqlite3 bags are refused with a clear message
     d3 = rec_dir / 'sqlite_dir'
     d3.mkdir()
