@@ -713,24 +713,72 @@ def _stop_groups(children: list[Child]) -> list[list[Child]]:
     return [g for g in (by({'sim'}), by({'planner', 'controller'}), by({'recorder'})) if g]
 
 
+#: The simulator's state topics (relative), their types and quad_ros.qos profiles.
+SIM_TOPICS = (('odom_ned', 'nav_msgs.msg', 'Odometry', 'STATE_QOS'),
+              ('odom', 'nav_msgs.msg', 'Odometry', 'STATE_QOS'),
+              ('imu', 'sensor_msgs.msg', 'Imu', 'STATE_QOS'),
+              ('gps', 'sensor_msgs.msg', 'NavSatFix', 'STATE_QOS'))
+
+
+def clock_topic_of(spec: NodeSpec) -> str:
+    for r in spec.remaps:
+        if r.startswith('/clock:='):
+            return r[len('/clock:='):]
+    return '/clock'
+
+
+def sim_topics(specs: list[NodeSpec]) -> list[tuple[str, str, str, str]]:
+    """(absolute topic, module, type, qos name) of every simulator of ``specs``."""
+    out = []
+    for s in specs:
+        if s.role == 'sim':
+            ns = s.namespace.rstrip('/')
+            out += [(f'{ns}/{t}', m, c, q) for t, m, c, q in SIM_TOPICS]
+            out.append((clock_topic_of(s), 'rosgraph_msgs.msg', 'Clock', 'CLOCK_PUB_QOS'))
+    return out
+
+
+def announce_sim_topics(node, specs: list[NodeSpec]) -> list:
+    """Publishers (never used) on the simulators' topics, with the simulator's types and
+    QoS, created on ``node`` before the simulators start.
+
+    Why: the recorder subscribes to a topic only once it sees a publisher, and the lockstep
+    starts as soon as a simulator sees its controller, without waiting for observers; a
+    recorder that discovers the simulator's topics only then (DDS discovery can take
+    seconds on a loaded machine) misses the first seconds of the flight. Announced topics
+    are subscribed to beforehand, and the simulator's writers match those subscriptions
+    when it starts. (Removable once the simulator can start paused.)"""
+    import importlib
+
+    from quad_ros import qos
+    pubs = []
+    for topic, module, cls, q in sim_topics(specs):
+        msg = getattr(importlib.import_module(module), cls)
+        pubs.append(node.create_publisher(msg, topic, getattr(qos, q)))
+    return pubs
+
+
 def stack_ready(node, specs: list[NodeSpec]) -> bool:
     """True when the graph (as ``node`` sees it) shows every non-simulator node of
     ``specs``, each controller subscribed to its setpoint topic and, when recording, the
-    recorder subscribed to each vehicle's setpoint, motor_speeds and planned_path: then the
-    simulators can start (their states reach everyone, and the recorder misses nothing
-    published so far)."""
+    recorder subscribed to each vehicle's setpoint, motor_speeds and planned_path and to
+    the simulators' (announced, see :func:`announce_sim_topics`) topics: then the
+    simulators can start, and the recorder misses nothing they publish."""
     have = {f'{ns.rstrip("/")}/{n}' for n, ns in node.get_node_names_and_namespaces()}
     if not {s.fqn for s in specs if s.role != 'sim'} <= have:
         return False
+
+    def subs(topic):
+        return {i.node_name for i in node.get_subscriptions_info_by_topic(topic)}
     rec = any(s.role == 'recorder' for s in specs)
     for ns in sorted({s.namespace for s in specs if s.role == 'controller'}):
-        def subs(topic):
-            return {i.node_name for i in node.get_subscriptions_info_by_topic(topic)}
         if 'controller' not in subs(f'{ns}/setpoint'):
             return False
         if rec and not all('recorder' in subs(f'{ns}/{t}')
                            for t in ('setpoint', 'motor_speeds', 'planned_path')):
             return False
+    if rec and not all('recorder' in subs(t) for t, *_ in sim_topics(specs)):
+        return False
     return True
 
 
@@ -785,6 +833,7 @@ def run(cfg: RunConfig) -> int:
     try:
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         monitor = Monitor([v.clock_topic for v in cfg.vehicles])
+        announced = [] if cfg.composed else announce_sim_topics(monitor.node, specs)
         for gi, group in enumerate(groups):
             for c in group:
                 c.start(env)
@@ -796,6 +845,8 @@ def run(cfg: RunConfig) -> int:
                         break
                 if interrupt.count or unexpected_exits():
                     break
+        for p in announced:
+            monitor.node.destroy_publisher(p)
         goal_ns = (int(round(cfg.scenario.goal_time_s * 1e9))
                    if cfg.scenario.goal_enu_m is not None else None)
         last_change = time.monotonic()

@@ -73,7 +73,7 @@ def main(argv=None) -> int:
     from rclpy.executors import ExternalShutdownException
 
     from quad_core.vehicle import VehicleConfigError
-    from quad_mission.cli import NodeSpec, stack_ready
+    from quad_mission.cli import NodeSpec, announce_sim_topics, stack_ready
     from quad_record.bag import BagError
 
     import signal
@@ -101,10 +101,18 @@ def main(argv=None) -> int:
                 if d['role'] == 'recorder':
                     recorders.append(n)
             # stack_ready needs the planned node names: rebuild them from the args.
-            specs = [NodeSpec(d['role'], _namespace_of(d['args']), None) for d in first]
+            specs = [NodeSpec(d['role'], _namespace_of(d['args']), None,
+                              remaps=tuple(_remaps_of(d['args']))) for d in doc]
             if nodes:
+                # The simulators' topics announced first, so the recorder is subscribed to
+                # them before the lockstep starts (see quad_mission.cli.announce_sim_topics).
+                announcer = rclpy.create_node('quad_flight_composed')
+                nodes.append(announcer)
+                pubs = announce_sim_topics(announcer, specs)
                 _spin_until(ex, ctx, lambda: stack_ready(nodes[0], specs), STACK_TIMEOUT_S,
                             stop)
+                for p in pubs:
+                    announcer.destroy_publisher(p)
             for d in doc:
                 if d['role'] == 'sim':
                     n = make_node('sim', d['args'])
@@ -131,6 +139,11 @@ def main(argv=None) -> int:
             n.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def _remaps_of(args: list) -> list:
+    return [args[i + 1] for i, a in enumerate(args[:-1])
+            if a == '-r' and not args[i + 1].startswith('__ns:=')]
 
 
 def _namespace_of(args: list) -> str:

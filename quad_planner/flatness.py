@@ -292,12 +292,14 @@ def _attitude(u, du, ddu, cy, sy, dyaw, ddyaw, xm):
     c_xx = cy * xb[0] + sy * xb[1]          # x_c·x_b
     c_yy = cy * yb[1] - sy * yb[0]          # y_c·y_b
     c_yz = cy * z[1] - sy * z[0]            # y_c·z_b
+    # yaw constraint y_c·x_b = 0 differentiated: -psi_dot c_xx + w_z c_yy - w_y c_yz = 0
     wz = (dyaw * c_xx + wy * c_yz) / c_yy
 
     # v = R^T ü - 2 Tdot (omega × e3) - T omega × (omega × e3), omega × e3 = (w_y, -w_x, 0)
     v0 = _dot(xb, ddu) - 2.0 * Td * wy - T * (wz * wx)
     v1 = _dot(yb, ddu) + 2.0 * Td * wx - T * (wz * wy)
     Tdd = _dot(z, ddu) + T * (wx * wx + wy * wy)
+    # ... = T (alpha × e3) + Tddot e3 = (T alpha_y, -T alpha_x, Tddot)
     ay = v0 / T
     ax = -v1 / T
     # Second derivative of the yaw constraint. d/dt x_c = psi_dot y_c,
@@ -450,6 +452,8 @@ def _flat_floats(sample, vehicle, drag, gravity_mps2, wind, max_iter, tol):
         S = speeds[0] + speeds[1] + speeds[2] + speeds[3]
         return R, T, Td, Tdd, w, al, tau, wsq, speeds, S, 0
 
+    # Fixed point on the rotor speeds, from hover speeds every time: no warm start
+    # from an earlier sample, so the result depends on this sample only.
     v_rel = v if wind is None else (v[0] - wind[0], v[1] - wind[1], v[2] - wind[2])
     h = c.hover_radps
     speeds = [h, h, h, h]
@@ -469,6 +473,12 @@ def _flat_floats(sample, vehicle, drag, gravity_mps2, wind, max_iter, tol):
     return R, T, Td, Tdd, w, al, tau, wsq, speeds, S, it
 
 
+def _check_iteration(max_iter, tol):
+    if not (isinstance(max_iter, int) and max_iter >= 1 and math.isfinite(tol) and tol >= 0):
+        raise ValueError(f'need an integer max_iter >= 1 and a finite tol >= 0, '
+                         f'got {max_iter!r}, {tol!r}')
+
+
 def _R_array(R) -> np.ndarray:
     (x0, x1, x2), (y0, y1, y2), (z0, z1, z2) = R
     return np.array([[x0, y0, z0], [x1, y1, z1], [x2, y2, z2]])
@@ -486,6 +496,7 @@ def flat_state(sample: TrajectorySample, vehicle: VehicleParams, drag: bool = Fa
     Raises ValueError for malformed samples and FlatnessSingularityError where the
     attitude is undefined.
     """
+    _check_iteration(max_iter, tol)
     R, T, Td, Tdd, w, al, tau, wsq, speeds, S, it = _flat_floats(
         sample, vehicle, drag, gravity_mps2, _wind(wind_ned_mps), max_iter, tol)
     return FlatState(_R_array(R), T, Td, Tdd, np.array(w), np.array(al), np.array(tau),
@@ -526,20 +537,21 @@ def _gather(samples):
     try:
         if not all(isinstance(s, TrajectorySample) for s in samples):
             return None
-        X = np.array([(s.p_ned_m, s.v_ned_mps, s.a_ned_mps2, s.j_ned_mps3, s.s_ned_mps4)
-                      for s in samples], dtype=float)
-        yaw = [(s.yaw_rad, s.yaw_rate_radps, s.yaw_acc_radps2) for s in samples]
+        vecs = []
+        for k in _VEC_FIELDS:
+            A = np.array([getattr(s, k) for s in samples], dtype=float)
+            if A.shape != (n, 3) or not np.isfinite(A).all():
+                return None
+            A = np.ascontiguousarray(A.T)
+            vecs.append((A[0], A[1], A[2]))
+        yaw = [[getattr(s, k) for s in samples] for k in _YAW_FIELDS]
     except (TypeError, ValueError):
-        return None
-    if X.shape != (n, 5, 3) or not np.isfinite(X).all():
         return None
     for y in yaw:
         for x in y:
             if not (isinstance(x, (int, float, np.floating)) and math.isfinite(x)):
                 return None
-    X = np.ascontiguousarray(X.transpose(1, 2, 0))       # (5, 3, N)
-    vecs = tuple((X[k, 0], X[k, 1], X[k, 2]) for k in range(5))
-    return vecs, [[float(x) for x in y] for y in zip(*yaw)]
+    return vecs, [[float(x) for x in y] for y in yaw]
 
 
 def _batch(samples, vehicle, drag, gravity_mps2, wind, max_iter, tol):
@@ -627,6 +639,7 @@ def flat_state_batch(samples, vehicle: VehicleParams, drag: bool = False,
     About 1.5 us per sample without drag, 5 us with drag, for a few hundred samples.
     Malformed or singular samples: the samples are redone one by one, so the first
     bad one raises exactly the error of :func:`flat_state`."""
+    _check_iteration(max_iter, tol)
     samples = list(samples)
     n = len(samples)
     wind = _wind(wind_ned_mps)

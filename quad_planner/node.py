@@ -529,7 +529,8 @@ def plan_from_goal(s: PlannerSettings, vehicle: VehicleParams, start: Trajectory
     g = np.asarray(goal_ned_m, dtype=float)
     if not s.inside_geofence(g):
         raise PlanError(f'goal p_ned = {np.round(g, 3).tolist()} m is outside the geofence '
-                        f'{s.geofence_min_ned_m.tolist()} .. {s.geofence_max_ned_m.tolist()} (map_ned)')
+                        f'{s.geofence_min_ned_m.tolist()} .. {s.geofence_max_ned_m.tolist()} '
+                        '(map_ned)')
     yaw_goal = start.yaw_rad + wrap_angle(goal_yaw_ned_rad - start.yaw_rad)
     end = rest_sample(g, yaw_goal)
     tr = _approach(start, end, s)

@@ -174,8 +174,8 @@ def declare_parameters(node, specs: Sequence[ParamSpec],
             m = re.search(r'Reason: (.*): ' + re.escape(s.name) + '$', str(e), re.S)
             reason = (m.group(1) if m else str(e)).replace('\n', ' ')
             rng = s.range_text()
-            raise StartupError(f'parameter {s.name!r}: {reason}'
-                               + (f' (allowed {rng})' if rng and 'range' in reason else '')) from None
+            allowed = f' (allowed {rng})' if rng and 'range' in reason else ''
+            raise StartupError(f'parameter {s.name!r}: {reason}{allowed}') from None
         except ParameterException as e:
             raise StartupError(f'parameter {s.name!r}: {e}') from None
     state['declared'] = True

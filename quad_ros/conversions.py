@@ -475,7 +475,8 @@ def trajectory_to_setpoints(msg: MultiDOFJointTrajectory, vehicle: VehicleParams
     Raises MessageRejected."""
     _check_frame(msg.header.frame_id, FRAME_MAP_NED, frame_prefix, 'header.frame_id')
     if tuple(msg.joint_names) != SETPOINT_JOINTS:
-        _reject('names', f'joint_names must be {list(SETPOINT_JOINTS)}, got {list(msg.joint_names)}')
+        _reject('names', f'joint_names must be {list(SETPOINT_JOINTS)}, '
+                f'got {list(msg.joint_names)}')
     if len(msg.points) == 0:
         _reject('size', 'a setpoint trajectory needs at least one point')
     stamp = time_to_ns(msg.header.stamp)
@@ -595,7 +596,8 @@ def navsat_fix_to_geopoint(msg: NavSatFix) -> GeoPoint:
     if msg.status.status < NavSatStatus.STATUS_FIX:
         _reject('range', f'NavSatFix has no fix (status {msg.status.status})')
     if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)):
-        _reject('non_finite', f'latitude/longitude/altitude must be finite, got {lat}, {lon}, {alt}')
+        _reject('non_finite',
+                f'latitude/longitude/altitude must be finite, got {lat}, {lon}, {alt}')
     if abs(lat) > 90.0:
         _reject('range', f'latitude must be in [-90, 90] deg, got {lat}')
     return GeoPoint.from_deg(lat, lon, alt)

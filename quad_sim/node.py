@@ -103,7 +103,8 @@ def _nonneg_vec3(name):
 
 PARAMETERS = (
     ParamSpec('mode', 'lockstep', 'lockstep: advance only on the command answering the '
-              'latest state; realtime: step on a wall-clock timer', choices=('lockstep', 'realtime'),
+              'latest state; realtime: step on a wall-clock timer',
+              choices=('lockstep', 'realtime'),
               read_only=True),
     ParamSpec('physics_rate_hz', 1000, 'RK4 integration rate [Hz]; 1e9 / rate must be an '
               'integer number of nanoseconds', min=10, max=100000, read_only=True),
@@ -140,7 +141,8 @@ PARAMETERS = (
     ParamSpec('wind_ned_mps', [0.0, 0.0, 0.0], 'constant wind (air velocity) in NED [m/s]',
               validator=_vec3('wind_ned_mps')),
     ParamSpec('gust_sigma_ned_mps', [0.0, 0.0, 0.0], 'gust standard deviation per NED axis '
-              '[m/s] (all 0 = no gusts; quad_sim.wind)', validator=_nonneg_vec3('gust_sigma_ned_mps')),
+              '[m/s] (all 0 = no gusts; quad_sim.wind)',
+              validator=_nonneg_vec3('gust_sigma_ned_mps')),
     ParamSpec('gust_seed', 0, 'seed of the gust field', min=0),
     ParamSpec('rotor_drag', True, 'linear rotor drag (Faessler 2018) on/off'),
     ParamSpec('body_drag', True, 'quadratic body drag on/off (vehicle.body_drag)'),
@@ -410,7 +412,8 @@ class DynamicsNode(Node):
             if not self._said_waiting:
                 self._said_waiting = True
                 self.get_logger().info(f'waiting for a {self._cmd_topic} publisher '
-                                       f'(lockstep: holding the state at t={self._t_ns * 1e-9:.3f} s)')
+                                       '(lockstep: holding the state at '
+                                       f't={self._t_ns * 1e-9:.3f} s)')
             return
         if self._failsafe:
             return

@@ -77,8 +77,8 @@ class Proc:
         return args
 
     def __init__(self, name: str, params: dict, env: dict):
-        self.p = subprocess.Popen(self.args(name, params), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                  text=True, cwd=ROOT)
+        self.p = subprocess.Popen(self.args(name, params), env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True, cwd=ROOT)
         self.lines: list[str] = []
         self._t = threading.Thread(target=self._read, daemon=True)
         self._t.start()
@@ -289,13 +289,18 @@ def test_follows_horizon_like_the_core_rejects_nan_and_changes_gains(ros_env, te
     np.testing.assert_allclose(np.abs([a.quaternion.w, a.quaternion.x, a.quaternion.y,
                                        a.quaternion.z] @ q), 1.0, atol=1e-12)
 
+    # a horizon with a NaN: rejected (warning), never used (the next steps still match)
+    proc = procs[0]
+    nan_h = horizon_msg(CIRCLE, t0, 0, 200)
+    nan_h.points[45].transforms[0].translation.x = float('nan')
+    tester.sp_pub.publish(nan_h)
+    assert tester.spin_until(lambda: proc.count(r'rejected setpoint \(non_finite\)') >= 1, 10.0)
     # NaN odometry: rejected (warning), never answered; the next valid one is
     k = 40
     t_bad = t0 + k * DT_NS
     bad = odom_msg(perturbed_state(k, CIRCLE, k * DT_NS / 1e9), t_bad)
     bad.pose.pose.position.x = float('nan')
     tester.odom_pub.publish(bad)
-    proc = procs[0]
     assert tester.spin_until(lambda: proc.count(r'rejected odom_ned \(non_finite\)') >= 1, 10.0)
     assert tester.answer_for(t_bad) is None
     od = odom_msg(perturbed_state(k, CIRCLE, k * DT_NS / 1e9), t_bad)
@@ -486,9 +491,9 @@ def test_lockstep_runs_are_deterministic(ros_env, procs):
     (plan origin = first odometry, horizons pure functions of (plan, t))."""
     planner = {'trajectory': 'circle', 'center': [0.0, 0.0, -1.0]}
     runs = []
+    from conftest import next_domain_id
     for i in range(2):
-        env = dict(ros_env, ROS_DOMAIN_ID=str((int(ros_env['ROS_DOMAIN_ID']) + 37 * (i + 1))
-                                             % 100 + 1))
+        env = ros_env if i == 0 else dict(ros_env, ROS_DOMAIN_ID=str(next_domain_id()))
         log, _ = _fly(env, procs, {'initial_z_ned_m': 0.0}, planner, 2_000_000_000)
         runs.append({s: p for s, p, _ in log})
     common = sorted(set(runs[0]) & set(runs[1]))

@@ -274,7 +274,8 @@ def test_setpoint_horizon_round_trip(traj):
     pt, sp = m.points[3], sps[3]
     assert conv.duration_to_ns(pt.time_from_start) == offsets[3]
     np.testing.assert_array_equal(xyz(pt.transforms[0].translation), sp.flat.p_ned_m)
-    np.testing.assert_allclose(R_of(pt.transforms[0].rotation), R_wxyz(sp.q_ned_frd_des), atol=1e-15)
+    np.testing.assert_allclose(R_of(pt.transforms[0].rotation), R_wxyz(sp.q_ned_frd_des),
+                               atol=1e-15)
     np.testing.assert_array_equal(xyz(pt.velocities[0].linear), sp.flat.v_ned_mps)
     np.testing.assert_array_equal(xyz(pt.velocities[0].angular), sp.omega_frd_des_radps)
     np.testing.assert_array_equal(xyz(pt.accelerations[0].linear), sp.flat.a_ned_mps2)

@@ -174,7 +174,8 @@ def ros(ros_env, tmp_path):
         g.close()
         started = 'state published at t=0' in sim.log()
         rc = sim.stop()
-        assert rc == 0 or not started, f'dynamics_node exit status {rc} after SIGINT:\n{sim.log()[-2000:]}'
+        assert rc == 0 or not started, \
+            f'dynamics_node exit status {rc} after SIGINT:\n{sim.log()[-2000:]}'
 
 
 # ---------------------------------------------------------------------------
@@ -266,7 +267,8 @@ def test_lockstep_topics_frames_rejections_and_rate(ros):
     qe = [e.pose.pose.orientation.x, e.pose.pose.orientation.y, e.pose.pose.orientation.z,
           e.pose.pose.orientation.w]
     np.testing.assert_allclose(Rotation.from_quat(qe).as_matrix(),
-                               M_ENU_NED @ Rotation.from_quat(q).as_matrix() @ M_FLU_FRD, atol=1e-12)
+                               M_ENU_NED @ Rotation.from_quat(q).as_matrix() @ M_FLU_FRD,
+                               atol=1e-12)
     pe = e.pose.pose.position
     np.testing.assert_allclose([pe.x, pe.y, pe.z], M_ENU_NED @ s.p_ned_m, atol=1e-12)
     imu = rec['imu'].msgs[-1]
@@ -455,15 +457,20 @@ def test_runtime_parameter_changes(ros):
 def test_realtime_mode_steps_on_wall_clock(ros):
     sim, g = ros('-p', 'mode:=realtime', '-p', 'real_time_factor:=2.0')
     odom = Recorder(g, 'odom_ned', Odometry)
-    assert g.spin_until(lambda: len(odom.msgs) >= 5, 15), sim.log()
+    # /clock with a depth-1 reader: always the newest time, no queue to lag behind.
+    clock = Recorder(g, '/clock', Clock, CLOCK_SUB_QOS)
+
+    def now_ns():
+        return conv.time_to_ns(clock.msgs[-1].clock)
+    assert g.spin_until(lambda: len(odom.msgs) >= 5 and clock.msgs, 15), sim.log()
     assert g.spin_until(lambda: sim.has('failsafe (zero): no command yet'), 5)
-    t0, w0 = odom.stamps()[-1], time.monotonic()
+    t0, w0 = now_ns(), time.monotonic()
     g.spin_for(1.0)
-    sim_dt = (odom.stamps()[-1] - t0) * 1e-9
+    sim_dt = (now_ns() - t0) * 1e-9
     wall = time.monotonic() - w0
     assert np.all(np.diff(odom.stamps()) == PERIOD_NS)
     # Never faster than asked (2x); not absurdly slower on a loaded machine.
-    assert 0.3 * 2.0 * wall < sim_dt < 2.0 * wall * 1.05 + 0.05, (sim_dt, wall)
+    assert 0.3 * 2.0 * wall < sim_dt < 2.0 * wall * 1.05 + 0.02, (sim_dt, wall)
 
 
 @pytest.mark.parametrize('args, words', [

@@ -26,7 +26,8 @@ from quad_core.types import MotorCommand, TrajectorySample, VehicleState
 from quad_core.vehicle import load_vehicle
 from quad_planner.feasibility import (FeasibilityError, FeasibilityLimits, check_feasibility,
                                       ensure_feasible)
-from quad_planner.flatness import (flat_state, flat_to_setpoint, motor_command_with_lag,
+from quad_planner.flatness import (FlatnessSingularityError, flat_state, flat_state_batch,
+                                   flat_to_setpoint, flat_to_setpoints, motor_command_with_lag,
                                    open_loop_commands, thrust_roll_pitch_from_acceleration)
 from quad_planner.minsnap import MinSnapTrajectory
 from quad_planner.trajectories import Figure8, Hover, Line, TimeScaled, Trajectory, YawMode
@@ -331,3 +332,135 @@ def test_slow_down_time_scales_minimally():
 def test_figure8_reference_case_is_feasible_for_the_crazyflie():
     rep = check_feasibility(Figure8([0, 0, -1], 1.0, 0.5, 1.0, yaw='follow_velocity'), CF)
     assert rep.feasible and rep.horizon_s == pytest.approx(2 * math.pi)
+
+
+# ---------------------------------------------------------------------------
+# batch map (flat_state_batch / flat_to_setpoints) and the float fast path
+# ---------------------------------------------------------------------------
+# Oracle for the batch: the single-sample map, itself checked above against scipy,
+# finite differences and the simulator's equations of motion.
+
+X500 = load_vehicle('x500')      # rotors 5.8 cm above the CoM: rho = sum w_i r_i has a z part
+FS_FIELDS = ('R_ned_frd', 'thrust_n', 'thrust_rate_nps', 'thrust_acc_nps2', 'omega_frd_radps',
+             'alpha_frd_radps2', 'torque_frd_nm', 'rotor_speeds_sq', 'rotor_speeds_radps',
+             'rotor_speed_sum_radps')
+
+
+def _assert_batch_is_rows(batch, singles):
+    assert len(batch) == len(singles)
+    for f in FS_FIELDS:
+        want = np.array([np.asarray(getattr(x, f), float) for x in singles])
+        got = getattr(batch, f)
+        assert got.shape == want.shape, f
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * max(1.0, np.max(np.abs(want))),
+                                   err_msg=f)
+    assert batch.iterations.tolist() == [x.iterations for x in singles]
+    np.testing.assert_allclose(batch.tilt_rad, [x.tilt_rad for x in singles], atol=1e-13)
+
+
+@settings(max_examples=40)
+@given(st.lists(samples, min_size=1, max_size=5), st.booleans(),
+       st.sampled_from([None, (2.0, -1.0, 0.5)]), st.sampled_from(['crazyflie', 'x500']))
+def test_batch_rows_equal_the_single_sample_map(ss, drag, wind, name):
+    ss = [s for s in ss if upright_enough(s)]
+    assume(ss)
+    veh = CF if name == 'crazyflie' else X500
+    singles = [flat_state(s, veh, drag, wind_ned_mps=wind) for s in ss]
+    _assert_batch_is_rows(flat_state_batch(ss, veh, drag, wind_ned_mps=wind), singles)
+
+
+@pytest.mark.parametrize('drag,wind', [(False, None), (True, None), (True, [1.5, -2.0, 0.3])])
+def test_flat_to_setpoints_equals_flat_to_setpoint_along_trajectories(drag, wind):
+    for tr, times in ((AGGRESSIVE, np.linspace(0.0, 5.0, 41)), (FIG8_FAST, np.linspace(0.0, 3.0, 31))):
+        ss = tr.sample_many(times)
+        got = flat_to_setpoints(ss, CF, drag, wind_ned_mps=wind)
+        assert len(got) == len(ss)
+        for s, sp in zip(ss, got):
+            ref = flat_to_setpoint(s, CF, drag, wind_ned_mps=wind)
+            assert sp.flat is s
+            assert sp.thrust_n == pytest.approx(ref.thrust_n, rel=1e-14)
+            for f in ('q_ned_frd_des', 'omega_frd_des_radps', 'alpha_frd_des_radps2',
+                      'torque_frd_nm', 'rotor_speeds_radps'):
+                a, b = getattr(sp, f), getattr(ref, f)
+                assert a.shape == b.shape
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * max(1.0, np.max(np.abs(b))))
+    assert flat_to_setpoints([], CF, drag) == []
+    assert len(flat_state_batch([], CF, drag)) == 0
+
+
+@pytest.mark.parametrize('drag', [False, True])
+def test_batch_raises_the_single_sample_error_of_the_first_bad_sample(drag):
+    good = AGGRESSIVE.sample(1.0)
+    fall = make([0, 0, GRAVITY_MPS2])
+    with pytest.raises(FlatnessSingularityError, match='free fall') as ei:
+        flat_to_setpoints([good, fall, make([0, np.nan, 0])], CF, drag)
+    assert ei.value.kind == 'thrust'
+    with pytest.raises(ValueError, match='finite'):
+        flat_state_batch([good, make([0, np.nan, 0]), fall], CF, drag)
+    bad_shape = TrajectorySample(0.0, np.zeros(3), np.zeros(3), np.zeros(2), np.zeros(3),
+                                 np.zeros(3), 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match=r'shape \(3,\)'):
+        flat_to_setpoints([good, bad_shape], CF, drag)
+    with pytest.raises(ValueError, match='yaw_rate'):
+        flat_to_setpoints([good, make([0, 0, 0], dyaw=float('inf'))], CF, drag)
+    with pytest.raises(ValueError, match='TrajectorySample'):
+        flat_to_setpoints([good, {'a': 1}], CF, drag)
+    with pytest.raises(ValueError, match='wind_ned_mps'):
+        flat_to_setpoints([good], CF, drag, wind_ned_mps=[1.0, 2.0])
+
+
+def test_map_is_a_pure_function_of_the_sample():
+    """No state carried between calls (no warm start, per-vehicle constants only):
+    the same sample gives bit-identical results whatever was computed before."""
+    s, other = AGGRESSIVE.sample(2.3), FIG8_FAST.sample(0.7)
+    first = flat_state(s, CF, True)
+    flat_state(other, X500, True, wind_ned_mps=[3.0, 0, 0])
+    flat_state(other, CF, True)
+    flat_to_setpoints([other, s], CF, True)
+    again = flat_state(s, CF, True)
+    fresh_vehicle = flat_state(s, load_vehicle('crazyflie'), True)
+    for f in FS_FIELDS:
+        assert np.array_equal(getattr(first, f), getattr(again, f)), f
+        assert np.array_equal(getattr(first, f), getattr(fresh_vehicle, f)), f
+    # and the per-vehicle constants do not leak between vehicles
+    assert not np.allclose(flat_state(s, X500, True).rotor_speeds_radps, first.rotor_speeds_radps)
+
+
+def test_open_loop_commands_match_the_single_sample_formula():
+    dt, T = 0.05, 2.0
+    C = open_loop_commands(AGGRESSIVE, CF, dt, duration_s=T, drag=True)
+    n = round(T / dt)
+
+    def w(t):
+        return flat_state(AGGRESSIVE.sample(t), CF, True).rotor_speeds_radps
+    mid = np.array([w((k + 0.5) * dt) for k in range(n)])
+    grid = np.array([w(k * dt) for k in range(n + 1)])
+    wdot = np.diff(grid, axis=0) / dt
+    want = mid + np.where(wdot >= 0, CF.motor_time_constants_s[0], CF.motor_time_constants_s[1]) * wdot
+    np.testing.assert_allclose(C, want, rtol=1e-13)
+
+
+def test_per_call_cost_meets_the_planner_and_controller_budget():
+    """Best of repeats, generous for a shared machine (measured ~16 us without drag,
+    ~80 us with drag on the 2-core dev machine; the numpy version took 70 / 650 us).
+    The batch pays off for horizons (250 points: 15-40 us per point with drag,
+    depending on the load)."""
+    import time
+
+    def per_call(fn, n, repeats=15):
+        best = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            best = min(best, time.perf_counter() - t0)
+        return best / n
+    ss = AGGRESSIVE.sample_many(np.linspace(0.2, 4.8, 20))
+    no_drag = per_call(lambda: [flat_to_setpoint(s, CF) for s in ss], len(ss))
+    drag = per_call(lambda: [flat_to_setpoint(s, CF, True) for s in ss], len(ss))
+    horizon = AGGRESSIVE.sample_many(np.linspace(0.0, 5.0, 250))
+    batch = per_call(lambda: flat_to_setpoints(horizon, CF, True), len(horizon), repeats=10)
+    print(f'flat_to_setpoint: {no_drag * 1e6:.1f} us (no drag), {drag * 1e6:.1f} us (drag); '
+          f'flat_to_setpoints(250, drag): {batch * 1e6:.1f} us per sample')
+    assert no_drag < 60e-6
+    assert drag < 200e-6
+    assert batch < drag

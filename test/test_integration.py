@@ -132,7 +132,8 @@ def cdr_stamp_ns(data: bytes) -> int:
 
 class Probe:
     """rclpy node in its own context (the world's domain), spun in a thread; records the
-    messages of every stack topic in arrival order."""
+    serialized messages of every stack topic in arrival order (raw subscriptions, so a
+    Python probe keeps up with five 500 Hz streams); ``msgs[topic]`` deserializes lazily."""
 
     TOPICS = ('odom_ned', 'odom', 'imu', 'gps', 'motor_speeds', 'setpoint', 'planned_path',
               'clock', 'rosout')
@@ -141,7 +142,6 @@ class Probe:
         import rclpy
         from nav_msgs.msg import Odometry, Path as PathMsg
         from rcl_interfaces.msg import Log
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import Imu, JointState, NavSatFix
@@ -151,39 +151,42 @@ class Probe:
         rclpy.init(context=self.ctx, domain_id=int(env['ROS_DOMAIN_ID']))
         self.node = rclpy.create_node('probe', context=self.ctx)
         self.cv = threading.Condition()
-        self.msgs = {t: [] for t in self.TOPICS}
-        reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.raw = {t: [] for t in self.TOPICS}
+        reliable = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        best_effort = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
-        types = {'odom_ned': (Odometry, reliable), 'odom': (Odometry, reliable),
-                 'imu': (Imu, reliable), 'gps': (NavSatFix, reliable),
-                 'motor_speeds': (JointState, reliable),
-                 'setpoint': (MultiDOFJointTrajectory, reliable),
-                 'planned_path': (PathMsg, latched), 'clock': (Clock, best_effort),
-                 'rosout': (Log, QoSProfile(depth=1000))}
-        for t, (cls, qos) in types.items():
-            name = '/clock' if t == 'clock' else '/rosout' if t == 'rosout' else '/' + t
-            self.node.create_subscription(cls, name, self._cb(t), qos)
+        self.types = {'odom_ned': (Odometry, reliable), 'odom': (Odometry, reliable),
+                      'imu': (Imu, reliable), 'gps': (NavSatFix, reliable),
+                      'motor_speeds': (JointState, reliable),
+                      'setpoint': (MultiDOFJointTrajectory, reliable),
+                      'planned_path': (PathMsg, latched), 'clock': (Clock, reliable),
+                      'rosout': (Log, QoSProfile(depth=1000))}
+        for t, (cls, qos) in self.types.items():
+            self.node.create_subscription(cls, '/' + t, self._cb(t), qos, raw=True)
+        self.msgs = _LazyMessages(self)
         self.goal_pub = None
-        self.ex = SingleThreadedExecutor(context=self.ctx)
+        from rclpy.experimental import EventsExecutor
+        self.ex = EventsExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
     def _spin(self):
         try:
-            self.ex.spin()
+            while self.ctx.ok():
+                self.ex.spin_once(0.1)
         except Exception:  # noqa: BLE001 - context shut down
             pass
 
     def _cb(self, topic):
-        lst = self.msgs[topic]
+        lst = self.raw[topic]
+        cv = self.cv
 
-        def cb(msg):
-            with self.cv:
-                lst.append(msg)
-                self.cv.notify_all()
+        def cb(data):
+            lst.append(data)
+            if topic == 'odom_ned' or topic == 'rosout':
+                with cv:
+                    cv.notify_all()
         return cb
 
     def wait_until(self, pred, timeout_s: float = WAIT_S, what: str = 'condition',
@@ -201,8 +204,8 @@ class Probe:
                 self.cv.wait(min(left, 0.2))
 
     def latest_odom_ns(self) -> int:
-        m = self.msgs['odom_ned']
-        return stamp_ns(m[-1].header.stamp) if m else -1
+        m = self.raw['odom_ned']
+        return cdr_stamp_ns(m[-1]) if m else -1
 
     def graph_has(self, node_names, subscriptions=()) -> bool:
         names = {n for n, _ in self.node.get_node_names_and_namespaces()}
@@ -237,10 +240,26 @@ class Probe:
         self.goal_pub.publish(m)
 
     def close(self):
-        self.ex.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
         self.ctx.try_shutdown()
         self.thread.join(5)
+        self.ex.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+
+
+class _LazyMessages:
+    """probe.msgs[topic]: the messages received so far, deserialized (cached)."""
+
+    def __init__(self, probe):
+        self._p = probe
+        self._done = {t: [] for t in probe.TOPICS}
+
+    def __getitem__(self, topic):
+        from rclpy.serialization import deserialize_message
+        raw, done = self._p.raw[topic], self._done[topic]
+        cls = self._p.types[topic][0]
+        for data in raw[len(done):len(raw)]:
+            done.append(deserialize_message(data, cls))
+        return list(done)
 
 
 # ---------------------------------------------------------------------------
@@ -393,13 +412,16 @@ def test_rates_in_sim_time(figure8):
     assert np.all(np.diff(odom) == DT_NS), 'odom_ned stamps must be every 2 ms, none missing'
     for t in ('odom', 'imu'):
         s = sorted(set(stamp_ns(x.header.stamp) for x in m[t]))
-        assert s == odom[:len(s)] and len(s) >= len(odom) - 2, t
+        # every step from the first one received on (only odom_ned is re-sent at start-up)
+        assert set(s) <= set(odom) and np.all(np.diff(s) == DT_NS), t
+        assert s[0] <= 3 * NS and s[-1] >= odom[-1] - DT_NS, t
     cmd = [stamp_ns(x.header.stamp) for x in m['motor_speeds']]
     # one command per state (those before the probe's first state included)
     assert set(c for c in cmd if c >= odom[0]) <= set(odom) and len(set(cmd)) >= len(odom) - 1
     assert all(c % DT_NS == 0 for c in cmd)
     gps = [stamp_ns(x.header.stamp) for x in m['gps']]
-    assert np.all(np.diff(gps) == NS // 10) and abs(len(gps) - FIG8_FLIGHT_S * 10) <= 3
+    assert np.all(np.diff(gps) == NS // 10) and all(g % (NS // 10) == 0 for g in gps)
+    assert gps[0] <= 3 * NS and gps[-1] >= int(FIG8_FLIGHT_S * NS) - NS // 10
     clock = [x.clock.sec * NS + x.clock.nanosec for x in m['clock']]
     assert all(c % DT_NS == 0 for c in clock) and clock == sorted(clock)
     ref = reference_positions(m['setpoint'])
@@ -587,10 +609,9 @@ def test_killed_controller_triggers_failsafe_and_restart_recovers(hover):
     t_kill = max(p_before)
     n_cmd = len(w.probe.msgs['motor_speeds'])
     w.procs['controller'].kill9()
-    rosout = w.probe.msgs['rosout']
 
     def said(node, text, after=0):
-        return any(r.name == node and text in r.msg for r in rosout[after:])
+        return any(r.name == node and text in r.msg for r in w.probe.msgs['rosout'][after:])
     w.probe.wait_until(lambda: said('dynamics_node', 'failsafe'), WAIT_S, 'the sim failsafe')
     # the sim steps on by itself (no commands), motors off: the vehicle sinks
     t_fs = w.probe.latest_odom_ns()
@@ -600,7 +621,7 @@ def test_killed_controller_triggers_failsafe_and_restart_recovers(hover):
     z_fs = odom[-1].pose.pose.position.z
     z_kill = p_before[t_kill][2]
     assert z_fs > z_kill + 1e-4, 'motors off in failsafe: the vehicle must sink'
-    n_rosout = len(rosout)
+    n_rosout = len(w.probe.raw['rosout'])
     w.start('controller', node_argv('controller_node', 'hover'))
     w.probe.wait_until(lambda: said('dynamics_node', 'lockstep resumed', n_rosout), WAIT_S,
                        'lockstep to resume', [w.procs['controller']])
