@@ -17,6 +17,8 @@ Measured (each repeated, min / median / max):
   analyze      quad_record.analyze.analyze_recording (fast decoder, the default);
   analyze_exact  the same with fast_decode=False (rclpy deserialize + conversions), on
                a smaller file (it is ~5-10x slower);
+The measurements on one file are interleaved per repeat (raw, reader, analyze, raw, ...),
+so load changes on a shared machine affect them alike.
   peak RSS of `analyze --json` in a fresh process on a small and on the full file
                (bounded memory: it must not grow with the file size).
 
@@ -39,7 +41,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.common import (fmt_stats, machine_info, md_table, repeat_timed, section_header,  # noqa: E402
+from bench.common import (fmt_stats, machine_info, md_table, section_header, summarize,  # noqa: E402
                           update_section, write_json)
 
 STEP_NS = 2_000_000
@@ -215,32 +217,40 @@ def main(argv=None) -> int:
                          'topics_per_step': 6, 'step_s': STEP_NS * 1e-9}}
     rows = []
 
-    def measure(name, fn, path, n_msgs):
-        s, outs = repeat_timed(lambda: fn(path), a.repeats)
-        thr = {k: n_msgs / v for k, v in s.items() if k in ('min', 'median', 'max')}
-        thr = {'min': thr['max'], 'median': thr['median'], 'max': thr['min'], 'n': s['n']}
-        mb = {k: (os.path.getsize(path) / 1e6) / s[k2] for k, k2 in
-              (('min', 'max'), ('median', 'median'), ('max', 'min'))}
-        res[name] = {'wall_s': s, 'msgs_per_s': thr, 'mb_per_s': mb, 'messages': n_msgs,
-                     'file': path.name}
-        rows.append([name, path.name, f'{n_msgs}', fmt_stats(s, '{:.2f}'),
-                     fmt_stats(thr, '{:.0f}'), f'{mb["median"]:.1f}'])
-        print(f'{name}: {thr["median"]:.0f} msg/s (median of {a.repeats})', file=sys.stderr)
+    def measure(group, path, n_msgs):
+        """Time each (name, fn) of ``group`` ``repeats`` times, interleaved (raw read,
+        analyze, raw read, ...) so that a change of machine load hits all of them alike."""
+        times = {name: [] for name, _ in group}
+        outs = {}
+        for _ in range(a.repeats):
+            for name, fn in group:
+                t0 = time.perf_counter()
+                outs[name] = fn(path)
+                times[name].append(time.perf_counter() - t0)
+        size_mb = os.path.getsize(path) / 1e6
+        for name, _ in group:
+            s = summarize(times[name])
+            thr = {'min': n_msgs / s['max'], 'median': n_msgs / s['median'], 'max': n_msgs / s['min'],
+                   'n': s['n']}
+            mb = {'min': size_mb / s['max'], 'median': size_mb / s['median'], 'max': size_mb / s['min']}
+            res[name] = {'wall_s': s, 'msgs_per_s': thr, 'mb_per_s': mb, 'messages': n_msgs,
+                         'file': path.name}
+            rows.append([name, path.name, f'{n_msgs}', fmt_stats(s, '{:.2f}'),
+                         fmt_stats(thr, '{:.0f}'), f'{mb["median"]:.1f}'])
+            print(f'{name}: {thr["median"]:.0f} msg/s (median of {a.repeats})', file=sys.stderr)
         return outs
 
     n_big = _count_reader(big)[0]
     assert n_big == gb['messages'] == _count_mcap(big)[0]
     n_small = gs['messages']
-    measure('raw_mcap', _count_mcap, big, n_big)
-    measure('raw_reader', _count_reader, big, n_big)
-    outs = measure('analyze', _analyze, big, n_big)
-    r = outs[-1]
+    outs = measure([('raw_mcap', _count_mcap), ('raw_reader', _count_reader), ('analyze', _analyze)],
+                   big, n_big)
+    r = outs['analyze']
     res['analyze_check'] = {'exact_matches': r.tracking.matched['exact'],
                             'position_rms_m': r.tracking.position_error_m.rms}
     assert r.tracking.matched['exact'] == gb['steps']
-    measure('raw_mcap_small', _count_mcap, small, n_small)
-    measure('analyze_small', _analyze, small, n_small)
-    measure('analyze_exact_small', lambda p: _analyze(p, fast=False), small, n_small)
+    measure([('raw_mcap_small', _count_mcap), ('analyze_small', _analyze),
+             ('analyze_exact_small', lambda p: _analyze(p, fast=False))], small, n_small)
     rss_small, rss_big = _peak_rss_mb(small), _peak_rss_mb(big)
     res['peak_rss_mb'] = {'small': rss_small, 'big': rss_big,
                           'small_file_mb': gs['bytes'] / 1e6, 'big_file_mb': gb['bytes'] / 1e6}

@@ -457,7 +457,7 @@ class Progress:
     """Sim-time progress on stderr: one line rewritten on a terminal, else a line every
     ``period_s`` of wall time."""
 
-    def __init__(self, label: str, duration_s: float, stream=sys.stderr, period_s: float = 5.0):
+    def __init__(self, label: str, duration_s: float, stream=sys.stderr, period_s: float = 2.0):
         self.label, self.duration_s, self.stream = label, duration_s, stream
         self.tty = hasattr(stream, 'isatty') and stream.isatty()
         self.period_s = 0.2 if self.tty else period_s

@@ -228,6 +228,14 @@ class Probe:
             with self.cv:
                 self.cv.wait(0.1)
 
+    def announce_sim_topics(self) -> list[str]:
+        """Never-used publishers on the simulator's topics (its types and QoS)."""
+        from quad_ros.qos import CLOCK_PUB_QOS, STATE_QOS
+        for t in ('odom_ned', 'odom', 'imu', 'gps', 'clock'):
+            self.node.create_publisher(self.types[t][0], '/' + t,
+                                       CLOCK_PUB_QOS if t == 'clock' else STATE_QOS)
+        return ['/odom_ned', '/odom', '/imu', '/gps', '/clock']
+
     def send_goal_enu(self, p_enu, yaw_enu_rad=0.0):
         from geometry_msgs.msg import PoseStamped
         if self.goal_pub is None:
@@ -328,6 +336,10 @@ class World:
             subs += [('/setpoint', 'recorder'), ('/motor_speeds', 'recorder'),
                      ('/planned_path', 'recorder')]
         names = {'planner', 'controller'} | ({'recorder'} if mcap is not None else set())
+        if mcap is not None:
+            # Announce the simulator's topics so the recorder subscribes before the lockstep
+            # starts (it does not wait for observers), as quad-flight does.
+            subs += [(t, 'recorder') for t in self.probe.announce_sim_topics()]
         self.probe.wait_graph(names, subs, list(self.procs.values()))
         self.start('sim', node_argv('dynamics_node', scenario, **(sim or {})))
 
