@@ -49,6 +49,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -317,12 +318,13 @@ def plan_nodes(scenario: Scenario, vehicles: list[Vehicle], vehicle: str, *, rea
         pov = dict(common)
         cov = dict(common)
         sov = dict(common)
+        if len(vehicles) > 1:
+            sov['initial_y_ned_m'] = float(sim_p.get('initial_y_ned_m', 0.0)) + v.offset_east_m
         if v.offset_east_m:
             from quad_planner.node import PARAMETERS, ned_default
             full = {k: pl_p.get(k, ned_default(k, frame)) for k in _PLANNER_POSITIONS
                     if k in PARAMETERS}
             pov.update(_shift_positions(full, frame, v.offset_east_m))
-            sov['initial_y_ned_m'] = float(sim_p.get('initial_y_ned_m', 0.0)) + v.offset_east_m
         if v.frame_prefix:
             sov['frame_prefix'] = v.frame_prefix
         if realtime:
@@ -354,14 +356,18 @@ def _executable(role: str) -> list[str]:
     return [found] if found else [sys.executable, '-m', module]
 
 
-def _set_pdeathsig():
-    # Children die with quad-flight even if it is killed (Linux); SIGTERM lets the
-    # recorder finish its file.
+def _parent_death_signal():
+    """A preexec_fn that makes a child get SIGTERM when quad-flight dies (Linux
+    PR_SET_PDEATHSIG; SIGTERM lets the recorder finish its file), or None elsewhere. The
+    libc function is looked up here, in the parent: the forked child (of a process with DDS
+    threads) then only calls it."""
     try:
         import ctypes
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
-    except Exception:  # noqa: BLE001 - not Linux: no parent-death signal
-        pass
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    sig = int(signal.SIGTERM)
+    return lambda: prctl(1, sig)     # 1 = PR_SET_PDEATHSIG
 
 
 @dataclass
@@ -380,11 +386,15 @@ class Child:
         self.log_file = open(self.log_path, 'wb')
         self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=self.log_file,
                                      stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                                     preexec_fn=_set_pdeathsig)
+                                     preexec_fn=_parent_death_signal())
 
     @property
     def returncode(self):
         return None if self.proc is None else self.proc.poll()
+
+    @property
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
 
     def signal(self, sig):
         if self.proc is not None and self.proc.poll() is None:
@@ -410,24 +420,25 @@ def _wait_exit(children: list, timeout_s: float, hurry) -> bool:
     """Wait until every child has exited (True) or timeout / hurry() (False)."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        if all(c.returncode is not None for c in children):
+        if not any(c.running for c in children):
             return True
         if hurry():
             return False
         time.sleep(0.02)
-    return all(c.returncode is not None for c in children)
+    return not any(c.running for c in children)
 
 
 def stop_children(groups: list[list[Child]], hurry=lambda: False, timeouts=None) -> None:
     """Stop children group by group: SIGINT, then SIGTERM, then SIGKILL for the ones that
     do not exit in time. ``hurry()`` true (a second Ctrl-C) skips the SIGINT grace."""
     for group in groups:
-        live = [c for c in group if c.returncode is None]
+        live = [c for c in group if c.running]
         if not live:
             continue
         for c in live:
-            c.stopping = True
-            c.signal(signal.SIGINT)
+            if not c.stopping:      # one SIGINT each: a second one may cut its shutdown short
+                c.stopping = True
+                c.signal(signal.SIGINT)
         t = max((timeouts or STOP_TIMEOUTS_S).get(r, 5.0) for c in live for r in c.roles)
         if _wait_exit(live, t, hurry):
             continue
@@ -436,7 +447,7 @@ def stop_children(groups: list[list[Child]], hurry=lambda: False, timeouts=None)
         if _wait_exit(live, TERM_TIMEOUT_S, lambda: False):
             continue
         for c in live:
-            if c.returncode is None:
+            if c.running:
                 c.proc.kill()
                 c.proc.wait()
 
@@ -795,7 +806,10 @@ def _startup_mistake(c: Child) -> str | None:
     if c.returncode != 2:
         return None
     lines = [ln for ln in c.tail(5).splitlines() if 'error' in ln.lower()]
-    return lines[-1].strip() if lines else None
+    if not lines:
+        return None
+    # '<node>: error: <what>' -> '<node>: <what>'
+    return re.sub(r'^(\S+): error: ', r'\1: ', lines[-1].strip())
 
 
 def run(cfg: RunConfig) -> int:

@@ -12,9 +12,10 @@ as soon as a simulator sees a controller, see quad_sim.node), exactly as quad-fl
 with processes. All nodes then spin on one executor (the EventsExecutor through a spin_once
 loop, see quad_ros.common; QUAD_FLIGHT_EXECUTOR=single selects the SingleThreadedExecutor).
 
-SIGINT / SIGTERM end the spinning (between two callbacks); then the recorder finishes its file and every node is
-destroyed. Exit status: 0 normal, 1 the recording failed, 2 a start-up mistake (one line on
-stderr, like the single nodes).
+SIGINT / SIGTERM end the spinning (between two callbacks): the simulators stop first, the
+others spin DRAIN_S longer for what is still in flight (a second signal skips that); then
+the recorder finishes its file and every node is destroyed. Exit status: 0 normal, 1 the
+recording failed, 2 a start-up mistake (one line on stderr, like the single nodes).
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ import time
 __all__ = ['main', 'make_node', 'make_executor']
 
 STACK_TIMEOUT_S = 30.0
+DRAIN_S = 0.5          # wall time the others spin after the simulators stopped [s]
 
 
 def make_node(role: str, args: list):
@@ -88,7 +90,7 @@ def main(argv=None) -> int:
         signal.signal(sig, lambda signum, frame: stop.append(signum))
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     ctx = rclpy.get_default_context()
-    nodes, recorders = [], []
+    nodes, recorders, sims = [], [], []
     status = 0
     ex = make_executor()
     try:
@@ -117,6 +119,7 @@ def main(argv=None) -> int:
                 if d['role'] == 'sim':
                     n = make_node('sim', d['args'])
                     nodes.append(n)
+                    sims.append(n)
                     ex.add_node(n)
         except (StartupError, ParameterException, VehicleConfigError, BagError, ValueError) as e:
             print(f'{prog}: error: {" ".join(str(e).split())}', file=sys.stderr, flush=True)
@@ -124,6 +127,13 @@ def main(argv=None) -> int:
         try:
             while ctx.ok() and not stop:
                 ex.spin_once(0.1)
+            # Stop like quad-flight stops processes: the simulators first, then let the
+            # others take what is still in flight (the recorder above all) before finishing.
+            for n in sims:
+                ex.remove_node(n)
+            end = time.monotonic() + DRAIN_S
+            while ctx.ok() and len(stop) < 2 and time.monotonic() < end:
+                ex.spin_once(0.05)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
     finally:
@@ -132,6 +142,9 @@ def main(argv=None) -> int:
             if r.failed is not None:
                 status = 1
         for n in nodes:
+            if n in sims:
+                n.destroy_node()
+                continue
             try:
                 ex.remove_node(n)
             except Exception:  # noqa: BLE001 - shutting down anyway

@@ -386,11 +386,12 @@ def _drag_pass(c: _Vehicle, f0, mj, ms, v_rel, a, j, yaw, it, speeds, S, Sd, Sdd
         t0 = t0 + (ry * F2 - rz * F1)
         t1 = t1 + (rz * F0 - rx * F2)
         t2 = t2 + (rx * F1 - ry * F0)
+    # T = T_eff - (k_z - k_d) e3·(S v_rel_frd + omega × rho), and its derivatives
     T = Te - kk * (S * zeta + (wx * rho1 - wy * rho0))
     Td = Ted - kk * (Sd * zeta + S * dzeta)
     Tdd = Tedd - kk * (Sdd * zeta + 2.0 * Sd * dzeta + S * ddzeta)
     tau_rb = _rigid_body_torque(c, w, al)
-    tau = (tau_rb[0] - t0, tau_rb[1] - t1, tau_rb[2] - t2)
+    tau = (tau_rb[0] - t0, tau_rb[1] - t1, tau_rb[2] - t2)      # J alpha + w × J w - tau_drag
     wsq = _rotor_speeds_sq(c, T, tau)
     new = [xm.sqrt(xm.clip0(x)) for x in wsq]
     return R, T, Td, Tdd, w, al, tau, wsq, new, (rho0, rho1, rho2)
@@ -528,6 +529,11 @@ def setpoint_at(trajectory, t_s: float, vehicle: VehicleParams, drag: bool = Fal
 # Many samples at once (numpy over the samples)
 # ---------------------------------------------------------------------------
 
+# Below this many samples one numpy pass over them costs more than the float path
+# per sample (measured crossover ~15 samples without drag, ~25 with drag).
+_BATCH_MIN = 24
+
+
 def _gather(samples):
     """Flat outputs of a sequence of samples as component arrays: ((p, v, a, j, s)
     as 3-tuples of (N,) arrays, (yaw, rate, acc) lists), or None if any sample is
@@ -613,7 +619,8 @@ def _batch(samples, vehicle, drag, gravity_mps2, wind, max_iter, tol):
                 break
     o = list(out)
     R = (tuple(o[0:3]), tuple(o[3:6]), tuple(o[6:9]))
-    return R, o[9], o[10], o[11], o[12:15], o[15:18], o[18:21], o[21:25], o[25:29], o[29], iterations
+    return (R, o[9], o[10], o[11], o[12:15], o[15:18], o[18:21], o[21:25], o[25:29], o[29],
+            iterations)
 
 
 def _stack_states(states, n: int) -> FlatStateBatch:
@@ -636,14 +643,16 @@ def flat_state_batch(samples, vehicle: VehicleParams, drag: bool = False,
     TrajectorySample, e.g. ``trajectory.sample_many(times_s)``), vectorised over the
     samples: row i equals ``flat_state(samples[i], ...)`` (same operations per
     sample; bit for bit on this machine), each sample with its own drag iterations.
-    About 1.5 us per sample without drag, 5 us with drag, for a few hundred samples.
+    Cost (2-core dev machine, 250 samples): ~3 us per sample without drag, ~11 us
+    with drag (fixed ~0.2 / ~2 ms, so fewer than _BATCH_MIN samples go one by one).
     Malformed or singular samples: the samples are redone one by one, so the first
     bad one raises exactly the error of :func:`flat_state`."""
     _check_iteration(max_iter, tol)
     samples = list(samples)
     n = len(samples)
     wind = _wind(wind_ned_mps)
-    r = _batch(samples, vehicle, drag, gravity_mps2, wind, max_iter, tol) if n else None
+    r = None if n < _BATCH_MIN else _batch(samples, vehicle, drag, gravity_mps2, wind,
+                                           max_iter, tol)
     if r is None:
         return _stack_states([flat_state(s, vehicle, drag, gravity_mps2, wind_ned_mps=wind,
                                          max_iter=max_iter, tol=tol) for s in samples], n)
@@ -660,8 +669,12 @@ def flat_to_setpoints(samples, vehicle: VehicleParams, drag: bool = False,
     horizon), vectorised over the samples (:func:`flat_state_batch`); element i
     equals ``flat_to_setpoint(samples[i], ...)``. The Setpoints' vectors are rows of
     one (N, k) array per field. Same errors as flat_to_setpoint, for the first bad
-    sample."""
+    sample. Cost for a 250-point horizon: ~11 us per point without drag, ~15 us
+    with drag (of which ~7 us build the Setpoints and quaternions)."""
     samples = list(samples)
+    if len(samples) < _BATCH_MIN:
+        return [flat_to_setpoint(s, vehicle, drag, gravity_mps2, wind_ned_mps=wind_ned_mps)
+                for s in samples]
     b = flat_state_batch(samples, vehicle, drag, gravity_mps2, wind_ned_mps=wind_ned_mps)
     return [Setpoint(flat=s, q_ned_frd_des=dcm_to_quat(R), omega_frd_des_radps=w,
                      alpha_frd_des_radps2=al, thrust_n=T, torque_frd_nm=tau,

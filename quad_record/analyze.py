@@ -82,18 +82,13 @@ ROLE_TYPES = {
     'odom_ned': 'nav_msgs/msg/Odometry',
     'setpoint': 'trajectory_msgs/msg/MultiDOFJointTrajectory',
     'motor_speeds': 'sensor_msgs/msg/JointState',
-    'plan': 'nav_msgs/msg/Path',
+    'planned_path': 'nav_msgs/msg/Path',
     'clock': 'rosgraph_msgs/msg/Clock',
 }
 ROTOR_NAMES = ('rotor_0', 'rotor_1', 'rotor_2', 'rotor_3')
 _WALL_NS_MIN = 10 ** 17   # a time stamp above this (after 1973) is wall-clock time, not sim time
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_PARTIAL = 0, 1, 2, 3
-
-def stamp_ns(stamp) -> int:
-    """builtin_interfaces/Time or Duration -> integer ns."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
 
 def split_topic(topic: str) -> tuple[str, str]:
     """'/quad1/odom_ned' -> ('/quad1', 'odom_ned'); 'odom_ned' -> ('', 'odom_ned')."""
@@ -199,7 +194,7 @@ class MessageDecoder:
         """nav_msgs/Path in ENU 'map' -> (N, 3) positions in NED [m], at most max_points
         (every k-th pose). Path is not a conversions type: the ENU -> NED map is
         quad_core.frames.enu_to_ned."""
-        poses = self._msg(data, ROLE_TYPES['plan']).poses
+        poses = self._msg(data, ROLE_TYPES['planned_path']).poses
         step = max(1, math.ceil(len(poses) / max_points))
         return np.array([enu_to_ned((ps.pose.position.x, ps.pose.position.y, ps.pose.position.z))
                          for ps in poses[::step]]).reshape(-1, 3)
@@ -1090,44 +1085,42 @@ class GroundReport:
 class TimingMonitor:
     """Real-time factor = sim-time span / wall-time span between the first and last /clock
     message: sim time from the Clock message content, wall time from whichever MCAP time of
-    those messages (log_time: recorder receive time; publish_time: sender time) is on the
-    wall clock (> 1973 in ns), preferring publish_time. If the sim clock itself is wall time
-    (no simulation clock) the factor is not reported."""
+    those messages (publish_time: sender time; log_time: recorder receive time) is on the
+    wall clock (> 1973 in ns), preferring publish_time. Without /clock the odom_ned header
+    stamps (and their messages' MCAP times) are used the same way. If the sim clock itself
+    is wall time (no simulation clock) the factor is not reported."""
 
     def __init__(self):
-        self.first: tuple[int, int, int] | None = None
-        self.last: tuple[int, int, int] | None = None
-        self.n = 0
-        self.stamp_first: int | None = None
-        self.stamp_last: int | None = None
+        self.clock: list = [None, None, 0]    # first (sim, log, pub), last, count
+        self.odom: list = [None, None, 0]
+
+    @staticmethod
+    def _add(acc, sim_ns: int, log_ns: int, pub_ns: int):
+        rec = (sim_ns, log_ns, pub_ns)
+        if acc[0] is None:
+            acc[0] = rec
+        acc[1] = rec
+        acc[2] += 1
 
     def add_clock(self, clock_ns: int, log_ns: int, pub_ns: int):
-        self.n += 1
-        rec = (clock_ns, log_ns, pub_ns)
-        if self.first is None:
-            self.first = rec
-        self.last = rec
+        self._add(self.clock, clock_ns, log_ns, pub_ns)
 
-    def add_stamps(self, first: int, last: int):
-        # fallback sim span from odometry stamps when /clock was not recorded
-        if self.stamp_first is None:
-            self.stamp_first = first
-        self.stamp_last = last
+    def add_odom(self, stamp_ns: int, log_ns: int, pub_ns: int):
+        self._add(self.odom, stamp_ns, log_ns, pub_ns)
 
     def report(self) -> 'TimingReport':
-        if self.first is not None and self.n >= 2:
-            sim = (self.last[0] - self.first[0]) * 1e-9
+        for acc, source in ((self.clock, 'clock'), (self.odom, 'odom_ned stamps')):
+            first, last, n = acc
+            if n < 2:
+                continue
+            sim = (last[0] - first[0]) * 1e-9
             wall, src = None, None
             for idx, name in ((2, 'publish_time'), (1, 'log_time')):
-                if (self.first[idx] > _WALL_NS_MIN and self.first[0] < _WALL_NS_MIN
-                        and self.last[idx] > self.first[idx]):
-                    wall, src = (self.last[idx] - self.first[idx]) * 1e-9, name
+                if (first[idx] > _WALL_NS_MIN and first[0] < _WALL_NS_MIN
+                        and last[idx] > first[idx]):
+                    wall, src = (last[idx] - first[idx]) * 1e-9, name
                     break
-            rtf = sim / wall if wall else None
-            return TimingReport('clock', sim, wall, src, rtf)
-        if self.stamp_first is not None:
-            sim = (self.stamp_last - self.stamp_first) * 1e-9
-            return TimingReport('odom_ned stamps', sim, None, None, None)
+            return TimingReport(source, sim, wall, src, sim / wall if wall else None)
         return TimingReport(None, None, None, None, None)
 
 
@@ -1323,12 +1316,15 @@ class FlightAnalyzer:
             buf = self._odom_b
             add = self.tracking.add_odom
 
+            timing = self.timing.add_odom
+
             def h(m):
                 row = dec(m.data)
                 buf.append(row)
                 if len(buf) >= self.ODOM_BATCH:
                     self._flush_odom()
                 add(row)
+                timing(row[0], m.log_time_ns, m.publish_time_ns)
         elif role == 'motor_speeds':
             dec = self._decoder('motor_row')
             add = self.motors.add
@@ -1347,7 +1343,7 @@ class FlightAnalyzer:
 
             def h(m):
                 add(dec(m.data), m.log_time_ns, m.publish_time_ns)
-        else:  # plan
+        else:  # planned_path
             dec = self._decoder('plan_ned')
 
             def h(m):
@@ -1387,7 +1383,6 @@ class FlightAnalyzer:
         O = np.array(rows, dtype=float)
         t_ns = [r[0] for r in rows]
         self.ground.add_rows(O, t_ns)
-        self.timing.add_stamps(t_ns[0], t_ns[-1])
         self.odom_path.add_batch(np.column_stack([O[:, 0] * 1e-9, O[:, 1:4]]))
 
     def report(self, recording: Recording, problems: list[str]) -> AnalysisReport:

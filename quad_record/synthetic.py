@@ -115,7 +115,7 @@ def write_synthetic_flight(path, cfg: SyntheticFlight = SyntheticFlight(), overw
               'odom_ned': (f'{ns}/odom_ned', 'nav_msgs/msg/Odometry'),
               'setpoint': (f'{ns}/setpoint', 'trajectory_msgs/msg/MultiDOFJointTrajectory'),
               'motor_speeds': (f'{ns}/motor_speeds', 'sensor_msgs/msg/JointState'),
-              'plan': (f'{ns}/plan', 'nav_msgs/msg/Path')}
+              'planned_path': (f'{ns}/planned_path', 'nav_msgs/msg/Path')}
     opts = options or BagWriterOptions(overwrite=overwrite)
     rel = QosProfile(depth=10)
     latched = QosProfile(depth=1, durability='transient_local')
@@ -130,7 +130,7 @@ def write_synthetic_flight(path, cfg: SyntheticFlight = SyntheticFlight(), overw
         for role, (name, typ) in topics.items():
             typ = cfg.type_overrides.get(role, typ)
             d = None if typ == topics[role][1] else MessageDefinition(typ, 'ros2msg', '# unknown\n')
-            bag.add_topic(TopicInfo(name, typ, (latched if role == 'plan' else rel,), definition=d))
+            bag.add_topic(TopicInfo(name, typ, (latched if role == 'planned_path' else rel,), definition=d))
             counts[name] = 0
         for name, typ in cfg.extra_topics:
             bag.add_topic(TopicInfo(name, typ, (rel,), definition=MessageDefinition(typ, 'ros2msg', '')))
@@ -160,7 +160,7 @@ def write_synthetic_flight(path, cfg: SyntheticFlight = SyntheticFlight(), overw
             ps.pose.position.z = h
             ps.pose.orientation.w = 1.0
             plan.poses.append(ps)
-        put(topics['plan'][0], plan, t0_ns)
+        put(topics['planned_path'][0], plan, t0_ns)
         for name, _ in cfg.extra_topics:
             put(name, b'\x00\x01\x00\x00' + bytes(8), t0_ns)
 

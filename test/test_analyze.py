@@ -164,10 +164,32 @@ def test_topic_rates_gaps_and_rtf(flight):
         assert t.max_gap_s == pytest.approx(np.diff(tr.t_ns).max() * 1e-9, rel=1e-9)
         assert t.max_gap_s == pytest.approx((CFG.drop_odom[1] + 1) * period, rel=1e-6)
         assert t.gaps_over_2x == int(np.sum(np.diff(tr.t_ns) * 1e-9 > 2 * period)) == 1
-    assert r.topics['/quad1/plan'].count == 1
+    assert r.topics['/quad1/planned_path'].count == 1
     assert r.timing.real_time_factor == pytest.approx(CFG.rtf, rel=1e-6)
     assert r.timing.sim_span_s == pytest.approx(tr.sim_span_s, rel=1e-9)
     assert r.timing.wall_source == 'publish_time'
+
+
+def test_rtf_without_clock_topic(flight, rec_dir):
+    """A recording without /clock (ros2 bag record of the vehicle topics only): the sim
+    span comes from the odometry stamps, the wall span from the publish times."""
+    from quad_record.reader import Recording
+    path, tr = flight
+    out = rec_dir / 'noclock.mcap'
+    rec = Recording(path)
+    chans = rec.scan_channels()
+    with BagWriter(out) as bag:
+        for name, ch in chans.items():
+            if name != '/clock':
+                bag.add_topic(TopicInfo(name, ch.schema_name))
+        for m in rec.messages():
+            if m.channel.topic != '/clock':
+                bag.write(m.channel.topic, m.data, m.log_time_ns, m.publish_time_ns)
+    r = analyze_recording(out)
+    assert '/clock' not in r.topics
+    assert r.timing.sim_source == 'odom_ned stamps'
+    assert r.timing.sim_span_s == pytest.approx(tr.sim_span_s, rel=1e-9)
+    assert r.timing.real_time_factor == pytest.approx(CFG.rtf, rel=1e-6)
 
 
 def test_motor_saturation(flight):

@@ -346,6 +346,10 @@ FS_FIELDS = ('R_ned_frd', 'thrust_n', 'thrust_rate_nps', 'thrust_acc_nps2', 'ome
              'rotor_speed_sum_radps')
 
 
+# enough samples for the vectorised path (short lists go sample by sample)
+HORIZON = AGGRESSIVE.sample_many(np.linspace(0.0, 5.0, 30))
+
+
 def _assert_batch_is_rows(batch, singles):
     assert len(batch) == len(singles)
     for f in FS_FIELDS:
@@ -364,14 +368,21 @@ def _assert_batch_is_rows(batch, singles):
 def test_batch_rows_equal_the_single_sample_map(ss, drag, wind, name):
     ss = [s for s in ss if upright_enough(s)]
     assume(ss)
+    ss = ss + HORIZON
     veh = CF if name == 'crazyflie' else X500
     singles = [flat_state(s, veh, drag, wind_ned_mps=wind) for s in ss]
     _assert_batch_is_rows(flat_state_batch(ss, veh, drag, wind_ned_mps=wind), singles)
 
 
 @pytest.mark.parametrize('drag,wind', [(False, None), (True, None), (True, [1.5, -2.0, 0.3])])
-def test_flat_to_setpoints_equals_flat_to_setpoint_along_trajectories(drag, wind):
-    for tr, times in ((AGGRESSIVE, np.linspace(0.0, 5.0, 41)), (FIG8_FAST, np.linspace(0.0, 3.0, 31))):
+def test_flat_to_setpoints_equals_flat_to_setpoint_along_trajectories(drag, wind, monkeypatch):
+    import quad_planner.flatness as flatness
+    vectorised = []
+    batch = flatness._batch
+    monkeypatch.setattr(flatness, '_batch', lambda *a: vectorised.append(1) or batch(*a))
+    for tr, times in ((AGGRESSIVE, np.linspace(0.0, 5.0, 41)),
+                      (FIG8_FAST, np.linspace(0.0, 3.0, 31)),
+                      (AGGRESSIVE, np.linspace(0.0, 5.0, 5))):      # short: one by one
         ss = tr.sample_many(times)
         got = flat_to_setpoints(ss, CF, drag, wind_ned_mps=wind)
         assert len(got) == len(ss)
@@ -384,29 +395,40 @@ def test_flat_to_setpoints_equals_flat_to_setpoint_along_trajectories(drag, wind
                 a, b = getattr(sp, f), getattr(ref, f)
                 assert a.shape == b.shape
                 np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * max(1.0, np.max(np.abs(b))))
+    assert len(vectorised) == 2
     assert flat_to_setpoints([], CF, drag) == []
     assert len(flat_state_batch([], CF, drag)) == 0
 
 
 @pytest.mark.parametrize('drag', [False, True])
 def test_batch_raises_the_single_sample_error_of_the_first_bad_sample(drag):
-    good = AGGRESSIVE.sample(1.0)
+    good = HORIZON
     fall = make([0, 0, GRAVITY_MPS2])
     with pytest.raises(FlatnessSingularityError, match='free fall') as ei:
-        flat_to_setpoints([good, fall, make([0, np.nan, 0])], CF, drag)
+        flat_to_setpoints(good + [fall, make([0, np.nan, 0])], CF, drag)
     assert ei.value.kind == 'thrust'
+    # 90 deg roll about the heading: body z along y_c
+    roll90 = make([0.0, -5.0, GRAVITY_MPS2])
+    with pytest.raises(FlatnessSingularityError) as ei:
+        flat_to_setpoints(good + [roll90], CF, drag)
+    assert ei.value.kind == 'attitude'
     with pytest.raises(ValueError, match='finite'):
-        flat_state_batch([good, make([0, np.nan, 0]), fall], CF, drag)
+        flat_state_batch(good + [make([0, np.nan, 0]), fall], CF, drag)
     bad_shape = TrajectorySample(0.0, np.zeros(3), np.zeros(3), np.zeros(2), np.zeros(3),
                                  np.zeros(3), 0.0, 0.0, 0.0)
     with pytest.raises(ValueError, match=r'shape \(3,\)'):
-        flat_to_setpoints([good, bad_shape], CF, drag)
+        flat_to_setpoints(good + [bad_shape], CF, drag)
     with pytest.raises(ValueError, match='yaw_rate'):
-        flat_to_setpoints([good, make([0, 0, 0], dyaw=float('inf'))], CF, drag)
+        flat_to_setpoints(good + [make([0, 0, 0], dyaw=float('inf'))], CF, drag)
+    with pytest.raises(ValueError, match='yaw_acc'):
+        flat_to_setpoints(good + [TrajectorySample(0.0, *[np.zeros(3)] * 5, 0.0, 0.0, '1')],
+                          CF, drag)
     with pytest.raises(ValueError, match='TrajectorySample'):
-        flat_to_setpoints([good, {'a': 1}], CF, drag)
+        flat_to_setpoints(good + [{'a': 1}], CF, drag)
     with pytest.raises(ValueError, match='wind_ned_mps'):
-        flat_to_setpoints([good], CF, drag, wind_ned_mps=[1.0, 2.0])
+        flat_to_setpoints(good, CF, drag, wind_ned_mps=[1.0, 2.0])
+    with pytest.raises(ValueError, match='max_iter'):
+        flat_state_batch(good, CF, drag, max_iter=0)
 
 
 def test_map_is_a_pure_function_of_the_sample():
@@ -436,7 +458,8 @@ def test_open_loop_commands_match_the_single_sample_formula():
     mid = np.array([w((k + 0.5) * dt) for k in range(n)])
     grid = np.array([w(k * dt) for k in range(n + 1)])
     wdot = np.diff(grid, axis=0) / dt
-    want = mid + np.where(wdot >= 0, CF.motor_time_constants_s[0], CF.motor_time_constants_s[1]) * wdot
+    tau_up, tau_down = CF.motor_time_constants_s
+    want = mid + np.where(wdot >= 0, tau_up, tau_down) * wdot
     np.testing.assert_allclose(C, want, rtol=1e-13)
 
 

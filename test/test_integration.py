@@ -424,13 +424,16 @@ def test_rates_in_sim_time(figure8):
     assert np.all(np.diff(odom) == DT_NS), 'odom_ned stamps must be every 2 ms, none missing'
     for t in ('odom', 'imu'):
         s = sorted(set(stamp_ns(x.header.stamp) for x in m[t]))
-        # every step from the first one received on (only odom_ned is re-sent at start-up)
-        assert set(s) <= set(odom) and np.all(np.diff(s) == DT_NS), t
-        assert s[0] <= 3 * NS and s[-1] >= odom[-1] - DT_NS, t
+        # every step from the first one received on (each stream is matched on its own at
+        # start-up, so they may start at different steps)
+        assert np.all(np.diff(s) == DT_NS) and all(x % DT_NS == 0 for x in s), t
+        assert s[0] <= 3 * NS and s[-1] >= n * DT_NS, t
     cmd = [stamp_ns(x.header.stamp) for x in m['motor_speeds']]
-    # one command per state (those before the probe's first state included)
-    assert set(c for c in cmd if c >= odom[0]) <= set(odom) and len(set(cmd)) >= len(odom) - 1
-    assert all(c % DT_NS == 0 for c in cmd)
+    # one command per state: where both streams were received, every state but the last
+    # (stopped before its answer) was answered, and only states were answered
+    lo = max(odom[0], min(cmd))
+    assert set(t for t in odom[:-1] if t >= lo) <= set(cmd)
+    assert set(c for c in cmd if c >= lo) <= set(odom) and min(cmd) <= 3 * NS
     gps = [stamp_ns(x.header.stamp) for x in m['gps']]
     assert np.all(np.diff(gps) == NS // 10) and all(g % (NS // 10) == 0 for g in gps)
     assert gps[0] <= 3 * NS and gps[-1] >= int(FIG8_FLIGHT_S * NS) - NS // 10

@@ -29,7 +29,7 @@ from quad_record.synthetic import SyntheticFlight, write_synthetic_flight
 PY = sys.executable
 TYPES = {'/clock': 'rosgraph_msgs/msg/Clock', '/quad1/odom_ned': 'nav_msgs/msg/Odometry',
          '/quad1/setpoint': 'trajectory_msgs/msg/MultiDOFJointTrajectory',
-         '/quad1/motor_speeds': 'sensor_msgs/msg/JointState', '/quad1/plan': 'nav_msgs/msg/Path'}
+         '/quad1/motor_speeds': 'sensor_msgs/msg/JointState', '/quad1/planned_path': 'nav_msgs/msg/Path'}
 
 
 def recorded_payloads(path) -> dict:
@@ -216,7 +216,7 @@ def test_replay_errors(small, rec_dir, ros_env, tmp_path):
     assert run_replay(unk, '--rate', '0', '--topics', '/clock', env=ros_env).returncode == 0
     assert 'not in the recording' in one_line_error(run_replay(path, '--topics', '/nope', env=ros_env), 1)
     assert 'old:=new' in one_line_error(run_replay(path, '--remap', '/clock=/x', env=ros_env), 1)
-    assert 'both' in one_line_error(run_replay(path, '--remap', '/clock:=/c', '/quad1/plan:=/c', env=ros_env), 1)
+    assert 'both' in one_line_error(run_replay(path, '--remap', '/clock:=/c', '/quad1/planned_path:=/c', env=ros_env), 1)
     bad = tmp_path / 'bad.mcap'
     bad.write_text('not an mcap file')
     assert 'not an MCAP file' in one_line_error(run_replay(bad, env=ros_env), 1)

@@ -1,0 +1,828 @@
+#!/usr/bin/env python3
+"""ROS closed loop vs the middleware floor (issue 8, benchmark 3; a script, not a test).
+
+Lockstep cycle time of the full graph (dynamics_node, planner_node, controller_node,
+recorder; as separate processes and composed in one process by quad_mission.composed)
+against a bare ping-pong of the same messages between the same number of processes on the
+same executor (rclpy's EventsExecutor through spin_once loops, as the nodes use it), in one
+run, repeats interleaved (so a change of the shared machine's load hits every case alike).
+
+Cases (500 Hz control, i.e. 2 ms of sim time per cycle):
+
+* floor2    ping (Odometry odom_ned, the sim's QoS) -> pong (JointState motor_speeds back,
+            same stamp) -> ping: the per-cycle path sim -> controller -> sim, nothing else.
+* floor4    floor2 plus two passive processes: an Odometry subscriber of odom_ned (where the
+            planner sits: it takes every odom_ned, publishing a horizon only every ~0.25 s)
+            and a raw subscriber of both topics with the recorder's QoS (the recorder).
+            Same number of processes as the graph: THE floor the goal refers to.
+* floor4+   floor4 with the ping also publishing what the sim publishes every cycle
+            (/clock, odom ENU, imu; the listener records them too): the messaging the
+            graph does, without any node code.
+* graph     the real nodes, circle scenario (quad_mission/scenarios/circle.yaml).
+* each also composed: all nodes in one process on one executor ('composed' rows; the
+  graph through ``python -m quad_mission.composed``).
+
+Graph timing: sim time progress vs wall time over a fixed number of cycles after warm-up:
+the window is found from /clock (best-effort depth-1 subscription of this process, polled
+at 20 Hz), the cycle time taken from the recording (odom_ned: header stamp vs publish_time =
+the sim's send time), cross-checked against the /clock window. CPU per cycle of every
+process from /proc/<pid>/task/*/schedstat over the same window (main thread and the other,
+middleware threads separately).
+
+Profile (one extra, untimed run per graph mode): py-spy (``pip install py-spy``) attached to
+every node process, ``--nonblocking``; the share of a function's samples in a process times
+that process's main-thread CPU per cycle gives microseconds per cycle.
+
+Usage: .venv/bin/python bench/bench_ros_loop.py [--repeats 3] [--cycles 2000] [--no-profile]
+Writes bench/results/ros_loop.json and the 'ros_loop' section of BENCHMARKS.md.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import queue
+import random
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench.common import (REPO_DIR, fmt_stats, machine_info, md_table, section_header,  # noqa: E402
+                          summarize, update_section, write_json)
+
+PERIOD_NS = 2_000_000           # 500 Hz control
+NS = 1_000_000_000
+VENV_BIN = Path(sys.executable).parent
+SCENARIO = REPO_DIR / 'quad_mission' / 'scenarios' / 'circle.yaml'
+RUN_TIMEOUT_S = 90.0
+#: Topics the simulator publishes (announced before it starts, as quad-flight does, so the
+#: recorder is subscribed to them before the lockstep starts).
+SIM_TOPICS = (('/odom_ned', 'nav_msgs.msg', 'Odometry', 'STATE_QOS'),
+              ('/odom', 'nav_msgs.msg', 'Odometry', 'STATE_QOS'),
+              ('/imu', 'sensor_msgs.msg', 'Imu', 'STATE_QOS'),
+              ('/gps', 'sensor_msgs.msg', 'NavSatFix', 'STATE_QOS'),
+              ('/clock', 'rosgraph_msgs.msg', 'Clock', 'CLOCK_PUB_QOS'))
+
+
+# ===========================================================================
+# child side: ping / pong / listener nodes (one or several per process)
+# ===========================================================================
+
+def _recorder_qos():
+    """What quad_record.recorder_node subscribes with for a reliable volatile publisher."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def _make_child_nodes(spec):
+    """Nodes of the floor cases. ping: the simulator's side (Odometry out, JointState in,
+    optionally the sim's other per-cycle topics); pong: the controller's side; listen_odom:
+    a typed Odometry subscriber (the planner's place); listen_raw: raw subscriptions with the
+    recorder's QoS (the recorder's place)."""
+    import numpy as np
+    from nav_msgs.msg import Odometry
+    from rclpy.clock import Clock, ClockType
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock as ClockMsg
+    from sensor_msgs.msg import Imu, JointState
+
+    from quad_core.types import VehicleState
+    from quad_core.vehicle import load_vehicle
+    from quad_ros import conversions as conv
+    from quad_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, STATE_QOS
+
+    veh = load_vehicle('crazyflie')
+    w = veh.hover_rotor_speed_radps
+    state = VehicleState.at_rest((1.0, 0.0, -1.0), 0.0, (w, w, w, w))
+
+    class Ping(Node):
+        def __init__(self, d):
+            super().__init__('ping')
+            self.warmup, self.cycles, self.expect = d['warmup'], d['cycles'], d['expect']
+            self.extras = d['extras']
+            self.odom = conv.state_to_odometry_ned(state, 0)
+            self.pub = self.create_publisher(Odometry, 'odom_ned', STATE_QOS)
+            self.pubs = {'odom_ned': self.pub}
+            if self.extras:
+                self.clock = conv.clock_message(0)
+                self.enu = conv.state_to_odometry_enu(state, 0)
+                self.imu = conv.imu_message(0, np.zeros(3), np.array([0.0, 0.0, -9.80665]))
+                self.pubs['/clock'] = self.p_clock = self.create_publisher(ClockMsg, '/clock',
+                                                                           CLOCK_PUB_QOS)
+                self.pubs['odom'] = self.p_enu = self.create_publisher(Odometry, 'odom', STATE_QOS)
+                self.pubs['imu'] = self.p_imu = self.create_publisher(Imu, 'imu', STATE_QOS)
+            self.create_subscription(JointState, 'motor_speeds', self.on_cmd, COMMAND_QOS)
+            self.t = 0
+            self.k = 0
+            self.times = []
+            self.done = False
+            self.started = False
+            self.ready_at = None
+            self.last_send = 0.0
+            self.create_timer(0.05, self.on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+        def ready(self):
+            if self.count_publishers('motor_speeds') < 1:
+                return False
+            return all(self.pubs[t].get_subscription_count() >= n for t, n in self.expect.items())
+
+        def on_timer(self):
+            now = time.monotonic()
+            if not self.started:
+                if self.ready_at is None and self.ready():
+                    self.ready_at = now
+                    print('READY', flush=True)
+                if self.ready_at is not None and now - self.ready_at > 0.3:
+                    self.started = True
+                    self.send()
+            elif not self.done and now - self.last_send > 0.2:
+                self.pub.publish(self.odom)       # as the sim: re-send while waiting
+                self.last_send = now
+
+        def send(self):
+            t = self.t
+            conv.ns_to_time(t, self.odom.header.stamp)
+            self.pub.publish(self.odom)
+            if self.extras:
+                self.p_clock.publish(conv.clock_message(t, out=self.clock))
+                conv.ns_to_time(t, self.enu.header.stamp)
+                self.p_enu.publish(self.enu)
+                conv.ns_to_time(t, self.imu.header.stamp)
+                self.p_imu.publish(self.imu)
+            self.last_send = time.monotonic()
+
+        def on_cmd(self, msg):
+            s = msg.header.stamp
+            if self.done or s.sec * NS + s.nanosec != self.t:
+                return
+            self.times.append(time.perf_counter_ns())
+            self.k += 1
+            if self.k == self.warmup:
+                print('START', flush=True)
+            elif self.k == self.warmup + self.cycles:
+                print('END', flush=True)
+                self.done = True
+                return
+            self.t += PERIOD_NS
+            self.send()
+
+        def result(self):
+            t = self.times[self.warmup - 1:]
+            dt = [(b - a) * 1e-9 for a, b in zip(t, t[1:])]
+            return {'cycles': len(dt), 'window_s': (t[-1] - t[0]) * 1e-9,
+                    'cycle_s': (t[-1] - t[0]) * 1e-9 / len(dt),
+                    'cycle_median_s': statistics.median(dt),
+                    'cycle_p99_s': sorted(dt)[int(0.99 * (len(dt) - 1))],
+                    'cycle_max_s': max(dt)}
+
+    class Pong(Node):
+        def __init__(self, d):
+            super().__init__('pong')
+            self.msg = conv.motor_command_to_joint_state(
+                __import__('quad_core.types', fromlist=['MotorCommand']).MotorCommand(
+                    np.array([w, w, w, w])), 0)
+            self.pub = self.create_publisher(JointState, 'motor_speeds', COMMAND_QOS)
+            self.create_subscription(Odometry, 'odom_ned', self.on_odom, STATE_QOS)
+
+        def on_odom(self, msg):
+            self.msg.header.stamp = msg.header.stamp
+            self.pub.publish(self.msg)
+
+    class ListenOdom(Node):
+        def __init__(self, d):
+            super().__init__('listen_odom')
+            self.n = 0
+            self.create_subscription(Odometry, 'odom_ned', self.on_msg, STATE_QOS)
+
+        def on_msg(self, msg):
+            self.n += 1
+
+    types = {'Odometry': Odometry, 'JointState': JointState, 'Clock': ClockMsg, 'Imu': Imu}
+
+    class ListenRaw(Node):
+        def __init__(self, d):
+            super().__init__('listen_raw')
+            self.n = 0
+            for topic, typ in d['topics']:
+                self.create_subscription(types[typ], topic, self.on_msg, _recorder_qos(), raw=True)
+
+        def on_msg(self, raw):
+            self.n += 1
+
+    kinds = {'ping': Ping, 'pong': Pong, 'listen_odom': ListenOdom, 'listen_raw': ListenRaw}
+    return [kinds[d['kind']](d) for d in spec['nodes']]
+
+
+def child_main(spec: dict) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+    rclpy.init()
+    nodes = _make_child_nodes(spec)
+    ex = EventsExecutor()
+    for n in nodes:
+        ex.add_node(n)
+    ping = next((n for n in nodes if type(n).__name__ == 'Ping'), None)
+    ctx = rclpy.get_default_context()
+    try:
+        while ctx.ok() and not (ping is not None and ping.done):
+            ex.spin_once(0.25)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    if ping is not None and ping.done:
+        print('RESULT ' + json.dumps(ping.result()), flush=True)
+    for n in nodes:
+        n.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+# ===========================================================================
+# parent side: processes, CPU accounting, domains
+# ===========================================================================
+
+def thread_cpu_ns(pid: int) -> tuple[int, int]:
+    """(main thread, other threads) CPU time [ns] of a process (schedstat: ns on a CPU)."""
+    main = other = 0
+    try:
+        tids = os.listdir(f'/proc/{pid}/task')
+    except OSError:
+        return 0, 0
+    for tid in tids:
+        try:
+            with open(f'/proc/{pid}/task/{tid}/schedstat') as f:
+                ns = int(f.read().split()[0])
+        except (OSError, ValueError, IndexError):
+            continue
+        if int(tid) == pid:
+            main += ns
+        else:
+            other += ns
+    return main, other
+
+
+class Child:
+    """A started process (own session, so its whole group can be signalled)."""
+
+    def __init__(self, name: str, argv: list, env: dict, log_dir: Path, stdout_pipe=False):
+        self.name = name
+        self.log = open(log_dir / f'{name}.log', 'wb')
+        self.lines: queue.Queue = queue.Queue()
+        self.proc = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL,
+                                     stdout=subprocess.PIPE if stdout_pipe else self.log,
+                                     stderr=self.log, start_new_session=True)
+        if stdout_pipe:
+            threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.lines.put(line.decode(errors='replace').strip())
+        self.lines.put(None)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def signal(self, sig):
+        if self.alive():
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def stop(self, timeout_s: float = 10.0):
+        """SIGINT, then SIGTERM, then SIGKILL (this process group only)."""
+        for sig, t in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            if not self.alive():
+                break
+            self.signal(sig)
+            try:
+                self.proc.wait(t)
+            except subprocess.TimeoutExpired:
+                pass
+        self.log.close()
+
+    def tail(self, n=8) -> str:
+        try:
+            return '\n'.join(Path(self.log.name).read_text(errors='replace').splitlines()[-n:])
+        except OSError:
+            return ''
+
+
+def stop_all(children):
+    for c in children:
+        c.stop()
+
+
+_used_domains: set = set()
+
+
+def ros_env(domain: int) -> dict:
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+class Monitor:
+    """This script's own rclpy context in a given domain: graph queries, the announcer and
+    the /clock watch (best effort, depth 1, polled)."""
+
+    def __init__(self, domain: int, clock: bool = False):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node('bench_monitor', context=self.ctx,
+                                      start_parameter_services=False)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.sim_ns = None
+        if clock:
+            from rosgraph_msgs.msg import Clock
+
+            from quad_ros.qos import CLOCK_SUB_QOS
+            self.node.create_subscription(Clock, '/clock', self._on_clock, CLOCK_SUB_QOS)
+
+    def _on_clock(self, msg):
+        self.sim_ns = msg.clock.sec * NS + msg.clock.nanosec
+
+    def poll(self, wait_s: float = 0.05):
+        """Sleep wait_s, then take what is queued; returns (perf_counter, latest sim ns)."""
+        time.sleep(wait_s)
+        for _ in range(4):
+            self.ex.spin_once(timeout_sec=0.0)
+        return time.perf_counter(), self.sim_ns
+
+    def foreign_nodes(self, settle_s: float = 0.4) -> list:
+        end = time.monotonic() + settle_s
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.05)
+        return [n for n, _ in self.node.get_node_names_and_namespaces() if n != 'bench_monitor']
+
+    def close(self):
+        import rclpy
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def open_monitor(clock: bool = False) -> tuple[int, Monitor]:
+    """A random domain in 60..99 on which this host shows no other nodes (other helpers'
+    runs), and this script's monitor in it."""
+    for _ in range(12):
+        cand = [d for d in range(60, 100) if d not in _used_domains] or list(range(60, 100))
+        d = random.choice(cand)
+        _used_domains.add(d)
+        m = Monitor(d, clock)
+        if not m.foreign_nodes():
+            return d, m
+        m.close()
+    raise RuntimeError('no free ROS domain in 60..99')
+
+
+def cpu_snapshot(children) -> dict:
+    return {c.name: thread_cpu_ns(c.pid) for c in children}
+
+
+def cpu_per_cycle(a: dict, b: dict, cycles: int) -> dict:
+    """{name: {'main_us', 'other_us', 'total_us'}} per cycle between two snapshots."""
+    out = {}
+    for k in a:
+        m = (b[k][0] - a[k][0]) / cycles / 1e3
+        o = (b[k][1] - a[k][1]) / cycles / 1e3
+        out[k] = {'main_us': m, 'other_us': o, 'total_us': m + o}
+    return out
+
+
+def _wait(cond, timeout_s, what, children=(), step=None):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return
+        for c in children:
+            if not c.alive():
+                raise RuntimeError(f'{c.name} exited ({c.proc.returncode}) while waiting for '
+                                   f'{what}:\n{c.tail()}')
+        if step is not None:
+            step()
+        else:
+            time.sleep(0.05)
+    raise RuntimeError(f'timed out waiting for {what}')
+
+
+# ===========================================================================
+# floor runs
+# ===========================================================================
+
+def floor_specs(variant: str, warmup: int, cycles: int) -> list[dict]:
+    extras = variant == 'floor4+'
+    raw_topics = [['odom_ned', 'Odometry'], ['motor_speeds', 'JointState']]
+    if extras:
+        raw_topics += [['/clock', 'Clock'], ['odom', 'Odometry'], ['imu', 'Imu']]
+    listeners = variant != 'floor2'
+    expect = {'odom_ned': 3 if listeners else 1}
+    if extras:
+        expect.update({'/clock': 1, 'odom': 1, 'imu': 1})
+    nodes = [{'kind': 'ping', 'warmup': warmup, 'cycles': cycles, 'extras': extras,
+              'expect': expect}, {'kind': 'pong'}]
+    if listeners:
+        nodes += [{'kind': 'listen_odom'}, {'kind': 'listen_raw', 'topics': raw_topics}]
+    return nodes
+
+
+def run_floor(variant: str, composed: bool, warmup: int, cycles: int, log_dir: Path) -> dict:
+    domain, mon = open_monitor()
+    env = ros_env(domain)
+    me = [sys.executable, str(Path(__file__).resolve()), '--child']
+    nodes = floor_specs(variant, warmup, cycles)
+    groups = [nodes] if composed else [[n] for n in nodes]
+    children = []
+    try:
+        # Subscribers first, the ping last (as the sim starts last).
+        for g in sorted(groups, key=lambda g: g[0]['kind'] == 'ping'):
+            name = 'composed' if composed else g[0]['kind']
+            children.append(Child(name, me + [json.dumps({'nodes': g})], env, log_dir,
+                                  stdout_pipe=any(n['kind'] == 'ping' for n in g)))
+        ping = next(c for c in children if c.name in ('ping', 'composed'))
+        snaps, result = {}, None
+        end = time.monotonic() + RUN_TIMEOUT_S
+        while result is None:
+            try:
+                line = ping.lines.get(timeout=max(0.1, end - time.monotonic()))
+            except queue.Empty:
+                line = None
+            if line is None:
+                raise RuntimeError(f'{variant}: ping gave no result:\n{ping.tail()}')
+            if line in ('START', 'END'):
+                snaps[line] = cpu_snapshot(children)
+            elif line.startswith('RESULT '):
+                result = json.loads(line[len('RESULT '):])
+        result['cpu_per_cycle'] = cpu_per_cycle(snaps['START'], snaps['END'], cycles)
+        result['domain'] = domain
+        return result
+    finally:
+        stop_all(children)
+        mon.close()
+
+
+# ===========================================================================
+# graph runs
+# ===========================================================================
+
+def node_args(role: str, out: Path | None = None) -> list[str]:
+    a = ['--ros-args', '-r', '__ns:=/', '--params-file', str(SCENARIO), '-p', 'vehicle:=crazyflie']
+    if role == 'recorder':
+        a += ['-p', f'output:={out}', '-p', 'overwrite:=true', '-p', 'use_sim_time:=true',
+              '-p', 'discovery_period_s:=0.1']
+    return a
+
+
+def _announce(mon: Monitor) -> list:
+    import importlib
+
+    from quad_ros import qos
+    return [mon.node.create_publisher(getattr(importlib.import_module(m), c), t, getattr(qos, q))
+            for t, m, c, q in SIM_TOPICS]
+
+
+def _stack_ready(node) -> bool:
+    names = {n for n, _ in node.get_node_names_and_namespaces()}
+    if not {'planner', 'controller', 'recorder'} <= names:
+        return False
+
+    def subs(t):
+        return {i.node_name for i in node.get_subscriptions_info_by_topic(t)}
+    if 'controller' not in subs('/setpoint'):
+        return False
+    return all('recorder' in subs(t) for t in ('/setpoint', '/motor_speeds', '/planned_path',
+                                              *(t for t, *_ in SIM_TOPICS)))
+
+
+def _odom_timing(mcap_path: Path, s_a: int, s_b: int) -> dict:
+    """Cycle time from the recording: odom_ned header stamp (sim) vs publish_time (the sim's
+    send time, wall clock), first message of each stamp, over sim times [s_a, s_b]."""
+    import struct
+
+    from mcap.reader import make_reader
+    first = {}
+    with open(mcap_path, 'rb') as f:
+        for _, ch, m in make_reader(f).iter_messages(topics=['/odom_ned'], log_time_order=False):
+            sec, nsec = struct.unpack_from('<iI', m.data, 4)
+            first.setdefault(sec * NS + nsec, m.publish_time)
+    st = sorted(t for t in first if s_a <= t <= s_b)
+    if len(st) < 10:
+        return {}
+    pub = [first[t] for t in st]
+    dt = sorted((b - a) * 1e-9 for a, b in zip(pub, pub[1:]))
+    n = (st[-1] - st[0]) // PERIOD_NS
+    return {'cycles': n, 'cycle_s': (pub[-1] - pub[0]) * 1e-9 / n,
+            'cycle_median_s': dt[len(dt) // 2], 'cycle_p99_s': dt[int(0.99 * (len(dt) - 1))],
+            'cycle_max_s': dt[-1], 'missing_stamps': n + 1 - len(st)}
+
+
+def run_graph(composed: bool, warmup: int, cycles: int, log_dir: Path, work: Path,
+              profile_s: float = 0.0, profile_rate: int = 200) -> dict:
+    domain, mon = open_monitor(clock=True)
+    env = ros_env(domain)
+    out = work / f'graph_{"composed" if composed else "procs"}_{domain}.mcap'
+    children = []
+    t_launch = time.monotonic()
+    try:
+        if composed:
+            doc = [{'role': r, 'args': node_args(r, out)}
+                   for r in ('recorder', 'planner', 'controller', 'sim')]
+            children.append(Child('composed', [sys.executable, '-m', 'quad_mission.composed',
+                                               json.dumps(doc)], env, log_dir))
+        else:
+            pubs = _announce(mon)
+            for role, exe in (('recorder', 'recorder'), ('planner', 'planner_node'),
+                              ('controller', 'controller_node')):
+                children.append(Child(role, [str(VENV_BIN / exe)] + node_args(role, out), env,
+                                      log_dir))
+            _wait(lambda: _stack_ready(mon.node), 60.0, 'the stack', children,
+                  step=lambda: mon.ex.spin_once(timeout_sec=0.05))
+            children.append(Child('sim', [str(VENV_BIN / 'dynamics_node')] + node_args('sim'),
+                                  env, log_dir))
+        _wait(lambda: mon.poll()[1] is not None, 60.0, 'the first /clock', children,
+              step=lambda: None)
+        t_first_clock = time.monotonic()
+        if not composed:
+            for p in pubs:
+                mon.node.destroy_publisher(p)
+        warm_ns, end_ns = warmup * PERIOD_NS, (warmup + cycles) * PERIOD_NS
+
+        def wait_sim(t_ns):
+            deadline = time.monotonic() + RUN_TIMEOUT_S
+            while True:
+                w, s = mon.poll(0.02)
+                if s is not None and s >= t_ns:
+                    return w, s, cpu_snapshot(children)
+                if time.monotonic() > deadline or not all(c.alive() for c in children):
+                    raise RuntimeError(f'graph stalled at sim {s} ns:\n' +
+                                       '\n'.join(c.tail(4) for c in children))
+        w_a, s_a, c_a = wait_sim(warm_ns)
+        w_b, s_b, c_b = wait_sim(end_ns)
+        n = (s_b - s_a) // PERIOD_NS
+        res = {'domain': domain, 'clock_window': {'cycles': n, 'cycle_s': (w_b - w_a) / n},
+               'cpu_per_cycle': cpu_per_cycle(c_a, c_b, n),
+               'startup_s': t_first_clock - t_launch}
+        if profile_s > 0:
+            res['profile'] = _profile(children, mon, profile_s, profile_rate, log_dir)
+        graph_children = children
+        # Shut down as quad-flight does: sim first, then planner/controller, the recorder last.
+        order = (['sim'], ['planner', 'controller'], ['recorder'], ['composed'])
+        for names in order:
+            for c in graph_children:
+                if c.name in names:
+                    c.stop()
+        rec = _odom_timing(out, s_a, s_b) if out.exists() else {}
+        res['recording'] = rec
+        res['cycle_s'] = rec.get('cycle_s', res['clock_window']['cycle_s'])
+        res['cycle_median_s'] = rec.get('cycle_median_s')
+        res['cycle_p99_s'] = rec.get('cycle_p99_s')
+        res['cycle_max_s'] = rec.get('cycle_max_s')
+        return res
+    finally:
+        stop_all(children)
+        mon.close()
+        if out.exists():
+            out.unlink()
+
+
+# ===========================================================================
+# profiling (py-spy)
+# ===========================================================================
+
+_SKIP_FRAMES = ('spin_node', 'spin_once', 'run_node', 'main', '<module>', '_run_module_as_main',
+                '_run_code', 'child_main', '_spin_until')
+
+
+def _parse_raw(path: Path) -> tuple[int, dict, dict]:
+    """py-spy raw (collapsed) output -> (samples, inclusive {func: n}, self {func: n}).
+    A function is 'name (file)' (line numbers dropped)."""
+    total, incl, own = 0, collections.Counter(), collections.Counter()
+    for line in path.read_text(errors='replace').splitlines():
+        stack, _, n = line.rpartition(' ')
+        if not stack or not n.isdigit():
+            continue
+        n = int(n)
+        total += n
+        frames = []
+        for fr in stack.split(';'):
+            name, _, loc = fr.partition(' (')
+            file = loc.rsplit(':', 1)[0] if loc else ''
+            frames.append(f'{name} ({Path(file).name})' if file else name)
+        for f in set(frames):
+            incl[f] += n
+        own[frames[-1]] += n
+    return total, incl, own
+
+
+def _profile(children, mon, duration_s, rate, log_dir) -> dict:
+    spy = shutil.which('py-spy', path=str(VENV_BIN)) or shutil.which('py-spy')
+    if spy is None:
+        return {'error': 'py-spy not installed (pip install py-spy)'}
+    procs, outs = [], {}
+    c_a = cpu_snapshot(children)
+    _, s_a = mon.poll(0.0)
+    for c in children:
+        o = log_dir / f'pyspy_{c.name}.txt'
+        outs[c.name] = o
+        procs.append(subprocess.Popen([spy, 'record', '--pid', str(c.pid), '--duration',
+                                       str(duration_s), '--rate', str(rate), '--format', 'raw',
+                                       '--nonblocking', '--output', str(o)],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                      start_new_session=True))
+    try:
+        for p in procs:
+            p.wait(duration_s + 30)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+    _, s_b = mon.poll(0.0)
+    c_b = cpu_snapshot(children)
+    n = max(1, (s_b - s_a) // PERIOD_NS)
+    cpu = cpu_per_cycle(c_a, c_b, n)
+    res = {'cycles': n, 'rate_hz': rate, 'duration_s': duration_s, 'processes': {}}
+    for c in children:
+        if not outs[c.name].exists():
+            continue
+        total, incl, own = _parse_raw(outs[c.name])
+        if not total:
+            continue
+        main_us = cpu[c.name]['main_us']
+        scale = main_us / total      # us per cycle per sample of this process's main thread
+        top_incl = [(f, k * scale) for f, k in incl.most_common(60)
+                    if f.split(' (')[0] not in _SKIP_FRAMES][:14]
+        top_self = [(f, k * scale) for f, k in own.most_common(14)]
+        res['processes'][c.name] = {'samples': total, 'cpu_per_cycle': cpu[c.name],
+                                    'inclusive_us': top_incl, 'self_us': top_self,
+                                    'all_inclusive_us': {f: k * scale for f, k in incl.items()}}
+    return res
+
+
+# ===========================================================================
+# main
+# ===========================================================================
+
+CASES = [('floor2', False), ('floor4', False), ('floor4+', False), ('graph', False),
+         ('floor4', True), ('floor4+', True), ('graph', True)]
+
+
+def _label(variant, composed):
+    return f'{variant} {"composed" if composed else "processes"}'
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--repeats', type=int, default=3)
+    ap.add_argument('--cycles', type=int, default=2000, help='timed cycles per run (default 2000)')
+    ap.add_argument('--warmup', type=int, default=500, help='cycles before the window (default 500)')
+    ap.add_argument('--no-profile', action='store_true')
+    ap.add_argument('--profile-s', type=float, default=4.0)
+    ap.add_argument('--child', help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child:
+        return child_main(json.loads(a.child))
+    info = machine_info(extra_packages=('rclpy', 'py-spy'))
+    t_start = time.monotonic()
+    work = Path(tempfile.mkdtemp(prefix='bench_ros_loop_'))
+    log_dir = work / 'logs'
+    log_dir.mkdir()
+    runs = {(v, c): [] for v, c in CASES}
+    try:
+        for r in range(a.repeats):
+            order = CASES if r % 2 == 0 else CASES[::-1]     # interleaved, alternating order
+            for v, c in order:
+                t0 = time.monotonic()
+                if v == 'graph':
+                    res = run_graph(c, a.warmup, a.cycles, log_dir, work)
+                else:
+                    res = run_floor(v, c, a.warmup, a.cycles, log_dir)
+                res['run_wall_s'] = time.monotonic() - t0
+                runs[(v, c)].append(res)
+                print(f'[{r + 1}/{a.repeats}] {_label(v, c)}: cycle {res["cycle_s"] * 1e6:.0f} us '
+                      f'({res["run_wall_s"]:.1f} s)', file=sys.stderr)
+        profiles = {}
+        if not a.no_profile:
+            for c in (False, True):
+                res = run_graph(c, a.warmup, a.cycles, log_dir, work, profile_s=a.profile_s)
+                profiles['composed' if c else 'processes'] = res
+                print(f'profile {"composed" if c else "processes"}: done', file=sys.stderr)
+    except BaseException:
+        print(f'logs kept in {log_dir}', file=sys.stderr)
+        raise
+    total_wall = time.monotonic() - t_start
+    report = build_report(runs, profiles, a, info, total_wall)
+    shutil.rmtree(work, ignore_errors=True)
+    return report
+
+
+def _summ(runs, key='cycle_s'):
+    return summarize([r[key] for r in runs])
+
+
+def build_report(runs, profiles, a, info, total_wall) -> int:
+    res = {'machine': info, 'period_s': PERIOD_NS * 1e-9, 'cycles': a.cycles, 'warmup': a.warmup,
+           'repeats': a.repeats, 'total_wall_s': total_wall, 'cases': {}, 'profiles': {}}
+    for (v, c), rs in runs.items():
+        res['cases'][_label(v, c)] = {'cycle_s': _summ(rs), 'runs': rs}
+    rows = []
+    for comp in (False, True):
+        floor = _summ(runs[('floor4', comp)])
+        for v in ('floor2', 'floor4', 'floor4+', 'graph'):
+            if (v, comp) not in runs:
+                continue
+            rs = runs[(v, comp)]
+            s = _summ(rs)
+            ratio = s['median'] / floor['median']
+            # per-repeat ratios (same repeat = same load) give the spread of the ratio
+            pr = [x['cycle_s'] / f['cycle_s'] for x, f in zip(rs, runs[('floor4', comp)])]
+            rtf = summarize([PERIOD_NS * 1e-9 / r['cycle_s'] for r in rs])
+            med = statistics.median(r['cycle_median_s'] for r in rs if r.get('cycle_median_s'))
+            p99 = statistics.median(r['cycle_p99_s'] for r in rs if r.get('cycle_p99_s'))
+            cpu = {k: statistics.median(r['cpu_per_cycle'][k]['total_us'] for r in rs)
+                   for k in rs[0]['cpu_per_cycle']}
+            cpu_s = ', '.join(f'{k} {u:.0f}' for k, u in cpu.items())
+            goal = ''
+            if v == 'graph':
+                goal = 'met' if ratio <= 1.5 else f'NOT met ({ratio:.1f}x)'
+            rows.append([_label(v, comp), fmt_stats(s, '{:.0f}', 1e6), f'{med * 1e6:.0f} / {p99 * 1e6:.0f}',
+                         fmt_stats(rtf, '{:.2f}'), f'{ratio:.2f} ({min(pr):.2f}-{max(pr):.2f})',
+                         cpu_s, goal])
+    res['rows'] = rows
+    for k, p in profiles.items():
+        res['profiles'][k] = p
+    out = write_json('ros_loop', res)
+    body = section_header('ROS closed loop vs the middleware floor (issue 8, benchmark 3)', info)
+    body += (f'500 Hz control (2 ms sim per cycle), lockstep. {a.repeats} repeats, interleaved '
+             f'(order alternating), each: {a.warmup} warm-up cycles, then {a.cycles} timed '
+             f'cycles. rclpy EventsExecutor through spin_once loops everywhere. Total wall time '
+             f'{total_wall:.0f} s. Ratio = median cycle / median cycle of floor4 of the same '
+             'kind (processes / composed); in brackets the range of the per-repeat ratios.\n\n')
+    body += md_table(['case', 'cycle [us] min / med / max', 'per-cycle median / p99 [us]',
+                      'real-time factor', 'x floor4', 'CPU per cycle [us] by process (median)',
+                      'goal <= 1.5x'], rows) + '\n\n'
+    body += _cases_text()
+    body += _profile_text(profiles, runs)
+    update_section('ros_loop', body)
+    print(f'wrote {out}', file=sys.stderr)
+    return 0
+
+
+def _cases_text() -> str:
+    return ('- floor2: ping (sim side, Odometry `odom_ned`, STATE_QOS) -> pong (controller side, '
+            'JointState `motor_speeds` with the same stamp, COMMAND_QOS) -> ping.\n'
+            '- floor4: floor2 + a typed Odometry subscriber of `odom_ned` (the planner\'s place) '
+            '+ a raw subscriber of both topics with the recorder\'s QoS (the recorder\'s place): '
+            'the same four processes as the graph, no node code. The goal\'s floor.\n'
+            '- floor4+: floor4, the ping also publishing the sim\'s other per-cycle messages '
+            '(/clock, odom ENU, imu), all recorded by the raw listener.\n'
+            '- graph: dynamics_node, planner_node, controller_node, recorder (circle scenario, '
+            'recorder use_sim_time, zstd), started as quad-flight does; composed = '
+            '`python -m quad_mission.composed`. Cycle time from the recording (odom_ned stamp vs '
+            'publish_time) over the /clock window; CPU per cycle from schedstat of all threads.\n\n')
+
+
+def _profile_text(profiles, runs) -> str:
+    if not profiles:
+        return ''
+    out = []
+    for k, p in profiles.items():
+        pr = p.get('profile', {})
+        if 'processes' not in pr:
+            out.append(f'Profile ({k}): {pr.get("error", "no data")}\n')
+            continue
+        out.append(f'Profile, graph {k} (py-spy --nonblocking at {pr["rate_hz"]} Hz for '
+                   f'{pr["duration_s"]:g} s, {pr["cycles"]} cycles, cycle {p["cycle_s"] * 1e6:.0f} us '
+                   'in that run): us per cycle = share of the process\'s samples x its main-thread '
+                   'CPU per cycle.\n')
+        for name, d in pr['processes'].items():
+            cp = d['cpu_per_cycle']
+            items = ', '.join(f'`{f}` {u:.0f}' for f, u in d['inclusive_us'][:10])
+            selfs = ', '.join(f'`{f}` {u:.0f}' for f, u in d['self_us'][:6])
+            out.append(f'- {name}: main thread {cp["main_us"]:.0f} us/cycle, other threads '
+                       f'{cp["other_us"]:.0f} us/cycle. Inclusive: {items}. Self: {selfs}.')
+        out.append('')
+    return '\n'.join(out) + '\n'
+
+
+if __name__ == '__main__':
+    sys.exit(main())

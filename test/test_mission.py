@@ -1,0 +1,251 @@
+"""quad-flight end to end (the console script as a subprocess, real node processes), its
+user-mistake handling, Ctrl-C, the composed mode and two vehicles.
+
+Oracles: the recording is read back with the independent mcap_ros2 reader (not the
+project's own reader), figures are checked as PNG files, exit statuses and the exact
+number of error lines are checked. The default scenario's run (module fixture) is shared by
+several tests; its wall time is printed.
+"""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import next_domain_id
+from quad_mission import cli
+
+BIN = Path(sys.executable).parent
+QUAD_FLIGHT = str(BIN / 'quad-flight')
+
+
+def env_for_test() -> dict:
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(next_domain_id())
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def run_cli(args, cwd, timeout=240, env=None):
+    t0 = time.monotonic()
+    p = subprocess.run([QUAD_FLIGHT, *args], cwd=cwd, env=env or env_for_test(),
+                       capture_output=True, text=True, timeout=timeout)
+    return p, time.monotonic() - t0
+
+
+def independent_odom_stamps(mcap: Path, topic='/odom_ned') -> list[int]:
+    from mcap_ros2.reader import read_ros2_messages
+    return [m.ros_msg.header.stamp.sec * 10 ** 9 + m.ros_msg.header.stamp.nanosec
+            for m in read_ros2_messages(str(mcap), topics=[topic])]
+
+
+def is_png(p: Path) -> bool:
+    return p.is_file() and p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+# ---------------------------------------------------------------------------
+# the default scenario
+# ---------------------------------------------------------------------------
+
+@pytest.fixture(scope='module')
+def default_run(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp('default')
+    p, wall = run_cli(['--name', 'default'], cwd)
+    print(f'\nquad-flight (default scenario {cli.DEFAULT_SCENARIO}): {wall:.1f} s wall, '
+          f'exit {p.returncode}')
+    return p, wall, cwd
+
+
+def test_default_scenario_flies_records_and_analyses(default_run):
+    p, wall, cwd = default_run
+    assert p.returncode == 0, p.stderr[-3000:]
+    mcap = cwd / 'runs' / 'default.mcap'
+    assert mcap.is_file()
+    stamps = independent_odom_stamps(mcap)
+    duration_ns = int(cli.load_scenario(cli.DEFAULT_SCENARIO).duration_s * 1e9)
+    # lockstep: every state once (a re-sent state twice), the whole flight recorded
+    assert len(set(stamps)) >= 0.95 * duration_ns / 2e6
+    assert max(stamps) >= duration_ns and min(stamps) <= 0.5e9
+    out = p.stdout
+    assert 'tracking' in out and 'position error [m]' in out and 'motors:' in out
+    # take-off from the ground and landing: the analysis sees both
+    m = re.search(r'ground: started on ground (\w+), touchdowns (\d+), crashes (\d+)', out)
+    assert m and m.group(1) == 'True' and int(m.group(2)) >= 1 and m.group(3) == '0', out
+    rms = float(re.search(r'position error \[m\].*RMS norm ([0-9.e+-]+)', out).group(1))
+    assert rms < 0.01
+    assert 'Traceback' not in p.stderr
+    assert wall < 60.0
+
+
+def test_default_scenario_writes_figures_and_logs(default_run):
+    _, _, cwd = default_run
+    d = cwd / 'runs' / 'default'
+    for f in ('path3d.png', 'errors.png', 'motors.png'):
+        assert is_png(d / f), f
+    assert (d / 'index.html').read_text().startswith('<')
+    logs = sorted(f.name for f in (d / 'logs').iterdir())
+    assert logs == ['controller.log', 'dynamics_node.log', 'planner.log', 'recorder.log']
+
+
+def test_existing_recording_is_never_overwritten(default_run, capsys):
+    _, _, cwd = default_run
+    mcap = cwd / 'runs' / 'default.mcap'
+    before = mcap.stat().st_mtime_ns, mcap.stat().st_size
+    old = os.getcwd()
+    os.chdir(cwd)
+    try:
+        rc = cli.main(['--name', 'default'])
+    finally:
+        os.chdir(old)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and 'exists' in err[0] and '--overwrite' in err[0]
+    assert (mcap.stat().st_mtime_ns, mcap.stat().st_size) == before
+
+
+# ---------------------------------------------------------------------------
+# user mistakes: one line, exit 2, no traceback, nothing started
+# ---------------------------------------------------------------------------
+
+def test_unknown_scenario_subprocess(tmp_path):
+    p, _ = run_cli(['--scenario', 'loop-the-loop'], tmp_path, timeout=60)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1, p.stderr
+    assert "unknown scenario 'loop-the-loop'" in lines[0] and 'figure8' in lines[0]
+    assert not (tmp_path / 'runs').exists()
+
+
+@pytest.mark.parametrize('args,needle', [
+    (['--vehicle', 'BADFILE'], 'not valid YAML'),
+    (['--vehicle', 'no_such_vehicle'], 'no such vehicle'),
+    (['--duration', '-1'], '--duration'),
+    (['--duration', 'nan'], '--duration'),
+    (['--vehicles', '0'], '--vehicles'),
+    (['--namespace', '1bad'], '--namespace'),
+    (['--set', 'planner=3'], '--set'),
+    (['--set', 'nosuchnode.x=3'], '--set'),
+    (['--scenario', 'BADSCENARIO'], 'ros__parameters'),
+    (['--scenario', 'missing.yaml'], 'no such scenario file'),
+])
+def test_user_mistakes_are_one_line(tmp_path, monkeypatch, capsys, args, needle):
+    (tmp_path / 'bad_vehicle.yaml').write_text('mass: [unclosed\n')
+    (tmp_path / 'bad_scenario.yaml').write_text('/**/planner:\n  trajectory: hover\n')
+    args = [{'BADFILE': str(tmp_path / 'bad_vehicle.yaml'),
+             'BADSCENARIO': str(tmp_path / 'bad_scenario.yaml')}.get(a, a) for a in args]
+    monkeypatch.chdir(tmp_path)
+    rc = cli.main(args)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert needle in err[0] and err[0].startswith('quad-flight: error: ')
+    assert not (tmp_path / 'runs').exists()
+
+
+def test_list_scenarios(capsys):
+    assert cli.main(['--list-scenarios']) == 0
+    out = capsys.readouterr().out
+    for name in ('hover', 'takeoff_land', 'circle', 'figure8', 'helix', 'goal'):
+        assert re.search(rf'^{name}\s+\d+\.\d s  \S', out, re.M), name
+
+
+def test_node_rejecting_a_parameter_is_a_user_mistake(tmp_path):
+    """A bad value only a node can judge (here the planner's range check) ends the run with
+    that node's one-line error and exit 2."""
+    p, _ = run_cli(['--scenario', 'hover', '--set', 'planner.radius_m=-5.0', '--name', 'bad',
+                    '--no-figures'], tmp_path, timeout=120)
+    assert p.returncode == 2, p.stderr
+    assert 'radius_m' in p.stderr and 'Traceback' not in p.stderr
+    assert len([ln for ln in p.stderr.splitlines() if 'error' in ln.lower()]) == 1, p.stderr
+
+
+# ---------------------------------------------------------------------------
+# Ctrl-C
+# ---------------------------------------------------------------------------
+
+def _processes_mentioning(text: str) -> list[int]:
+    pids = []
+    for d in Path('/proc').iterdir():
+        if d.name.isdigit() and int(d.name) != os.getpid():
+            try:
+                if text.encode() in (d / 'cmdline').read_bytes():
+                    pids.append(int(d.name))
+            except OSError:
+                pass
+    return pids
+
+
+def test_ctrl_c_stops_everything_and_leaves_a_finished_recording(tmp_path):
+    p = subprocess.Popen([QUAD_FLIGHT, '--scenario', 'figure8', '--duration', '60', '--name',
+                          'interrupted'], cwd=tmp_path, env=env_for_test(),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines, seen = [], threading.Event()
+
+    def read():
+        for line in p.stderr:
+            lines.append(line)
+            m = re.search(r'sim\s+([0-9.]+) /', line)
+            if m and float(m.group(1)) >= 1.0:
+                seen.set()
+    t = threading.Thread(target=read, daemon=True)
+    t.start()
+    try:
+        assert seen.wait(120), ''.join(lines)
+        p.send_signal(signal.SIGINT)
+        rc = p.wait(90)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    t.join(10)
+    err = ''.join(lines)
+    assert rc == 130, err
+    assert 'Traceback' not in err
+    mcap = tmp_path / 'runs' / 'interrupted.mcap'
+    from quad_record.reader import Recording
+    rec = Recording(mcap)
+    n = sum(1 for _ in rec.messages(topics={'/odom_ned'}))
+    assert rec.truncation is None, rec.truncation
+    assert n >= 400
+    # finished file: the independent reader finds its summary (message index)
+    from mcap.reader import make_reader
+    with open(mcap, 'rb') as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count > n
+    assert not _processes_mentioning(str(tmp_path)), 'node processes left running'
+
+
+# ---------------------------------------------------------------------------
+# composed and multi-vehicle
+# ---------------------------------------------------------------------------
+
+def test_composed_runs_all_nodes_in_one_process(tmp_path):
+    p, wall = run_cli(['--scenario', 'figure8', '--duration', '2', '--composed', '--name', 'c',
+                       '--no-figures'], tmp_path)
+    print(f'\ncomposed 2 s figure-8: {wall:.1f} s wall')
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert sorted(f.name for f in (tmp_path / 'runs' / 'c' / 'logs').iterdir()) == ['composed.log']
+    stamps = independent_odom_stamps(tmp_path / 'runs' / 'c.mcap')
+    assert max(stamps) >= 2e9 and len(set(stamps)) >= 800
+    assert 'position error [m]' in p.stdout
+
+
+def test_two_vehicles_fly_in_their_namespaces(tmp_path):
+    p, wall = run_cli(['--scenario', 'hover', '--duration', '2', '--vehicles', '2', '--name',
+                       'two', '--no-figures'], tmp_path)
+    print(f'\ntwo vehicles, 2 s hover: {wall:.1f} s wall')
+    assert p.returncode == 0, p.stderr[-3000:]
+    mcap = tmp_path / 'runs' / 'two.mcap'
+    from mcap_ros2.reader import read_ros2_messages
+    frames = {}
+    for m in read_ros2_messages(str(mcap), topics=['/uav1/odom_ned', '/uav2/odom_ned']):
+        o = m.ros_msg
+        frames.setdefault(m.channel.topic, set()).add(
+            (o.header.frame_id, o.child_frame_id, round(o.pose.pose.position.y, 3)))
+    assert frames['/uav1/odom_ned'] == {('uav1/map_ned', 'uav1/base_link_frd', 0.0)}
+    assert frames['/uav2/odom_ned'] == {('uav2/map_ned', 'uav2/base_link_frd', 3.0)}
+    assert p.stdout.count('position error [m]') == 2

@@ -1,0 +1,560 @@
+"""Issue 9, parameters: every parameter of every node rejects out-of-range values with a
+reason, at start-up (one clear line on stderr, non-zero exit) and at run time
+(set_parameters refused with a reason, old value kept); a malformed vehicle or waypoint
+YAML gives one clear line naming the file and the key.
+
+How the parameters are enumerated: each node (dynamics_node, planner, controller,
+recorder) is constructed in this process with its defaults and asked for its declared
+parameters and their ParameterDescriptors (the same thing /list_parameters and
+/describe_parameters serve; test_services_enumerate_and_refuse checks that the running
+executables serve exactly that). Bad values are derived from each descriptor, not
+hand-picked per parameter:
+
+* floating_point_range / integer_range: just above the upper and below the lower bound
+  (when the bound is not the type's limit), and NaN for floats;
+* 'one of: ...' in additional_constraints: a value that is not a choice;
+* arrays: NaN entries, and one entry more than the default has;
+* every parameter: a value of the wrong type;
+* parameters whose constraint is not in the descriptor (file names, recorder settings):
+  the semantic bad values of SEMANTIC below.
+
+Start-up runs the node's console entry point (``main(argv)``) in this process (the whole
+check takes ~0.03 s per value instead of ~2 s per subprocess); a value that is accepted
+would make the node spin, so a watchdog shuts the context down after ACCEPT_WAIT_S and the
+case counts as accepted. Runtime (~4 minutes budget shared by all issue-9 tests): this
+module ~15 s.
+"""
+from __future__ import annotations
+
+import math
+import re
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+import rclpy
+from rcl_interfaces.msg import ParameterType
+from rclpy.parameter import Parameter
+
+from helpers_ros import Probe, World, exe, make_env, ros_value
+
+ACCEPT_WAIT_S = 2.0
+#: Declared by rclpy itself on every node, not by quad_flight.
+RCLPY_PARAMS = {'use_sim_time', 'start_type_description_service'}
+
+_ARRAYS = {ParameterType.PARAMETER_DOUBLE_ARRAY, ParameterType.PARAMETER_INTEGER_ARRAY,
+           ParameterType.PARAMETER_STRING_ARRAY, ParameterType.PARAMETER_BOOL_ARRAY}
+_NUMERIC = {ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER}
+
+
+@dataclass(frozen=True)
+class NodeKind:
+    key: str            # pytest id
+    prog: str           # console script (first word of its error line)
+    node_name: str
+
+    def main(self):
+        if self.key == 'sim':
+            from quad_sim.node import main
+        elif self.key == 'planner':
+            from quad_planner.node import main
+        elif self.key == 'controller':
+            from quad_control.node import main
+        else:
+            from quad_record.recorder_node import main
+        return main
+
+    def construct(self, context, overrides=()):
+        kw = dict(context=context, parameter_overrides=list(overrides))
+        if self.key == 'sim':
+            from quad_sim.node import DynamicsNode
+            return DynamicsNode(**kw)
+        if self.key == 'planner':
+            from quad_planner.node import PlannerNode
+            return PlannerNode(**kw)
+        if self.key == 'controller':
+            from quad_control.node import ControllerNode
+            return ControllerNode(**kw)
+        from quad_record.recorder_node import RecorderNode
+        return RecorderNode(**kw)
+
+
+KINDS = [NodeKind('sim', 'dynamics_node', 'dynamics_node'),
+         NodeKind('planner', 'planner_node', 'planner'),
+         NodeKind('controller', 'controller_node', 'controller'),
+         NodeKind('recorder', 'recorder', 'recorder')]
+KIND_IDS = [k.key for k in KINDS]
+
+#: Bad values the descriptors cannot express: (node, parameter) -> [(label, value)].
+#: '{dir}' is replaced by an existing directory named *.mcap (the recorder appends '.mcap'
+#: to other names, so a plain directory name is a valid output).
+SEMANTIC = {
+    ('sim', 'vehicle'): [('no such vehicle', 'no_such_vehicle')],
+    ('planner', 'vehicle'): [('no such vehicle', 'no_such_vehicle')],
+    ('controller', 'vehicle'): [('no such vehicle', 'no_such_vehicle')],
+    ('planner', 'waypoint_yaws_rad'): [('one yaw for 4 waypoints', [0.5])],
+    ('recorder', 'output'): [('a directory', '{dir}')],
+    ('recorder', 'compression'): [('unknown compression', 'gzip')],
+    ('recorder', 'executor'): [('unknown executor', 'threads')],
+    ('recorder', 'flush_period_s'): [('negative', -1.0), ('zero', 0.0), ('> 60 s', 61.0)],
+    ('recorder', 'discovery_period_s'): [('zero', 0.0), ('> 60 s', 61.0)],
+    ('recorder', 'qos_depth'): [('zero', 0)],
+    ('recorder', 'chunk_size_bytes'): [('zero', 0)],
+    ('recorder', 'max_prestart_messages'): [('negative', -1)],
+    ('recorder', 'max_duration_s'): [('negative', -1.0), ('NaN', math.nan)],
+    ('recorder', 'topics'): [('invalid topic name', ['not a topic!'])],
+    ('recorder', 'exclude_topics'): [('invalid topic name', ['not a topic!'])],
+}
+
+
+# ---------------------------------------------------------------------------
+# enumeration
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Declared:
+    name: str
+    type: int
+    value: object
+    read_only: bool
+    fp_range: tuple | None
+    int_range: tuple | None
+    choices: tuple | None
+    description: str
+
+
+def _choices(text: str):
+    m = re.search(r'one of: ([^;]*)', text or '')
+    return tuple(c.strip() for c in m.group(1).split(',')) if m else None
+
+
+def declared_parameters(node) -> dict[str, Declared]:
+    names = [n for n in node._parameters if n not in RCLPY_PARAMS
+             and not n.startswith('qos_overrides.')]
+    out = {}
+    for name, d in zip(names, node.describe_parameters(names)):
+        p = node._parameters[name]          # get_parameter raises for a declared-by-type one
+        unset = p.type_ == Parameter.Type.NOT_SET
+        fr = d.floating_point_range[0] if d.floating_point_range else None
+        ir = d.integer_range[0] if d.integer_range else None
+        out[name] = Declared(
+            name, int(d.type if unset else p.type_.value), [] if unset else p.value,
+            bool(d.read_only),
+            (fr.from_value, fr.to_value) if fr else None,
+            (ir.from_value, ir.to_value) if ir else None,
+            _choices(d.additional_constraints), d.description)
+    return out
+
+
+@pytest.fixture(scope='module')
+def declared(tmp_path_factory):
+    """{node key: {parameter: Declared}} from in-process nodes built with defaults."""
+    tmp = tmp_path_factory.mktemp('params')
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(make_env()['ROS_DOMAIN_ID']))
+    out = {}
+    try:
+        for k in KINDS:
+            over = [Parameter('output', value=str(tmp / 'enum.mcap'))] if k.key == 'recorder' else []
+            node = k.construct(ctx, over)
+            try:
+                out[k.key] = declared_parameters(node)
+            finally:
+                if k.key == 'recorder':
+                    node.finish()
+                node.destroy_node()
+    finally:
+        ctx.try_shutdown()
+    return out
+
+
+def _wrong_type(d: Declared):
+    if d.type == ParameterType.PARAMETER_STRING:
+        return 12345
+    if d.type == ParameterType.PARAMETER_STRING_ARRAY:
+        return [1.5, 2.5]
+    return 'not_a_number'
+
+
+def bad_values(kind: str, d: Declared, tmpdir: Path) -> list[tuple[str, object]]:
+    """(label, value) pairs every one of which the node must refuse."""
+    out = [('wrong type', _wrong_type(d))]
+    if d.fp_range is not None:
+        lo, hi = d.fp_range
+        if math.isfinite(hi):
+            out.append((f'above {hi:g}', hi + max(1.0, abs(hi))))
+        if math.isfinite(lo):
+            out.append((f'below {lo:g}', lo - max(1.0, abs(lo))))
+        out.append(('NaN', math.nan))
+    if d.int_range is not None:
+        lo, hi = d.int_range
+        if hi < 2 ** 63 - 1:
+            out.append((f'above {hi}', hi + 1))
+        if lo > -2 ** 63:
+            out.append((f'below {lo}', lo - 1))
+    if d.choices is not None:
+        out.append(('not a choice', 'not_a_choice'))
+    if d.type == ParameterType.PARAMETER_DOUBLE_ARRAY and d.value:
+        out.append(('NaN entries', [math.nan] * len(d.value)))
+        out.append((f'{len(d.value) + 1} entries', [float(d.value[0])] * (len(d.value) + 1)))
+    for label, v in SEMANTIC.get((kind, d.name), []):
+        if v == '{dir}':
+            v = tmpdir / 'a_directory.mcap'
+            v.mkdir(exist_ok=True)
+            v = str(v)
+        out.append((label, v))
+    return out
+
+
+def changed_valid_value(d: Declared):
+    """A valid value different from the current one (for read-only checks)."""
+    v = d.value
+    if d.choices is not None:
+        return next(c for c in d.choices if c != v)
+    if d.type == ParameterType.PARAMETER_BOOL:
+        return not v
+    if d.type in _NUMERIC:
+        r = d.fp_range or d.int_range
+        if r is not None and math.isfinite(r[0]) and math.isfinite(r[1]) and r[0] != v:
+            return type(v)((r[0] + v) / 2) if d.type == ParameterType.PARAMETER_DOUBLE \
+                else int(r[0])
+        return v + 1
+    if d.type == ParameterType.PARAMETER_STRING:
+        return 'x500' if v == 'crazyflie' else v + 'x/'
+    if d.type in _ARRAYS and v:
+        return [type(v[0])(v[0] + 1)] + list(v[1:])
+    return v
+
+
+# ---------------------------------------------------------------------------
+# start-up: one line, non-zero exit
+# ---------------------------------------------------------------------------
+
+def run_main(kind: NodeKind, args: list[str], capfd) -> tuple[object, str]:
+    """Run the node's main in this process; returns (exit status or 'accepted' or the
+    exception, stderr text). A node that accepted the value is stopped after
+    ACCEPT_WAIT_S."""
+    accepted = {'v': False}
+
+    def stop():
+        accepted['v'] = True
+        rclpy.try_shutdown()
+    t = threading.Timer(ACCEPT_WAIT_S, stop)
+    t.start()
+    try:
+        rc = kind.main()([kind.prog, *args])
+    except BaseException as e:  # noqa: BLE001 - a traceback is the failure being reported
+        rc = e
+    finally:
+        t.cancel()
+        rclpy.try_shutdown()
+    err = capfd.readouterr().err
+    if accepted['v']:
+        rc = 'accepted'
+    return rc, err
+
+
+def _startup_problem(kind: NodeKind, name: str, value, rc, err: str) -> str | None:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    if rc == 'accepted':
+        return 'accepted (the node started)'
+    if isinstance(rc, BaseException):
+        return f'raised {type(rc).__name__}: {rc}'
+    if rc == 0:
+        return 'exit status 0'
+    if len(lines) != 1:
+        return f'{len(lines)} stderr lines: {lines[:4]}'
+    if not lines[0].startswith(f'{kind.prog}:'):
+        return f'line does not start with {kind.prog!r}: {lines[0]!r}'
+    if name not in lines[0] and not (isinstance(value, str) and value in lines[0]):
+        return f'line names neither the parameter nor the value: {lines[0]!r}'
+    return None
+
+
+@pytest.mark.parametrize('kind', KINDS, ids=KIND_IDS)
+def test_startup_rejects_every_bad_value(kind, declared, tmp_path, capfd, request):
+    if kind.key == 'recorder':
+        request.applymarker(pytest.mark.xfail(strict=True, reason=(
+            'recorder_node.main: a wrong-typed value of any parameter '
+            '(InvalidParameterTypeException) and an invalid topic name in topics / '
+            'exclude_topics (RCLError) end in a traceback instead of one line; '
+            'max_duration_s < 0 or NaN and max_prestart_messages < 0 are accepted')))
+    problems, n = [], 0
+    capfd.readouterr()
+    for name, d in declared[kind.key].items():
+        for label, value in bad_values(kind.key, d, tmp_path):
+            args = ['--ros-args', '-p', f'{name}:={ros_value(value)}']
+            if kind.key == 'recorder' and name != 'output':
+                args += ['-p', f'output:={tmp_path / f"r{n}.mcap"}']
+            n += 1
+            rc, err = run_main(kind, args, capfd)
+            why = _startup_problem(kind, name, value, rc, err)
+            if why:
+                problems.append(f'{name} = {value!r} ({label}): {why}')
+    print(f'\n{kind.prog}: {n} bad start-up values over {len(declared[kind.key])} parameters, '
+          f'{n - len(problems)} rejected with one line')
+    assert not problems, f'{len(problems)} of {n} bad values not rejected cleanly:\n' \
+        + '\n'.join(problems)
+
+
+# ---------------------------------------------------------------------------
+# run time: refused with a reason, old value kept
+# ---------------------------------------------------------------------------
+
+@pytest.fixture
+def live(tmp_path):
+    """Build a node in this process (own context) for set_parameters calls."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(make_env()['ROS_DOMAIN_ID']))
+    made = []
+
+    def build(kind: NodeKind):
+        over = ([Parameter('output', value=str(tmp_path / 'live.mcap'))]
+                if kind.key == 'recorder' else [])
+        node = kind.construct(ctx, over)
+        made.append((kind, node))
+        return node
+    yield build
+    for kind, node in made:
+        if kind.key == 'recorder':
+            node.finish()
+        node.destroy_node()
+    ctx.try_shutdown()
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    if hasattr(a, '__len__') and not isinstance(a, str):
+        return list(a) == list(b)
+    return a == b
+
+
+def _current(node, name):
+    p = node._parameters[name]        # get_parameter raises for a declared-by-type one
+    return [] if p.type_ == Parameter.Type.NOT_SET else p.value
+
+
+def _runtime_problem(node, name, value, before) -> str | None:
+    try:
+        res = node.set_parameters([Parameter(name, value=value)])[0]
+    except Exception as e:  # noqa: BLE001 - set_parameters must report, never raise
+        return f'set_parameters raised {type(e).__name__}: {e}'
+    now = _current(node, name)
+    if res.successful:
+        return f'accepted (value now {now!r})'
+    if not res.reason.strip():
+        return 'refused without a reason'
+    if not _same(now, before):
+        return f'refused but the value changed to {now!r}'
+    return None
+
+
+@pytest.mark.parametrize('kind', KINDS, ids=KIND_IDS)
+def test_runtime_refuses_every_bad_value_and_keeps_the_old_one(kind, declared, live, tmp_path,
+                                                                request):
+    if kind.key == 'recorder':
+        request.applymarker(pytest.mark.xfail(strict=True, reason=(
+            'recorder_node declares its parameters without descriptors and has no '
+            'on-set-parameters callback: flush_period_s = -1 etc. are accepted at run time '
+            '(and then ignored: the values are read only at start-up)')))
+    node = live(kind)
+    problems, n = [], 0
+    for name, d in declared[kind.key].items():
+        before = _current(node, name)
+        for label, value in bad_values(kind.key, d, tmp_path):
+            n += 1
+            why = _runtime_problem(node, name, value, before)
+            if why:
+                problems.append(f'{name} = {value!r} ({label}): {why}')
+    print(f'\n{kind.prog}: {n} bad run-time values over {len(declared[kind.key])} parameters, '
+          f'{n - len(problems)} refused with a reason')
+    assert not problems, f'{len(problems)} of {n} bad values not refused:\n' + '\n'.join(problems)
+
+
+@pytest.mark.parametrize('kind', KINDS, ids=KIND_IDS)
+def test_read_only_parameters_refuse_valid_changes(kind, declared, live):
+    node = live(kind)
+    ro = [d for d in declared[kind.key].values() if d.read_only]
+    if kind.key != 'recorder':
+        assert ro, f'{kind.prog} declares no read-only parameter (vehicle at least must be)'
+    problems = []
+    for d in ro:
+        why = _runtime_problem(node, d.name, changed_valid_value(d), _current(node, d.name))
+        if why:
+            problems.append(f'{d.name}: {why}')
+    assert not problems, problems
+
+
+@pytest.mark.parametrize('kind', KINDS, ids=KIND_IDS)
+def test_numeric_parameters_declare_their_range(kind, declared, request):
+    """describe_parameters must tell a user the allowed range of every number."""
+    if kind.key == 'recorder':
+        request.applymarker(pytest.mark.xfail(strict=True, reason=(
+            'recorder_node: no ParameterDescriptor ranges (chunk_size_bytes, flush_period_s, '
+            'discovery_period_s, qos_depth, max_prestart_messages, max_duration_s)')))
+    missing = [d.name for d in declared[kind.key].values()
+               if d.type in _NUMERIC and d.fp_range is None and d.int_range is None]
+    assert not missing, f'{kind.prog}: numeric parameters without a declared range: {missing}'
+
+
+# ---------------------------------------------------------------------------
+# the running executables: /list_parameters, /describe_parameters, /set_parameters
+# ---------------------------------------------------------------------------
+
+def _call(probe, srv_type, name, request, timeout_s=30.0):
+    client = probe.node.create_client(srv_type, name)
+    try:
+        assert client.wait_for_service(timeout_sec=timeout_s), f'service {name} not found'
+        fut = client.call_async(request)
+        done = threading.Event()
+        fut.add_done_callback(lambda _f: done.set())
+        assert done.wait(timeout_s), f'no answer from {name}'
+        return fut.result()
+    finally:
+        probe.node.destroy_client(client)
+
+
+def test_services_enumerate_and_refuse(declared, tmp_path):
+    """The four executables (subprocesses) serve the parameters enumerated in-process,
+    with the same ranges, and refuse an out-of-range set_parameters with a reason,
+    keeping the old value."""
+    from rcl_interfaces.msg import Parameter as ParamMsg
+    from rcl_interfaces.srv import (DescribeParameters, GetParameters, ListParameters,
+                                    SetParameters)
+    w = World(tmp_path)
+    try:
+        w.start('sim', exe('dynamics_node'))
+        w.start('planner', exe('planner_node'))
+        w.start('controller', exe('controller_node'))
+        w.start('recorder', exe('recorder') + ['--ros-args', '-p',
+                                               f'output:={tmp_path / "svc.mcap"}'])
+        for k in KINDS:
+            req = ListParameters.Request()
+            names = set(_call(w.probe, ListParameters, f'/{k.node_name}/list_parameters',
+                              req).result.names)
+            names = {n for n in names
+                     if n not in RCLPY_PARAMS and not n.startswith('qos_overrides.')}
+            assert names == set(declared[k.key]), (k.prog, names ^ set(declared[k.key]))
+            req = DescribeParameters.Request(names=sorted(names))
+            descs = _call(w.probe, DescribeParameters, f'/{k.node_name}/describe_parameters',
+                          req).descriptors
+            for d in descs:
+                want = declared[k.key][d.name]
+                fr = d.floating_point_range[0] if d.floating_point_range else None
+                assert ((fr.from_value, fr.to_value) if fr else None) == want.fp_range, d.name
+                assert bool(d.read_only) == want.read_only, d.name
+        # one refused change per node through the service
+        cases = {'dynamics_node': ('real_time_factor', 1000.0),
+                 'planner': ('v_max_mps', -1.0),
+                 'controller': ('setpoint_timeout', -5.0)}
+        for node_name, (pname, bad) in cases.items():
+            pm = Parameter(pname, value=bad).to_parameter_msg()
+            res = _call(w.probe, SetParameters, f'/{node_name}/set_parameters',
+                        SetParameters.Request(parameters=[ParamMsg(name=pm.name, value=pm.value)]))
+            r = res.results[0]
+            assert not r.successful and r.reason.strip(), (node_name, pname, r)
+            got = _call(w.probe, GetParameters, f'/{node_name}/get_parameters',
+                        GetParameters.Request(names=[pname])).values[0]
+            kind = next(k for k in KINDS if k.node_name == node_name)
+            assert got.double_value == declared[kind.key][pname].value, (node_name, pname)
+        codes = w.stop(['sim', 'planner', 'controller', 'recorder'])
+        assert set(codes.values()) == {0}, {n: w.procs[n].tail() for n, c in codes.items() if c}
+    finally:
+        w.close()
+
+
+# ---------------------------------------------------------------------------
+# malformed vehicle and waypoint YAML
+# ---------------------------------------------------------------------------
+
+_GOOD_VEHICLE = """\
+name: test_quad
+mass: 0.03
+inertia: [1.43e-5, 1.43e-5, 2.89e-5]
+layout: x
+arm_length: 0.043
+k_f: 2.3e-8
+k_m: 7.8e-10
+motor_time_constant: 0.072
+rotor_speed_min: 0.0
+rotor_speed_max: 2500.0
+"""
+
+#: (case id, file text, key (or 'line N') the error must name).
+VEHICLE_CASES = [
+    ('yaml syntax', _GOOD_VEHICLE + 'k_d: [1.0, 2.0\n', 'line'),
+    ('missing mass', _GOOD_VEHICLE.replace('mass: 0.03\n', ''), 'mass'),
+    ('mass not a number', _GOOD_VEHICLE.replace('mass: 0.03', 'mass: heavy'), 'mass'),
+    ('negative mass', _GOOD_VEHICLE.replace('mass: 0.03', 'mass: -0.03'), 'mass'),
+    ('unknown key', _GOOD_VEHICLE + 'mass_kg: 0.03\n', 'mass_kg'),
+    ('inertia shape', _GOOD_VEHICLE.replace('[1.43e-5, 1.43e-5, 2.89e-5]', '[1.0, 2.0]'),
+     'inertia'),
+    ('nan k_f', _GOOD_VEHICLE.replace('k_f: 2.3e-8', 'k_f: .nan'), 'k_f'),
+    ('max below hover', _GOOD_VEHICLE.replace('rotor_speed_max: 2500.0', 'rotor_speed_max: 100.0'),
+     'rotor_speed_max'),
+    ('top level list', '- mass: 0.03\n', 'top level'),
+]
+
+
+@pytest.mark.parametrize('case,text,key', VEHICLE_CASES, ids=[c[0] for c in VEHICLE_CASES])
+def test_malformed_vehicle_yaml_gives_one_line_with_file_and_key(case, text, key, tmp_path,
+                                                                 capfd):
+    from quad_core.vehicle import VehicleConfigError, load_vehicle
+    f = tmp_path / 'bad_vehicle.yaml'
+    f.write_text(text)
+    with pytest.raises(VehicleConfigError) as ei:
+        load_vehicle(str(f))
+    msg = str(ei.value)
+    assert '\n' not in msg and str(f) in msg and key in msg, msg
+    # and what a user of each node sees
+    capfd.readouterr()
+    for kind in KINDS[:3]:
+        rc, err = run_main(kind, ['--ros-args', '-p', f'vehicle:={f}'], capfd)
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert rc == 2 and len(lines) == 1, (kind.prog, rc, err)
+        assert lines[0].startswith(f'{kind.prog}: error:') and str(f) in lines[0] \
+            and key in lines[0], lines[0]
+
+
+def test_good_vehicle_file_is_accepted(tmp_path):
+    """The cases above are the good file with one defect each."""
+    from quad_core.vehicle import load_vehicle
+    f = tmp_path / 'good.yaml'
+    f.write_text(_GOOD_VEHICLE)
+    assert load_vehicle(str(f)).mass_kg == pytest.approx(0.03)
+
+
+def _params_file(tmp_path, body: str) -> Path:
+    f = tmp_path / 'waypoints.yaml'
+    f.write_text('/**/planner:\n  ros__parameters:\n    trajectory: waypoints\n' + body)
+    return f
+
+
+def test_waypoint_yaml_syntax_error_names_file_and_line(tmp_path, capfd):
+    f = _params_file(tmp_path, '    waypoints: [1.0, 0.0, -1.0,\n')
+    capfd.readouterr()
+    rc, err = run_main(KINDS[1], ['--ros-args', '--params-file', str(f)], capfd)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1, (rc, err)
+    assert str(f) in lines[0] and 'line' in lines[0], lines[0]
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    'quad_ros.common.run_node: a parameter from a --params-file that the node rejects is '
+    'reported with the key but without the file name'))
+@pytest.mark.parametrize('body', [
+    '    waypoints: [1.0, 0.0]\n',                       # not a multiple of 3
+    '    waypoints: [1.0, 0.0, .nan]\n',                 # NaN
+    '    waypoints: "north"\n',                          # wrong type
+], ids=['length', 'nan', 'type'])
+def test_malformed_waypoints_name_file_and_key(body, tmp_path, capfd):
+    f = _params_file(tmp_path, body)
+    capfd.readouterr()
+    rc, err = run_main(KINDS[1], ['--ros-args', '--params-file', str(f)], capfd)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1, (rc, err)
+    assert 'waypoints' in lines[0], lines[0]
+    assert str(f) in lines[0], lines[0]
