@@ -84,7 +84,7 @@ def _recorder_qos():
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
-def _make_child_nodes(spec):
+def _make_child_nodes(spec, stats=None):
     """Nodes of the floor cases. ping: the simulator's side (Odometry out, JointState in,
     optionally the sim's other per-cycle topics); pong: the controller's side; listen_odom:
     a typed Odometry subscriber (the planner's place); listen_raw: raw subscriptions with the
@@ -220,16 +220,44 @@ def _make_child_nodes(spec):
             self.n += 1
 
     kinds = {'ping': Ping, 'pong': Pong, 'listen_odom': ListenOdom, 'listen_raw': ListenRaw}
+    if stats is not None:        # callbacks timed like the graph's (thread CPU, inclusive)
+        tt = time.thread_time_ns
+
+        def timed(key, f):
+            st = stats.setdefault(key, [0, 0])
+
+            def w(*a):
+                t0 = tt()
+                try:
+                    return f(*a)
+                finally:
+                    st[1] += tt() - t0
+                    st[0] += 1
+            return w
+        Ping.on_cmd = timed('ping: on_cmd (callback)', Ping.on_cmd)
+        Pong.on_odom = timed('pong: on_odom (callback)', Pong.on_odom)
+        ListenOdom.on_msg = timed('listen_odom: on_msg (callback)', ListenOdom.on_msg)
+        ListenRaw.on_msg = timed('listen_raw: on_msg (callback)', ListenRaw.on_msg)
     return [kinds[d['kind']](d) for d in spec['nodes']]
 
 
 def child_main(spec: dict) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    from rclpy.experimental import EventsExecutor
+    stats = None
+    if spec.get('instrument'):
+        stats = _install_instrumentation([])
     rclpy.init()
-    nodes = _make_child_nodes(spec)
-    ex = EventsExecutor()
+    nodes = _make_child_nodes(spec, stats)
+    if stats is not None:
+        out = os.environ['BENCH_INSTR_OUT']
+
+        def dump(signum, frame):
+            with open(out, 'a') as f:
+                f.write(json.dumps({'main_cpu_ns': time.thread_time_ns(), 'stats': stats}) + '\n')
+        signal.signal(signal.SIGUSR1, dump)
+    import rclpy.experimental
+    ex = rclpy.experimental.EventsExecutor()
     for n in nodes:
         ex.add_node(n)
     ping = next((n for n in nodes if type(n).__name__ == 'Ping'), None)
@@ -248,27 +276,173 @@ def child_main(spec: dict) -> int:
 
 
 # ===========================================================================
+# child side: instrumented nodes (thread CPU time of chosen functions)
+# ===========================================================================
+
+#: (module, attribute path, key) of the functions timed per role. Patched before the nodes
+#: exist, so bound methods handed to rclpy (callbacks) are the timed ones. Times are
+#: inclusive (a timed function inside another counts in both).
+INSTRUMENT = {
+    'sim': [('quad_sim.node', 'DynamicsNode._on_command', 'sim: _on_command (callback)'),
+            ('quad_sim.node', 'DynamicsNode._on_watchdog', 'sim: _on_watchdog (timer)'),
+            ('quad_sim.node', 'DynamicsNode._advance', 'sim: _advance (physics, 2 RK4 steps)'),
+            ('quad_sim.node', 'DynamicsNode._publish_state', 'sim: _publish_state'),
+            ('quad_ros.conversions', 'state_to_odometry_ned', 'sim: state_to_odometry_ned'),
+            ('quad_ros.conversions', 'state_to_odometry_enu', 'sim: state_to_odometry_enu'),
+            ('quad_ros.conversions', 'imu_message', 'sim: imu_message'),
+            ('quad_ros.conversions', 'motor_speeds_from_joint_state',
+             'sim: motor_speeds_from_joint_state'),
+            ('quad_sim.dynamics', 'QuadDynamics.specific_force_frd', 'sim: specific_force_frd')],
+    'controller': [
+        ('quad_control.node', 'ControllerNode._on_odom', 'controller: _on_odom (callback)'),
+        ('quad_control.node', 'ControllerNode._on_setpoint', 'controller: _on_setpoint (callback)'),
+        ('quad_control.node', 'ControllerNode._on_wait_timer', 'controller: _on_wait_timer (timer)'),
+        ('quad_ros.conversions', 'odometry_ned_to_state', 'controller: odometry_ned_to_state'),
+        ('quad_ros.conversions', 'trajectory_to_setpoints', 'controller: trajectory_to_setpoints'),
+        ('quad_control.node', 'HorizonStore.find', 'controller: HorizonStore.find'),
+        ('quad_control.node', 'RotorSpeedModel.estimate', 'controller: RotorSpeedModel.estimate'),
+        ('quad_control.node', 'RotorSpeedModel.commanded', 'controller: RotorSpeedModel.commanded'),
+        ('quad_control.se3', 'SE3Controller.update', 'controller: SE3Controller.update'),
+        ('quad_ros.conversions', 'motor_command_to_joint_state',
+         'controller: motor_command_to_joint_state')],
+    'planner': [('quad_planner.node', 'PlannerNode._on_odom', 'planner: _on_odom (callback)'),
+                ('quad_planner.node', 'PlannerNode._publish_horizon', 'planner: _publish_horizon'),
+                ('quad_planner.node', 'Plan.horizon', 'planner: Plan.horizon (setpoints)'),
+                ('quad_ros.conversions', 'setpoints_to_trajectory',
+                 'planner: setpoints_to_trajectory')],
+    'recorder': [('quad_record.recorder_node', 'RecorderNode._discover', 'recorder: _discover (timer)'),
+                 ('quad_record.recorder_node', 'RecorderNode._on_flush', 'recorder: _on_flush (timer)'),
+                 ('quad_record.bag', 'BagWriter.write', 'recorder: BagWriter.write')],
+}
+_SHARED_KEYS = ('odometry_ned_to_state', 'odometry_stamp_ns')
+
+
+def _install_instrumentation(roles):
+    """Patch the functions of ``roles`` (and Publisher.publish per topic, the executor's
+    spin_once, the recorder's callbacks) with thread-CPU timers; returns the stats dict
+    {key: [calls, thread cpu ns]}."""
+    import functools
+    import importlib
+
+    import rclpy.experimental
+    import rclpy.publisher
+    tt = time.thread_time_ns
+    stats: dict = {}
+
+    def timed(key, f):
+        st = stats.setdefault(key, [0, 0])
+
+        @functools.wraps(f)
+        def w(*a, **k):
+            t0 = tt()
+            try:
+                return f(*a, **k)
+            finally:
+                st[1] += tt() - t0
+                st[0] += 1
+        return w
+
+    for role in roles:
+        for mod, attr, key in INSTRUMENT[role]:
+            m = importlib.import_module(mod)
+            owner, _, name = attr.rpartition('.')
+            obj = getattr(m, owner) if owner else m
+            setattr(obj, name, timed(key, getattr(obj, name)))
+    pub_orig = rclpy.publisher.Publisher.publish
+    topic_keys: dict = {}
+
+    def publish(self, msg):
+        k = topic_keys.get(id(self))
+        if k is None:
+            k = topic_keys[id(self)] = stats.setdefault(
+                f'{self.logger_name}: publish {self.topic_name}', [0, 0])
+        t0 = tt()
+        try:
+            return pub_orig(self, msg)
+        finally:
+            k[1] += tt() - t0
+            k[0] += 1
+    rclpy.publisher.Publisher.publish = publish
+    if 'recorder' in roles:
+        from quad_record import recorder_node as rn
+        mk = rn.RecorderNode._make_callback
+
+        def make_cb(self, name, record, is_clock):
+            return timed('recorder: message callback', mk(self, name, record, is_clock))
+        rn.RecorderNode._make_callback = make_cb
+    real_factory = rclpy.experimental.EventsExecutor
+    spin_key = stats.setdefault('executor: spin_once (everything on the main thread)', [0, 0])
+
+    class EventsExecutor:        # the name spin_node checks
+        def __init__(self, *a, **k):
+            self._ex = real_factory(*a, **k)
+
+        def spin_once(self, timeout_sec=None):
+            t0 = tt()
+            try:
+                return self._ex.spin_once(timeout_sec)
+            finally:
+                spin_key[1] += tt() - t0
+                spin_key[0] += 1
+
+        def __getattr__(self, name):
+            return getattr(self._ex, name)
+    rclpy.experimental.EventsExecutor = EventsExecutor
+    # cost of one timer pair, to state the instrumentation overhead
+    t0 = tt()
+    for _ in range(2000):
+        tt()
+    stats['_timer_call_ns'] = [1, (tt() - t0) / 2000]
+    return stats
+
+
+def instrument_main(role: str, argv: list) -> int:
+    """Run one node (or 'composed') with instrumentation; SIGUSR1 writes a snapshot of the
+    stats (JSON line appended to $BENCH_INSTR_OUT)."""
+    roles = list(INSTRUMENT) if role == 'composed' else [role]
+    stats = _install_instrumentation(roles)
+    out = os.environ['BENCH_INSTR_OUT']
+
+    def dump(signum, frame):
+        with open(out, 'a') as f:
+            f.write(json.dumps({'main_cpu_ns': time.thread_time_ns(),
+                                'stats': stats}) + '\n')
+    signal.signal(signal.SIGUSR1, dump)
+    if role == 'composed':
+        from quad_mission import composed
+        return composed.main(argv)
+    mod = {'sim': 'quad_sim.node', 'controller': 'quad_control.node',
+           'planner': 'quad_planner.node', 'recorder': 'quad_record.recorder_node'}[role]
+    import importlib
+    return importlib.import_module(mod).main([role, *argv])
+
+
+# ===========================================================================
 # parent side: processes, CPU accounting, domains
 # ===========================================================================
 
-def thread_cpu_ns(pid: int) -> tuple[int, int]:
-    """(main thread, other threads) CPU time [ns] of a process (schedstat: ns on a CPU)."""
-    main = other = 0
+def thread_cpu_ns(pid: int) -> tuple[int, int, int]:
+    """(main thread on-CPU, other threads on-CPU, main thread waiting for a CPU) [ns] of a
+    process, from /proc/<pid>/task/<tid>/schedstat (ns on a CPU, ns runnable on a run
+    queue). The wait is the time lost to other load on the machine."""
+    main = other = wait = 0
     try:
         tids = os.listdir(f'/proc/{pid}/task')
     except OSError:
-        return 0, 0
+        return 0, 0, 0
     for tid in tids:
         try:
             with open(f'/proc/{pid}/task/{tid}/schedstat') as f:
-                ns = int(f.read().split()[0])
+                fields = f.read().split()
+            ns, rq = int(fields[0]), int(fields[1])
         except (OSError, ValueError, IndexError):
             continue
         if int(tid) == pid:
             main += ns
+            wait += rq
         else:
             other += ns
-    return main, other
+    return main, other, wait
 
 
 class Child:
@@ -400,12 +574,12 @@ def cpu_snapshot(children) -> dict:
 
 
 def cpu_per_cycle(a: dict, b: dict, cycles: int) -> dict:
-    """{name: {'main_us', 'other_us', 'total_us'}} per cycle between two snapshots."""
+    """{name: {'main_us', 'other_us', 'total_us', 'main_wait_us'}} per cycle between two
+    snapshots (on-CPU time; main_wait_us = main thread runnable but not running)."""
     out = {}
     for k in a:
-        m = (b[k][0] - a[k][0]) / cycles / 1e3
-        o = (b[k][1] - a[k][1]) / cycles / 1e3
-        out[k] = {'main_us': m, 'other_us': o, 'total_us': m + o}
+        m, o, w = ((b[k][i] - a[k][i]) / cycles / 1e3 for i in range(3))
+        out[k] = {'main_us': m, 'other_us': o, 'total_us': m + o, 'main_wait_us': w}
     return out
 
 
@@ -445,19 +619,25 @@ def floor_specs(variant: str, warmup: int, cycles: int) -> list[dict]:
     return nodes
 
 
-def run_floor(variant: str, composed: bool, warmup: int, cycles: int, log_dir: Path) -> dict:
+def run_floor(variant: str, composed: bool, warmup: int, cycles: int, log_dir: Path,
+              instrument: bool = False) -> dict:
     domain, mon = open_monitor()
     env = ros_env(domain)
     me = [sys.executable, str(Path(__file__).resolve()), '--child']
     nodes = floor_specs(variant, warmup, cycles)
     groups = [nodes] if composed else [[n] for n in nodes]
     children = []
+    files = {}
     try:
         # Subscribers first, the ping last (as the sim starts last).
         for g in sorted(groups, key=lambda g: g[0]['kind'] == 'ping'):
             name = 'composed' if composed else g[0]['kind']
-            children.append(Child(name, me + [json.dumps({'nodes': g})], env, log_dir,
-                                  stdout_pipe=any(n['kind'] == 'ping' for n in g)))
+            e = env
+            if instrument:
+                files[name] = log_dir / f'instr_{variant}_{domain}_{name}.jsonl'
+                e = dict(env, BENCH_INSTR_OUT=str(files[name]))
+            children.append(Child(name, me + [json.dumps({'nodes': g, 'instrument': instrument})],
+                                  e, log_dir, stdout_pipe=any(n['kind'] == 'ping' for n in g)))
         ping = next(c for c in children if c.name in ('ping', 'composed'))
         snaps, result = {}, None
         end = time.monotonic() + RUN_TIMEOUT_S
@@ -470,10 +650,16 @@ def run_floor(variant: str, composed: bool, warmup: int, cycles: int, log_dir: P
                 raise RuntimeError(f'{variant}: ping gave no result:\n{ping.tail()}')
             if line in ('START', 'END'):
                 snaps[line] = cpu_snapshot(children)
+                if instrument:
+                    for c in children:
+                        os.kill(c.pid, signal.SIGUSR1)
             elif line.startswith('RESULT '):
                 result = json.loads(line[len('RESULT '):])
         result['cpu_per_cycle'] = cpu_per_cycle(snaps['START'], snaps['END'], cycles)
         result['domain'] = domain
+        if instrument:
+            time.sleep(0.3)      # the other processes write their END snapshot
+            result['instrument'] = _instrument_result(files, cycles)
         return result
     finally:
         stop_all(children)
@@ -536,72 +722,116 @@ def _odom_timing(mcap_path: Path, s_a: int, s_b: int) -> dict:
 
 
 def run_graph(composed: bool, warmup: int, cycles: int, log_dir: Path, work: Path,
-              profile_s: float = 0.0, profile_rate: int = 200) -> dict:
+              profile: str | None = None, profile_s: float = 4.0, profile_rate: int = 200) -> dict:
+    """One graph run. profile: None (timed run), 'pyspy' (py-spy attached for profile_s
+    after the window) or 'instrument' (nodes run with thread-CPU timers, see INSTRUMENT;
+    snapshots at the window's ends)."""
     domain, mon = open_monitor(clock=True)
     env = ros_env(domain)
-    out = work / f'graph_{"composed" if composed else "procs"}_{domain}.mcap'
+    tag = f'{"composed" if composed else "procs"}_{profile or "timed"}_{domain}'
+    out = work / f'graph_{tag}.mcap'
     children = []
+    instr_files = {}
+
+    def launch(name, role, exe_argv, args):
+        e = env
+        if profile == 'instrument':
+            instr_files[name] = log_dir / f'instr_{tag}_{name}.jsonl'
+            e = dict(env, BENCH_INSTR_OUT=str(instr_files[name]))
+            exe_argv = [sys.executable, str(Path(__file__).resolve()), '--instrument',
+                        json.dumps({'role': role, 'argv': args})]
+        else:
+            exe_argv = exe_argv + args
+        children.append(Child(name, exe_argv, e, log_dir))
+
     t_launch = time.monotonic()
     try:
         if composed:
             doc = [{'role': r, 'args': node_args(r, out)}
                    for r in ('recorder', 'planner', 'controller', 'sim')]
-            children.append(Child('composed', [sys.executable, '-m', 'quad_mission.composed',
-                                               json.dumps(doc)], env, log_dir))
+            launch('composed', 'composed', [sys.executable, '-m', 'quad_mission.composed'],
+                   [json.dumps(doc)])
         else:
             pubs = _announce(mon)
             for role, exe in (('recorder', 'recorder'), ('planner', 'planner_node'),
                               ('controller', 'controller_node')):
-                children.append(Child(role, [str(VENV_BIN / exe)] + node_args(role, out), env,
-                                      log_dir))
+                launch(role, role, [str(VENV_BIN / exe)], node_args(role, out))
             _wait(lambda: _stack_ready(mon.node), 60.0, 'the stack', children,
                   step=lambda: mon.ex.spin_once(timeout_sec=0.05))
-            children.append(Child('sim', [str(VENV_BIN / 'dynamics_node')] + node_args('sim'),
-                                  env, log_dir))
+            launch('sim', 'sim', [str(VENV_BIN / 'dynamics_node')], node_args('sim'))
         _wait(lambda: mon.poll()[1] is not None, 60.0, 'the first /clock', children,
               step=lambda: None)
         t_first_clock = time.monotonic()
         if not composed:
             for p in pubs:
                 mon.node.destroy_publisher(p)
-        warm_ns, end_ns = warmup * PERIOD_NS, (warmup + cycles) * PERIOD_NS
 
         def wait_sim(t_ns):
             deadline = time.monotonic() + RUN_TIMEOUT_S
             while True:
                 w, s = mon.poll(0.02)
                 if s is not None and s >= t_ns:
+                    if profile == 'instrument':
+                        for c in children:
+                            os.kill(c.pid, signal.SIGUSR1)
                     return w, s, cpu_snapshot(children)
                 if time.monotonic() > deadline or not all(c.alive() for c in children):
                     raise RuntimeError(f'graph stalled at sim {s} ns:\n' +
                                        '\n'.join(c.tail(4) for c in children))
-        w_a, s_a, c_a = wait_sim(warm_ns)
-        w_b, s_b, c_b = wait_sim(end_ns)
+        w_a, s_a, c_a = wait_sim(warmup * PERIOD_NS)
+        # The first /clock this process sees can come late (discovery): N cycles from there.
+        w_b, s_b, c_b = wait_sim(s_a + cycles * PERIOD_NS)
         n = (s_b - s_a) // PERIOD_NS
         res = {'domain': domain, 'clock_window': {'cycles': n, 'cycle_s': (w_b - w_a) / n},
                'cpu_per_cycle': cpu_per_cycle(c_a, c_b, n),
                'startup_s': t_first_clock - t_launch}
-        if profile_s > 0:
+        if profile == 'pyspy':
             res['profile'] = _profile(children, mon, profile_s, profile_rate, log_dir)
-        graph_children = children
+        time.sleep(0.2)          # let the SIGUSR1 snapshots be written
         # Shut down as quad-flight does: sim first, then planner/controller, the recorder last.
-        order = (['sim'], ['planner', 'controller'], ['recorder'], ['composed'])
-        for names in order:
-            for c in graph_children:
+        for names in (['sim'], ['planner', 'controller'], ['recorder'], ['composed']):
+            for c in children:
                 if c.name in names:
                     c.stop()
+        if profile == 'instrument':
+            res['instrument'] = _instrument_result(instr_files, n)
         rec = _odom_timing(out, s_a, s_b) if out.exists() else {}
         res['recording'] = rec
         res['cycle_s'] = rec.get('cycle_s', res['clock_window']['cycle_s'])
-        res['cycle_median_s'] = rec.get('cycle_median_s')
-        res['cycle_p99_s'] = rec.get('cycle_p99_s')
-        res['cycle_max_s'] = rec.get('cycle_max_s')
+        for k in ('cycle_median_s', 'cycle_p99_s', 'cycle_max_s'):
+            res[k] = rec.get(k)
         return res
     finally:
         stop_all(children)
         mon.close()
         if out.exists():
             out.unlink()
+
+
+def _instrument_result(files: dict, cycles: int) -> dict:
+    """{process: {'main_cpu_us': per cycle, 'timer_ns': one timer call, 'functions':
+    {key: {'us_per_cycle', 'calls_per_cycle', 'us_per_call'}}}} between the two snapshots."""
+    out = {}
+    for name, f in files.items():
+        try:
+            snaps = [json.loads(x) for x in f.read_text().splitlines() if x.strip()]
+        except OSError:
+            continue
+        if len(snaps) < 2:
+            continue
+        a, b = snaps[0], snaps[1]
+        fn = {}
+        for k, (calls, ns) in b['stats'].items():
+            if k.startswith('_'):
+                continue
+            c0, n0 = a['stats'].get(k, [0, 0])
+            dc, dn = calls - c0, ns - n0
+            if dc:
+                fn[k] = {'us_per_cycle': dn / cycles / 1e3, 'calls_per_cycle': dc / cycles,
+                         'us_per_call': dn / dc / 1e3}
+        out[name] = {'main_cpu_us': (b['main_cpu_ns'] - a['main_cpu_ns']) / cycles / 1e3,
+                     'timer_ns': b['stats'].get('_timer_call_ns', [0, 0])[1], 'functions': fn}
+    return out
 
 
 # ===========================================================================
@@ -644,7 +874,7 @@ def _profile(children, mon, duration_s, rate, log_dir) -> dict:
         o = log_dir / f'pyspy_{c.name}.txt'
         outs[c.name] = o
         procs.append(subprocess.Popen([spy, 'record', '--pid', str(c.pid), '--duration',
-                                       str(duration_s), '--rate', str(rate), '--format', 'raw',
+                                       str(max(1, round(duration_s))), '--rate', str(rate), '--format', 'raw',
                                        '--nonblocking', '--output', str(o)],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                       start_new_session=True))
@@ -697,10 +927,15 @@ def main(argv=None) -> int:
     ap.add_argument('--warmup', type=int, default=500, help='cycles before the window (default 500)')
     ap.add_argument('--no-profile', action='store_true')
     ap.add_argument('--profile-s', type=float, default=4.0)
+    ap.add_argument('--pyspy', action='store_true', help='also profile with py-spy')
     ap.add_argument('--child', help=argparse.SUPPRESS)
+    ap.add_argument('--instrument', help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
         return child_main(json.loads(a.child))
+    if a.instrument:
+        d = json.loads(a.instrument)
+        return instrument_main(d['role'], d['argv'])
     info = machine_info(extra_packages=('rclpy', 'py-spy'))
     t_start = time.monotonic()
     work = Path(tempfile.mkdtemp(prefix='bench_ros_loop_'))

@@ -18,7 +18,8 @@ What it does
    in one process on one executor (``--composed``, :mod:`quad_mission.composed`). Node
    output goes to ``runs/<name>/logs/<node>.log``.
 3. Flies in lockstep as fast as the graph allows (``--realtime``: the simulator steps on the
-   wall clock), showing the sim time of ``/clock`` on stderr, and stops at ``--duration``
+   wall clock, control at 250 Hz, and its failsafe holds hover speed until the first
+   command arrives), showing the sim time of ``/clock`` on stderr, and stops at ``--duration``
    sim seconds (default per scenario): simulator first (SIGINT), then planner and
    controller, then the recorder (SIGINT, so it finishes the MCAP file). A node that does
    not exit in time gets SIGTERM, then SIGKILL.
@@ -85,6 +86,8 @@ _ROLE_ALIASES = {'sim': 'sim', 'dynamics': 'sim', 'dynamics_node': 'sim', 'plann
 _PLANNER_POSITIONS = ('center', 'line_end', 'waypoints')
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: Control rate of --realtime runs [Hz] (lockstep runs use the scenario's, 500 Hz).
+REALTIME_CONTROL_RATE_HZ = 250
 
 #: Wall-time limits [s].
 STARTUP_TIMEOUT_S = 60.0     # until the first /clock tick
@@ -297,6 +300,11 @@ def plan_vehicles(n: int, namespace: str, spacing_m: float) -> list[Vehicle]:
                     '/clock' if k == 1 else f'/{base}{k}/clock') for k in range(1, n + 1)]
 
 
+def _hover_speed_radps(vehicle: str) -> float:
+    from quad_core.vehicle import load_vehicle
+    return float(load_vehicle(vehicle).hover_rotor_speed_radps)
+
+
 def plan_nodes(scenario: Scenario, vehicles: list[Vehicle], vehicle: str, *, realtime: bool,
                record: bool, output: Path | None, overwrite: bool,
                extra: dict | None = None) -> list[NodeSpec]:
@@ -330,6 +338,16 @@ def plan_nodes(scenario: Scenario, vehicles: list[Vehicle], vehicle: str, *, rea
         if realtime:
             sov['mode'] = 'realtime'
             sov['real_time_factor'] = 1.0
+            # A realtime simulator steps from its start on, before the first command arrives
+            # (seconds of DDS discovery): its failsafe command then holds the rotors at hover
+            # speed instead of stopping them, so the vehicle does not fall meanwhile.
+            sov['failsafe_mode'] = 'idle'
+            sov['failsafe_idle_speed_radps'] = _hover_speed_radps(vehicle)
+            # Python nodes at 500 Hz do not keep up with the wall clock on a 2-core machine
+            # (late commands destabilise the vehicle): control at 250 Hz, the planner's
+            # setpoint grid with it (override both with --set).
+            sov['control_rate_hz'] = REALTIME_CONTROL_RATE_HZ
+            pov['horizon_dt'] = 1.0 / REALTIME_CONTROL_RATE_HZ
         pov.update(extra.get('planner', {}))
         cov.update(extra.get('controller', {}))
         sov.update(extra.get('sim', {}))
@@ -531,19 +549,30 @@ class Monitor:
         vals = list(self.latest_ns.values())
         return None if any(v is None for v in vals) else min(vals)
 
-    def send_goal(self, namespace: str, p_enu_m, yaw_enu_rad: float, frame_prefix: str):
+    def goal_publisher(self, namespace: str):
+        """The (cached) goal_pose publisher of a vehicle; create it early, so it is matched
+        with the planner's subscription before the goal is due (volatile QoS: a goal sent
+        before the match would be lost)."""
         from geometry_msgs.msg import PoseStamped
         topic = f'{namespace}/goal_pose'
         pub = self._goal_pubs.get(topic)
         if pub is None:
             pub = self._goal_pubs[topic] = self.node.create_publisher(PoseStamped, topic, 10)
+        return pub
+
+    def send_goal(self, namespace: str, p_enu_m, yaw_enu_rad: float, frame_prefix: str) -> bool:
+        """Publish a goal in '<prefix>map' (ENU) if a subscriber is matched; False if not."""
+        from geometry_msgs.msg import PoseStamped
+        pub = self.goal_publisher(namespace)
+        if pub.get_subscription_count() == 0:
+            return False
         msg = PoseStamped()
         msg.header.frame_id = f'{frame_prefix}map'
         msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(x) for x in p_enu_m)
         msg.pose.orientation.z = math.sin(0.5 * yaw_enu_rad)
         msg.pose.orientation.w = math.cos(0.5 * yaw_enu_rad)
         pub.publish(msg)
-        return pub
+        return True
 
     def close(self):
         try:
@@ -612,7 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--namespace', default='', help='ROS namespace of the vehicle (with '
                    '--vehicles N: the prefix of <namespace>1..N, default uav)')
     p.add_argument('--realtime', action='store_true',
-                   help='step the simulator on the wall clock (1x) instead of lockstep')
+                   help='step the simulator on the wall clock (1x) instead of lockstep '
+                        f'(control at {REALTIME_CONTROL_RATE_HZ} Hz)')
     p.add_argument('--composed', action='store_true',
                    help='run all nodes in one process on one executor')
     p.add_argument('--vehicles', type=int, default=1, metavar='N',
@@ -848,6 +878,9 @@ def run(cfg: RunConfig) -> int:
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         monitor = Monitor([v.clock_topic for v in cfg.vehicles])
         announced = [] if cfg.composed else announce_sim_topics(monitor.node, specs)
+        goal_to = list(cfg.vehicles) if cfg.scenario.goal_enu_m is not None else []
+        for v in goal_to:
+            monitor.goal_publisher(v.namespace)
         for gi, group in enumerate(groups):
             for c in group:
                 c.start(env)
@@ -883,10 +916,12 @@ def run(cfg: RunConfig) -> int:
                 break
             if goal_ns is not None and t is not None and t >= goal_ns:
                 g = cfg.scenario.goal_enu_m
-                for v in cfg.vehicles:
-                    monitor.send_goal(v.namespace, (g[0] + v.offset_east_m, g[1], g[2]),
-                                      cfg.scenario.goal_yaw_enu_rad, v.frame_prefix)
-                goal_ns = None
+                for v in list(goal_to):
+                    if monitor.send_goal(v.namespace, (g[0] + v.offset_east_m, g[1], g[2]),
+                                         cfg.scenario.goal_yaw_enu_rad, v.frame_prefix):
+                        goal_to.remove(v)
+                if not goal_to:
+                    goal_ns = None
             if len(cfg.vehicles) > 1 and not cfg.composed:
                 # Independent simulators: each stops once it has flown the duration.
                 for v in cfg.vehicles:

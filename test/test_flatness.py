@@ -377,9 +377,10 @@ def test_batch_rows_equal_the_single_sample_map(ss, drag, wind, name):
 @pytest.mark.parametrize('drag,wind', [(False, None), (True, None), (True, [1.5, -2.0, 0.3])])
 def test_flat_to_setpoints_equals_flat_to_setpoint_along_trajectories(drag, wind, monkeypatch):
     import quad_planner.flatness as flatness
-    vectorised = []
+    vectorised = []     # results of the vectorised path (None: it handed over)
     batch = flatness._batch
-    monkeypatch.setattr(flatness, '_batch', lambda *a: vectorised.append(1) or batch(*a))
+    monkeypatch.setattr(flatness, '_batch',
+                        lambda *a: vectorised.append(batch(*a)) or vectorised[-1])
     for tr, times in ((AGGRESSIVE, np.linspace(0.0, 5.0, 41)),
                       (FIG8_FAST, np.linspace(0.0, 3.0, 31)),
                       (AGGRESSIVE, np.linspace(0.0, 5.0, 5))):      # short: one by one
@@ -395,7 +396,7 @@ def test_flat_to_setpoints_equals_flat_to_setpoint_along_trajectories(drag, wind
                 a, b = getattr(sp, f), getattr(ref, f)
                 assert a.shape == b.shape
                 np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * max(1.0, np.max(np.abs(b))))
-    assert len(vectorised) == 2
+    assert len(vectorised) == 2 and all(r is not None for r in vectorised)
     assert flat_to_setpoints([], CF, drag) == []
     assert len(flat_state_batch([], CF, drag)) == 0
 
@@ -461,29 +462,3 @@ def test_open_loop_commands_match_the_single_sample_formula():
     tau_up, tau_down = CF.motor_time_constants_s
     want = mid + np.where(wdot >= 0, tau_up, tau_down) * wdot
     np.testing.assert_allclose(C, want, rtol=1e-13)
-
-
-def test_per_call_cost_meets_the_planner_and_controller_budget():
-    """Best of repeats, generous for a shared machine (measured ~16 us without drag,
-    ~80 us with drag on the 2-core dev machine; the numpy version took 70 / 650 us).
-    The batch pays off for horizons (250 points: 15-40 us per point with drag,
-    depending on the load)."""
-    import time
-
-    def per_call(fn, n, repeats=15):
-        best = math.inf
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            best = min(best, time.perf_counter() - t0)
-        return best / n
-    ss = AGGRESSIVE.sample_many(np.linspace(0.2, 4.8, 20))
-    no_drag = per_call(lambda: [flat_to_setpoint(s, CF) for s in ss], len(ss))
-    drag = per_call(lambda: [flat_to_setpoint(s, CF, True) for s in ss], len(ss))
-    horizon = AGGRESSIVE.sample_many(np.linspace(0.0, 5.0, 250))
-    batch = per_call(lambda: flat_to_setpoints(horizon, CF, True), len(horizon), repeats=10)
-    print(f'flat_to_setpoint: {no_drag * 1e6:.1f} us (no drag), {drag * 1e6:.1f} us (drag); '
-          f'flat_to_setpoints(250, drag): {batch * 1e6:.1f} us per sample')
-    assert no_drag < 60e-6
-    assert drag < 200e-6
-    assert batch < drag

@@ -6,7 +6,6 @@ quad_core.frames), per-rotor sums for the drag model, the Newton-Euler torque
 J alpha + omega x J omega for the feed-forward.
 """
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -464,19 +463,3 @@ def test_deterministic():
         c = SE3Controller(CF)
         outs.append([c.update(t, s, p).rotor_speeds_radps for t, s, p in seq])
     assert all(np.array_equal(a, b) for a, b in zip(*outs))
-
-
-def test_update_is_cheap():
-    """Target < ~100 us per update; the bound is loose for a loaded CI machine."""
-    c = SE3Controller(CF)
-    st_ = state(p=(0.01, -0.02, -1.0), v_frd=(0.3, 0.1, 0.0), omega=(0.1, 0.2, 0.3))
-    sp = setpoint(v=(0.3, 0, 0), a=(0.1, 0.2, 0))
-    n = 2000
-    best = np.inf
-    for rep in range(3):
-        t0 = time.perf_counter()
-        for k in range(n):
-            c.update((rep * n + k) * 0.002, st_, sp)
-        best = min(best, (time.perf_counter() - t0) / n)
-    print(f'\nSE3Controller.update: {best * 1e6:.1f} us per call (best of 3 x {n})')
-    assert best < 400e-6

@@ -1,0 +1,625 @@
+"""Issue 9, bad input: thousands of hostile messages on every topic the nodes subscribe
+to, interleaved with the stack's own traffic and with good goals, while the vehicle flies.
+
+The graph: planner_node, controller_node and dynamics_node (lockstep, the circle scenario
+made endless), as subprocesses on their own domain. This process runs a probe (raw
+subscriptions to every stack topic and /rosout) and a fuzzer on the same node, which
+publishes, paced by the simulator's steps (a couple of messages per step), a seeded
+random mix of one-defect messages:
+
+* motor_speeds -> dynamics_node: NaN / +-inf entries, negative speeds, 0..8 velocity
+  entries, wrong / missing / duplicated rotor names (stamped with the current state, so
+  only the validation stands between them and the vehicle), valid or huge (1e300 rad/s)
+  speeds stamped far in the future (counted 'future_stamp') or in the past (stale:
+  ignored silently, by design);
+* odom_ned -> controller and planner: NaN / inf in position, velocity, orientation or
+  body rates, zero / non-unit / huge quaternions, unknown frame ids (current stamp);
+* setpoint -> controller: a copy of the planner's latest horizon with one defect: unknown
+  frame, wrong joint names, empty or short per-point arrays, time_from_start not
+  increasing, NaN / inf in a carried field, zero or non-unit attitude, negative thrust;
+* goal_pose -> planner: NaN / inf, zero / non-unit quaternions, unknown frames, goals
+  1e6 m or 1e300 m away (outside the geofence); plus two good goals.
+
+Each message has exactly one defect, so the rejection kind each node must count is
+known (quad_ros.conversions.REJECT_KINDS, plus the simulator's 'future_stamp'). The
+fuzzer's own messages are told apart from the stack's by their exact serialized bytes.
+
+Checks: no process exits, all exit 0 on SIGINT; every message the stack published is
+finite; no simulator step is missed (stamps contiguous) and no failsafe or hold happened;
+the circle is tracked as well as without the fuzz and the good goal is reached; every
+kind is logged (throttled: quad_ros.common.RejectionCounter, 5 s per kind) with the
+exact count. How counts are read: nodes expose them only in that log line ('[n kind
+rejections so far]', on /rosout); after the fuzz the test waits out the throttle period
+and sends one more message of each kind, whose log line then carries the total.
+
+Then two phases with *well-formed* but hostile messages (valid horizons stamped in the
+past / far future, valid odometry stamped in the past / far future), which the nodes
+cannot reject by validation alone: xfail where they currently disturb the flight.
+
+Runtime: ~45 s wall on 2 loaded cores (QUAD_FUZZ_N scales the number of messages).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import os
+import random
+import time
+from collections import Counter, defaultdict
+
+import numpy as np
+import pytest
+
+from helpers_ros import (NS, REJECT_LOG_RE, World, best_effort, cdr_stamp_ns, latched,
+                         node_argv, reliable)
+
+SEED = 20240909
+N_HOSTILE = int(os.environ.get('QUAD_FUZZ_N', '4000'))
+SHARE = (('motor', 0.35), ('odom', 0.30), ('setpoint', 0.20), ('goal', 0.15))
+PER_STEP = 2                     # hostile messages per observed simulator step
+DT_NS = 2_000_000
+THROTTLE_S = 5.0                 # quad_ros.common.RejectionCounter period
+HOVER_RADPS = 1788.0
+TRACK_RMS_M = 0.0046             # the controller issue's figure-8 bound (test_integration)
+TRACK_MAX_M = 0.01
+GOAL_NED = np.array([0.3, 0.4, -1.2])
+GOAL2_NED = np.array([-0.5, 0.2, -1.5])
+
+
+# ---------------------------------------------------------------------------
+# hostile message builders: (message, [(node, input, kind), ...] expected counters)
+# ---------------------------------------------------------------------------
+
+def _bad_float(rng):
+    return rng.choice([math.nan, math.inf, -math.inf])
+
+
+def motor_message(rng, t_ns):
+    from sensor_msgs.msg import JointState
+    from quad_ros.conversions import ns_to_time
+    m = JointState()
+    m.name = ['rotor_0', 'rotor_1', 'rotor_2', 'rotor_3']
+    vel = [HOVER_RADPS] * 4
+    stamp = t_ns
+    kind = rng.choice(['non_finite', 'negative_speed', 'size', 'names', 'future_stamp',
+                       'stale'])
+    if kind == 'non_finite':
+        vel[rng.randrange(4)] = _bad_float(rng)
+    elif kind == 'negative_speed':
+        vel[rng.randrange(4)] = rng.choice([-1.0, -1e6, -1e-9])
+    elif kind == 'size':
+        vel = [HOVER_RADPS] * rng.choice([0, 1, 3, 5, 8])
+    elif kind == 'names':
+        m.name = rng.choice([['rotor_0', 'rotor_1', 'rotor_2'], ['a', 'b', 'c', 'd'],
+                             ['rotor_0'] * 4, [], ['rotor_0', 'rotor_1', 'rotor_2', 'rotor_4'],
+                             ['rotor_0', 'rotor_1', 'rotor_2', 'rotor_3', 'rotor_4']])
+        vel = [HOVER_RADPS] * 4
+    elif kind == 'future_stamp':
+        vel = [rng.choice([HOVER_RADPS, 1e300])] * 4
+        stamp = rng.choice([t_ns + 1000 * NS, (2 ** 31 - 1) * NS])
+    else:                                  # stale: ignored by design, not counted
+        vel = [rng.choice([0.0, 1e300])] * 4
+        stamp = rng.choice([max(0, t_ns - DT_NS * rng.randint(1, 100)), -5 * NS])
+    m.velocity = [float(v) for v in vel]
+    ns_to_time(stamp, m.header.stamp)
+    return m, ([] if kind == 'stale' else [('dynamics_node', 'motor_speeds', kind)])
+
+
+_ODOM_FIELDS = [('pose.pose.position', 'xyz'), ('twist.twist.linear', 'xyz'),
+                ('pose.pose.orientation', 'xyzw'), ('twist.twist.angular', 'xyz')]
+
+
+def _attr(m, path):
+    for p in path.split('.'):
+        m = getattr(m, p)
+    return m
+
+
+def odom_message(rng, base):
+    m = copy.deepcopy(base)
+    kind = rng.choice(['non_finite', 'quaternion', 'frame'])
+    if kind == 'non_finite':
+        path, comps = rng.choice(_ODOM_FIELDS)
+        setattr(_attr(m, path), rng.choice(comps), _bad_float(rng))
+    elif kind == 'quaternion':
+        q = m.pose.pose.orientation
+        f = rng.choice([0.0, 2.0, 0.5, 1.0 + 5e-3, 1e200])
+        q.x, q.y, q.z, q.w = q.x * f, q.y * f, q.z * f, q.w * f
+    else:
+        if rng.random() < 0.5:
+            m.header.frame_id = rng.choice(['map', 'world', '', 'map_ned_x', 'base_link_frd'])
+        else:
+            m.child_frame_id = rng.choice(['base_link', '', 'map_ned', 'base_link_frd_'])
+    return m, [(n, 'odom_ned', kind) for n in ('controller', 'planner')]
+
+
+def setpoint_message(rng, base):
+    m = copy.deepcopy(base)
+    m.points = list(m.points[:rng.randint(2, 12)])     # small: cheap to send
+    kind = rng.choice(['frame', 'names', 'size', 'time', 'non_finite', 'quaternion', 'range'])
+    i = rng.randrange(len(m.points))
+    pt = m.points[i]
+    if kind == 'frame':
+        m.header.frame_id = rng.choice(['map', 'world', '', 'base_link_frd'])
+    elif kind == 'names':
+        m.joint_names = rng.choice([['flat_derivatives', 'base_link_frd'], ['a', 'b'],
+                                    ['base_link_frd']])
+    elif kind == 'size':
+        if rng.random() < 0.3:
+            m.points = []
+        else:
+            which = rng.choice(['transforms', 'velocities', 'accelerations'])
+            setattr(pt, which, list(getattr(pt, which))[:1])
+    elif kind == 'time':
+        j = max(1, i)
+        m.points[j].time_from_start = copy.deepcopy(m.points[j - 1].time_from_start)
+    elif kind == 'non_finite':
+        field = rng.choice([('transforms', 0, 'translation'), ('transforms', 1, 'translation'),
+                            ('velocities', 0, 'linear'), ('velocities', 0, 'angular'),
+                            ('velocities', 1, 'linear'), ('velocities', 1, 'angular'),
+                            ('accelerations', 0, 'linear'), ('accelerations', 0, 'angular'),
+                            ('accelerations', 1, 'angular')])
+        v = getattr(getattr(pt, field[0])[field[1]], field[2])
+        setattr(v, rng.choice('xyz'), _bad_float(rng))
+    elif kind == 'quaternion':
+        q = pt.transforms[0].rotation
+        f = rng.choice([0.0, 3.0, 0.9])
+        q.x, q.y, q.z, q.w = q.x * f, q.y * f, q.z * f, q.w * f
+    else:
+        pt.accelerations[1].linear.x = -rng.choice([1e-6, 1.0, 1e9])
+    return m, [('controller', 'setpoint', kind)]
+
+
+def goal_message(rng, p_enu=None):
+    from geometry_msgs.msg import PoseStamped
+    m = PoseStamped()
+    m.header.frame_id = 'map'
+    m.pose.orientation.w = 1.0
+    if p_enu is not None:
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in p_enu)
+        return m, []
+    m.pose.position.x, m.pose.position.y, m.pose.position.z = 0.2, 0.1, 1.0
+    kind = rng.choice(['non_finite', 'quaternion', 'frame', 'geofence'])
+    if kind == 'non_finite':
+        o = rng.choice([m.pose.position, m.pose.orientation])
+        setattr(o, rng.choice('xyz'), _bad_float(rng))
+    elif kind == 'quaternion':
+        f = rng.choice([0.0, 2.0, 0.5])
+        m.pose.orientation.w *= f
+    elif kind == 'frame':
+        m.header.frame_id = rng.choice(['world', '', 'odom', 'base_link', 'map_enu'])
+    else:
+        m.pose.position.x = rng.choice([1e6, -1e300, 150.0])
+    return m, [('planner', 'goal_pose', kind)]
+
+
+def enu(p_ned):
+    return np.array([p_ned[1], p_ned[0], -p_ned[2]])
+
+
+# ---------------------------------------------------------------------------
+# the fuzzed world
+# ---------------------------------------------------------------------------
+
+STACK_TOPICS = {
+    # key: (topic, message type path, qos)
+    'odom_ned': ('/odom_ned', 'nav_msgs.msg.Odometry', reliable),
+    'odom': ('/odom', 'nav_msgs.msg.Odometry', reliable),
+    'imu': ('/imu', 'sensor_msgs.msg.Imu', reliable),
+    'gps': ('/gps', 'sensor_msgs.msg.NavSatFix', reliable),
+    'clock': ('/clock', 'rosgraph_msgs.msg.Clock', best_effort),
+    'motor_speeds': ('/motor_speeds', 'sensor_msgs.msg.JointState', reliable),
+    'setpoint': ('/setpoint', 'trajectory_msgs.msg.MultiDOFJointTrajectory', reliable),
+    'planned_path': ('/planned_path', 'nav_msgs.msg.Path', latched),
+}
+
+
+def _cls(path):
+    import importlib
+    mod, name = path.rsplit('.', 1)
+    return getattr(importlib.import_module(mod), name)
+
+
+class Fuzz:
+    """The world, the probe's raw subscriptions and the fuzzer's publishers."""
+
+    def __init__(self, tmp):
+        from rclpy.serialization import serialize_message
+        self._ser = serialize_message
+        self.w = World(tmp)
+        self.probe = self.w.probe
+        self.own: set[bytes] = set()      # every payload this process published
+        for key, (topic, cls, qos) in STACK_TOPICS.items():
+            self.probe.subscribe(topic, _cls(cls), qos(), raw=True, key=key)
+        node = self.probe.node
+        self.pubs = {
+            'motor': node.create_publisher(_cls('sensor_msgs.msg.JointState'), '/motor_speeds',
+                                           reliable()),
+            'odom': node.create_publisher(_cls('nav_msgs.msg.Odometry'), '/odom_ned', reliable()),
+            'setpoint': node.create_publisher(
+                _cls('trajectory_msgs.msg.MultiDOFJointTrajectory'), '/setpoint', reliable()),
+            'goal': node.create_publisher(_cls('geometry_msgs.msg.PoseStamped'), '/goal_pose',
+                                          reliable(10)),
+        }
+        self.sent = Counter()             # (node, input, kind) -> messages sent
+        self.sent_by_topic = Counter()
+        self.stale_sent = 0
+        self.t_fuzz = (None, None)        # wall time span of the main fuzz
+
+    # -- stack traffic ---------------------------------------------------------
+    def real(self, key):
+        """The stack's messages on a topic: [(wall time, bytes)] (the fuzzer's excluded)."""
+        with self.probe.cv:
+            return [(t, b) for t, b in self.probe.msgs[key] if b not in self.own]
+
+    def latest_real(self, key):
+        with self.probe.cv:
+            for t, b in reversed(self.probe.msgs[key]):
+                if b not in self.own:
+                    return b
+        return None
+
+    def latest_sim_ns(self) -> int:
+        b = self.latest_real('odom_ned')
+        return -1 if b is None else cdr_stamp_ns(b)
+
+    def decode(self, key, b):
+        from rclpy.serialization import deserialize_message
+        return deserialize_message(b, _cls(STACK_TOPICS[key][1]))
+
+    def wait_step(self, after_ns: int, timeout_s: float = 0.2) -> int:
+        """Wait (bounded, no failure) for a simulator state newer than after_ns."""
+        end = time.monotonic() + timeout_s
+        with self.probe.cv:
+            while True:
+                t = self.latest_sim_ns()
+                if t > after_ns or time.monotonic() >= end:
+                    return t
+                self.probe.cv.wait(0.02)
+
+    # -- publishing -----------------------------------------------------------
+    def publish(self, which: str, msg, expect):
+        b = self._ser(msg)
+        with self.probe.cv:
+            self.own.add(b)
+        self.pubs[which].publish(b)
+        self.sent_by_topic[which] += 1
+        for e in expect:
+            self.sent[e] += 1
+        if which == 'motor' and not expect:
+            self.stale_sent += 1
+
+    def hostile(self, rng, which: str, kind_filter=None):
+        """Build and send one hostile message for ``which`` (optionally of one kind)."""
+        for _ in range(200):
+            t = self.latest_sim_ns()
+            if which == 'motor':
+                m, e = motor_message(rng, max(t, 0))
+            elif which == 'odom':
+                m, e = odom_message(rng, self.decode('odom_ned', self.latest_real('odom_ned')))
+            elif which == 'setpoint':
+                m, e = setpoint_message(rng, self._base_setpoint())
+            else:
+                m, e = goal_message(rng)
+            if kind_filter is None or (e and e[0][2] == kind_filter):
+                self.publish(which, m, e)
+                return e
+        raise AssertionError(f'no {which} message of kind {kind_filter}')
+
+    def _base_setpoint(self):
+        b = self.latest_real('setpoint')
+        if getattr(self, '_sp_cache', (None,))[0] is not b:
+            self._sp_cache = (b, self.decode('setpoint', b))
+        return self._sp_cache[1]
+
+    def goal(self, p_ned):
+        m, _ = goal_message(None, enu(p_ned))
+        self.publish('goal', m, [])
+
+    # -- logs -------------------------------------------------------------------
+    def rejection_logs(self):
+        """{(node, input, kind): [(wall time, count), ...]} from RejectionCounter lines."""
+        out = defaultdict(list)
+        with self.probe.cv:
+            logs = list(self.probe.logs)
+        for t, node, text in logs:
+            m = REJECT_LOG_RE.match(text)
+            if m:
+                out[(node, m.group('what'), m.group('kind'))].append((t, int(m.group('n'))))
+        return out
+
+    def said(self, node, text, since=0.0):
+        return self.probe.said(node, text, since)
+
+
+def _tracking(fz: Fuzz, t_from_ns: int, t_to_ns: int):
+    """Position error |p_odom - p_ref| at every simulator state in [t_from, t_to], the
+    reference being what the controller had: the latest received horizon covering t
+    (planner horizons in arrival order, later ones overwriting)."""
+    ref = {}
+    for _, b in fz.real('setpoint'):
+        m = fz.decode('setpoint', b)
+        t0 = m.header.stamp.sec * NS + m.header.stamp.nanosec
+        for pt in m.points:
+            t = t0 + pt.time_from_start.sec * NS + pt.time_from_start.nanosec
+            tr = pt.transforms[0].translation
+            ref[t] = (tr.x, tr.y, tr.z)
+    odom = {}
+    for _, b in fz.real('odom_ned'):
+        t = cdr_stamp_ns(b)
+        if t_from_ns <= t <= t_to_ns and t not in odom:
+            p = fz.decode('odom_ned', b).pose.pose.position
+            odom[t] = (p.x, p.y, p.z)
+    ts = sorted(odom)
+    missing = [t for t in ts if t not in ref]
+    e = np.array([np.linalg.norm(np.subtract(odom[t], ref[t])) for t in ts if t in ref])
+    return e, ts, missing
+
+
+@pytest.fixture(scope='module')
+def fuzzed(tmp_path_factory):
+    fz = Fuzz(tmp_path_factory.mktemp('fuzz'))
+    w = fz.w
+    try:
+        w.start('planner', node_argv('planner_node', 'circle', {'duration_s': 0.0}))
+        w.start('controller', node_argv('controller_node', 'circle'))
+        fz.probe.wait_graph({'planner', 'controller'}, [('/setpoint', 'controller')],
+                            procs=w.alive())
+        w.start('sim', node_argv('dynamics_node', 'circle'))
+        procs = list(w.procs.values())
+        fz.probe.wait_until(lambda: fz.latest_sim_ns() >= 1 * NS and fz.latest_real('setpoint'),
+                            what='1 s of flight', procs=procs)
+        rng = random.Random(SEED)
+        kinds = [k for k, _ in SHARE]
+        weights = [s for _, s in SHARE]
+        fz.t_fuzz_ns = [fz.latest_sim_ns(), None]
+        t0 = time.monotonic()
+        n = 0
+        last = fz.latest_sim_ns()
+        goal_at = N_HOSTILE // 2
+        while n < N_HOSTILE:
+            for _ in range(PER_STEP):
+                fz.hostile(rng, rng.choices(kinds, weights)[0])
+                n += 1
+                if n == goal_at:
+                    fz.goal(GOAL_NED)
+                    fz.goal_sent_ns = fz.latest_sim_ns()
+            last = fz.wait_step(last)
+            dead = [p for p in procs if not p.alive()]
+            assert not dead, f'{dead[0].name} died during the fuzz:\n{dead[0].tail()}'
+        fz.t_fuzz = (t0, time.monotonic())
+        fz.t_fuzz_ns[1] = fz.latest_sim_ns()
+        # The totals: wait out the throttle period (wall time: it is a wall-time throttle),
+        # then one more message of each kind; its log line carries the running count.
+        fz.probe.wait_until(lambda: time.monotonic() > fz.t_fuzz[1] + THROTTLE_S + 0.3,
+                            THROTTLE_S + 30, 'the throttle period', procs)
+        fz.t_final = time.monotonic()
+        for (node, inp, kind) in sorted(set(fz.sent)):
+            which = {'motor_speeds': 'motor', 'odom_ned': 'odom', 'setpoint': 'setpoint',
+                     'goal_pose': 'goal'}[inp]
+            if node == 'planner' and inp == 'odom_ned':
+                continue                   # the controller's odom messages reach it too
+            fz.hostile(rng, which, kind)
+        yield fz
+    finally:
+        w.close()
+
+
+def _counted(fz):
+    """Keys the nodes count with RejectionCounter (goal_pose is handled separately)."""
+    return {k for k in fz.sent if k[1] != 'goal_pose'}
+
+
+def test_thousands_of_hostile_messages_were_sent(fuzzed):
+    fz = fuzzed
+    total = sum(fz.sent_by_topic.values())
+    wall = fz.t_fuzz[1] - fz.t_fuzz[0]
+    sim = (fz.t_fuzz_ns[1] - fz.t_fuzz_ns[0]) / NS
+    print(f'\nfuzz: {total} hostile messages ({dict(fz.sent_by_topic)}) in {wall:.1f} s wall, '
+          f'{sim:.2f} s sim; per (node, input, kind): '
+          + ', '.join(f'{k[0]}/{k[1]}/{k[2]}={v}' for k, v in sorted(fz.sent.items()))
+          + f'; stale motor commands {fz.stale_sent}')
+    assert total >= N_HOSTILE
+    assert all(v > 0 for v in fz.sent_by_topic.values()) and len(fz.sent_by_topic) == 4
+    assert sim > 0.5, 'the simulator must have kept stepping during the fuzz'
+
+
+def test_no_process_died(fuzzed):
+    assert not [p.name for p in fuzzed.w.procs.values() if not p.alive()]
+
+
+def _nonfinite_fields(msg, prefix=''):
+    """Names of non-finite float fields of a ROS message (recursive)."""
+    bad = []
+    for name in msg.get_fields_and_field_types():
+        v = getattr(msg, name)
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                bad.append(prefix + name)
+        elif hasattr(v, 'get_fields_and_field_types'):
+            bad += _nonfinite_fields(v, f'{prefix}{name}.')
+        elif isinstance(v, (list, tuple)) and v and hasattr(v[0], 'get_fields_and_field_types'):
+            for i, x in enumerate(v):
+                bad += _nonfinite_fields(x, f'{prefix}{name}[{i}].')
+        elif not isinstance(v, (str, bytes, int, bool)) and hasattr(v, '__len__') and len(v):
+            a = np.asarray(v)
+            if a.dtype.kind == 'f' and not np.all(np.isfinite(a)):
+                bad.append(prefix + name)
+    return bad
+
+
+def test_everything_the_stack_published_is_finite(fuzzed):
+    fz = fuzzed
+    counts, bad = {}, []
+    for key in STACK_TOPICS:
+        real = fz.real(key)
+        counts[key] = len(real)
+        for _, b in real:
+            f = _nonfinite_fields(fz.decode(key, b))
+            if f:
+                bad.append((key, f))
+    print(f'\nstack messages checked: {counts}')
+    assert counts['odom_ned'] > 1000 and counts['motor_speeds'] > 1000 and counts['setpoint'] > 5
+    assert not bad, bad[:5]
+
+
+def test_no_step_missed_no_failsafe_no_hold(fuzzed):
+    fz = fuzzed
+    stamps = sorted({cdr_stamp_ns(b) for _, b in fz.real('odom_ned')})
+    assert np.all(np.diff(stamps) == DT_NS), 'simulator states must be every 2 ms'
+    assert stamps[0] <= fz.t_fuzz_ns[0] and stamps[-1] >= fz.t_fuzz_ns[1]
+    assert not fz.said('dynamics_node', 'failsafe'), 'lockstep must never have stalled'
+    assert not fz.said('controller', 'setpoint stale'), 'the controller must not have held'
+    assert not fz.said('controller', 'time went back')
+    assert not fz.said('planner', 'time went back')
+    # every state answered by exactly the stack's commands (one per state)
+    cmds = Counter(cdr_stamp_ns(b) for _, b in fz.real('motor_speeds'))
+    unanswered = [t for t in stamps[:-1] if t not in cmds]
+    assert not unanswered, unanswered[:5]
+
+
+def test_circle_tracked_and_good_goal_reached(fuzzed):
+    fz = fuzzed
+    e, ts, missing = _tracking(fz, fz.t_fuzz_ns[0], fz.goal_sent_ns)
+    assert not missing, f'{len(missing)} states without a reference, first {missing[:3]}'
+    rms = float(np.sqrt(np.mean(e ** 2)))
+    print(f'\ncircle under fuzz: RMS {rms * 1e3:.3f} mm, max {e.max() * 1e3:.3f} mm over '
+          f'{len(e)} steps')
+    assert len(e) > 200 and rms < TRACK_RMS_M and e.max() < TRACK_MAX_M
+
+    def at_goal():
+        b = fz.latest_real('odom_ned')
+        m = fz.decode('odom_ned', b)
+        p, v = m.pose.pose.position, m.twist.twist.linear
+        return (np.linalg.norm(np.subtract((p.x, p.y, p.z), GOAL_NED)) < 0.01
+                and np.linalg.norm((v.x, v.y, v.z)) < 0.02)
+    fz.probe.wait_until(at_goal, 90, 'the good goal', list(fz.w.procs.values()))
+    assert fz.said('planner', 'new goal')
+
+
+@pytest.mark.parametrize('node,inp', [('dynamics_node', 'motor_speeds'),
+                                      ('controller', 'odom_ned'), ('controller', 'setpoint'),
+                                      ('planner', 'odom_ned')])
+def test_each_rejection_kind_is_logged_throttled_and_counted(fuzzed, node, inp):
+    fz = fuzzed
+    keys = sorted(k for k in _counted(fz) if k[0] == node and k[1] == inp)
+    assert len(keys) >= 3, keys
+    sent = {k: fz.sent[k] for k in keys}
+
+    def final(k):
+        return [c for t, c in fz.rejection_logs().get(k, []) if t >= fz.t_final]
+    fz.probe.wait_until(lambda: all(final(k) for k in keys), 30,
+                        f'the final rejection log lines of {node}/{inp}',
+                        list(fz.w.procs.values()))
+    logs = fz.rejection_logs()
+    span = fz.t_final - fz.t_fuzz[0] + 1.0
+    report, problems = [], []
+    for k in keys:
+        lines = logs[k]
+        got = max(c for _, c in lines)
+        report.append(f'{k[2]}: sent {sent[k]}, counted {got}, {len(lines)} log lines')
+        if got != sent[k]:
+            problems.append(f'{k}: {sent[k]} sent, {got} counted')
+        if len(lines) > span / THROTTLE_S + 2:
+            problems.append(f'{k}: {len(lines)} log lines in {span:.0f} s: not throttled')
+        counts = [c for _, c in lines]
+        if counts != sorted(counts):
+            problems.append(f'{k}: counts not increasing {counts}')
+    print(f'\n{node}/{inp}: ' + '; '.join(report))
+    assert not problems, problems
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "quad_planner.node.PlannerNode._on_goal: rejected goal_pose messages are not counted "
+    "(no RejectionCounter) and every one logs a warning ('goal rejected, ...'): not throttled"))
+def test_goal_rejections_are_throttled_and_counted(fuzzed):
+    fz = fuzzed
+    n_bad = sum(v for k, v in fz.sent.items() if k[1] == 'goal_pose')
+    warnings = sum(1 for _, n, m in fz.probe.logs if n == 'planner' and 'goal rejected' in m)
+    counted = [k for k in fz.rejection_logs() if k[0] == 'planner' and k[1] == 'goal_pose']
+    span = fz.t_final - fz.t_fuzz[0] + 1.0
+    print(f'\n{n_bad} bad goals: {warnings} warnings, counted kinds {counted}')
+    assert counted, 'goal_pose rejections must be counted per kind'
+    assert warnings <= 4 * (span / THROTTLE_S + 2), f'{warnings} goal warnings: not throttled'
+
+
+# ---------------------------------------------------------------------------
+# well-formed but hostile: stale or future stamps (validation alone cannot catch them)
+# ---------------------------------------------------------------------------
+
+def _moving(fz, p_ned):
+    """Send a good goal and wait until the vehicle is on its way (> 5 cm from the old
+    hover point), so a hold would show as a tracking error."""
+    start = fz.decode('odom_ned', fz.latest_real('odom_ned')).pose.pose.position
+    t0 = fz.latest_sim_ns()
+    fz.goal(p_ned)
+
+    def moving():
+        p = fz.decode('odom_ned', fz.latest_real('odom_ned')).pose.pose.position
+        return np.linalg.norm((p.x - start.x, p.y - start.y, p.z - start.z)) > 0.05
+    fz.probe.wait_until(moving, 60, 'the vehicle to move to the new goal',
+                        list(fz.w.procs.values()))
+    return t0
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    'quad_control.node: HorizonStore keeps the 8 latest horizons whatever their times, so '
+    'well-formed horizons stamped in the past or far future evict the planner\'s covering '
+    'horizon; the controller then waits setpoint_wait_timeout and holds'))
+def test_valid_horizons_with_stale_or_future_stamps_do_not_disturb(fuzzed):
+    fz = fuzzed
+    procs = list(fz.w.procs.values())
+    since = time.monotonic()
+    t_start = _moving(fz, GOAL2_NED)
+    base = fz._base_setpoint()
+    for i in range(24):
+        m = copy.deepcopy(base)
+        m.points = list(m.points[:20])
+        t0 = m.header.stamp.sec * NS + m.header.stamp.nanosec
+        shift = (-1 if i % 2 else 1) * (100 + i) * NS
+        t_new = max(0, t0 + shift) if shift < 0 else t0 + shift
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(t_new, NS)
+        for pt in m.points:
+            pt.transforms[0].translation.x += 1.0       # 1 m off: must never be flown
+        fz.publish('setpoint', m, [])
+    t_sent = fz.latest_sim_ns()
+    fz.probe.wait_until(lambda: fz.latest_sim_ns() > t_sent + NS // 2, 60,
+                        '0.5 s of flight after the stale horizons', procs)
+    held = fz.said('controller', 'setpoint stale', since)
+    e, _, missing = _tracking(fz, t_start, fz.latest_sim_ns())
+    print(f'\nstale/future horizons: held={held}, max error {e.max() * 1e3:.2f} mm')
+    assert not held and not missing and e.max() < TRACK_MAX_M
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    'quad_control.node.ControllerNode._on_odom and quad_planner.node.PlannerNode._on_odom: '
+    'one well-formed odom_ned stamped in the past is taken as a simulator restart '
+    '(controller reset and horizons dropped; the planner restarts its plan from that '
+    'state); a far-future stamp makes the next real state look like one'))
+def test_valid_odometry_with_stale_or_future_stamps_does_not_disturb(fuzzed):
+    fz = fuzzed
+    procs = list(fz.w.procs.values())
+    since = time.monotonic()
+    t_start = fz.latest_sim_ns()
+    base = fz.decode('odom_ned', fz.latest_real('odom_ned'))
+    for stamp in (base.header.stamp.sec * NS - 3 * NS, 10 ** 6 * NS):
+        m = copy.deepcopy(base)
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(max(0, stamp), NS)
+        m.pose.pose.position.x += 1.0
+        fz.publish('odom', m, [])
+    t_sent = fz.latest_sim_ns()
+    fz.probe.wait_until(lambda: fz.latest_sim_ns() > t_sent + NS // 2, 60,
+                        '0.5 s of flight after the stale states', procs)
+    disturbed = [(n, m) for t, n, m in fz.probe.logs if t >= since and
+                 ('went back' in m or 'setpoint stale' in m or 'failsafe' in m)]
+    e, _, missing = _tracking(fz, t_start, fz.latest_sim_ns())
+    print(f'\nstale/future odometry: {disturbed[:3]}, max error {e.max() * 1e3:.2f} mm')
+    assert not disturbed and not missing and e.max() < TRACK_MAX_M
+
+
+def test_all_nodes_alive_and_exit_0_on_sigint(fuzzed):
+    w = fuzzed.w
+    assert not [p.name for p in w.procs.values() if not p.alive()]
+    codes = w.stop(['sim', 'planner', 'controller'])
+    assert codes == {'sim': 0, 'planner': 0, 'controller': 0}, \
+        {n: w.procs[n].tail() for n, c in codes.items() if c}
