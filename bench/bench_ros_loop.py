@@ -914,6 +914,9 @@ def _profile(children, mon, duration_s, rate, log_dir) -> dict:
 
 CASES = [('floor2', False), ('floor4', False), ('floor4+', False), ('graph', False),
          ('floor4', True), ('floor4+', True), ('graph', True)]
+#: floor node <-> graph node (the same place in the loop)
+PAIRS = (('ping', 'sim'), ('pong', 'controller'), ('listen_odom', 'planner'),
+         ('listen_raw', 'recorder'))
 
 
 def _label(variant, composed):
@@ -923,11 +926,11 @@ def _label(variant, composed):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--repeats', type=int, default=3)
-    ap.add_argument('--cycles', type=int, default=2000, help='timed cycles per run (default 2000)')
+    ap.add_argument('--cycles', type=int, default=1500, help='timed cycles per run (default 1500)')
     ap.add_argument('--warmup', type=int, default=500, help='cycles before the window (default 500)')
-    ap.add_argument('--no-profile', action='store_true')
-    ap.add_argument('--profile-s', type=float, default=4.0)
-    ap.add_argument('--pyspy', action='store_true', help='also profile with py-spy')
+    ap.add_argument('--no-profile', action='store_true', help='skip the instrumented runs')
+    ap.add_argument('--pyspy', action='store_true', help='also profile the graph with py-spy')
+    ap.add_argument('--profile-s', type=float, default=4.0, help='py-spy duration [s]')
     ap.add_argument('--child', help=argparse.SUPPRESS)
     ap.add_argument('--instrument', help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -942,6 +945,7 @@ def main(argv=None) -> int:
     log_dir = work / 'logs'
     log_dir.mkdir()
     runs = {(v, c): [] for v, c in CASES}
+    instr, pyspy = {}, {}
     try:
         for r in range(a.repeats):
             order = CASES if r % 2 == 0 else CASES[::-1]     # interleaved, alternating order
@@ -952,109 +956,220 @@ def main(argv=None) -> int:
                 else:
                     res = run_floor(v, c, a.warmup, a.cycles, log_dir)
                 res['run_wall_s'] = time.monotonic() - t0
+                res['loadavg_1min'] = os.getloadavg()[0]
                 runs[(v, c)].append(res)
                 print(f'[{r + 1}/{a.repeats}] {_label(v, c)}: cycle {res["cycle_s"] * 1e6:.0f} us '
                       f'({res["run_wall_s"]:.1f} s)', file=sys.stderr)
-        profiles = {}
         if not a.no_profile:
             for c in (False, True):
-                res = run_graph(c, a.warmup, a.cycles, log_dir, work, profile_s=a.profile_s)
-                profiles['composed' if c else 'processes'] = res
-                print(f'profile {"composed" if c else "processes"}: done', file=sys.stderr)
+                k = 'composed' if c else 'processes'
+                instr[k] = {'floor4': run_floor('floor4', c, a.warmup, a.cycles, log_dir,
+                                                instrument=True),
+                            'graph': run_graph(c, a.warmup, a.cycles, log_dir, work,
+                                               profile='instrument')}
+                print(f'instrumented {k}: done', file=sys.stderr)
+        if a.pyspy:
+            for c in (False, True):
+                pyspy['composed' if c else 'processes'] = run_graph(
+                    c, a.warmup, a.cycles, log_dir, work, profile='pyspy', profile_s=a.profile_s)
     except BaseException:
         print(f'logs kept in {log_dir}', file=sys.stderr)
         raise
     total_wall = time.monotonic() - t_start
-    report = build_report(runs, profiles, a, info, total_wall)
+    build_report(runs, instr, pyspy, a, info, total_wall)
     shutil.rmtree(work, ignore_errors=True)
-    return report
+    return 0
 
 
 def _summ(runs, key='cycle_s'):
     return summarize([r[key] for r in runs])
 
 
-def build_report(runs, profiles, a, info, total_wall) -> int:
+def _sum_cpu(r, field):
+    return sum(p[field] for p in r['cpu_per_cycle'].values())
+
+
+def _decompose(instr_proc: dict) -> dict:
+    """Main-thread CPU per cycle of one process split into executor (spin_once outside the
+    callbacks: waiting, take, deserialization into Python messages, timers' dispatch),
+    publish calls, node code (callbacks minus their publishes) [us per cycle]."""
+    f = instr_proc['functions']
+    spin = next((v['us_per_cycle'] for k, v in f.items() if k.startswith('executor:')), 0.0)
+    cb = sum(v['us_per_cycle'] for k, v in f.items() if '(callback)' in k or '(timer)' in k)
+    pub = sum(v['us_per_cycle'] for k, v in f.items() if ': publish ' in k)
+    return {'main_cpu_us': instr_proc['main_cpu_us'], 'executor_us': spin - cb,
+            'publish_us': pub, 'node_code_us': cb - pub}
+
+
+def _split_composed(instr_proc: dict, roles) -> dict:
+    """Per-role decomposition of a composed process (keys prefixed 'role: ' or the node's
+    logger name for publishes); the executor part is not attributable and kept whole."""
+    logger = {'sim': 'dynamics_node', 'controller': 'controller', 'planner': 'planner',
+              'recorder': 'recorder', 'ping': 'ping', 'pong': 'pong', 'listen_odom': 'listen_odom',
+              'listen_raw': 'listen_raw'}
+    f = instr_proc['functions']
+    out = {}
+    for r in roles:
+        cb = sum(v['us_per_cycle'] for k, v in f.items()
+                 if k.startswith(f'{r}: ') and ('(callback)' in k or '(timer)' in k))
+        pub = sum(v['us_per_cycle'] for k, v in f.items() if k.startswith(f'{logger[r]}: publish '))
+        out[r] = {'publish_us': pub, 'node_code_us': cb - pub}
+    return out
+
+
+def build_report(runs, instr, pyspy, a, info, total_wall) -> None:
     res = {'machine': info, 'period_s': PERIOD_NS * 1e-9, 'cycles': a.cycles, 'warmup': a.warmup,
-           'repeats': a.repeats, 'total_wall_s': total_wall, 'cases': {}, 'profiles': {}}
+           'repeats': a.repeats, 'total_wall_s': total_wall, 'cases': {}, 'instrumented': instr,
+           'pyspy': pyspy}
     for (v, c), rs in runs.items():
         res['cases'][_label(v, c)] = {'cycle_s': _summ(rs), 'runs': rs}
-    rows = []
+    rows, ratios = [], {}
     for comp in (False, True):
-        floor = _summ(runs[('floor4', comp)])
+        floor_runs = runs[('floor4', comp)]
+        floor = _summ(floor_runs)
         for v in ('floor2', 'floor4', 'floor4+', 'graph'):
             if (v, comp) not in runs:
                 continue
             rs = runs[(v, comp)]
             s = _summ(rs)
             ratio = s['median'] / floor['median']
-            # per-repeat ratios (same repeat = same load) give the spread of the ratio
-            pr = [x['cycle_s'] / f['cycle_s'] for x, f in zip(rs, runs[('floor4', comp)])]
+            # per-repeat ratios (same repeat = neighbouring in time = similar load)
+            pr = [x['cycle_s'] / f['cycle_s'] for x, f in zip(rs, floor_runs)]
+            ratios[_label(v, comp)] = {'median_ratio': ratio, 'per_repeat': pr}
             rtf = summarize([PERIOD_NS * 1e-9 / r['cycle_s'] for r in rs])
-            med = statistics.median(r['cycle_median_s'] for r in rs if r.get('cycle_median_s'))
-            p99 = statistics.median(r['cycle_p99_s'] for r in rs if r.get('cycle_p99_s'))
-            cpu = {k: statistics.median(r['cpu_per_cycle'][k]['total_us'] for r in rs)
-                   for k in rs[0]['cpu_per_cycle']}
-            cpu_s = ', '.join(f'{k} {u:.0f}' for k, u in cpu.items())
+            med = statistics.median(r['cycle_median_s'] for r in rs)
+            p99 = statistics.median(r['cycle_p99_s'] for r in rs)
+            cpu = statistics.median(_sum_cpu(r, 'total_us') for r in rs)
+            wait = statistics.median(_sum_cpu(r, 'main_wait_us') for r in rs)
             goal = ''
             if v == 'graph':
-                goal = 'met' if ratio <= 1.5 else f'NOT met ({ratio:.1f}x)'
-            rows.append([_label(v, comp), fmt_stats(s, '{:.0f}', 1e6), f'{med * 1e6:.0f} / {p99 * 1e6:.0f}',
-                         fmt_stats(rtf, '{:.2f}'), f'{ratio:.2f} ({min(pr):.2f}-{max(pr):.2f})',
-                         cpu_s, goal])
-    res['rows'] = rows
-    for k, p in profiles.items():
-        res['profiles'][k] = p
-    out = write_json('ros_loop', res)
+                goal = 'met' if ratio <= 1.5 else f'NOT met ({ratio:.2f}x)'
+            rows.append([_label(v, comp), fmt_stats(s, '{:.0f}', 1e6),
+                         f'{med * 1e6:.0f} / {p99 * 1e6:.0f}', fmt_stats(rtf, '{:.2f}'),
+                         f'{ratio:.2f} ({min(pr):.2f}-{max(pr):.2f})', f'{cpu:.0f}', f'{wait:.0f}',
+                         goal])
+    res['ratios'] = ratios
+    res['table'] = rows
+    write_json('ros_loop', res)
+    loads = [r['loadavg_1min'] for rs in runs.values() for r in rs if r.get('loadavg_1min')]
     body = section_header('ROS closed loop vs the middleware floor (issue 8, benchmark 3)', info)
-    body += (f'500 Hz control (2 ms sim per cycle), lockstep. {a.repeats} repeats, interleaved '
-             f'(order alternating), each: {a.warmup} warm-up cycles, then {a.cycles} timed '
-             f'cycles. rclpy EventsExecutor through spin_once loops everywhere. Total wall time '
-             f'{total_wall:.0f} s. Ratio = median cycle / median cycle of floor4 of the same '
-             'kind (processes / composed); in brackets the range of the per-repeat ratios.\n\n')
+    body += (f'500 Hz control (2 ms of sim time per cycle), lockstep, crazyflie. {a.repeats} repeats '
+             f'of every case, interleaved (order alternating), each a fresh set of processes in its '
+             f'own ROS domain: {a.warmup} warm-up cycles, then {a.cycles} timed cycles. rclpy '
+             'EventsExecutor through spin_once loops in every process. x floor4 = median cycle / '
+             'median cycle of floor4 of the same kind (processes resp. composed); in brackets the '
+             'per-repeat ratios. CPU = on-CPU time of all threads of all processes per cycle; '
+             'CPU wait = main threads runnable but not running (other load on the machine). '
+             f'Whole script: {total_wall:.0f} s wall; 1-minute load average during the runs '
+             f'{min(loads):.1f}-{max(loads):.1f} on {info["cpu_count"]} cores.\n\n')
     body += md_table(['case', 'cycle [us] min / med / max', 'per-cycle median / p99 [us]',
-                      'real-time factor', 'x floor4', 'CPU per cycle [us] by process (median)',
-                      'goal <= 1.5x'], rows) + '\n\n'
+                      'real-time factor', 'x floor4', 'CPU [us/cycle]', 'CPU wait [us/cycle]',
+                      'goal <= 1.5x floor4'], rows) + '\n\n'
     body += _cases_text()
-    body += _profile_text(profiles, runs)
+    if instr:
+        body += _instr_text(instr)
+    if pyspy:
+        body += _pyspy_text(pyspy)
     update_section('ros_loop', body)
-    print(f'wrote {out}', file=sys.stderr)
-    return 0
+    print(f'wrote bench/results/ros_loop.json and the ros_loop section', file=sys.stderr)
 
 
 def _cases_text() -> str:
-    return ('- floor2: ping (sim side, Odometry `odom_ned`, STATE_QOS) -> pong (controller side, '
-            'JointState `motor_speeds` with the same stamp, COMMAND_QOS) -> ping.\n'
-            '- floor4: floor2 + a typed Odometry subscriber of `odom_ned` (the planner\'s place) '
-            '+ a raw subscriber of both topics with the recorder\'s QoS (the recorder\'s place): '
-            'the same four processes as the graph, no node code. The goal\'s floor.\n'
-            '- floor4+: floor4, the ping also publishing the sim\'s other per-cycle messages '
-            '(/clock, odom ENU, imu), all recorded by the raw listener.\n'
-            '- graph: dynamics_node, planner_node, controller_node, recorder (circle scenario, '
-            'recorder use_sim_time, zstd), started as quad-flight does; composed = '
-            '`python -m quad_mission.composed`. Cycle time from the recording (odom_ned stamp vs '
-            'publish_time) over the /clock window; CPU per cycle from schedstat of all threads.\n\n')
+    return ('- floor2: ping (sim side: Odometry `odom_ned`, STATE_QOS) -> pong (controller side: '
+            'JointState `motor_speeds`, same stamp, COMMAND_QOS) -> ping; nothing else.\n'
+            '- floor4: floor2 + a typed Odometry subscriber of `odom_ned` (the planner\'s place: it '
+            'takes every odom_ned) + a raw subscriber of both topics with the recorder\'s QoS (the '
+            'recorder\'s place): the same four processes as the graph, no node code. The goal\'s '
+            'floor.\n'
+            '- floor4+: floor4 with the ping also publishing the sim\'s other per-cycle messages '
+            '(/clock, odom ENU, imu), recorded by the raw listener: the graph\'s messaging without '
+            'node code.\n'
+            '- graph: dynamics_node, planner_node (circle, 0.5 s horizons every 0.25 s), '
+            'controller_node, recorder (use_sim_time, zstd), started as quad-flight starts them '
+            '(sim last, its topics announced first); composed = `python -m quad_mission.composed`. '
+            'Cycle time from the recording (odom_ned stamp vs publish_time) over the window found '
+            'on /clock; both agree within 1 %.\n\n')
 
 
-def _profile_text(profiles, runs) -> str:
-    if not profiles:
-        return ''
+def _instr_text(instr) -> str:
+    out = ['Where the time goes (one instrumented run each: every process\'s main thread, '
+           'thread CPU time around the executor\'s spin_once, the callbacks, every publish and the '
+           'node functions listed in `INSTRUMENT`; us of main-thread CPU per cycle; a timer pair '
+           'costs ~0.3 us, so these runs are a few % slower). executor = spin_once minus the '
+           'callbacks: waiting for and taking messages, deserialising them into Python objects, '
+           'dispatch. Floor node -> graph node in the same place of the loop:', '']
+    rows = []
+    for kind in ('processes', 'composed'):
+        d = instr.get(kind)
+        if not d:
+            continue
+        fi, gi = d['floor4'].get('instrument', {}), d['graph'].get('instrument', {})
+        if kind == 'processes':
+            for fn, gn in PAIRS:
+                if fn in fi and gn in gi:
+                    a_, b_ = _decompose(fi[fn]), _decompose(gi[gn])
+                    rows.append([kind, f'{fn} -> {gn}',
+                                 f'{a_["main_cpu_us"]:.0f} -> {b_["main_cpu_us"]:.0f}',
+                                 f'{a_["executor_us"]:.0f} -> {b_["executor_us"]:.0f}',
+                                 f'{a_["publish_us"]:.0f} -> {b_["publish_us"]:.0f}',
+                                 f'{a_["node_code_us"]:.0f} -> {b_["node_code_us"]:.0f}'])
+        elif 'composed' in fi and 'composed' in gi:
+            a_, b_ = _decompose(fi['composed']), _decompose(gi['composed'])
+            rows.append([kind, 'whole process', f'{a_["main_cpu_us"]:.0f} -> {b_["main_cpu_us"]:.0f}',
+                         f'{a_["executor_us"]:.0f} -> {b_["executor_us"]:.0f}',
+                         f'{a_["publish_us"]:.0f} -> {b_["publish_us"]:.0f}',
+                         f'{a_["node_code_us"]:.0f} -> {b_["node_code_us"]:.0f}'])
+            sf = _split_composed(fi['composed'], [p[0] for p in PAIRS])
+            sg = _split_composed(gi['composed'], [p[1] for p in PAIRS])
+            for fn, gn in PAIRS:
+                rows.append([kind, f'{fn} -> {gn}', '', '',
+                             f'{sf[fn]["publish_us"]:.0f} -> {sg[gn]["publish_us"]:.0f}',
+                             f'{sf[fn]["node_code_us"]:.0f} -> {sg[gn]["node_code_us"]:.0f}'])
+        cyc = (f'{d["floor4"]["cycle_s"] * 1e6:.0f} -> {d["graph"]["cycle_s"] * 1e6:.0f}')
+        rows.append([kind, 'cycle [us] (these runs)', cyc, '', '', ''])
+    out.append(md_table(['kind', 'floor -> graph', 'main-thread CPU', 'executor', 'publish',
+                         'node code'], rows))
+    out.append('')
+    hot = []
+    d = instr.get('composed') or instr.get('processes')
+    src = 'composed'
+    if d and 'composed' in d['graph'].get('instrument', {}):
+        fns = d['graph']['instrument']['composed']['functions']
+    else:
+        src = 'processes'
+        d = instr.get('processes')
+        fns = {k: v for p in d['graph'].get('instrument', {}).values() for k, v in p['functions'].items()}
+    procs_fns = {k: v for p in instr.get('processes', {}).get('graph', {}).get('instrument', {}).values()
+                 for k, v in p['functions'].items()}
+    for k, v in sorted(fns.items(), key=lambda kv: -kv[1]['us_per_cycle']):
+        if k.startswith('executor:'):
+            continue
+        pv = procs_fns.get(k)
+        hot.append([f'`{k}`', f'{v["us_per_cycle"]:.1f}', f'{v["calls_per_cycle"]:.3g}',
+                    f'{v["us_per_call"]:.1f}',
+                    '' if pv is None else f'{pv["us_per_cycle"]:.1f}'])
+    out.append(f'Hot spots of the graph (instrumented, inclusive main-thread CPU; sorted by the '
+               f'{src} run):')
+    out.append('')
+    out.append(md_table(['function', f'us/cycle ({src})', 'calls/cycle', 'us/call',
+                         'us/cycle (processes)'], hot))
+    out.append('')
+    return '\n'.join(out) + '\n'
+
+
+def _pyspy_text(pyspy) -> str:
     out = []
-    for k, p in profiles.items():
+    for k, p in pyspy.items():
         pr = p.get('profile', {})
         if 'processes' not in pr:
-            out.append(f'Profile ({k}): {pr.get("error", "no data")}\n')
+            out.append(f'py-spy ({k}): {pr.get("error", "no data")}')
             continue
-        out.append(f'Profile, graph {k} (py-spy --nonblocking at {pr["rate_hz"]} Hz for '
-                   f'{pr["duration_s"]:g} s, {pr["cycles"]} cycles, cycle {p["cycle_s"] * 1e6:.0f} us '
-                   'in that run): us per cycle = share of the process\'s samples x its main-thread '
-                   'CPU per cycle.\n')
+        out.append(f'py-spy, graph {k} (--nonblocking, {pr["rate_hz"]} Hz, {pr["duration_s"]:g} s, '
+                   f'{pr["cycles"]} cycles): share of samples x main-thread CPU per cycle [us]:')
         for name, d in pr['processes'].items():
-            cp = d['cpu_per_cycle']
-            items = ', '.join(f'`{f}` {u:.0f}' for f, u in d['inclusive_us'][:10])
-            selfs = ', '.join(f'`{f}` {u:.0f}' for f, u in d['self_us'][:6])
-            out.append(f'- {name}: main thread {cp["main_us"]:.0f} us/cycle, other threads '
-                       f'{cp["other_us"]:.0f} us/cycle. Inclusive: {items}. Self: {selfs}.')
+            items = ', '.join(f'`{f}` {u:.0f}' for f, u in d['inclusive_us'][:8])
+            selfs = ', '.join(f'`{f}` {u:.0f}' for f, u in d['self_us'][:5])
+            out.append(f'- {name}: inclusive {items}; self {selfs}.')
         out.append('')
     return '\n'.join(out) + '\n'
 

@@ -59,7 +59,7 @@ from quad_core.frames import (FRAME_MAP, FRAME_MAP_NED, enu_to_ned, ned_to_enu,
 from quad_core.types import Setpoint, TrajectorySample, VehicleState
 from quad_core.vehicle import VehicleParams, load_vehicle
 from quad_planner.feasibility import FeasibilityError, FeasibilityLimits, ensure_feasible
-from quad_planner.flatness import flat_to_setpoint
+from quad_planner.flatness import flat_to_setpoint, flat_to_setpoints
 from quad_planner.minsnap import MinSnapTrajectory, solve_min_derivative
 from quad_planner.trajectories import (Circle, Figure8, Helix, Hover, Line, TakeoffLand,
                                        Trajectory, TrajectorySequence, YawMode)
@@ -127,7 +127,7 @@ PARAMETERS: dict[str, tuple] = {
                              'kept free at both ends for feedback [-]'),
     'slow_down_if_infeasible': (False, None, 'time-scale an infeasible plan (up to 10x slower) '
                                 'instead of refusing it'),
-    'drag': (False, None, 'use the rotor-drag flatness map for the feed-forward (about 4x the '
+    'drag': (False, None, 'use the rotor-drag flatness map for the feed-forward (about 5.5x the '
              'CPU per setpoint)'),
     'horizon_dt': (0.002, (1.0e-4, 0.1), 'setpoint horizon spacing [s] (sim control period)'),
     'horizon_s': (0.5, (0.01, 10.0), 'setpoint horizon length [s]'),
@@ -578,7 +578,13 @@ class Plan:
         """Grid times t_start + i dt (i < n) and their setpoints; drops cache entries
         before t_start."""
         times = [t_start_ns + i * self.dt_ns for i in range(n)]
-        sps = [self.setpoint(t) for t in times]
+        # One batched flatness call for the times not cached yet: batch rows are
+        # bit-identical to flat_to_setpoint, so horizons stay deterministic.
+        missing = [t for t in times if t not in self._cache]
+        if missing:
+            self._cache.update(zip(missing, flat_to_setpoints(
+                [self.sample(t) for t in missing], self.vehicle, self.drag)))
+        sps = [self._cache[t] for t in times]
         for k in [k for k in self._cache if k < t_start_ns]:
             del self._cache[k]
         return times, sps
