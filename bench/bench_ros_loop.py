@@ -368,7 +368,7 @@ def _install_instrumentation(roles):
         mk = rn.RecorderNode._make_callback
 
         def make_cb(self, name, record, is_clock):
-            return timed('recorder: message callback', mk(self, name, record, is_clock))
+            return timed('recorder: on_message (callback)', mk(self, name, record, is_clock))
         rn.RecorderNode._make_callback = make_cb
     real_factory = rclpy.experimental.EventsExecutor
     spin_key = stats.setdefault('executor: spin_once (everything on the main thread)', [0, 0])
@@ -926,7 +926,7 @@ def _label(variant, composed):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--repeats', type=int, default=3)
-    ap.add_argument('--cycles', type=int, default=1500, help='timed cycles per run (default 1500)')
+    ap.add_argument('--cycles', type=int, default=1000, help='timed cycles per run (default 1000)')
     ap.add_argument('--warmup', type=int, default=500, help='cycles before the window (default 500)')
     ap.add_argument('--no-profile', action='store_true', help='skip the instrumented runs')
     ap.add_argument('--pyspy', action='store_true', help='also profile the graph with py-spy')
@@ -1040,15 +1040,19 @@ def build_report(runs, instr, pyspy, a, info, total_wall) -> None:
             med = statistics.median(r['cycle_median_s'] for r in rs)
             p99 = statistics.median(r['cycle_p99_s'] for r in rs)
             cpu = statistics.median(_sum_cpu(r, 'total_us') for r in rs)
+            cpu_floor = statistics.median(_sum_cpu(r, 'total_us') for r in floor_runs)
             wait = statistics.median(_sum_cpu(r, 'main_wait_us') for r in rs)
+            ratios[_label(v, comp)]['cpu_ratio'] = cpu / cpu_floor
             goal = ''
             if v == 'graph':
                 goal = 'met' if ratio <= 1.5 else f'NOT met ({ratio:.2f}x)'
             rows.append([_label(v, comp), fmt_stats(s, '{:.0f}', 1e6),
                          f'{med * 1e6:.0f} / {p99 * 1e6:.0f}', fmt_stats(rtf, '{:.2f}'),
-                         f'{ratio:.2f} ({min(pr):.2f}-{max(pr):.2f})', f'{cpu:.0f}', f'{wait:.0f}',
-                         goal])
+                         f'{ratio:.2f} ({min(pr):.2f}-{max(pr):.2f})', f'{cpu:.0f}',
+                         f'{cpu / cpu_floor:.2f}', f'{wait:.0f}', goal])
     res['ratios'] = ratios
+    agree = [abs(r['clock_window']['cycle_s'] / r['cycle_s'] - 1.0)
+             for c in (False, True) for r in runs[('graph', c)] if r.get('recording')]
     res['table'] = rows
     write_json('ros_loop', res)
     loads = [r['loadavg_1min'] for rs in runs.values() for r in rs if r.get('loadavg_1min')]
@@ -1063,18 +1067,18 @@ def build_report(runs, instr, pyspy, a, info, total_wall) -> None:
              f'Whole script: {total_wall:.0f} s wall; 1-minute load average during the runs '
              f'{min(loads):.1f}-{max(loads):.1f} on {info["cpu_count"]} cores.\n\n')
     body += md_table(['case', 'cycle [us] min / med / max', 'per-cycle median / p99 [us]',
-                      'real-time factor', 'x floor4', 'CPU [us/cycle]', 'CPU wait [us/cycle]',
-                      'goal <= 1.5x floor4'], rows) + '\n\n'
-    body += _cases_text()
+                      'real-time factor', 'x floor4', 'CPU [us/cycle]', 'CPU x floor4',
+                      'CPU wait [us/cycle]', 'goal <= 1.5x floor4'], rows) + '\n\n'
+    body += _cases_text(max(agree) if agree else float('nan'))
     if instr:
         body += _instr_text(instr)
     if pyspy:
         body += _pyspy_text(pyspy)
     update_section('ros_loop', body)
-    print(f'wrote bench/results/ros_loop.json and the ros_loop section', file=sys.stderr)
+    print('wrote bench/results/ros_loop.json and the ros_loop section', file=sys.stderr)
 
 
-def _cases_text() -> str:
+def _cases_text(agree: float) -> str:
     return ('- floor2: ping (sim side: Odometry `odom_ned`, STATE_QOS) -> pong (controller side: '
             'JointState `motor_speeds`, same stamp, COMMAND_QOS) -> ping; nothing else.\n'
             '- floor4: floor2 + a typed Odometry subscriber of `odom_ned` (the planner\'s place: it '
@@ -1088,7 +1092,7 @@ def _cases_text() -> str:
             'controller_node, recorder (use_sim_time, zstd), started as quad-flight starts them '
             '(sim last, its topics announced first); composed = `python -m quad_mission.composed`. '
             'Cycle time from the recording (odom_ned stamp vs publish_time) over the window found '
-            'on /clock; both agree within 1 %.\n\n')
+            f'on /clock; the /clock window\'s own cycle time agrees within {100 * agree:.1f} %.\n\n')
 
 
 def _instr_text(instr) -> str:

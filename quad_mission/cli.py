@@ -20,9 +20,11 @@ What it does
 3. Flies in lockstep as fast as the graph allows (``--realtime``: the simulator steps on the
    wall clock, control at 250 Hz, and its failsafe holds hover speed until the first
    command arrives), showing the sim time of ``/clock`` on stderr, and stops at ``--duration``
-   sim seconds (default per scenario): simulator first (SIGINT), then planner and
-   controller, then the recorder (SIGINT, so it finishes the MCAP file). A node that does
-   not exit in time gets SIGTERM, then SIGKILL.
+   sim seconds (default per scenario): the controllers are frozen (SIGSTOP, so the
+   lockstep halts with the simulator alive while the recorder catches up), then the
+   simulator is stopped (SIGINT), then planner and controller, then the recorder (SIGINT,
+   so it finishes the MCAP file). A node that does not exit in time gets SIGTERM, then
+   SIGKILL.
 4. Prints the analysis (quad_record.analyze) of ``runs/<name>.mcap`` and writes its figures
    to ``runs/<name>/`` (index.html, path3d.png, errors.png, motors.png).
 
@@ -94,6 +96,8 @@ STARTUP_TIMEOUT_S = 60.0     # until the first /clock tick
 STALL_TIMEOUT_S = 30.0       # /clock not advancing
 STOP_TIMEOUTS_S = {'sim': 5.0, 'planner': 5.0, 'controller': 5.0, 'recorder': 30.0}
 TERM_TIMEOUT_S = 3.0
+RECORDER_DRAIN_S = 1.0       # between stopping the stack and stopping the recorder
+LOCKSTEP_HOLD_S = 0.3        # controllers frozen before the simulators are stopped
 
 
 class UserError(Exception):
@@ -398,6 +402,7 @@ class Child:
     namespace: str = ''
     proc: subprocess.Popen | None = None
     stopping: bool = False
+    frozen: bool = False
     log_file: object = None
 
     def start(self, env: dict):
@@ -417,7 +422,12 @@ class Child:
     def signal(self, sig):
         if self.proc is not None and self.proc.poll() is None:
             try:
+                if self.frozen and sig != signal.SIGSTOP:
+                    self.proc.send_signal(signal.SIGCONT)   # a stopped process takes no signal
+                    self.frozen = False
                 self.proc.send_signal(sig)
+                if sig == signal.SIGSTOP:
+                    self.frozen = True
             except ProcessLookupError:
                 pass
 
@@ -446,13 +456,35 @@ def _wait_exit(children: list, timeout_s: float, hurry) -> bool:
     return not any(c.running for c in children)
 
 
+def hold_lockstep(children: list[Child], hurry=lambda: False) -> None:
+    """Freeze (SIGSTOP) the controllers, so the lockstep simulators stop stepping at once
+    but stay alive, and give the recorder LOCKSTEP_HOLD_S to receive everything they
+    published (a simulator that exits takes the states a slow subscriber has not received
+    yet with it). Shorter than the simulator's failsafe_timeout_s (0.5 s), after which it
+    would step on by itself."""
+    ctrls = [c for c in children if c.roles == ('controller',) and c.running]
+    if not ctrls or not any('recorder' in c.roles and c.running for c in children):
+        return
+    for c in ctrls:
+        c.signal(signal.SIGSTOP)
+    end = time.monotonic() + LOCKSTEP_HOLD_S
+    while time.monotonic() < end and not hurry():
+        time.sleep(0.02)
+
+
 def stop_children(groups: list[list[Child]], hurry=lambda: False, timeouts=None) -> None:
     """Stop children group by group: SIGINT, then SIGTERM, then SIGKILL for the ones that
-    do not exit in time. ``hurry()`` true (a second Ctrl-C) skips the SIGINT grace."""
-    for group in groups:
+    do not exit in time. ``hurry()`` true (a second Ctrl-C) skips the SIGINT grace. Before
+    the recorder is stopped it gets RECORDER_DRAIN_S to write what is still queued (it is
+    the slowest subscriber, and stops taking messages at SIGINT)."""
+    for gi, group in enumerate(groups):
         live = [c for c in group if c.running]
         if not live:
             continue
+        if gi > 0 and any('recorder' in c.roles for c in live):
+            end = time.monotonic() + RECORDER_DRAIN_S
+            while time.monotonic() < end and not hurry() and all(c.running for c in live):
+                time.sleep(0.05)
         for c in live:
             if not c.stopping:      # one SIGINT each: a second one may cut its shutdown short
                 c.stopping = True
@@ -939,6 +971,8 @@ def run(cfg: RunConfig) -> int:
             progress.update(sim_end_s, force=True)
     finally:
         progress.close()
+        if not cfg.realtime and not cfg.composed:
+            hold_lockstep(children, lambda: interrupt.count > 1)
         stop_children(_stop_groups(children), lambda: interrupt.count > 1)
         if monitor is not None:
             monitor.close()

@@ -16,20 +16,40 @@ ParameterDescriptors. rclpy itself enforces the declared FloatingPointRange /
 IntegerRange, the type and read_only, both for start-up overrides (declare
 raises) and for later set_parameters calls (refused with a reason); choices and
 custom validators are enforced by an on-set-parameters callback registered
-before the declarations, so they apply at start-up too.
+before the declarations, so they apply at start-up too. An empty list default does
+not tell rclpy the element type (rclpy 7.1 infers BYTE_ARRAY from ``[]``), so
+such a parameter names its type: ``ParamSpec(..., [], ..., type='string_array')``.
+
+Signals: rclpy's own SIGINT/SIGTERM handling (rclpy.init's default
+SignalHandlerOptions.ALL) shuts every context down from a helper thread at once
+and, for SIGINT, also lets Python raise KeyboardInterrupt in the main thread. A
+callback running at that moment (the sim publishes several messages per command)
+then fails with "publisher's context is invalid" or KeyboardInterrupt, and the
+executor logs a FATAL "Exception in '...' callback" traceback (seen with the
+EventsExecutor; the exit status could even become 1). :func:`run_node` therefore
+calls rclpy.init with SignalHandlerOptions.NO and installs handlers that only
+*request* the stop (:class:`StopRequest`): the spin loop ends between callbacks,
+then the node is destroyed and the context shut down in order. A signal while
+blocked in spin_once wakes the executor at once (signal.set_wakeup_fd, read by a
+small thread that calls executor.wake()). Further SIGINT/SIGTERM during the
+orderly shutdown are ignored (a launch system may deliver two); SIGKILL still
+ends a hung process.
 """
 from __future__ import annotations
 
 import math
 import os
 import re
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 __all__ = ['default_localhost_discovery', 'StartupError', 'ParamSpec', 'declare_parameters',
-           'parameter_help', 'RejectionCounter', 'spin_node', 'run_node', 'DISCOVERY_ENV']
+           'parameter_help', 'RejectionCounter', 'StopRequest', 'spin_node', 'run_node',
+           'DISCOVERY_ENV']
 
 DISCOVERY_ENV = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
 
@@ -55,6 +75,28 @@ class StartupError(Exception):
 # ---------------------------------------------------------------------------
 
 
+#: ROS parameter type names (as ``ros2 param describe`` prints them, snake_case) ->
+#: (Python element type, is an array).
+PARAM_TYPES = {'bool': (bool, False), 'integer': (int, False), 'double': (float, False),
+               'string': (str, False), 'bool_array': (bool, True),
+               'integer_array': (int, True), 'double_array': (float, True),
+               'string_array': (str, True)}
+
+
+def _infer_type(value) -> str | None:
+    """ROS type name of a default value; None for an empty list (no element type)."""
+    if isinstance(value, (list, tuple)):
+        if not value:
+            return None
+        inner = _infer_type(value[0])
+        return None if inner is None or inner.endswith('_array') else inner + '_array'
+    for name, (t, array) in PARAM_TYPES.items():
+        # bool before int: isinstance(True, int) is True
+        if not array and type(value) is t:
+            return name
+    return None
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     """One node parameter.
@@ -63,7 +105,9 @@ class ParamSpec:
     list of one of them), description (with the unit), min/max (inclusive range,
     int or float parameters only; enforced by rclpy), choices (allowed values),
     validator (value -> None if fine, else the reason), read_only (cannot change
-    after start-up)."""
+    after start-up), type (a key of PARAM_TYPES, e.g. 'string_array': needed
+    only when the default does not fix the type, i.e. an empty list; if given
+    with another default it must agree with it)."""
     name: str
     default: Any
     description: str
@@ -72,6 +116,34 @@ class ParamSpec:
     choices: tuple | None = None
     validator: Callable[[Any], str | None] | None = None
     read_only: bool = False
+    type: str | None = None
+
+    def __post_init__(self):
+        inferred = _infer_type(self.default)
+        if self.type is None:
+            if inferred is None:
+                raise TypeError(f'{self.name}: cannot infer the type of the default '
+                                f'{self.default!r}; give type= (one of {", ".join(PARAM_TYPES)})')
+        elif self.type not in PARAM_TYPES:
+            raise TypeError(f'{self.name}: type must be one of {", ".join(PARAM_TYPES)}, '
+                            f'got {self.type!r}')
+        elif inferred is not None and inferred != self.type:
+            raise TypeError(f'{self.name}: type {self.type!r} disagrees with the default '
+                            f'{self.default!r} ({inferred})')
+        elif inferred is None and not (isinstance(self.default, (list, tuple))
+                                       and PARAM_TYPES[self.type][1]):
+            raise TypeError(f'{self.name}: default {self.default!r} is not a {self.type}')
+
+    @property
+    def param_type(self) -> str:
+        """ROS type name (a key of PARAM_TYPES)."""
+        return self.type or _infer_type(self.default)
+
+    @property
+    def typed_empty(self) -> bool:
+        """An empty list default: rclpy cannot infer its type, declare_parameters
+        declares it by type and then sets the typed empty value."""
+        return isinstance(self.default, (list, tuple)) and not self.default
 
     def descriptor(self):
         from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -80,9 +152,9 @@ class ParamSpec:
         if self.min is not None or self.max is not None:
             lo = -math.inf if self.min is None else self.min
             hi = math.inf if self.max is None else self.max
-            if isinstance(self.default, bool) or not isinstance(self.default, (int, float)):
+            if self.param_type not in ('integer', 'double'):
                 raise TypeError(f'{self.name}: a range needs an int or float default')
-            if isinstance(self.default, int):
+            if self.param_type == 'integer':
                 d.integer_range = [IntegerRange(from_value=int(max(lo, -2 ** 63)),
                                                 to_value=int(min(hi, 2 ** 63 - 1)), step=0)]
             else:
@@ -116,15 +188,18 @@ class ParamSpec:
         return f'[{lo}, {hi}]'
 
 
-_TYPE_WORDS = {bool: 'a boolean (true/false)', int: 'an integer', float: 'a floating-point number',
-               str: 'a string'}
+_TYPE_WORDS = {'bool': 'a boolean (true/false)', 'integer': 'an integer',
+               'double': 'a floating-point number', 'string': 'a string'}
 
 
-def _type_word(default) -> str:
-    if isinstance(default, (list, tuple)):
-        inner = _TYPE_WORDS.get(type(default[0]) if default else float, 'values')
-        return f'a list of {inner.split(" ", 1)[1]}s'
-    return _TYPE_WORDS.get(type(default), type(default).__name__)
+def _type_word(spec: ParamSpec) -> str:
+    t = spec.param_type
+    if t.endswith('_array'):
+        word = _TYPE_WORDS[t[:-6]].split(' ', 2)[1]       # 'boolean', 'integer', ...
+        if t == 'double_array':
+            word = 'floating-point number'
+        return f'a list of {word}s'
+    return _TYPE_WORDS[t]
 
 
 def declare_parameters(node, specs: Sequence[ParamSpec],
@@ -163,12 +238,12 @@ def declare_parameters(node, specs: Sequence[ParamSpec],
     values = {}
     for s in specs:
         try:
-            values[s.name] = node.declare_parameter(s.name, s.default, s.descriptor()).value
+            values[s.name] = _declare_one(node, s)
         except InvalidParameterTypeException as e:
             m = re.search(r"to '(.*)' of type '(\w+)'", str(e))
             got = f", got {m.group(1)!r} ({m.group(2).lower()})" if m else ''
             hint = ' (write e.g. 1.0, not 1)' if isinstance(s.default, float) else ''
-            raise StartupError(f'parameter {s.name!r} must be {_type_word(s.default)}{hint}'
+            raise StartupError(f'parameter {s.name!r} must be {_type_word(s)}{hint}'
                                f'{got}') from None
         except InvalidParameterValueException as e:
             m = re.search(r'Reason: (.*): ' + re.escape(s.name) + '$', str(e), re.S)
@@ -180,6 +255,31 @@ def declare_parameters(node, specs: Sequence[ParamSpec],
             raise StartupError(f'parameter {s.name!r}: {e}') from None
     state['declared'] = True
     return values
+
+
+def _declare_one(node, s: ParamSpec):
+    """Declare one parameter; returns its value in force."""
+    if not s.typed_empty:
+        return node.declare_parameter(s.name, s.default, s.descriptor()).value
+    # An empty list default: declare by type (rclpy would infer BYTE_ARRAY from []),
+    # then give it the typed empty value unless an override set one, so it reads as []
+    # (not "not set") through get_parameter and /get_parameters. Declared writable
+    # first because set_parameters refuses read-only ones; set_descriptor (public
+    # rclpy API, no read-only check when applying a new descriptor) then makes it
+    # read-only.
+    from rclpy.parameter import Parameter
+    ptype = Parameter.Type[s.param_type.upper()]
+    d = s.descriptor()
+    d.read_only = False
+    if node.declare_parameter(s.name, ptype, d).type_ == Parameter.Type.NOT_SET:
+        result = node.set_parameters([Parameter(s.name, ptype, [])])[0]
+        if not result.successful:
+            raise StartupError(f'parameter {s.name!r}: {result.reason}')
+    if s.read_only:
+        d = s.descriptor()
+        d.type = ptype.value
+        node.set_descriptor(s.name, d)
+    return node.get_parameter(s.name).value
 
 
 def parameter_help(specs: Sequence[ParamSpec]) -> str:
@@ -255,23 +355,141 @@ def _make_executor(kind: str | None = None):
     return EventsExecutor()
 
 
-def spin_node(node, executor: str | None = None) -> None:
-    """Spin ``node`` until its context shuts down (see the module docstring for
-    the executor choice: EventsExecutor through a spin_once loop)."""
+class StopRequest:
+    """SIGINT / SIGTERM as a request to stop spinning, never an exception inside a
+    callback nor a context shutdown behind a running callback (module docstring).
+
+    ``install()`` (main thread only; returns False elsewhere and does nothing)
+    replaces the Python handlers of SIGINT and SIGTERM and points
+    signal.set_wakeup_fd at a pipe read by a daemon thread, which calls the
+    registered wakers (executor.wake) so a spin_once blocked in C++ returns at
+    once; ``uninstall()`` restores the previous handlers and wakeup fd. Also a
+    context manager. ``requested`` / ``signum`` tell whether / which signal came;
+    :meth:`request` requests the stop without a signal."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._requested = False
+        self._wakers: list[Callable[[], Any]] = []
+        self._lock = threading.Lock()
+        self._saved = None
+
+    @property
+    def requested(self) -> bool:
+        return self._requested
+
+    def request(self, signum: int | None = None) -> None:
+        """Request the stop (idempotent) and wake the executors."""
+        with self._lock:
+            if self.signum is None:
+                self.signum = signum
+            self._requested = True
+            wakers = list(self._wakers)
+        for wake in wakers:
+            try:
+                wake()
+            except Exception:  # noqa: BLE001 - an executor already shut down
+                pass
+
+    def add_waker(self, wake: Callable[[], Any]) -> None:
+        with self._lock:
+            self._wakers.append(wake)
+        if self._requested:      # a signal before the executor existed
+            wake()
+
+    def remove_waker(self, wake: Callable[[], Any]) -> None:
+        with self._lock:
+            if wake in self._wakers:
+                self._wakers.remove(wake)
+
+    def _handler(self, signum, frame) -> None:   # runs in the main thread
+        self.request(signum)
+
+    def _watch(self, fd: int) -> None:
+        while True:
+            try:
+                data = os.read(fd, 64)
+            except OSError:
+                return
+            if not data:           # write end closed: uninstalled
+                return
+            for signum in data:    # one byte per signal Python handles
+                if signum in self.SIGNALS:
+                    self.request(signum)
+
+    def install(self) -> bool:
+        if self._saved is not None:
+            return True
+        if threading.current_thread() is not threading.main_thread():
+            return False
+        r, w = os.pipe()
+        os.set_blocking(w, False)
+        old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        old = {sig: signal.signal(sig, self._handler) for sig in self.SIGNALS}
+        thread = threading.Thread(target=self._watch, args=(r,), daemon=True,
+                                  name='quad_flight-signals')
+        thread.start()
+        self._saved = (old, old_fd, r, w, thread)
+        return True
+
+    def uninstall(self) -> None:
+        if self._saved is None:
+            return
+        old, old_fd, r, w, thread = self._saved
+        self._saved = None
+        for sig, handler in old.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+        signal.set_wakeup_fd(old_fd)
+        os.close(w)
+        thread.join(1.0)
+        os.close(r)
+
+    def __enter__(self):
+        self.install()
+        return self
+
+    def __exit__(self, *exc):
+        self.uninstall()
+        return False
+
+
+def spin_node(node, executor: str | None = None, stop: StopRequest | None = None) -> None:
+    """Spin ``node`` until its context shuts down or ``stop`` is requested (see the
+    module docstring for the executor choice: EventsExecutor through a spin_once
+    loop; the SingleThreadedExecutor the same way, so both end on ``stop``)."""
     ex = _make_executor(executor)
     ex.add_node(node)
-    try:
+    # How a stop request ends a blocked spin_once: EventsExecutor.wake(); the
+    # EventsExecutor supports no guard conditions. For the SingleThreadedExecutor
+    # wake() is not enough (its spin_once only re-enters the wait), a guard condition
+    # with a no-op callback is: spin_once returns after running it.
+    gc = waker = None
+    if stop is not None:
         if type(ex).__name__ == 'EventsExecutor':
-            ctx = node.context
-            while ctx.ok():
-                ex.spin_once(1.0)
+            waker = ex.wake
         else:
-            ex.spin()
+            gc = node.create_guard_condition(_no_op)
+            waker = gc.trigger
+        stop.add_waker(waker)
+    try:
+        ctx = node.context
+        while ctx.ok() and not (stop is not None and stop.requested):
+            ex.spin_once(1.0)
     finally:
+        if waker is not None:
+            stop.remove_waker(waker)
+        if gc is not None:
+            node.destroy_guard_condition(gc)
         try:
             ex.remove_node(node)
         except Exception:  # noqa: BLE001 - shutting down anyway
             pass
+
+
+def _no_op():
+    pass
 
 
 def _wants_help(args: Sequence[str]) -> bool:
@@ -313,10 +531,19 @@ def _check_params_files(args: Sequence[str]) -> str | None:
 
 def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None, *,
              prog: str | None = None, description: str = '',
-             specs: Sequence[ParamSpec] = (), executor: str | None = None) -> int:
+             specs: Sequence[ParamSpec] = (),
+             executor: str | Callable[[Any], str | None] | None = None,
+             on_exit: Callable[[Any], int] | None = None) -> int:
     """Main of a node, the ros2/examples (jazzy) shape: rclpy.init(args), node =
-    node_factory(), spin; KeyboardInterrupt / ExternalShutdownException end it
-    quietly; finally destroy_node() and rclpy.try_shutdown().
+    node_factory(), spin; a stop request (SIGINT/SIGTERM through
+    :class:`StopRequest`), a context shutdown (e.g. by the node itself),
+    KeyboardInterrupt or ExternalShutdownException end it quietly; finally
+    destroy_node() and rclpy.try_shutdown().
+
+    ``executor``: 'events' / 'single' / None (QUAD_FLIGHT_EXECUTOR), or a function
+    of the node giving one of those (a node parameter). ``on_exit(node)``, if
+    given, runs after spinning ends and before destroy_node (while the context may
+    still be valid) and returns the exit status (e.g. 1 when the node failed).
 
     ``-h`` / ``--help`` (before --ros-args) prints ``description`` and the
     parameter table of ``specs`` and returns 0 without starting ROS. A user mistake
@@ -340,6 +567,7 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
     from quad_core.vehicle import VehicleConfigError
 
@@ -347,20 +575,36 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
         print(f'{prog}: error: {" ".join(str(msg).split())}', file=sys.stderr, flush=True)
         return 2
 
+    stop = StopRequest()
+    # Off the main thread (a caller running main() in a thread) Python cannot set
+    # signal handlers: rclpy's defaults then stay in force.
+    own_signals = stop.install()
     try:
-        rclpy.init(args=args)
-    except Exception as e:  # noqa: BLE001 - rcl reports bad --ros-args as RCLError
-        return fail(f'cannot start ROS: {e}')
-    node = None
-    try:
-        node = node_factory()
-        spin_node(node, executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (StartupError, ParameterException, VehicleConfigError) as e:
-        return fail(e)
+        try:
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO
+                       if own_signals else None)
+        except Exception as e:  # noqa: BLE001 - rcl reports bad --ros-args as RCLError
+            return fail(f'cannot start ROS: {e}')
+        node = None
+        status = 0
+        try:
+            node = node_factory()
+            kind = executor(node) if callable(executor) else executor
+            try:
+                spin_node(node, kind, stop)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                pass
+            finally:      # also when a callback raised: e.g. a recording is still finished
+                if on_exit is not None:
+                    status = on_exit(node)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except (StartupError, ParameterException, VehicleConfigError) as e:
+            return fail(e)
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+        return status
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+        stop.uninstall()
