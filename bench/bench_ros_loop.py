@@ -26,14 +26,19 @@ Graph timing: sim time progress vs wall time over a fixed number of cycles after
 the window is found from /clock (best-effort depth-1 subscription of this process, polled
 at 20 Hz), the cycle time taken from the recording (odom_ned: header stamp vs publish_time =
 the sim's send time), cross-checked against the /clock window. CPU per cycle of every
-process from /proc/<pid>/task/*/schedstat over the same window (main thread and the other,
-middleware threads separately).
+process from /proc/<pid>/task/*/schedstat over the same window (on-CPU time of all threads;
+the main thread's run-queue wait = time lost to other load on the shared machine).
 
-Profile (one extra, untimed run per graph mode): py-spy (``pip install py-spy``) attached to
-every node process, ``--nonblocking``; the share of a function's samples in a process times
-that process's main-thread CPU per cycle gives microseconds per cycle.
+Profile (untimed runs after the repeats): floor4 and the graph once more with every node
+under thread-CPU instrumentation (``--instrument``: the executor's spin_once, every
+callback, every publish and the node functions in INSTRUMENT are timed with
+time.thread_time_ns, snapshots at the window's ends through SIGUSR1), which splits each
+process's main-thread CPU into executor (take + deserialise + dispatch), publish and node
+code. ``--pyspy`` adds one py-spy run per graph mode (``pip install py-spy``; attached to
+every node process, --nonblocking; a function's share of the samples times the process's
+main-thread CPU per cycle).
 
-Usage: .venv/bin/python bench/bench_ros_loop.py [--repeats 3] [--cycles 2000] [--no-profile]
+Usage: .venv/bin/python bench/bench_ros_loop.py [--repeats 3] [--cycles 1000] [--no-profile] [--pyspy]
 Writes bench/results/ros_loop.json and the 'ros_loop' section of BENCHMARKS.md.
 """
 from __future__ import annotations
@@ -96,7 +101,7 @@ def _make_child_nodes(spec, stats=None):
     from rosgraph_msgs.msg import Clock as ClockMsg
     from sensor_msgs.msg import Imu, JointState
 
-    from quad_core.types import VehicleState
+    from quad_core.types import MotorCommand, VehicleState
     from quad_core.vehicle import load_vehicle
     from quad_ros import conversions as conv
     from quad_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, STATE_QOS
@@ -188,9 +193,7 @@ def _make_child_nodes(spec, stats=None):
     class Pong(Node):
         def __init__(self, d):
             super().__init__('pong')
-            self.msg = conv.motor_command_to_joint_state(
-                __import__('quad_core.types', fromlist=['MotorCommand']).MotorCommand(
-                    np.array([w, w, w, w])), 0)
+            self.msg = conv.motor_command_to_joint_state(MotorCommand(np.array([w, w, w, w])), 0)
             self.pub = self.create_publisher(JointState, 'motor_speeds', COMMAND_QOS)
             self.create_subscription(Odometry, 'odom_ned', self.on_odom, STATE_QOS)
 
@@ -1134,6 +1137,7 @@ def _instr_text(instr) -> str:
     out.append(md_table(['kind', 'floor -> graph', 'main-thread CPU', 'executor', 'publish',
                          'node code'], rows))
     out.append('')
+    out += _findings(instr)
     hot = []
     d = instr.get('composed') or instr.get('processes')
     src = 'composed'
@@ -1159,6 +1163,53 @@ def _instr_text(instr) -> str:
                          'us/cycle (processes)'], hot))
     out.append('')
     return '\n'.join(out) + '\n'
+
+
+def _findings(instr) -> list:
+    """The composed gap in numbers (one thread does everything there, so main-thread CPU
+    per cycle is what the cycle costs on an idle core)."""
+    d = instr.get('composed')
+    if not d or 'composed' not in d['graph'].get('instrument', {}) \
+            or 'composed' not in d['floor4'].get('instrument', {}):
+        return []
+    g, f = d['graph']['instrument']['composed'], d['floor4']['instrument']['composed']
+    a, b = _decompose(f), _decompose(g)
+    fn = g['functions']
+
+    def u(key):
+        return fn.get(key, {}).get('us_per_cycle', 0.0)
+
+    def call_ms(key):
+        return fn.get(key, {}).get('us_per_call', 0.0) / 1e3
+    horizon = u('planner: _publish_horizon') + u('controller: _on_setpoint (callback)')
+    sim_conv = (u('sim: state_to_odometry_ned') + u('sim: state_to_odometry_enu')
+                + u('sim: imu_message') + u('sim: specific_force_frd'))
+    sim_pub = sum(v['us_per_cycle'] for k, v in fn.items() if k.startswith('dynamics_node: publish'))
+    ctrl = u('controller: SE3Controller.update')
+    rot = u('controller: RotorSpeedModel.estimate') + u('controller: RotorSpeedModel.commanded')
+    rec = u('recorder: on_message (callback)')
+    gap = b['main_cpu_us'] - a['main_cpu_us']
+    return [
+        f'Findings (composed, instrumented run: one thread runs everything, so its CPU per cycle '
+        f'is the cycle\'s cost on an idle core): the graph costs {b["main_cpu_us"]:.0f} us of CPU '
+        f'per cycle against {a["main_cpu_us"]:.0f} for floor4 (+{gap:.0f}): executor '
+        f'+{b["executor_us"] - a["executor_us"]:.0f} (more and bigger messages taken and '
+        f'deserialised), publish +{b["publish_us"] - a["publish_us"]:.0f}, node code '
+        f'+{b["node_code_us"] - a["node_code_us"]:.0f}. Largest items per cycle:',
+        f'- setpoint horizons: {horizon:.0f} us (planner `_publish_horizon` {call_ms("planner: _publish_horizon"):.1f} ms '
+        f'per horizon: setpoints {call_ms("planner: Plan.horizon (setpoints)"):.1f} ms, message '
+        f'building {call_ms("planner: setpoints_to_trajectory"):.1f} ms, publish '
+        f'{call_ms("planner: publish /setpoint"):.1f} ms; controller decode '
+        f'{call_ms("controller: _on_setpoint (callback)"):.1f} ms; every 125 cycles, plus their '
+        'deserialisation in the executor), paid in bursts: the p99 cycle above.',
+        f'- the sim\'s publishing: {sim_pub:.0f} us for 4 messages per cycle (floor4: '
+        f'{a["publish_us"]:.0f} us for its 2 messages), and its message conversions '
+        f'{sim_conv:.0f} us (state_to_odometry_enu alone {u("sim: state_to_odometry_enu"):.0f}).',
+        f'- the controller: SE3Controller.update {ctrl:.0f} us, RotorSpeedModel (numpy on 4-vectors) '
+        f'{rot:.0f} us, conversions {u("controller: odometry_ned_to_state") + u("controller: motor_command_to_joint_state"):.0f} us.',
+        f'- physics: `_advance` {u("sim: _advance (physics, 2 RK4 steps)"):.0f} us; the recorder\'s '
+        f'callbacks {rec:.0f} us ({fn.get("recorder: on_message (callback)", {}).get("calls_per_cycle", 0):.1f} '
+        'messages per cycle).', '']
 
 
 def _pyspy_text(pyspy) -> str:

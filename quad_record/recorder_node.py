@@ -42,14 +42,35 @@ closes the open chunk (mcap Writer.flush()) and hands the bytes to the OS.
 
 Errors: an existing output file is never replaced unless ``overwrite`` is true; a file that
 cannot be created or written (disk full, permissions) is reported as an error naming the
-cause, recording stops and the process exits with status 1 (2 if the file could not be
-opened at all).
+cause, recording stops and the process exits with status 1. Exit status: 0 = the file was
+finished, 1 = write error, 2 = could not start (file exists or cannot be created, bad
+parameter: one line ``recorder: error: ...`` on stderr). ``recorder --help`` prints the
+parameter table without starting ROS.
 
-Parameters: output (str, '' = quad_flight_<date>_<time>.mcap; '.mcap' is appended if missing),
-topics / exclude_topics (string arrays), include_hidden_topics (bool), overwrite (bool),
-compression ('zstd' | 'lz4' | 'none'), chunk_size_bytes (int, 786432), flush_period_s (0.5),
-discovery_period_s (0.5), qos_depth (1000), max_prestart_messages (100000), max_duration_s
-(0 = until stopped; wall clock), executor ('events' | 'single'), fsync (bool), use_sim_time.
+Parameters (declared with ParameterDescriptors through quad_ros.common.ParamSpec; rclpy
+refuses out-of-range values and read-only changes, with a reason):
+
+* ``output`` (string, read-only): output file; '' = quad_flight_<date>_<time>.mcap in the
+  working directory; '.mcap' is appended if missing.
+* ``topics`` / ``exclude_topics`` (string arrays, read-only, default []): topics to record
+  ([] = every topic of the graph) / never to record; must be valid ROS topic names.
+* ``include_hidden_topics`` (bool, read-only, false): with topics = [], also hidden topics.
+* ``overwrite`` (bool, read-only, false): replace an existing output file.
+* ``compression`` (read-only): one of zstd (default), lz4, none.
+* ``chunk_size_bytes`` (int [1, 2^30] bytes, read-only, 786432): chunk size limit
+  (uncompressed).
+* ``flush_period_s`` (float [0.001, 60] s, 0.5) and ``discovery_period_s`` (float
+  [0.001, 60] s, 0.5): steady-clock periods of flushing and of topic discovery; may be
+  changed at run time (the timer is restarted with the new period).
+* ``qos_depth`` (int [1, 1000000] messages, read-only, 1000): keep-last depth of the
+  recording subscriptions.
+* ``max_prestart_messages`` (int [0, 100000000] messages, 100000): with use_sim_time, how
+  many messages are held until the first /clock; may be changed at run time.
+* ``max_duration_s`` (float [0, 1e7] s, read-only, 0 = until stopped): wall-clock limit.
+* ``executor`` (read-only): events (rclpy EventsExecutor, default) or single
+  (SingleThreadedExecutor).
+* ``fsync`` (bool, read-only, false): fsync the file at every flush.
+* ``use_sim_time`` (rclpy's own): stamp log times with /clock (see above).
 """
 from __future__ import annotations
 
@@ -64,23 +85,76 @@ from typing import Any, Callable, Dict, Optional, Tuple
 
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
 
 from quad_record import msgdefs
+from quad_ros.common import ParamSpec, StartupError, declare_parameters, run_node
 from quad_record.bag import (BagError, BagWriter, BagWriterOptions,
                              CompressionType, QosDuration, QosProfile, TopicInfo)
 
-__all__ = ['RecorderNode', 'main', 'qos_from_rclpy', 'decode_clock_ns']
+__all__ = ['PARAMETERS', 'RecorderNode', 'main', 'qos_from_rclpy', 'decode_clock_ns']
 
 _COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE}
 _CLOCK_TOPIC = '/clock'
 _CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
+
+
+def _topic_names(name: str):
+    """Validator: every non-empty entry a valid ROS topic name (relative names are
+    resolved against the node namespace later; '' entries are ignored)."""
+    def check(value):
+        from rclpy.expand_topic_name import expand_topic_name
+        from rclpy.validate_full_topic_name import validate_full_topic_name
+        from rclpy.validate_topic_name import validate_topic_name
+        for t in value:
+            if not t:
+                continue
+            try:
+                validate_topic_name(t)
+                validate_full_topic_name(expand_topic_name(t, 'recorder', '/'))
+            except Exception as exc:  # noqa: BLE001 - InvalidTopicNameException, RCLError
+                why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                return f'{name}: {t!r} is not a valid topic name ({why})'
+        return None
+    return check
+
+
+#: The recorder's parameters (module docstring); read-only where a change could not take
+#: effect after start-up (the file, the writer options and the topic selection are fixed
+#: then).
+PARAMETERS = (
+    ParamSpec('output', '', "output file; '' = quad_flight_<date>_<time>.mcap in the working "
+              "directory; '.mcap' is appended if missing", read_only=True),
+    ParamSpec('topics', [], 'topics to record (relative names resolve against the node '
+              'namespace); [] = every topic the graph shows', type='string_array',
+              validator=_topic_names('topics'), read_only=True),
+    ParamSpec('exclude_topics', [], 'topics never to record', type='string_array',
+              validator=_topic_names('exclude_topics'), read_only=True),
+    ParamSpec('include_hidden_topics', False, "with topics = []: also record hidden topics "
+              "(a name part starting with '_')", read_only=True),
+    ParamSpec('overwrite', False, 'replace an existing output file', read_only=True),
+    ParamSpec('compression', 'zstd', 'chunk compression', choices=tuple(_COMPRESSION),
+              read_only=True),
+    ParamSpec('chunk_size_bytes', 768 * 1024, 'a chunk is closed when its uncompressed size '
+              'exceeds this [bytes]', min=1, max=1 << 30, read_only=True),
+    ParamSpec('flush_period_s', 0.5, 'steady-clock period of closing the open chunk and '
+              'handing it to the OS [s] (bounds what SIGKILL loses)', min=0.001, max=60.0),
+    ParamSpec('discovery_period_s', 0.5, 'steady-clock period of topic discovery [s]',
+              min=0.001, max=60.0),
+    ParamSpec('qos_depth', 1000, 'keep-last depth of every recording subscription '
+              '[messages]', min=1, max=1_000_000, read_only=True),
+    ParamSpec('max_prestart_messages', 100_000, 'with use_sim_time: messages held until the '
+              'first /clock [messages]; further ones are dropped', min=0, max=100_000_000),
+    ParamSpec('max_duration_s', 0.0, 'stop after this wall time [s] (0 = until stopped)',
+              min=0.0, max=1e7, read_only=True),
+    ParamSpec('executor', 'events', 'rclpy executor: events = EventsExecutor, single = '
+              'SingleThreadedExecutor', choices=('events', 'single'), read_only=True),
+    ParamSpec('fsync', False, 'fsync the file at every flush (survives a power loss; '
+              'slower)', read_only=True),
+)
 
 
 def qos_from_rclpy(profile: QoSProfile) -> QosProfile:
@@ -150,9 +224,12 @@ class RecorderNode(Node):
 
     def __init__(self, node_name: str = 'recorder', **kwargs):
         super().__init__(node_name, **kwargs)
-        p = self._declare_params()
-        self._wanted = {self.resolve_topic_name(t) for t in p['topics'] if t}
-        self._excluded = {self.resolve_topic_name(t) for t in p['exclude_topics'] if t}
+        p = declare_parameters(self, PARAMETERS, on_change=self._on_change)
+        try:
+            self._wanted = {self.resolve_topic_name(t) for t in p['topics'] if t}
+            self._excluded = {self.resolve_topic_name(t) for t in p['exclude_topics'] if t}
+        except Exception as exc:  # noqa: BLE001 - RCLError / InvalidTopicNameException
+            raise StartupError(f'parameter topics / exclude_topics: {exc}') from None
         self._include_hidden = p['include_hidden_topics']
         self._qos_depth = p['qos_depth']
         self._sim = bool(self.get_parameter('use_sim_time').value)
@@ -174,6 +251,8 @@ class RecorderNode(Node):
         self.failed: Optional[BaseException] = None
         self._finished = False
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._steady = steady
+        self._discovery_done = False
         self._flush_timer = self.create_timer(p['flush_period_s'], self._on_flush, clock=steady)
         self._discovery_timer = self.create_timer(p['discovery_period_s'], self._discover,
                                                   clock=steady)
@@ -187,48 +266,21 @@ class RecorderNode(Node):
         self._discover()
 
     # ----------------------------------------------------------------- parameters
-    def _declare_params(self) -> Dict[str, Any]:
-        # String arrays are declared by type only: rclpy 7.1 infers BYTE_ARRAY from an empty
-        # list default and then rejects a string-array override; unset means empty.
-        str_array = Parameter.Type.STRING_ARRAY
-        specs = {
-            'output': ('', None),
-            'topics': ([], str_array),
-            'exclude_topics': ([], str_array),
-            'include_hidden_topics': (False, None),
-            'overwrite': (False, None),
-            'compression': ('zstd', None),
-            'chunk_size_bytes': (768 * 1024, None),
-            'flush_period_s': (0.5, None),
-            'discovery_period_s': (0.5, None),
-            'qos_depth': (1000, None),
-            'max_prestart_messages': (100000, None),
-            'max_duration_s': (0.0, None),
-            'executor': ('events', None),
-            'fsync': (False, None),
-        }
-        values = {}
-        for name, (default, descriptor) in specs.items():
-            if descriptor is None:
-                self.declare_parameter(name, default)
-                values[name] = self.get_parameter(name).value
-            else:
-                self.declare_parameter(name, descriptor)
-                try:
-                    values[name] = list(self.get_parameter(name).value)
-                except ParameterUninitializedException:
-                    values[name] = list(default)
-        if values['compression'] not in _COMPRESSION:
-            raise ValueError(f'compression must be one of {sorted(_COMPRESSION)}, '
-                             f'got {values["compression"]!r}')
-        if values['executor'] not in ('events', 'single'):
-            raise ValueError(f"executor must be 'events' or 'single', got {values['executor']!r}")
-        for name in ('flush_period_s', 'discovery_period_s'):
-            if not 0.0 < float(values[name]) <= 60.0:
-                raise ValueError(f'{name} must be in (0, 60] s, got {values[name]!r}')
-        if values['qos_depth'] < 1 or values['chunk_size_bytes'] < 1:
-            raise ValueError('qos_depth and chunk_size_bytes must be >= 1')
-        return values
+    def _on_change(self, changed: Dict[str, Any]) -> Optional[str]:
+        """Run-time changes of the writable parameters (ranges checked by rclpy)."""
+        if self._finished:
+            return 'recording has finished'
+        if 'max_prestart_messages' in changed:
+            self._max_prestart = changed['max_prestart_messages']
+        if 'flush_period_s' in changed:
+            self.destroy_timer(self._flush_timer)
+            self._flush_timer = self.create_timer(changed['flush_period_s'], self._on_flush,
+                                                  clock=self._steady)
+        if 'discovery_period_s' in changed and not self._discovery_done:
+            self.destroy_timer(self._discovery_timer)
+            self._discovery_timer = self.create_timer(changed['discovery_period_s'],
+                                                      self._discover, clock=self._steady)
+        return None
 
     # ----------------------------------------------------------------- discovery
     def _selected(self, name: str) -> bool:
@@ -271,6 +323,7 @@ class RecorderNode(Node):
         if self._wanted and needed <= set(self._topics):
             # Like rosbag2: an explicit topic list that is complete ends discovery.
             self._discovery_timer.cancel()
+            self._discovery_done = True
             self.get_logger().info('all requested topics subscribed, discovery stopped')
 
     def _subscribe(self, name: str, type_name: str, record: bool) -> None:
@@ -413,51 +466,27 @@ class RecorderNode(Node):
         return summary
 
 
-def _make_executor(kind: str):
-    if kind == 'events':
-        try:
-            from rclpy.experimental import EventsExecutor
-            return EventsExecutor()
-        except ImportError:
-            pass
-    return SingleThreadedExecutor()
+def _make_node() -> RecorderNode:
+    try:
+        return RecorderNode()
+    except (BagError, ValueError) as exc:   # the output file exists / cannot be created
+        raise StartupError(str(exc)) from None
+
+
+def _finish(node: RecorderNode) -> int:
+    node.finish()
+    return 1 if node.failed is not None else 0
 
 
 def main(args=None) -> int:
-    """Console entry point: record until SIGINT/SIGTERM (or max_duration_s); exit status
-    0 = finished file, 1 = write error, 2 = could not start (file exists, bad parameter)."""
-    rclpy.init(args=args)
-    node: Optional[RecorderNode] = None
-    status = 0
-    try:
-        try:
-            node = RecorderNode()
-        except (BagError, ValueError) as exc:
-            print(f'recorder: {exc}', file=sys.stderr)
-            return 2
-        executor = _make_executor(node.executor_kind)
-        executor.add_node(node)
-        try:
-            # spin_once in a loop rather than spin(): the EventsExecutor build shipped with
-            # these rclpy 7.1 wheels never returns from spin() (it ignores SIGINT/SIGTERM and
-            # does not fire timers there), while spin_once works for both executors.
-            while node.context.ok():
-                executor.spin_once(timeout_sec=0.25)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            node.finish()
-            if node.failed is not None:
-                status = 1
-            try:
-                executor.shutdown()
-            except Exception:  # noqa: BLE001 - already shut down by the signal
-                pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+    """Console entry point (quad_ros.common.run_node): record until SIGINT/SIGTERM (or
+    max_duration_s); exit status 0 = finished file, 1 = write error, 2 = could not start
+    (file exists, bad parameter: one line on stderr). ``--help`` prints the parameters."""
+    return run_node(_make_node, args, prog='recorder',
+                    description=__doc__.split('\n\n')[0]
+                    + '\nSee the module docstring of quad_record.recorder_node for details.',
+                    specs=PARAMETERS, executor=lambda node: node.executor_kind,
+                    on_exit=_finish)
 
 
 if __name__ == '__main__':

@@ -183,8 +183,10 @@ class ParamSpec:
     def range_text(self) -> str:
         if self.min is None and self.max is None:
             return ''
-        lo = '-inf' if self.min is None else f'{self.min:g}'
-        hi = 'inf' if self.max is None else f'{self.max:g}'
+        def text(x):    # integers in full (2^30, not 1.07374e+09)
+            return str(x) if isinstance(x, int) and not isinstance(x, bool) else f'{x:g}'
+        lo = '-inf' if self.min is None else text(self.min)
+        hi = 'inf' if self.max is None else text(self.max)
         return f'[{lo}, {hi}]'
 
 
@@ -221,7 +223,9 @@ def declare_parameters(node, specs: Sequence[ParamSpec],
     def callback(params):
         for p in params:
             s = by_name.get(p.name)
-            if s is None:
+            if s is None or p.value is None:
+                # not ours, or NOT_SET: declared by type (typed empty list), or an attempt
+                # to undeclare, which rclpy refuses for statically typed parameters
                 continue
             why = s.check(p.value)
             if why is not None:
@@ -461,27 +465,22 @@ def spin_node(node, executor: str | None = None, stop: StopRequest | None = None
     loop; the SingleThreadedExecutor the same way, so both end on ``stop``)."""
     ex = _make_executor(executor)
     ex.add_node(node)
-    # How a stop request ends a blocked spin_once: EventsExecutor.wake(); the
-    # EventsExecutor supports no guard conditions. For the SingleThreadedExecutor
-    # wake() is not enough (its spin_once only re-enters the wait), a guard condition
-    # with a no-op callback is: spin_once returns after running it.
-    gc = waker = None
+    # A stop request ends a blocked spin_once by giving it a no-op task: both executors
+    # return from spin_once after running one task, and create_task is thread-safe
+    # (rcl / middleware threads enqueue events the same way). executor.wake() is not
+    # enough: it only makes them re-read their entities (EventsExecutor) or re-enter
+    # the wait (SingleThreadedExecutor).
+    def waker():
+        ex.create_task(_no_op)
     if stop is not None:
-        if type(ex).__name__ == 'EventsExecutor':
-            waker = ex.wake
-        else:
-            gc = node.create_guard_condition(_no_op)
-            waker = gc.trigger
         stop.add_waker(waker)
     try:
         ctx = node.context
         while ctx.ok() and not (stop is not None and stop.requested):
             ex.spin_once(1.0)
     finally:
-        if waker is not None:
+        if stop is not None:
             stop.remove_waker(waker)
-        if gc is not None:
-            node.destroy_guard_condition(gc)
         try:
             ex.remove_node(node)
         except Exception:  # noqa: BLE001 - shutting down anyway

@@ -1,11 +1,12 @@
 """QoS profiles of quad_flight's topics, chosen on purpose (use these, not a bare depth).
 
-* STATE_QOS (odom_ned, odom, imu, gps): RELIABLE, KEEP_LAST 100, VOLATILE.
+* STATE_QOS (odom_ned, odom, imu, gps): RELIABLE, KEEP_LAST 1000, VOLATILE.
   Lockstep needs every state delivered (a lost odom_ned stalls the handshake until
   the simulator re-sends it); the deep queue absorbs a slow subscriber such as the
   recorder without blocking the simulator (keep-last never blocks the writer).
   A best-effort subscriber (e.g. rviz's default sensor QoS) still matches a
-  reliable publisher.
+  reliable publisher. 1000 (2 s at 500 Hz): 100 was seen to drop 30 states when a
+  recorder stalled under load.
 * COMMAND_QOS (motor_speeds): RELIABLE, KEEP_LAST 10, VOLATILE. One command per
   state; the sim consumes them in order, so a few in flight is all there is.
 * SETPOINT_QOS (setpoint horizons): RELIABLE, KEEP_LAST 10, VOLATILE. Horizons are
@@ -13,12 +14,14 @@
 * PLAN_QOS (planned_path and other latched data): RELIABLE, TRANSIENT_LOCAL,
   KEEP_LAST 1: a late subscriber gets the current plan. Subscribers must ask for
   TRANSIENT_LOCAL too to receive it.
-* CLOCK_PUB_QOS (/clock publisher): RELIABLE, KEEP_LAST 1, VOLATILE. rclpy's own
+* CLOCK_PUB_QOS (/clock publisher): RELIABLE, KEEP_LAST STATE_DEPTH, VOLATILE. rclpy's own
   TimeSource subscribes to /clock with BEST_EFFORT depth 1
   (rclpy/time_source.py: QoSProfile(depth=1, reliability=BEST_EFFORT)), as does
   rclcpp's ClockQoS; a RELIABLE writer matches both BEST_EFFORT and RELIABLE readers
   (e.g. a recorder asking for reliable), whereas a BEST_EFFORT writer would not
-  match the latter. Depth 1: only the newest time matters.
+  match the latter. The writer keeps STATE_DEPTH samples so a reliable recorder that
+  stalls still gets every /clock (rclpy's TimeSource only wants the newest one and
+  asks for depth 1 on its side).
 * CLOCK_SUB_QOS: what TimeSource uses, for nodes subscribing /clock themselves.
 """
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -26,7 +29,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 __all__ = ['STATE_QOS', 'COMMAND_QOS', 'SETPOINT_QOS', 'PLAN_QOS', 'CLOCK_PUB_QOS',
            'CLOCK_SUB_QOS', 'STATE_DEPTH']
 
-STATE_DEPTH = 100
+STATE_DEPTH = 1000
 
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_DEPTH,
                        reliability=ReliabilityPolicy.RELIABLE,
@@ -40,7 +43,7 @@ SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 PLAN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-CLOCK_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+CLOCK_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_DEPTH,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE)
 CLOCK_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,

@@ -393,3 +393,88 @@ class World:
                 p.p.wait()
         if self.probe is not None:
             self.probe.close()
+
+
+# ---------------------------------------------------------------------------
+# raw CDR reading of the stack's high-rate messages (fast: no rclpy decode)
+# ---------------------------------------------------------------------------
+
+class Cdr:
+    """Sequential reader of a serialized (XCDR1, little-endian) ROS 2 message: 4-byte
+    encapsulation header, then fields aligned to their size relative to byte 4."""
+
+    def __init__(self, data: bytes):
+        if len(data) < 4 or data[1] != 1:
+            raise ValueError('not a little-endian CDR payload')
+        self.b = data
+        self.o = 4
+
+    def align(self, n: int):
+        self.o += (-(self.o - 4)) % n
+
+    def u32(self) -> int:
+        self.align(4)
+        v = struct.unpack_from('<I', self.b, self.o)[0]
+        self.o += 4
+        return v
+
+    def skip_string(self):
+        n = self.u32()
+        self.o += n
+
+    def f64(self, n: int):
+        import numpy as np
+        if n == 0:                      # an empty sequence has no padding either
+            return np.zeros(0)
+        self.align(8)
+        a = np.frombuffer(self.b, '<f8', n, self.o)
+        self.o += 8 * n
+        return a
+
+    def header(self) -> int:
+        """std_msgs/Header: returns the stamp [ns]."""
+        sec, nsec = struct.unpack_from('<iI', self.b, self.o)
+        self.o += 8
+        self.skip_string()
+        return sec * NS + nsec
+
+
+def odometry_floats(data: bytes):
+    """(stamp ns, the 85 doubles of nav_msgs/Odometry: position 3, orientation xyzw 4,
+    pose covariance 36, twist linear 3, angular 3, twist covariance 36)."""
+    c = Cdr(data)
+    t = c.header()
+    c.skip_string()                     # child_frame_id
+    return t, c.f64(85)
+
+
+def imu_floats(data: bytes):
+    """(stamp, 37 doubles of sensor_msgs/Imu: orientation 4 + cov 9, angular velocity
+    3 + cov 9, linear acceleration 3 + cov 9)."""
+    c = Cdr(data)
+    t = c.header()
+    return t, c.f64(37)
+
+
+def joint_state_floats(data: bytes):
+    """(stamp, names, position, velocity, effort) of sensor_msgs/JointState."""
+    c = Cdr(data)
+    t = c.header()
+    names = []
+    for _ in range(c.u32()):
+        n = c.u32()
+        names.append(c.b[c.o:c.o + n - 1].decode())
+        c.o += n
+    arrays = [c.f64(c.u32()) for _ in range(3)]
+    return (t, names, *arrays)
+
+
+def navsat_floats(data: bytes):
+    """(stamp, 12 doubles of sensor_msgs/NavSatFix: latitude, longitude, altitude,
+    position covariance 9)."""
+    c = Cdr(data)
+    t = c.header()
+    c.o += 1                            # status.status (int8)
+    c.align(2)
+    c.o += 2                            # status.service (uint16)
+    return t, c.f64(12)

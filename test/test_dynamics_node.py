@@ -56,10 +56,10 @@ M_FLU_FRD = np.diag([1.0, -1.0, -1.0])
 class SimProc:
     """The simulator subprocess; output to a file that tests poll."""
 
-    def __init__(self, env, tmp_path, *ros_args, name='sim'):
+    def __init__(self, env, tmp_path, *ros_args, name='sim', exe=SIM):
         self.log_path = tmp_path / f'{name}.log'
         self._f = open(self.log_path, 'wb')
-        cmd = [SIM] + (['--ros-args', *ros_args] if ros_args else [])
+        cmd = [exe] + (['--ros-args', *ros_args] if ros_args else [])
         self.p = subprocess.Popen(cmd, env=env, stdout=self._f, stderr=subprocess.STDOUT)
 
     def log(self) -> str:
@@ -471,6 +471,83 @@ def test_realtime_mode_steps_on_wall_clock(ros):
     assert np.all(np.diff(odom.stamps()) == PERIOD_NS)
     # Never faster than asked (2x); not absurdly slower on a loaded machine.
     assert 0.3 * 2.0 * wall < sim_dt < 2.0 * wall * 1.05 + 0.02, (sim_dt, wall)
+
+
+# ---------------------------------------------------------------------------
+# Ctrl-C while callbacks run (quad_ros.common.StopRequest / run_node)
+# ---------------------------------------------------------------------------
+
+
+def _wait(cond, timeout, what, proc):
+    """Poll a condition on a subprocess (its log / CPU time) with a deadline."""
+    end = time.monotonic() + timeout
+    while not cond():
+        assert proc.p.poll() is None, f'{what}: exited ({proc.p.returncode}):\n{proc.log()}'
+        assert time.monotonic() < end, f'timeout waiting for {what}:\n{proc.log()[-3000:]}'
+        time.sleep(0.02)
+
+
+def _assert_quiet_exit(proc, name):
+    rc = proc.stop(timeout=20.0)
+    log = proc.log()
+    assert rc == 0, f'{name}: exit status {rc} after SIGINT:\n{log[-3000:]}'
+    assert 'Traceback' not in log and 'FATAL' not in log, f'{name}:\n{log[-3000:]}'
+
+
+@pytest.mark.parametrize('executor, rounds', [('events', 3), ('single', 1)])
+def test_sigint_while_callbacks_run_exits_cleanly(ros_env, tmp_path, executor, rounds):
+    """SIGINT to a simulator that is busy in its timer callback all the time (realtime at
+    100x: it cannot keep up, so the step callback runs back to back and the signal lands
+    inside a callback, where each step publishes four messages). rclpy's own handler
+    used to shut the context down behind the running callback (FATAL "Exception in
+    'timers' callback: ... publisher's context is invalid", traceback, often status 1)
+    or raise KeyboardInterrupt in it. Now: status 0, no traceback, no FATAL. Runtime
+    ~2 s per round."""
+    env = dict(ros_env, QUAD_FLIGHT_EXECUTOR=executor)
+    for i in range(rounds):
+        sim = SimProc(env, tmp_path, '-p', 'mode:=realtime', '-p', 'real_time_factor:=100.0',
+                      name=f'busy_{executor}_{i}')
+        try:
+            _wait(lambda: sim.has('failsafe (zero): no command yet'), 60, 'the first step', sim)
+            c0 = sim.cpu_s()
+            _wait(lambda: sim.cpu_s() - c0 >= 0.2, 30, 'busy stepping', sim)
+        finally:
+            _assert_quiet_exit(sim, f'dynamics_node ({executor}, round {i})')
+
+
+def test_sigint_to_the_whole_stack_in_flight_exits_cleanly(ros_env, tmp_path):
+    """recorder, planner_node, controller_node and dynamics_node flying the hover scenario
+    in lockstep (as fast as the graph allows, so every node is in callbacks most of the
+    time); SIGINT to all of them at once, as Ctrl-C in a terminal does: every one exits
+    with status 0 without a traceback or FATAL line. Runtime ~5 s."""
+    scenario = str(Path(__file__).resolve().parents[1] / 'quad_mission' / 'scenarios'
+                   / 'hover.yaml')
+    procs = {
+        'recorder': SimProc(ros_env, tmp_path, '--params-file', scenario, '-p',
+                            f'output:={tmp_path / "stack.mcap"}', name='recorder',
+                            exe=str(BIN / 'recorder')),
+        'planner_node': SimProc(ros_env, tmp_path, '--params-file', scenario,
+                                name='planner', exe=str(BIN / 'planner_node')),
+        'controller_node': SimProc(ros_env, tmp_path, '--params-file', scenario,
+                                   name='controller', exe=str(BIN / 'controller_node')),
+        'dynamics_node': SimProc(ros_env, tmp_path, '--params-file', scenario, name='sim'),
+    }
+    g = Graph(ros_env)
+    try:
+        clock = Recorder(g, '/clock', Clock, CLOCK_SUB_QOS)
+        # In flight: sim time advancing under the controller's commands.
+        assert g.spin_until(lambda: clock.msgs and conv.time_to_ns(clock.msgs[-1].clock)
+                            >= 1_000_000_000, 90), procs['dynamics_node'].log()[-3000:]
+        for p in procs.values():
+            assert p.p.poll() is None, p.log()
+    finally:
+        g.close()
+        for p in procs.values():
+            if p.p.poll() is None:
+                p.p.send_signal(signal.SIGINT)
+    for name, p in procs.items():
+        _assert_quiet_exit(p, name)
+    assert 'lockstep running' in procs['dynamics_node'].log()
 
 
 @pytest.mark.parametrize('args, words', [

@@ -1,42 +1,44 @@
 """Issue 9, bad input: thousands of hostile messages on every topic the nodes subscribe
 to, interleaved with the stack's own traffic and with good goals, while the vehicle flies.
 
-The graph: planner_node, controller_node and dynamics_node (lockstep, the circle scenario
-made endless), as subprocesses on their own domain. This process runs a probe (raw
-subscriptions to every stack topic and /rosout) and a fuzzer on the same node, which
-publishes, paced by the simulator's steps (a couple of messages per step), a seeded
-random mix of one-defect messages:
+The graph: recorder, planner_node, controller_node and dynamics_node (lockstep, the
+circle scenario made endless) as subprocesses on their own domain. This process runs a
+probe (raw odom_ned and setpoint, /rosout) and a fuzzer on the same node which, paced by
+the simulator (PER_STEP messages per simulator step), publishes a seeded random mix of
+messages with exactly one defect each:
 
 * motor_speeds -> dynamics_node: NaN / +-inf entries, negative speeds, 0..8 velocity
   entries, wrong / missing / duplicated rotor names (stamped with the current state, so
   only the validation stands between them and the vehicle), valid or huge (1e300 rad/s)
-  speeds stamped far in the future (counted 'future_stamp') or in the past (stale:
-  ignored silently, by design);
+  speeds stamped far in the future ('future_stamp') or in the past (stale: ignored
+  silently, by design, not counted);
 * odom_ned -> controller and planner: NaN / inf in position, velocity, orientation or
   body rates, zero / non-unit / huge quaternions, unknown frame ids (current stamp);
-* setpoint -> controller: a copy of the planner's latest horizon with one defect: unknown
-  frame, wrong joint names, empty or short per-point arrays, time_from_start not
+* setpoint -> controller: the planner's latest horizon (12 points) with one defect:
+  unknown frame, wrong joint names, empty or short per-point arrays, time_from_start not
   increasing, NaN / inf in a carried field, zero or non-unit attitude, negative thrust;
 * goal_pose -> planner: NaN / inf, zero / non-unit quaternions, unknown frames, goals
-  1e6 m or 1e300 m away (outside the geofence); plus two good goals.
+  150 m, 1e6 m or 1e300 m away (outside the geofence); and a good goal half-way.
 
-Each message has exactly one defect, so the rejection kind each node must count is
-known (quad_ros.conversions.REJECT_KINDS, plus the simulator's 'future_stamp'). The
-fuzzer's own messages are told apart from the stack's by their exact serialized bytes.
+So the kind each node must count is known (quad_ros.conversions.REJECT_KINDS, plus the
+simulator's 'future_stamp'). The fuzzer's messages are told apart from the stack's by
+their exact serialized bytes (everything it published is kept).
 
-Checks: no process exits, all exit 0 on SIGINT; every message the stack published is
-finite; no simulator step is missed (stamps contiguous) and no failsafe or hold happened;
-the circle is tracked as well as without the fuzz and the good goal is reached; every
-kind is logged (throttled: quad_ros.common.RejectionCounter, 5 s per kind) with the
-exact count. How counts are read: nodes expose them only in that log line ('[n kind
-rejections so far]', on /rosout); after the fuzz the test waits out the throttle period
-and sends one more message of each kind, whose log line then carries the total.
+Checks (on the recorder's MCAP file: a separate process with deep queues, so the probe
+in this busy process is not the witness): no process exits, all exit 0 on SIGINT; every
+message the stack published is finite; no simulator step is missed (stamps contiguous),
+every state answered, no failsafe, hold or reset; the circle is tracked to the same
+sub-millimetre error as without the fuzz and the good goal is reached; every rejection
+kind is logged, throttled (quad_ros.common.RejectionCounter, 5 s per kind) and counted.
+How counts are read: the nodes expose them only in that log line ('[n kind rejections
+so far]', on /rosout); after the fuzz the test waits out the throttle period and sends
+one more message of each kind, whose log line then carries the total.
 
-Then two phases with *well-formed* but hostile messages (valid horizons stamped in the
-past / far future, valid odometry stamped in the past / far future), which the nodes
-cannot reject by validation alone: xfail where they currently disturb the flight.
+Then two phases with *well-formed* but hostile messages (horizons stamped 100 s in the
+past / future, odometry stamped 3 s in the past / 1e6 s in the future), which validation
+alone cannot reject: xfail where they currently disturb the flight.
 
-Runtime: ~45 s wall on 2 loaded cores (QUAD_FUZZ_N scales the number of messages).
+Runtime: ~60 s wall on 2 loaded cores (QUAD_FUZZ_N scales the number of messages).
 """
 from __future__ import annotations
 
@@ -50,21 +52,24 @@ from collections import Counter, defaultdict
 import numpy as np
 import pytest
 
-from helpers_ros import (NS, REJECT_LOG_RE, World, best_effort, cdr_stamp_ns, latched,
-                         node_argv, reliable)
+from helpers_ros import (NS, REJECT_LOG_RE, World, cdr_stamp_ns, exe, imu_floats,
+                         joint_state_floats, navsat_floats, node_argv, odometry_floats,
+                         reliable)
 
 SEED = 20240909
 N_HOSTILE = int(os.environ.get('QUAD_FUZZ_N', '4000'))
 SHARE = (('motor', 0.35), ('odom', 0.30), ('setpoint', 0.20), ('goal', 0.15))
-PER_STEP = 2                     # hostile messages per observed simulator step
+PER_STEP = 2                     # hostile messages per simulator step (on average)
 DT_NS = 2_000_000
 THROTTLE_S = 5.0                 # quad_ros.common.RejectionCounter period
 HOVER_RADPS = 1788.0
 TRACK_RMS_M = 0.0046             # the controller issue's figure-8 bound (test_integration)
 TRACK_MAX_M = 0.01
-MIN_DELIVERED = 0.8              # see test_each_rejection_kind_is_logged_throttled_and_counted
+MIN_DELIVERED = 0.5              # see test_each_rejection_kind_is_logged_throttled_and_counted
 GOAL_NED = np.array([0.3, 0.4, -1.2])
 GOAL2_NED = np.array([-0.5, 0.2, -1.5])
+RECORDED = ('/odom_ned', '/odom', '/imu', '/gps', '/clock', '/motor_speeds', '/setpoint',
+            '/planned_path', '/goal_pose')
 
 
 # ---------------------------------------------------------------------------
@@ -198,27 +203,28 @@ def enu(p_ned):
     return np.array([p_ned[1], p_ned[0], -p_ned[2]])
 
 
+
+
 # ---------------------------------------------------------------------------
 # the fuzzed world
 # ---------------------------------------------------------------------------
-
-STACK_TOPICS = {
-    # key: (topic, message type path, qos)
-    'odom_ned': ('/odom_ned', 'nav_msgs.msg.Odometry', reliable),
-    'odom': ('/odom', 'nav_msgs.msg.Odometry', reliable),
-    'imu': ('/imu', 'sensor_msgs.msg.Imu', reliable),
-    'gps': ('/gps', 'sensor_msgs.msg.NavSatFix', reliable),
-    'clock': ('/clock', 'rosgraph_msgs.msg.Clock', best_effort),
-    'motor_speeds': ('/motor_speeds', 'sensor_msgs.msg.JointState', reliable),
-    'setpoint': ('/setpoint', 'trajectory_msgs.msg.MultiDOFJointTrajectory', reliable),
-    'planned_path': ('/planned_path', 'nav_msgs.msg.Path', latched),
-}
-
 
 def _cls(path):
     import importlib
     mod, name = path.rsplit('.', 1)
     return getattr(importlib.import_module(mod), name)
+
+
+TYPES = {'/odom_ned': 'nav_msgs.msg.Odometry', '/odom': 'nav_msgs.msg.Odometry',
+         '/imu': 'sensor_msgs.msg.Imu', '/gps': 'sensor_msgs.msg.NavSatFix',
+         '/clock': 'rosgraph_msgs.msg.Clock', '/motor_speeds': 'sensor_msgs.msg.JointState',
+         '/setpoint': 'trajectory_msgs.msg.MultiDOFJointTrajectory',
+         '/planned_path': 'nav_msgs.msg.Path', '/goal_pose': 'geometry_msgs.msg.PoseStamped'}
+
+
+def decode(topic, b):
+    from rclpy.serialization import deserialize_message
+    return deserialize_message(b, _cls(TYPES[topic]))
 
 
 class Fuzz:
@@ -227,34 +233,36 @@ class Fuzz:
     def __init__(self, tmp):
         from rclpy.serialization import serialize_message
         self._ser = serialize_message
+        self.tmp = tmp
         self.w = World(tmp)
         self.probe = self.w.probe
         self.own: set[bytes] = set()      # every payload this process published
-        for key, (topic, cls, qos) in STACK_TOPICS.items():
-            self.probe.subscribe(topic, _cls(cls), qos(), raw=True, key=key)
+        self.probe.subscribe('/odom_ned', _cls(TYPES['/odom_ned']), reliable(5000), raw=True,
+                             key='odom_ned')
+        self.probe.subscribe('/setpoint', _cls(TYPES['/setpoint']), reliable(), raw=True,
+                             key='setpoint')
+        self.probe.subscribe('/motor_speeds', _cls(TYPES['/motor_speeds']), reliable(5000),
+                             raw=True, key='motor_speeds')
         node = self.probe.node
         self.pubs = {
-            'motor': node.create_publisher(_cls('sensor_msgs.msg.JointState'), '/motor_speeds',
+            'motor': node.create_publisher(_cls(TYPES['/motor_speeds']), '/motor_speeds',
                                            reliable()),
-            'odom': node.create_publisher(_cls('nav_msgs.msg.Odometry'), '/odom_ned', reliable()),
-            'setpoint': node.create_publisher(
-                _cls('trajectory_msgs.msg.MultiDOFJointTrajectory'), '/setpoint', reliable()),
-            'goal': node.create_publisher(_cls('geometry_msgs.msg.PoseStamped'), '/goal_pose',
-                                          reliable(10)),
+            'odom': node.create_publisher(_cls(TYPES['/odom_ned']), '/odom_ned', reliable()),
+            'setpoint': node.create_publisher(_cls(TYPES['/setpoint']), '/setpoint', reliable()),
+            'goal': node.create_publisher(_cls(TYPES['/goal_pose']), '/goal_pose', reliable(10)),
         }
         self.sent = Counter()             # (node, input, kind) -> messages sent
         self.sent_by_topic = Counter()
         self.stale_sent = 0
+        self.goal_sends = 0
+        self.marks, self.t_ns, self.ok = {}, {}, {}
+        self.mcap = tmp / 'fuzz.mcap'
+        self._rec = None
 
-    # -- stack traffic ---------------------------------------------------------
-    def real(self, key):
-        """The stack's messages on a topic: [(wall time, bytes)] (the fuzzer's excluded)."""
-        with self.probe.cv:
-            return [(t, b) for t, b in self.probe.msgs[key] if b not in self.own]
-
+    # -- the stack's traffic ------------------------------------------------------
     def latest_real(self, key):
         with self.probe.cv:
-            for t, b in reversed(self.probe.msgs[key]):
+            for _, b in reversed(self.probe.msgs[key]):
                 if b not in self.own:
                     return b
         return None
@@ -263,12 +271,13 @@ class Fuzz:
         b = self.latest_real('odom_ned')
         return -1 if b is None else cdr_stamp_ns(b)
 
-    def decode(self, key, b):
-        from rclpy.serialization import deserialize_message
-        return deserialize_message(b, _cls(STACK_TOPICS[key][1]))
+    def state(self):
+        """(p_ned [m], |v| [m/s]) of the latest simulator state."""
+        _, a = odometry_floats(self.latest_real('odom_ned'))
+        return a[0:3].copy(), float(np.linalg.norm(a[43:46]))
 
     def wait_step(self, after_ns: int, timeout_s: float = 0.2) -> int:
-        """Wait (bounded, no failure) for a simulator state newer than after_ns."""
+        """Wait (bounded, never failing) for a simulator state newer than after_ns."""
         end = time.monotonic() + timeout_s
         with self.probe.cv:
             while True:
@@ -276,6 +285,22 @@ class Fuzz:
                 if t > after_ns or time.monotonic() >= end:
                     return t
                 self.probe.cv.wait(0.02)
+
+    def seen(self, key):
+        """The stack's messages the probe received on a topic: [bytes]."""
+        with self.probe.cv:
+            return [b for _, b in self.probe.msgs[key] if b not in self.own]
+
+    def recorded(self):
+        """{topic: [bytes]} of the stack's messages in the recording (file order)."""
+        if self._rec is None:
+            from quad_record.reader import Recording
+            out = defaultdict(list)
+            for m in Recording(self.mcap).messages():
+                if m.data not in self.own:
+                    out[m.channel.topic].append(m.data)
+            self._rec = out
+        return self._rec
 
     # -- publishing -----------------------------------------------------------
     def publish(self, which: str, msg, expect):
@@ -291,16 +316,14 @@ class Fuzz:
 
     def hostile(self, rng, which: str, kind_filter=None):
         """Build and send one hostile message for ``which`` (optionally of one kind)."""
-        for _ in range(200):
-            t = self.latest_sim_ns()
+        for _ in range(500):
             if which == 'motor':
-                m, e = motor_message(rng, max(t, 0))
+                m, e = motor_message(rng, max(self.latest_sim_ns(), 0))
             elif which == 'odom':
                 # a fresh copy of the latest state (deserializing is cheaper than deepcopy)
-                m, e = odom_message(rng, self.decode('odom_ned', self.latest_real('odom_ned')))
+                m, e = odom_message(rng, decode('/odom_ned', self.latest_real('odom_ned')))
             elif which == 'setpoint':
-                self._base_setpoint()
-                m, e = setpoint_message(rng, self.decode('setpoint', self._sp_small))
+                m, e = setpoint_message(rng, decode('/setpoint', self.small_setpoint()))
             else:
                 m, e = goal_message(rng)
             if kind_filter is None or (e and e[0][2] == kind_filter):
@@ -308,20 +331,19 @@ class Fuzz:
                 return e
         raise AssertionError(f'no {which} message of kind {kind_filter}')
 
-    def _base_setpoint(self):
-        """The planner's latest horizon, and (self._sp_small) its first 12 points
-        serialized: the cheap template of hostile horizons."""
+    def small_setpoint(self) -> bytes:
+        """The first 12 points of the planner's latest horizon, serialized (the cheap
+        template of hostile horizons)."""
         b = self.latest_real('setpoint')
-        if getattr(self, '_sp_cache', (None,))[0] is not b:
-            m = self.decode('setpoint', b)
-            self._sp_cache = (b, m)
-            m12 = self.decode('setpoint', b)
-            m12.points = list(m12.points[:12])
-            self._sp_small = self._ser(m12)
-        return self._sp_cache[1]
+        if getattr(self, '_sp_of', None) is not b:
+            m = decode('/setpoint', b)
+            m.points = list(m.points[:12])
+            self._sp_of, self._sp_small = b, self._ser(m)
+        return self._sp_small
 
     def goal(self, p_ned):
         m, _ = goal_message(None, enu(p_ned))
+        self.goal_sends += 1
         self.publish('goal', m, [])
 
     # -- logs -------------------------------------------------------------------
@@ -339,68 +361,80 @@ class Fuzz:
     def said(self, node, text, since=0.0):
         return self.probe.said(node, text, since)
 
+    def mark(self, name):
+        self.marks[name] = time.monotonic()
+        self.t_ns[name] = self.latest_sim_ns()
+
 
 def _tracking(fz: Fuzz, t_from_ns: int, t_to_ns: int):
-    """Position error |p_odom - p_ref| at every simulator state in [t_from, t_to], the
-    reference being what the controller had: the latest received horizon covering t
-    (planner horizons in arrival order, later ones overwriting)."""
+    """Position error |p_odom - p_ref| at every simulator state in [t_from, t_to] of the
+    recording; the reference is what the controller had: the horizons in arrival order,
+    later ones overwriting (a replan replaces the future part)."""
+    rec = fz.recorded()
     ref = {}
-    for _, b in fz.real('setpoint'):
-        m = fz.decode('setpoint', b)
+    for b in rec['/setpoint']:
+        m = decode('/setpoint', b)
         t0 = m.header.stamp.sec * NS + m.header.stamp.nanosec
+        if t0 > t_to_ns:
+            continue
         for pt in m.points:
             t = t0 + pt.time_from_start.sec * NS + pt.time_from_start.nanosec
-            tr = pt.transforms[0].translation
-            ref[t] = (tr.x, tr.y, tr.z)
+            if t_from_ns <= t <= t_to_ns:
+                tr = pt.transforms[0].translation
+                ref[t] = (tr.x, tr.y, tr.z)
     odom = {}
-    for _, b in fz.real('odom_ned'):
-        t = cdr_stamp_ns(b)
+    for b in rec['/odom_ned']:
+        t, a = odometry_floats(b)
         if t_from_ns <= t <= t_to_ns and t not in odom:
-            p = fz.decode('odom_ned', b).pose.pose.position
-            odom[t] = (p.x, p.y, p.z)
+            odom[t] = a[0:3]
     ts = sorted(odom)
     missing = [t for t in ts if t not in ref]
-    e = np.array([np.linalg.norm(np.subtract(odom[t], ref[t])) for t in ts if t in ref])
+    e = np.array([np.linalg.norm(odom[t] - ref[t]) for t in ts if t in ref])
     return e, ts, missing
 
 
-def _soft_wait(fz, pred, timeout_s: float) -> bool:
-    """Wait for pred() without failing (the fixture records, the tests judge)."""
+def _soft_wait(fz, pred, timeout_s: float, period_s: float = 0.02) -> bool:
+    """Wait for pred() (evaluated at most every period_s) without failing: the fixture
+    records, the tests judge."""
     end = time.monotonic() + timeout_s
-    with fz.probe.cv:
-        while not pred():
-            if time.monotonic() > end or not all(p.alive() for p in fz.w.procs.values()):
-                return False
-            fz.probe.cv.wait(0.1)
+    while not pred():
+        if time.monotonic() > end or not all(p.alive() for p in fz.w.procs.values()):
+            return False
+        time.sleep(period_s)
     return True
 
 
-def _position(fz):
-    p = fz.decode('odom_ned', fz.latest_real('odom_ned')).pose.pose.position
-    return np.array([p.x, p.y, p.z])
+def _tracking_now(fz) -> float:
+    """|p - p_ref| of the latest state against the latest horizon covering it [m]
+    (inf if none covers it)."""
+    b = fz.latest_real('odom_ned')
+    t, a = odometry_floats(b)
+    m = decode('/setpoint', fz.latest_real('setpoint'))
+    t0 = m.header.stamp.sec * NS + m.header.stamp.nanosec
+    for pt in m.points:
+        if t0 + pt.time_from_start.sec * NS + pt.time_from_start.nanosec == t:
+            tr = pt.transforms[0].translation
+            return float(np.linalg.norm(a[0:3] - (tr.x, tr.y, tr.z)))
+    return math.inf
 
 
 def _at(fz, p_ned, tol_m=0.01):
     def pred():
-        m = fz.decode('odom_ned', fz.latest_real('odom_ned'))
-        p, v = m.pose.pose.position, m.twist.twist.linear
-        return (np.linalg.norm(np.subtract((p.x, p.y, p.z), p_ned)) < tol_m
-                and np.linalg.norm((v.x, v.y, v.z)) < 0.02)
+        p, v = fz.state()
+        return np.linalg.norm(p - p_ned) < tol_m and v < 0.02
     return pred
 
 
 def _stale_horizons(fz):
     """24 well-formed horizons stamped 100+ s in the past / future, 1 m off."""
-    base = fz._base_setpoint()
     for i in range(24):
-        m = fz.decode('setpoint', fz._sp_small)
+        m = decode('/setpoint', fz.small_setpoint())
         t0 = m.header.stamp.sec * NS + m.header.stamp.nanosec
         t_new = max(0, t0 - (100 + i) * NS) if i % 2 else t0 + (100 + i) * NS
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(t_new, NS)
         for pt in m.points:
             pt.transforms[0].translation.x += 1.0       # 1 m off: must never be flown
         fz.publish('setpoint', m, [])
-    return base
 
 
 def _stale_odometry(fz):
@@ -408,61 +442,80 @@ def _stale_odometry(fz):
     b = fz.latest_real('odom_ned')
     t = cdr_stamp_ns(b)
     for stamp in (max(0, t - 3 * NS), 10 ** 6 * NS):
-        m = fz.decode('odom_ned', b)
+        m = decode('/odom_ned', b)
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp, NS)
         m.pose.pose.position.x += 1.0
         fz.publish('odom', m, [])
+
+
+def _fuzz(fz, rng, procs):
+    """The main fuzz: N_HOSTILE messages paced by the simulator (PER_STEP per step on
+    average, bursts of at most 4 * PER_STEP); the good goal half-way, after which hostile
+    goals pause until the planner has taken it (its goal_pose queue is 10 deep: a flood
+    can push one good goal out, which is not what this checks)."""
+    kinds = [k for k, _ in SHARE]
+    weights = [s for _, s in SHARE]
+    n, last = 0, fz.latest_sim_ns()
+    goal_pending_since = None
+    while n < N_HOSTILE:
+        now = fz.wait_step(last)
+        burst = min(4 * PER_STEP, max(1, PER_STEP * (now - last) // DT_NS))
+        last = now
+        if goal_pending_since is not None:
+            if fz.said('planner', 'new goal'):
+                goal_pending_since = None
+            elif time.monotonic() - goal_pending_since > 1.0:
+                fz.goal(GOAL_NED)                 # taken within 1 s or sent again
+                goal_pending_since = time.monotonic()
+        for _ in range(burst):
+            which = rng.choices(kinds, weights)[0]
+            if which == 'goal' and goal_pending_since is not None:
+                continue
+            fz.hostile(rng, which)
+            n += 1
+            if n == N_HOSTILE // 2:
+                fz.goal(GOAL_NED)
+                fz.mark('goal')
+                goal_pending_since = time.monotonic()
+        dead = [p for p in procs if not p.alive()]
+        assert not dead, f'{dead[0].name} died during the fuzz:\n{dead[0].tail()}'
 
 
 @pytest.fixture(scope='module')
 def fuzzed(tmp_path_factory):
     """Flies, fuzzes and stops the graph; the tests judge what was recorded.
 
-    Phases (wall-time marks in fz.marks, sim-time marks in fz.t_ns):
-    fuzz (a good goal half-way) -> throttle wait and one final message per kind -> the
-    goal reached -> stale/future odometry while hovering there -> stale/future horizons
-    while flying to a second goal -> SIGINT to every node."""
+    Phases (wall-time marks in fz.marks, sim-time marks in fz.t_ns): fuzz (a good goal
+    half-way) -> throttle wait and one final message per kind -> the goal reached ->
+    stale/future odometry while hovering there -> stale/future horizons while flying to
+    a second goal -> SIGINT to every node."""
     fz = Fuzz(tmp_path_factory.mktemp('fuzz'))
     w = fz.w
-    fz.marks, fz.t_ns, fz.ok = {}, {}, {}
     try:
+        w.start('recorder', exe('recorder') + [
+            '--ros-args', '-p', f'output:={fz.mcap}', '-p', 'discovery_period_s:=0.1',
+            '-p', 'topics:=[' + ', '.join(RECORDED) + ']'])
         w.start('planner', node_argv('planner_node', 'circle', {'duration_s': 0.0}))
         w.start('controller', node_argv('controller_node', 'circle'))
-        fz.probe.wait_graph({'planner', 'controller'}, [('/setpoint', 'controller')],
-                            procs=w.alive())
+        fz.probe.wait_graph({'planner', 'controller', 'recorder'},
+                            [('/setpoint', 'controller'), ('/setpoint', 'recorder'),
+                             ('/goal_pose', 'recorder')], procs=w.alive())
         w.start('sim', node_argv('dynamics_node', 'circle'))
         procs = list(w.procs.values())
+        fz.probe.wait_graph(subscriptions=[('/odom_ned', 'recorder'), ('/imu', 'recorder'),
+                                           ('/gps', 'recorder'), ('/odom', 'recorder'),
+                                           ('/clock', 'recorder')], procs=procs)
         fz.probe.wait_until(lambda: fz.latest_sim_ns() >= 1 * NS and fz.latest_real('setpoint'),
                             what='1 s of flight', procs=procs)
         rng = random.Random(SEED)
-        kinds = [k for k, _ in SHARE]
-        weights = [s for _, s in SHARE]
-
-        def mark(name):
-            fz.marks[name] = time.monotonic()
-            fz.t_ns[name] = fz.latest_sim_ns()
-        mark('fuzz')
-        # Paced by the simulator: PER_STEP messages per simulator step on average (the
-        # steps since the last burst), bursts of at most 4 * PER_STEP.
-        n, last = 0, fz.latest_sim_ns()
-        while n < N_HOSTILE:
-            now = fz.wait_step(last)
-            burst = min(4 * PER_STEP, max(1, PER_STEP * (now - last) // DT_NS))
-            last = now
-            for _ in range(burst):
-                fz.hostile(rng, rng.choices(kinds, weights)[0])
-                n += 1
-                if n == N_HOSTILE // 2:
-                    fz.goal(GOAL_NED)
-                    mark('goal')
-            dead = [p for p in procs if not p.alive()]
-            assert not dead, f'{dead[0].name} died during the fuzz:\n{dead[0].tail()}'
-        mark('fuzz_end')
+        fz.mark('fuzz')
+        _fuzz(fz, rng, procs)
+        fz.mark('fuzz_end')
         # The totals: wait out the throttle period (a wall-time throttle), then one more
         # message of each kind; its log line carries the running count.
         _soft_wait(fz, lambda: time.monotonic() > fz.marks['fuzz_end'] + THROTTLE_S + 0.3,
                    THROTTLE_S + 30)
-        mark('final')
+        fz.mark('final')
         for (node, inp, kind) in sorted(set(fz.sent)):
             if node == 'planner' and inp == 'odom_ned':
                 continue                   # the controller's odom_ned messages reach it too
@@ -473,34 +526,31 @@ def fuzzed(tmp_path_factory):
             any(t >= fz.marks['final'] for t, _ in fz.rejection_logs().get(k, []))
             for k in keys), 30)
         fz.ok['goal'] = _soft_wait(fz, _at(fz, GOAL_NED), 60)
-        mark('goal_reached')
+        fz.mark('goal_reached')
         # well-formed odometry with stale / future stamps while hovering at the goal
-        mark('stale_odom')
+        fz.mark('stale_odom')
         _stale_odometry(fz)
         t = fz.latest_sim_ns()
         _soft_wait(fz, lambda: fz.latest_sim_ns() > t + NS, 30)
-        mark('stale_odom_end')
+        fz.mark('stale_odom_end')
         # well-formed horizons with stale / future stamps, while flying to a second goal
-        # (last: what it does to the flight does not matter any more)
-        start = _position(fz)
+        # (last: what they do to the flight cannot spoil another phase), once the flight
+        # is back to normal after the previous phase
+        fz.ok['tracking_again'] = _soft_wait(fz, lambda: _tracking_now(fz) < 0.002, 60, 0.1)
+        start, _ = fz.state()
         fz.goal(GOAL2_NED)
-        fz.ok['moving'] = _soft_wait(
-            fz, lambda: np.linalg.norm(_position(fz) - start) > 0.05, 30)
-        mark('stale_horizons')
+        fz.ok['moving'] = _soft_wait(fz, lambda: np.linalg.norm(fz.state()[0] - start) > 0.05,
+                                     30)
+        fz.mark('stale_horizons')
         _stale_horizons(fz)
         t = fz.latest_sim_ns()
         _soft_wait(fz, lambda: fz.latest_sim_ns() > t + NS // 2, 30)
-        mark('stale_horizons_end')
+        fz.mark('stale_horizons_end')
         fz.alive_at_end = [p.name for p in w.procs.values() if p.alive()]
-        fz.codes = w.stop(['sim', 'planner', 'controller'])
+        fz.codes = w.stop(['sim', 'planner', 'controller', 'recorder'])
         yield fz
     finally:
         w.close()
-
-
-def _counted(fz):
-    """Keys the nodes count with RejectionCounter (goal_pose is handled separately)."""
-    return {k for k in fz.sent if k[1] != 'goal_pose'}
 
 
 def _window(fz, a, b):
@@ -515,14 +565,17 @@ def test_thousands_of_hostile_messages_were_sent(fuzzed):
     print(f'\nfuzz: {total} hostile messages ({dict(fz.sent_by_topic)}) in {wall:.1f} s wall, '
           f'{sim:.2f} s sim; per (node, input, kind): '
           + ', '.join(f'{k[0]}/{k[1]}/{k[2]}={v}' for k, v in sorted(fz.sent.items()))
-          + f'; stale motor commands {fz.stale_sent}')
+          + f'; stale motor commands {fz.stale_sent}; good goal sent {fz.goal_sends - 1}x')
     assert total >= N_HOSTILE
     assert all(v > 0 for v in fz.sent_by_topic.values()) and len(fz.sent_by_topic) == 4
     assert sim > 0.5, 'the simulator must have kept stepping during the fuzz'
 
 
-def test_no_process_died(fuzzed):
-    assert sorted(fuzzed.alive_at_end) == ['controller', 'planner', 'sim']
+def test_no_process_died_and_all_exit_0_on_sigint(fuzzed):
+    fz = fuzzed
+    assert sorted(fz.alive_at_end) == ['controller', 'planner', 'recorder', 'sim']
+    assert fz.codes == {'sim': 0, 'planner': 0, 'controller': 0, 'recorder': 0}, \
+        {n: fz.w.procs[n].tail() for n, c in fz.codes.items() if c}
 
 
 def _nonfinite_fields(msg, prefix=''):
@@ -545,42 +598,104 @@ def _nonfinite_fields(msg, prefix=''):
     return bad
 
 
+def _floats(topic, b):
+    if topic in ('/odom_ned', '/odom'):
+        return odometry_floats(b)[1]
+    if topic == '/imu':
+        return imu_floats(b)[1]
+    if topic == '/gps':
+        return navsat_floats(b)[1]
+    if topic == '/motor_speeds':
+        return np.concatenate(joint_state_floats(b)[2:])
+    return None
+
+
+def test_raw_float_reader_matches_rclpy():
+    """The fast raw-CDR reader used below against rclpy's decoder (its oracle)."""
+    from rclpy.serialization import serialize_message
+    from quad_core.geodesy import GeoPoint
+    from quad_core.types import MotorCommand, VehicleState
+    from quad_ros import conversions as conv
+    rng = np.random.default_rng(3)
+    for fp in ('', 'uav1/', 'x'):
+        q = rng.normal(size=4)
+        st = VehicleState(rng.normal(size=3), rng.normal(size=3), q / np.linalg.norm(q),
+                          rng.normal(size=3), np.zeros(4))
+        for topic, m in (('/odom_ned', conv.state_to_odometry_ned(st, 5, fp, rng.normal(size=36),
+                                                                  rng.normal(size=36))),
+                         ('/odom', conv.state_to_odometry_enu(st, 5, fp)),
+                         ('/imu', conv.imu_message(5, rng.normal(size=3), rng.normal(size=3), fp,
+                                                   0.1, 0.2)),
+                         ('/gps', conv.navsat_fix_message(5, GeoPoint.from_deg(47.0, 8.5, 500.0),
+                                                          fp, 0.3)),
+                         ('/motor_speeds', conv.motor_command_to_joint_state(
+                             MotorCommand(rng.uniform(0, 2000, 4)), 5))):
+            d = decode(topic, serialize_message(m))
+            if topic in ('/odom_ned', '/odom'):
+                pp, tw = d.pose, d.twist
+                want = [pp.pose.position.x, pp.pose.position.y, pp.pose.position.z,
+                        pp.pose.orientation.x, pp.pose.orientation.y, pp.pose.orientation.z,
+                        pp.pose.orientation.w, *pp.covariance, tw.twist.linear.x,
+                        tw.twist.linear.y, tw.twist.linear.z, tw.twist.angular.x,
+                        tw.twist.angular.y, tw.twist.angular.z, *tw.covariance]
+            elif topic == '/imu':
+                want = [d.orientation.x, d.orientation.y, d.orientation.z, d.orientation.w,
+                        *d.orientation_covariance, d.angular_velocity.x, d.angular_velocity.y,
+                        d.angular_velocity.z, *d.angular_velocity_covariance,
+                        d.linear_acceleration.x, d.linear_acceleration.y,
+                        d.linear_acceleration.z, *d.linear_acceleration_covariance]
+            elif topic == '/gps':
+                want = [d.latitude, d.longitude, d.altitude, *d.position_covariance]
+            else:
+                want = [*d.position, *d.velocity, *d.effort]
+            assert np.array_equal(_floats(topic, serialize_message(m)), want), topic
+
+
 def test_everything_the_stack_published_is_finite(fuzzed):
-    """Every message of the stack (not the fuzzer's) on every topic, the whole run
-    (/clock carries integers only)."""
-    fz = fuzzed
+    """Every message of the stack (not the fuzzer's) on every recorded topic, the whole
+    run (/clock carries integers only)."""
+    rec = fuzzed.recorded()
     counts, bad = {}, []
-    for key in STACK_TOPICS:
-        if key == 'clock':
-            continue
-        real = fz.real(key)
-        counts[key] = len(real)
-        for _, b in real:
-            f = _nonfinite_fields(fz.decode(key, b))
+    for topic, msgs in rec.items():
+        counts[topic] = len(msgs)
+        for b in msgs:
+            a = _floats(topic, b)
+            if a is None:
+                f = _nonfinite_fields(decode(topic, b))
+            else:
+                f = [] if np.all(np.isfinite(a)) else ['some field']
             if f:
-                bad.append((key, f))
+                bad.append((topic, f))
     print(f'\nstack messages checked: {counts}')
-    assert counts['odom_ned'] > 1000 and counts['motor_speeds'] > 1000 and counts['setpoint'] > 5
+    assert counts['/odom_ned'] > 1000 and counts['/motor_speeds'] > 1000
+    assert counts['/setpoint'] > 5 and counts['/imu'] > 1000 and counts['/gps'] > 10
     assert not bad, bad[:5]
 
 
-def test_no_step_missed_no_failsafe_no_hold(fuzzed):
-    """From the start of the fuzz to the end of the final round of hostile messages."""
+def test_no_step_missed_all_answered_no_failsafe_no_hold(fuzzed):
+    """From the start of the fuzz until the good goal was reached; witnesses: the
+    recorder and the probe (either may drop messages when starved of CPU)."""
     fz = fuzzed
     t0, t1 = _window(fz, 'fuzz', 'goal_reached')
-    stamps = sorted({t for t in (cdr_stamp_ns(b) for _, b in fz.real('odom_ned'))
-                     if t0 <= t <= t1})
+    rec = fz.recorded()
+    by_rec = {t for t in map(cdr_stamp_ns, rec['/odom_ned']) if t0 <= t <= t1}
+    by_probe = {t for t in map(cdr_stamp_ns, fz.seen('odom_ned')) if t0 <= t <= t1}
+    cmd_rec = {t for t in map(cdr_stamp_ns, rec['/motor_speeds']) if t0 <= t <= t1}
+    cmd_probe = {t for t in map(cdr_stamp_ns, fz.seen('motor_speeds')) if t0 <= t <= t1}
+    print(f'\nstates: recorder {len(by_rec)}, probe {len(by_probe)}, union '
+          f'{len(by_rec | by_probe)}; commands: recorder {len(cmd_rec)}, probe {len(cmd_probe)}')
+    stamps = sorted(by_rec | by_probe)
     gaps = [(a, b) for a, b in zip(stamps, stamps[1:]) if b - a != DT_NS]
     assert not gaps, f'simulator states must be every 2 ms; gaps {gaps[:5]}'
-    assert len(stamps) > 1000
+    assert len(stamps) > 1000 and stamps[0] == t0
+    cmds = cmd_rec | cmd_probe
+    unanswered = [t for t in stamps[:-1] if t not in cmds]
+    assert not unanswered, unanswered[:5]
     until = fz.marks['goal_reached']
     bad = [(n, m) for t, n, m in fz.probe.logs if t <= until and (
         (n == 'dynamics_node' and 'failsafe' in m) or 'setpoint stale' in m
-        or 'went back' in m)]
+        or 'went back' in m or 'restarting' in m)]
     assert not bad, bad[:3]
-    cmds = Counter(cdr_stamp_ns(b) for _, b in fz.real('motor_speeds'))
-    unanswered = [t for t in stamps[:-1] if t not in cmds]
-    assert not unanswered, unanswered[:5]
 
 
 def test_circle_tracked_and_good_goal_reached(fuzzed):
@@ -593,6 +708,11 @@ def test_circle_tracked_and_good_goal_reached(fuzzed):
     assert len(e) > 200 and rms < TRACK_RMS_M and e.max() < TRACK_MAX_M
     assert fz.ok['goal'], 'the good goal sent during the fuzz was not reached (1 cm)'
     assert fz.said('planner', 'new goal')
+
+
+def _counted(fz):
+    """Keys the nodes count with RejectionCounter (goal_pose is handled separately)."""
+    return {k for k in fz.sent if k[1] != 'goal_pose'}
 
 
 @pytest.mark.parametrize('node,inp', [('dynamics_node', 'motor_speeds'),
@@ -613,9 +733,10 @@ def test_each_rejection_kind_is_logged_throttled_and_counted(fuzzed, node, inp):
             continue
         got = max(c for _, c in lines)
         report.append(f'{k[2]}: sent {fz.sent[k]}, counted {got}, {len(lines)} log lines')
-        # Never more than sent; fewer only by what the keep-last reader queues dropped
-        # while the node was starved of CPU (measured: up to ~7 % with depth 10 on a
-        # loaded 2-core machine; every message is delivered when the machine is idle).
+        # Never more than sent (each message counted once, under its kind); fewer only by
+        # what a keep-last reader queue dropped while the node was busy or starved of CPU
+        # (measured on a loaded 2-core machine: 0-10 % at the simulator and controller,
+        # up to 18 % at the planner, which computes 251-point horizons in its callback).
         if not MIN_DELIVERED * fz.sent[k] <= got <= fz.sent[k]:
             problems.append(f'{k}: {fz.sent[k]} sent, {got} counted')
         if len(lines) > span / THROTTLE_S + 2:
@@ -646,20 +767,23 @@ def test_goal_rejections_are_throttled_and_counted(fuzzed):
 # ---------------------------------------------------------------------------
 
 def _disturbances(fz, a, b):
-    return [(n, m) for t, n, m in fz.probe.logs if fz.marks[a] <= t <= fz.marks[b] + 0.5 and (
+    return [(n, m) for t, n, m in fz.probe.logs if fz.marks[a] <= t <= fz.marks[b] + 1.0 and (
         'went back' in m or 'setpoint stale' in m or 'failsafe' in m or 'restarting' in m)]
 
 
 @pytest.mark.xfail(strict=True, reason=(
     'quad_control.node: HorizonStore keeps the 8 latest horizons whatever their times, so '
     'well-formed horizons stamped in the past or far future evict the planner\'s covering '
-    'horizon; the controller then waits setpoint_wait_timeout and holds'))
+    'horizon; the controller then waits setpoint_wait_timeout (1 s) for a horizon, longer '
+    'than the simulator\'s failsafe_timeout (0.5 s): motors off'))
 def test_valid_horizons_with_stale_or_future_stamps_do_not_disturb(fuzzed):
     fz = fuzzed
-    assert fz.ok['moving']
+    if not (fz.ok['tracking_again'] and fz.ok['moving']):
+        pytest.skip(f'precondition: tracking again and flying to the second goal {fz.ok}')
     e, _, missing = _tracking(fz, *_window(fz, 'stale_horizons', 'stale_horizons_end'))
     dist = _disturbances(fz, 'stale_horizons', 'stale_horizons_end')
-    print(f'\nstale/future horizons: {dist[:2]}, max error {e.max() * 1e3:.2f} mm')
+    print(f'\nstale/future horizons: {dist[:3]}, max error {e.max() * 1e3:.2f} mm, '
+          f'{len(missing)} states without a reference')
     assert not dist and not missing and e.max() < TRACK_MAX_M
 
 
@@ -670,20 +794,12 @@ def test_valid_horizons_with_stale_or_future_stamps_do_not_disturb(fuzzed):
     'a far-future stamp makes the next real state look like one'))
 def test_valid_odometry_with_stale_or_future_stamps_does_not_disturb(fuzzed):
     fz = fuzzed
-    assert fz.ok['goal'], 'precondition: hovering at the goal'
+    if not fz.ok['goal']:
+        pytest.skip('precondition: hovering at the goal')
     t0, t1 = _window(fz, 'stale_odom', 'stale_odom_end')
-    dev = 0.0
-    for _, b in fz.real('odom_ned'):
-        if t0 <= cdr_stamp_ns(b) <= t1:
-            p = fz.decode('odom_ned', b).pose.pose.position
-            dev = max(dev, float(np.linalg.norm(np.subtract((p.x, p.y, p.z), GOAL_NED))))
+    dev = max(float(np.linalg.norm(odometry_floats(b)[1][0:3] - GOAL_NED))
+              for b in fz.recorded()['/odom_ned'] if t0 <= cdr_stamp_ns(b) <= t1)
     dist = _disturbances(fz, 'stale_odom', 'stale_odom_end')
-    print(f'\nstale/future odometry: {dist[:2]}, max deviation from the hover point '
+    print(f'\nstale/future odometry: {dist[:3]}, max deviation from the hover point '
           f'{dev * 1e3:.2f} mm')
     assert not dist and dev < TRACK_MAX_M
-
-
-def test_all_nodes_exit_0_on_sigint(fuzzed):
-    w = fuzzed.w
-    assert fuzzed.codes == {'sim': 0, 'planner': 0, 'controller': 0}, \
-        {n: w.procs[n].tail() for n, c in fuzzed.codes.items() if c}

@@ -322,3 +322,92 @@ def test_refuses_existing_output_and_unwritable(ros_env, tmp_path):
     rec = start_recorder(ros_env, tmp_path, f'output:={blocker}/x.mcap', name='unwritable')
     assert rec.wait(30) == 2
     assert 'not a directory' in rec.log_path.read_text()
+
+
+# ---------------------------------------------------------------------------
+# parameters at start-up, --help (quad_ros.common.run_node / ParamSpec)
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize('param, words', [
+    ('flush_period_s:=0.0', 'flush_period_s'),          # below the declared range
+    ('discovery_period_s:=61.0', 'discovery_period_s'),  # above it
+    ('flush_period_s:=1', 'floating-point'),            # wrong type (int for a double)
+    ('qos_depth:=0', 'qos_depth'),
+    ('max_duration_s:=-1.0', 'max_duration_s'),
+    ('max_duration_s:=.nan', 'max_duration_s'),
+    ('compression:=gzip', 'compression'),               # not one of the choices
+    ('executor:=threads', 'executor'),
+    ('topics:=[odom, "not a topic!"]', 'not a topic!'),  # invalid topic name
+    ('exclude_topics:=[1.5, 2.5]', 'list of strings'),  # wrong element type
+])
+def test_bad_startup_parameter_gives_one_line_and_exit_2(param, words, tmp_path, capfd):
+    """In-process main() (as the console script runs it): one line naming the problem,
+    status 2, no file created."""
+    from quad_record.recorder_node import main
+    out = tmp_path / 'never.mcap'
+    capfd.readouterr()
+    rc = main(['recorder', '--ros-args', '-p', f'output:={out}', '-p', param])
+    err = capfd.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2, err
+    assert len(lines) == 1, err
+    assert lines[0].startswith('recorder: error:') and words in lines[0], lines[0]
+    assert not out.exists()
+
+
+def test_console_script_bad_parameter_and_help(ros_env, tmp_path):
+    """The installed ``recorder`` script: a bad value -> one line, status 2; --help lists
+    every parameter with its range / choices and does not start ROS (a domain id that
+    makes the middleware fail cannot disturb it)."""
+    exe = str(Path(sys.executable).parent / 'recorder')
+    r = subprocess.run([exe, '--ros-args', '-p', f'output:={tmp_path / "x.mcap"}',
+                        '-p', 'chunk_size_bytes:=0'], env=ros_env, capture_output=True,
+                       text=True, timeout=60)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert lines[0].startswith('recorder: error:') and 'chunk_size_bytes' in lines[0]
+    assert 'Traceback' not in r.stdout + r.stderr
+    from quad_record.recorder_node import PARAMETERS
+    env = dict(ros_env, ROS_DOMAIN_ID='999')
+    r = subprocess.run([exe, '--help'], env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    for s in PARAMETERS:
+        assert f'  {s.name} (default' in r.stdout, s.name
+    assert '{zstd, lz4, none}' in r.stdout and '{events, single}' in r.stdout
+    assert 'flush_period_s (default 0.5, [0.001, 60])' in r.stdout
+
+
+def test_runtime_parameter_changes(ros_env, ros_node, tmp_path):
+    """flush_period_s can change at run time (the flush timer restarts with it); read-only
+    parameters and out-of-range values are refused with a reason."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    out = tmp_path / 'rt.mcap'
+    pub = ros_node.create_publisher(Odometry, 'odom',
+                                    QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    rec = start_recorder(ros_env, tmp_path, f'output:={out}', 'topics:=[odom]',
+                         'flush_period_s:=60.0')
+    try:
+        wait_for(lambda: pub.get_subscription_count() > 0, 30, 'odom subscription', rec)
+        client = ros_node.create_client(SetParameters, '/recorder/set_parameters')
+        ex = rclpy.executors.SingleThreadedExecutor(context=ros_node.context)
+        ex.add_node(ros_node)
+
+        def set_param(name, value):
+            assert client.wait_for_service(timeout_sec=30)
+            fut = client.call_async(SetParameters.Request(
+                parameters=[Parameter(name, value=value).to_parameter_msg()]))
+            ex.spin_until_future_complete(fut, timeout_sec=30)
+            return fut.result().results[0]
+        for name, value in (('compression', 'lz4'), ('topics', ['imu']),
+                            ('flush_period_s', 0.0), ('flush_period_s', 61.0)):
+            r = set_param(name, value)
+            assert not r.successful and r.reason, (name, value)
+        publish_paced([(pub, make_odom)], 20, 200.0)
+        # Flushing every 60 s: nothing is in the file yet.
+        assert flushed_counts(out).get('/odom', 0) == 0
+        assert set_param('flush_period_s', 0.05).successful
+        wait_for_counts(out, {'/odom': 20}, rec, timeout=10.0)
+    finally:
+        code = stop(rec, signal.SIGINT)
+    assert code == 0, rec.log_path.read_text()
