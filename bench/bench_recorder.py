@@ -396,6 +396,16 @@ def main(argv=None) -> int:
     return 0
 
 
+def _depths() -> str:
+    """The keep-last depths in force (quad_ros.qos and the recorder's qos_depth default)."""
+    from quad_record import recorder_node
+    from quad_ros import qos
+    rec = next((p.default for p in getattr(recorder_node, 'PARAMETERS', ())
+                if p.name == 'qos_depth'), '?')
+    return (f'publishers: state {qos.STATE_QOS.depth}, commands {qos.COMMAND_QOS.depth}, /clock '
+            f'{qos.CLOCK_PUB_QOS.depth}; recorder subscriptions {rec}')
+
+
 def report(runs, instr, a, info, total):
     pl = payloads()
     res = {'machine': info, 'repeats': a.repeats, 'seconds': a.seconds,
@@ -456,10 +466,9 @@ def report(runs, instr, a, info, total):
             runs_s = '; '.join(f'{t}: ' + ', '.join(f'{n} from tick {k}' for k, n in v[:3])
                                for t, v in r['missing_runs'].items())
             body += (f'  - repeat {i + 1} (load {r["loadavg_1min"]:.1f}): missing runs {runs_s} '
-                     '(one stall of the recorder longer than the publishers\' keep-last depth: '
-                     'state 100, commands 10, /clock 1 message).\n')
+                     f'(a stall of the recorder longer than the queues hold: {_depths()}).\n')
     body += ('- Saturated: the publisher outruns the recorder; the loss column is what the '
-             'keep-last queues (publisher depth 100, recorder depth 1000) dropped.\n')
+             f'keep-last queues ({_depths()}) dropped.\n')
     res['instrumented'] = instr
     ins = instr.get('instrument', {}).get('recorder')
     if ins:

@@ -27,9 +27,17 @@ Conventions (also in docs/conventions.md)
 
 Performance: the simulator calls :func:`quat_multiply`, :func:`quat_to_dcm`,
 :func:`quat_derivative` every step, so they do no validation and work on Python
-floats. Functions meant for boundaries (Euler angles, axis-angle, frame
-conversions for ROS) validate their inputs and raise ``ValueError`` naming the
-expected shape.
+floats; :func:`quat_to_dcm_rows` (floats in, tuples out) and
+:func:`ned_frd_to_enu_flu_unchecked` are the allocation-free forms for the
+simulator's and controller's inner loops. Functions meant for boundaries (Euler
+angles, axis-angle, frame conversions for ROS) validate their inputs and raise
+``ValueError`` naming the expected shape.
+
+Batch forms (vectorised over rows, for analysis): :func:`quats_normalize`,
+:func:`quats_to_dcms`, :func:`quat_angles_between`, :func:`quats_to_yaw`,
+:func:`yaws_to_quats`, :func:`wrap_angles` take arrays of shape (..., 4) (or (...,)
+angles) and give per row the same result as the scalar function (same formulas;
+tested against them). They check the shape only: a NaN row gives a NaN result.
 
 Source equations: doc 000 (DCM, quaternion product, rotation and propagation,
 ZYX Euler angles), doc 002 (Rodrigues axis-angle eq. 5, elementary rotations
@@ -281,17 +289,22 @@ def quat_canonical(q) -> np.ndarray:
     return a.copy()
 
 
+def quat_to_dcm_rows(w, x, y, z) -> tuple:
+    """Rows ((r00, r01, r02), (r10, r11, r12), (r20, r21, r22)) of R_a_b for the unit
+    quaternion q_a_b = [w, x, y, z]: the formula of :func:`quat_to_dcm` (doc 003
+    sec. 1.2.3). Hot path: no validation, no array; the components may be floats or
+    equally shaped arrays (elementwise, as :func:`quats_to_dcms` uses it)."""
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+
+
 def quat_to_dcm(q) -> np.ndarray:
     """Unit quaternion q_a_b [w, x, y, z] -> rotation matrix R_a_b (v_a = R_a_b v_b).
     (doc 003 sec. 1.2.3 matrix [Q]; doc 004 "Propagating the quaternion vector",
     whose H_I^B label is the transpose of this, i.e. the same matrix read as
     body -> inertial.)"""
-    w, x, y, z = _f(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(quat_to_dcm_rows(*_f(q)))
 
 
 def dcm_to_quat(R) -> np.ndarray:
@@ -376,6 +389,75 @@ def quat_to_angle(q) -> float:
 def wrap_angle(a: float) -> float:
     """Angle [rad] wrapped to [-pi, pi)."""
     return (float(a) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+# ---------------------------------------------------------------------------
+# batch forms: arrays of quaternion rows (..., 4) [w, x, y, z]
+# ---------------------------------------------------------------------------
+
+
+def _quat_rows(Q, name: str) -> np.ndarray:
+    a = np.asarray(Q, dtype=float)
+    if a.ndim < 1 or a.shape[-1] != 4:
+        raise ValueError(f'{name} must have shape (..., 4) (rows [w, x, y, z]), '
+                         f'got shape {a.shape}')
+    return a
+
+
+def quats_normalize(Q) -> np.ndarray:
+    """Rows of Q (..., 4) divided by their norms (a zero row gives NaN)."""
+    a = _quat_rows(Q, 'Q')
+    return a / np.linalg.norm(a, axis=-1, keepdims=True)
+
+
+def quats_to_dcms(Q) -> np.ndarray:
+    """Unit quaternions q_a_b (..., 4) -> rotation matrices R_a_b (..., 3, 3)
+    (:func:`quat_to_dcm` per row)."""
+    a = _quat_rows(Q, 'Q')
+    rows = quat_to_dcm_rows(a[..., 0], a[..., 1], a[..., 2], a[..., 3])
+    R = np.empty(a.shape[:-1] + (3, 3))
+    for i in range(3):
+        for j in range(3):
+            R[..., i, j] = rows[i][j]
+    return R
+
+
+def quat_angles_between(Q1, Q2) -> np.ndarray:
+    """Smallest rotation angle [rad] in [0, pi] between paired attitudes (rows of
+    Q1, Q2, shapes (..., 4) broadcasting): :func:`quat_angle_between` per row,
+    2 atan2(|vec(q1* (x) q2)|, |w(q1* (x) q2)|)."""
+    a = _quat_rows(Q1, 'Q1')
+    b = _quat_rows(Q2, 'Q2')
+    w1, v1 = a[..., 0], -a[..., 1:4]          # conjugate of q1
+    w2, v2 = b[..., 0], b[..., 1:4]
+    w = w1 * w2 - np.sum(v1 * v2, axis=-1)
+    v = w1[..., None] * v2 + w2[..., None] * v1 + np.cross(v1, v2)
+    return 2.0 * np.arctan2(np.linalg.norm(v, axis=-1), np.abs(w))
+
+
+def quats_to_yaw(Q) -> np.ndarray:
+    """ZYX yaw [rad] of unit quaternions q_a_b (..., 4) -> (...,): :func:`quat_to_yaw`
+    per row, including its gimbal-lock rule (roll = 0, yaw = atan2(-r01, r11) when
+    |cos(pitch)| < EULER_GIMBAL_LOCK_TOL)."""
+    R = quats_to_dcms(Q)
+    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    lock = np.hypot(R[..., 0, 0], R[..., 1, 0]) < EULER_GIMBAL_LOCK_TOL
+    if lock.any():
+        yaw[lock] = np.arctan2(-R[..., 0, 1][lock], R[..., 1, 1][lock])
+    return yaw
+
+
+def yaws_to_quats(yaw_rad) -> np.ndarray:
+    """Yaw angles [rad] (...,) -> pure rotations about +z (..., 4):
+    :func:`yaw_to_quat` per element, [cos(yaw/2), 0, 0, sin(yaw/2)]."""
+    h = 0.5 * np.asarray(yaw_rad, dtype=float)
+    z = np.zeros_like(h)
+    return np.stack([np.cos(h), z, z, np.sin(h)], axis=-1)
+
+
+def wrap_angles(a) -> np.ndarray:
+    """Angles [rad] wrapped to [-pi, pi) (:func:`wrap_angle` per element)."""
+    return (np.asarray(a, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 # ---------------------------------------------------------------------------
@@ -734,6 +816,21 @@ def ned_frd_to_enu_flu(p_ned_m, q_ned_frd, v_frd_mps, omega_frd_radps) -> OdomEn
     """
     return OdomEnuFlu(ned_to_enu(p_ned_m), quat_ned_frd_to_enu_flu(q_ned_frd),
                       frd_to_flu(v_frd_mps), frd_to_flu(omega_frd_radps))
+
+
+def ned_frd_to_enu_flu_unchecked(p_ned_m, q_ned_frd, v_frd_mps, omega_frd_radps) -> OdomEnuFlu:
+    """:func:`ned_frd_to_enu_flu` without validation or normalisation, for data that is
+    valid already (the simulator's own state, every control step): sequences of
+    floats in, an OdomEnuFlu of tuples of floats out. The same exact maps: positions
+    (x, y, z) -> (y, x, -z), body vectors (x, y, z) -> (x, -y, -z), and the
+    quaternion [s(w+z), s(x+y), s(x-y), s(w-z)] of :func:`quat_ned_frd_to_enu_flu`
+    (q_ned_frd must be unit: it is not normalised here)."""
+    px, py, pz = p_ned_m
+    w, x, y, z = q_ned_frd
+    vx, vy, vz = v_frd_mps
+    ox, oy, oz = omega_frd_radps
+    return OdomEnuFlu((py, px, -pz), (_S * (w + z), _S * (x + y), _S * (x - y), _S * (w - z)),
+                      (vx, -vy, -vz), (ox, -oy, -oz))
 
 
 def enu_flu_to_ned_frd(p_enu_m, q_enu_flu, v_flu_mps, omega_flu_radps) -> OdomNedFrd:

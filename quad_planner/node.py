@@ -67,7 +67,7 @@ from quad_ros import common, conversions, qos
 
 __all__ = ['PlannerSettings', 'PlanError', 'PARAMETERS', 'settings_from_values',
            'build_plan', 'check_plan', 'plan_from_goal', 'rest_sample', 'goal_from_pose',
-           'parameter_specs', 'Plan', 'PlannerNode', 'main']
+           'parameter_specs', 'Plan', 'PlanSchedule', 'PlannerNode', 'main']
 
 TRAJECTORY_TYPES = ('hover', 'takeoff_land', 'waypoints', 'circle', 'figure8', 'helix', 'line')
 YAW_MODES = ('fixed', 'follow_velocity', 'spin')
@@ -574,19 +574,27 @@ class Plan:
         """First grid time strictly after t_ns."""
         return self.grid_floor(t_ns) + self.dt_ns if t_ns >= self.origin_ns else self.origin_ns
 
+    def setpoints(self, times_ns) -> list[Setpoint]:
+        """Setpoints at the given times (cached)."""
+        # One batched flatness call for the times not cached yet: batch rows are
+        # bit-identical to flat_to_setpoint, so horizons stay deterministic.
+        missing = [t for t in times_ns if t not in self._cache]
+        if missing:
+            self._cache.update(zip(missing, flat_to_setpoints(
+                [self.sample(t) for t in missing], self.vehicle, self.drag)))
+        return [self._cache[t] for t in times_ns]
+
+    def forget_before(self, t_ns: int):
+        """Drop cache entries before t_ns."""
+        for k in [k for k in self._cache if k < t_ns]:
+            del self._cache[k]
+
     def horizon(self, t_start_ns: int, n: int) -> tuple[list[int], list[Setpoint]]:
         """Grid times t_start + i dt (i < n) and their setpoints; drops cache entries
         before t_start."""
         times = [t_start_ns + i * self.dt_ns for i in range(n)]
-        # One batched flatness call for the times not cached yet: batch rows are
-        # bit-identical to flat_to_setpoint, so horizons stay deterministic.
-        missing = [t for t in times if t not in self._cache]
-        if missing:
-            self._cache.update(zip(missing, flat_to_setpoints(
-                [self.sample(t) for t in missing], self.vehicle, self.drag)))
-        sps = [self._cache[t] for t in times]
-        for k in [k for k in self._cache if k < t_start_ns]:
-            del self._cache[k]
+        sps = self.setpoints(times)
+        self.forget_before(t_start_ns)
         return times, sps
 
     def path_times_s(self, dt_s: float, max_poses: int = 20000) -> np.ndarray:
@@ -595,6 +603,88 @@ class Plan:
         H = _horizon_of(self.trajectory)
         n = min(max_poses - 1, max(1, int(math.ceil(H / dt_s))))
         return np.linspace(0.0, H, n + 1)
+
+
+class PlanSchedule:
+    """Plans taking over from one another: plan i (origin o_i, o_i < o_(i+1)) is in
+    force on (o_i, o_(i+1)], the first one also at and before its origin, the last one
+    from its origin on.
+
+    The planner starts a new plan at the end of the last horizon it has published,
+    from the plan in force's full reference state there (p, v, a, j, yaw and its
+    rates), so every setpoint already sent stays valid and the switch is continuous
+    in those. The setpoint *at* a switch time is still the old plan's (the new plan
+    starts from the same flat state, so only snap-dependent terms could differ), which
+    keeps overlapping horizons bit-identical.
+
+    The setpoint at t is a pure function of (plans, origins); times are integer ns on
+    each plan's grid (o_i + k dt_i; o_(i+1) is on plan i's grid, being a horizon end)."""
+
+    def __init__(self, first: Plan):
+        self.plans: list[Plan] = [first]
+
+    @property
+    def latest(self) -> Plan:
+        return self.plans[-1]
+
+    def append(self, plan: Plan):
+        if plan.origin_ns <= self.latest.origin_ns:
+            raise ValueError(f'a new plan must start after the latest one '
+                             f'({self.latest.origin_ns} ns), got {plan.origin_ns} ns')
+        self.plans.append(plan)
+
+    def _in_force(self, t_ns: int) -> int:
+        """Index of the plan in force at t_ns (the last one with origin < t_ns)."""
+        i = len(self.plans) - 1
+        while i > 0 and self.plans[i].origin_ns >= t_ns:
+            i -= 1
+        return i
+
+    def _started(self, t_ns: int) -> Plan:
+        """The last plan with origin <= t_ns (the first one before all origins): its
+        grid continues after t_ns."""
+        i = len(self.plans) - 1
+        while i > 0 and self.plans[i].origin_ns > t_ns:
+            i -= 1
+        return self.plans[i]
+
+    def sample(self, t_ns: int) -> TrajectorySample:
+        """Flat outputs of the plan in force at t_ns (time since that plan's origin)."""
+        return self.plans[self._in_force(t_ns)].sample(t_ns)
+
+    def setpoint(self, t_ns: int) -> Setpoint:
+        return self.plans[self._in_force(t_ns)].setpoint(t_ns)
+
+    def grid_floor(self, t_ns: int) -> int:
+        """Latest grid time <= t_ns (the first plan's origin before it)."""
+        return self._started(t_ns).grid_floor(t_ns)
+
+    def stamp_ns(self, t_ns: int) -> int:
+        """Header stamp of a horizon starting at t_ns: the origin of the latest plan
+        started by then (offsets from it are >= 0)."""
+        return self._started(t_ns).origin_ns
+
+    def horizon(self, t_start_ns: int, n: int) -> tuple[list[int], list[Setpoint]]:
+        """n grid times from t_start_ns (a grid time) and their setpoints; the spacing is
+        that of the plan whose grid continues at each time."""
+        times = [int(t_start_ns)]
+        for _ in range(n - 1):
+            times.append(times[-1] + self._started(times[-1]).dt_ns)
+        idx = [self._in_force(t) for t in times]
+        out: list[Setpoint | None] = [None] * n
+        for i in sorted(set(idx)):
+            sel = [k for k in range(n) if idx[k] == i]
+            for k, sp in zip(sel, self.plans[i].setpoints([times[k] for k in sel])):
+                out[k] = sp
+        return times, out
+
+    def forget_before(self, t_ns: int):
+        """No horizon will start before t_ns: drop the plans no longer in force then
+        and cached setpoints before it."""
+        while len(self.plans) > 1 and self.plans[1].origin_ns < t_ns:
+            del self.plans[0]
+        for p in self.plans:
+            p.forget_before(t_ns)
 
 
 # ---------------------------------------------------------------------------

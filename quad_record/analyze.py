@@ -69,7 +69,8 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from quad_core.frames import EULER_GIMBAL_LOCK_TOL, enu_to_ned
+from quad_core.frames import (enu_to_ned, quat_angles_between, quats_normalize,
+                              quats_to_dcms, quats_to_yaw, wrap_angles)
 from quad_core.types import Setpoint, VehicleState
 from quad_record.reader import (ChannelInfo, Progress, RawMessage, Recording, RecordingError,
                                 import_message_type)
@@ -438,54 +439,14 @@ class FastDecoder:
 # ---------------------------------------------------------------------------
 # batch forms of quad_core.frames functions (rows of quaternions [w, x, y, z])
 # ---------------------------------------------------------------------------
-# The same formulas as quad_core.frames.quat_to_dcm / quat_angle_between / quat_to_yaw /
-# wrap_angle, vectorised over N rows for the analysis throughput; test_analyze checks
-# them against quad_core.frames on random and gimbal-lock attitudes.
+# They live in quad_core.frames (one place for frame math; tested there against the
+# scalar functions). The batch_* names stay for existing importers.
 
-def batch_quat_normalize(Q: np.ndarray) -> np.ndarray:
-    return Q / np.linalg.norm(Q, axis=1, keepdims=True)
-
-
-def batch_quat_to_dcm(Q: np.ndarray) -> np.ndarray:
-    """(N, 4) unit q_a_b -> (N, 3, 3) R_a_b (quad_core.frames.quat_to_dcm per row)."""
-    w, x, y, z = Q[:, 0], Q[:, 1], Q[:, 2], Q[:, 3]
-    R = np.empty((len(Q), 3, 3))
-    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    R[:, 0, 1] = 2 * (x * y - w * z)
-    R[:, 0, 2] = 2 * (x * z + w * y)
-    R[:, 1, 0] = 2 * (x * y + w * z)
-    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    R[:, 1, 2] = 2 * (y * z - w * x)
-    R[:, 2, 0] = 2 * (x * z - w * y)
-    R[:, 2, 1] = 2 * (y * z + w * x)
-    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
-
-
-def batch_quat_angle_between(Q1: np.ndarray, Q2: np.ndarray) -> np.ndarray:
-    """Rotation angle [rad] between rows of two attitude arrays: 2 atan2(|vec(q1* q2)|,
-    |w(q1* q2)|) (quad_core.frames.quat_angle_between per row)."""
-    w1, v1 = Q1[:, 0], -Q1[:, 1:4]          # conjugate of q1
-    w2, v2 = Q2[:, 0], Q2[:, 1:4]
-    w = w1 * w2 - np.sum(v1 * v2, axis=1)
-    v = w1[:, None] * v2 + w2[:, None] * v1 + np.cross(v1, v2)
-    return 2.0 * np.arctan2(np.linalg.norm(v, axis=1), np.abs(w))
-
-
-def batch_quat_to_yaw(Q: np.ndarray) -> np.ndarray:
-    """ZYX yaw [rad] of rows of q_a_b (quad_core.frames.quat_to_yaw per row, including its
-    gimbal-lock rule: roll = 0, yaw = atan2(-r01, r11))."""
-    R = batch_quat_to_dcm(Q)
-    yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
-    lock = np.hypot(R[:, 0, 0], R[:, 1, 0]) < EULER_GIMBAL_LOCK_TOL
-    if lock.any():
-        yaw[lock] = np.arctan2(-R[lock, 0, 1], R[lock, 1, 1])
-    return yaw
-
-
-def batch_wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angles [rad] wrapped to [-pi, pi) (quad_core.frames.wrap_angle per element)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+batch_quat_normalize = quats_normalize
+batch_quat_to_dcm = quats_to_dcms
+batch_quat_angle_between = quat_angles_between
+batch_quat_to_yaw = quats_to_yaw
+batch_wrap_angle = wrap_angles
 
 
 # ---------------------------------------------------------------------------
@@ -855,14 +816,14 @@ class TrackingMonitor:
         Rf = np.array(self._ref_b, dtype=float)
         t_ns = [r[0] for r in self._odom_b]
         self._odom_b, self._ref_b = [], []
-        q = batch_quat_normalize(O[:, 4:8])
-        qd = batch_quat_normalize(Rf[:, 9:13])
-        R = batch_quat_to_dcm(q)
+        q = quats_normalize(O[:, 4:8])
+        qd = quats_normalize(Rf[:, 9:13])
+        R = quats_to_dcms(q)
         v_ned = np.einsum('nij,nj->ni', R, O[:, 8:11])
         e_p = O[:, 1:4] - Rf[:, 0:3]
         e_v = v_ned - Rf[:, 3:6]
-        e_att = batch_quat_angle_between(q, qd)
-        e_yaw = batch_wrap_angle(batch_quat_to_yaw(q) - Rf[:, 13])
+        e_att = quat_angles_between(q, qd)
+        e_yaw = wrap_angles(quats_to_yaw(q) - Rf[:, 13])
         self.e_p.add_batch(e_p, t_ns)
         self.e_v.add_batch(e_v, t_ns)
         self.e_att.add_batch(e_att[:, None], t_ns)
@@ -1014,8 +975,8 @@ class GroundMonitor:
         """A batch of ODOM rows (float array) with their integer stamps."""
         if not len(O):
             return
-        q = batch_quat_normalize(O[:, 4:8])
-        R = batch_quat_to_dcm(q)
+        q = quats_normalize(O[:, 4:8])
+        R = quats_to_dcms(q)
         vz = np.einsum('nj,nj->n', R[:, 2, :], O[:, 8:11])
         tilt = np.arccos(np.clip(R[:, 2, 2], -1.0, 1.0))
         z = O[:, 3]

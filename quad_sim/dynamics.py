@@ -72,7 +72,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from quad_core.constants import GRAVITY_MPS2
-from quad_core.frames import check_vector
+from quad_core.frames import check_vector, quat_to_dcm_rows, yaw_to_quat, yaws_to_quats
 from quad_core.types import MotorCommand, VehicleState
 from quad_core.vehicle import VehicleParams
 from quad_sim.wind import GustConfig, GustField
@@ -237,22 +237,26 @@ def _model_constants(vehicle: VehicleParams, config: DynamicsConfig) -> dict:
         J=J, Ji=Ji, rotors=rotors)
 
 
-def _make_rhs(C: dict):
-    """Return rhs(x, W, wn, we, wd) -> 13-tuple: time derivative of
-    x = (p_ned, v_frd, q_ned_frd, omega_frd) for rotor speeds W (4 floats) and
-    wind (wn, we, wd) in NED [m/s] (equations: module docstring)."""
-    inv_m, g, kf, kd, kz = C['inv_m'], C['g'], C['kf'], C['kd'], C['kz']
+def _make_wrench(C: dict):
+    """Return wrench(x, W, wn, we, wd) -> 15-tuple (r00, r01, r02, r10, r11, r12, r20,
+    r21, r22, Fx, Fy, Fz, Mx, My, Mz): R_ned_frd of x's q / |q| (row by row) and the
+    non-gravitational force F_frd [N] and moment M_frd [N m] about the CoM (thrust,
+    rotor reaction torques, rotor drag, body drag; module docstring) for
+    x = (p_ned, v_frd, q_ned_frd, omega_frd, ...), rotor speeds W (4 floats) [rad/s]
+    and wind (wn, we, wd) in NED [m/s]. The one force model: the RK4 derivative
+    (:func:`_make_rhs`) and the accelerometer (F / m,
+    :meth:`QuadDynamics.specific_force_flat`) both use it."""
+    kf, kd, kz = C['kf'], C['kd'], C['kz']
     rotor_drag, body_drag = C['rotor_drag'], C['body_drag']
     cx, cy, cz = C['cx'], C['cy'], C['cz']
-    (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = C['J']
-    (I00, I01, I02), (I10, I11, I12), (I20, I21, I22) = C['Ji']
     rotors = C['rotors']
     sqrt = math.sqrt
 
-    def rhs(x, W, wn, we, wd):
+    def wrench(x, W, wn, we, wd):
         vx, vy, vz, qw, qx, qy, qz, ox, oy, oz = x[3:13]
         # R_ned_frd of q / |q| (homogeneous form: a rotation even for the slightly
-        # non-unit q of the RK4 stages).
+        # non-unit q of the RK4 stages; for the unit formula see
+        # quad_core.frames.quat_to_dcm_rows).
         s = 2.0 / (qw * qw + qx * qx + qy * qy + qz * qz)
         xx = qx * qx * s
         yy = qy * qy * s
@@ -306,6 +310,24 @@ def _make_rhs(C: dict):
             Fx -= n * cx * ax
             Fy -= n * cy * ay
             Fz -= n * cz * az
+        return r00, r01, r02, r10, r11, r12, r20, r21, r22, Fx, Fy, Fz, Mx, My, Mz
+
+    return wrench
+
+
+def _make_rhs(C: dict, wrench):
+    """Return rhs(x, W, wn, we, wd) -> 13-tuple: time derivative of
+    x = (p_ned, v_frd, q_ned_frd, omega_frd) for rotor speeds W (4 floats) and
+    wind (wn, we, wd) in NED [m/s] (equations: module docstring), with the forces
+    and moments of ``wrench`` (:func:`_make_wrench`)."""
+    inv_m, g = C['inv_m'], C['g']
+    (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = C['J']
+    (I00, I01, I02), (I10, I11, I12), (I20, I21, I22) = C['Ji']
+
+    def rhs(x, W, wn, we, wd):
+        (r00, r01, r02, r10, r11, r12, r20, r21, r22,
+         Fx, Fy, Fz, Mx, My, Mz) = wrench(x, W, wn, we, wd)
+        vx, vy, vz, qw, qx, qy, qz, ox, oy, oz = x[3:13]
         # Newton (transport theorem): v_dot = F/m + R^T g - omega x v
         dvx = Fx * inv_m + g * r20 - (oy * vz - oz * vy)
         dvy = Fy * inv_m + g * r21 - (oz * vx - ox * vz)
@@ -334,10 +356,8 @@ def _make_rhs(C: dict):
 
 def _level_keep_yaw(qw, qx, qy, qz):
     """Level attitude with the heading of q: yaw = atan2(R10, R00)."""
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    h = 0.5 * math.atan2(r10, r00)
-    return math.cos(h), 0.0, 0.0, math.sin(h)
+    (r00, _, _), (r10, _, _), _ = quat_to_dcm_rows(qw, qx, qy, qz)
+    return tuple(yaw_to_quat(math.atan2(r10, r00)).tolist())
 
 
 class _MotorLag:
@@ -397,7 +417,8 @@ class QuadDynamics:
         self.vehicle = vehicle
         self.config = config
         self._C = _model_constants(vehicle, config)
-        self._rhs = _make_rhs(self._C)
+        self._wrench = _make_wrench(self._C)
+        self._rhs = _make_rhs(self._C, self._wrench)
         self._lag = _MotorLag(vehicle)
         self._wind = _Wind(config)
         self._wmin = float(vehicle.rotor_speed_min_radps)
@@ -458,25 +479,31 @@ class QuadDynamics:
 
     def specific_force_frd(self, state: VehicleState, cmd: MotorCommand) -> np.ndarray:
         """Accelerometer reading at the CoM [m/s^2, FRD]: (total force - gravity)/m,
-        i.e. a - R^T g. In contact with the ground (the rest condition of the
-        module docstring) the vehicle does not accelerate: -R^T g_ned. Rotor speeds
-        are the state's (the command's with motor_lag=False)."""
-        s = _flat_from_state(state)
-        W = s[13:17] if self.config.motor_lag else self._clamp(_cmd_list(cmd))
-        k = self._rhs(s, W, *self._wind(self.time_s))
-        g = self._C['g']
-        r20, r21, r22 = _third_row(s)
-        if self.config.ground and s[2] >= 0.0 and _resting(s, k):
-            return np.array([-g * r20, -g * r21, -g * r22])
-        vx, vy, vz, ox, oy, oz = s[3], s[4], s[5], s[10], s[11], s[12]
-        return np.array([k[3] + (oy * vz - oz * vy) - g * r20,
-                         k[4] + (oz * vx - ox * vz) - g * r21,
-                         k[5] + (ox * vy - oy * vx) - g * r22])
+        i.e. a - R^T g = F / m with F the non-gravitational force of the model. In
+        contact with the ground (the rest condition of the module docstring) the
+        vehicle does not accelerate: -R^T g_ned. Rotor speeds are the state's (the
+        command's with motor_lag=False). Validated entry point of
+        :meth:`specific_force_flat`."""
+        return np.array(self.specific_force_flat(_flat_from_state(state), _cmd_list(cmd)))
 
     # -- fast path -----------------------------------------------------------
     def _clamp(self, c):
         lo, hi = self._wmin, self._wmax
         return [lo if ci < lo else hi if ci > hi else ci for ci in c]
+
+    def specific_force_flat(self, s, c) -> tuple:
+        """:meth:`specific_force_frd` on a flat state s (17 floats, layout in the module
+        docstring) with commanded rotor speeds c (4 floats) [rad/s], at time_s; returns
+        3 floats [m/s^2, FRD]. No validation (the simulator's per-step IMU)."""
+        W = s[13:17] if self.config.motor_lag else self._clamp(c)
+        wind = self._wind(self.time_s)
+        if self.config.ground and s[2] >= 0.0 and _resting(s, self._rhs(s, W, *wind)):
+            g = self._C['g']
+            r20, r21, r22 = _third_row(s)
+            return -g * r20, -g * r21, -g * r22
+        F = self._wrench(s, W, *wind)
+        inv_m = self._C['inv_m']
+        return F[9] * inv_m, F[10] * inv_m, F[11] * inv_m
 
     def step_flat(self, s, c, dt: float) -> list:
         """One step on a flat state (17 floats, layout in the module docstring)
@@ -543,9 +570,7 @@ class QuadDynamics:
 
 def _third_row(s):
     """Third row of R_ned_frd (body components of NED down) of a unit q in s[6:10]."""
-    qw, qx, qy, qz = s[6:10]
-    return (2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx),
-            1.0 - 2.0 * (qx * qx + qy * qy))
+    return quat_to_dcm_rows(*s[6:10])[2]
 
 
 def _resting(s, k):
@@ -763,10 +788,7 @@ class BatchDynamics:
             self.touchdown = np.zeros(N, dtype=bool)
             return out
         # Resting vehicles (start of step, same test as the scalar _resting).
-        qw, qx, qy, qz = x[6:10]
-        r20 = 2.0 * (qx * qz - qw * qy)
-        r21 = 2.0 * (qy * qz + qw * qx)
-        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        r20, r21, r22 = quat_to_dcm_rows(*x[6:10])[2]
         vx, vy, vz, ox, oy, oz = x[3], x[4], x[5], x[10], x[11], x[12]
         v_down = r20 * vx + r21 * vy + r22 * vz
         a_down = (r20 * (k1[3] + (oy * vz - oz * vy)) + r21 * (k1[4] + (oz * vx - ox * vz))
@@ -780,17 +802,12 @@ class BatchDynamics:
         touch = ~rest & (out[:, 2] > 0.0)
         if np.any(touch):
             T = out[touch]
-            qw, qx, qy, qz = T[:, 6], T[:, 7], T[:, 8], T[:, 9]
-            r20 = 2.0 * (qx * qz - qw * qy)
-            r21 = 2.0 * (qy * qz + qw * qx)
-            r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+            (r00, _, _), (r10, _, _), (r20, r21, r22) = quat_to_dcm_rows(
+                T[:, 6], T[:, 7], T[:, 8], T[:, 9])
             vd = r20 * T[:, 3] + r21 * T[:, 4] + r22 * T[:, 5]
             tilt = np.arccos(np.clip(r22, -1.0, 1.0))
             crash = (vd > cfg.crash_speed_mps) | (tilt > cfg.crash_tilt_rad)
-            r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-            r10 = 2.0 * (qx * qy + qw * qz)
-            hh = 0.5 * np.arctan2(r10, r00)
-            level = np.stack([np.cos(hh), np.zeros_like(hh), np.zeros_like(hh), np.sin(hh)], 1)
+            level = yaws_to_quats(np.arctan2(r10, r00))
             T[:, 6:10] = np.where(crash[:, None], T[:, 6:10], level)
             T[:, 2:6] = 0.0
             T[:, 10:13] = 0.0

@@ -19,8 +19,8 @@ prefixed with the ``frame_prefix`` parameter, e.g. ``uav1/``):
   reset (it must stay monotonic for /clock users): in lockstep the reset state is
   published at the next control step t_{k+1}.
 
-QoS: quad_ros.qos (state streams reliable keep-last 100, commands reliable
-keep-last 10, /clock reliable keep-last 1).
+QoS: quad_ros.qos (state streams reliable keep-last 1000, commands reliable
+keep-last 10, /clock reliable keep-last 1000).
 
 Modes (``mode``, read-only)
 ---------------------------

@@ -255,7 +255,12 @@ class Probe:
         self.msgs: dict[str, list] = {}
         self.logs: list[tuple[float, str, str]] = []
         self._subs = {}
-        self.node.create_subscription(Log, '/rosout', self._on_log, QoSProfile(depth=1000))
+        # rcl's rosout publishers are transient-local (depth 1000, 10 s lifespan): asking
+        # for it too, the probe also gets what a node logged before the probe matched it
+        from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+        self.node.create_subscription(Log, '/rosout', self._on_log, QoSProfile(
+            depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)

@@ -705,7 +705,7 @@ def test_qos_profiles_and_clock_compatibility(ros_env):
     from rclpy.qos import (DurabilityPolicy, QoSCompatibility, ReliabilityPolicy,
                            qos_check_compatible)
     from quad_ros import qos
-    assert qos.STATE_QOS.reliability == ReliabilityPolicy.RELIABLE and qos.STATE_QOS.depth == 100
+    assert qos.STATE_QOS.reliability == ReliabilityPolicy.RELIABLE and qos.STATE_QOS.depth == 1000
     assert qos.COMMAND_QOS.reliability == ReliabilityPolicy.RELIABLE
     assert qos.PLAN_QOS.durability == DurabilityPolicy.TRANSIENT_LOCAL and qos.PLAN_QOS.depth == 1
     # What rclpy's own TimeSource subscribes /clock with, read from a live node.

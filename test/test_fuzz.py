@@ -35,8 +35,9 @@ so far]', on /rosout); after the fuzz the test waits out the throttle period and
 one more message of each kind, whose log line then carries the total.
 
 Then two phases with *well-formed* but hostile messages (horizons stamped 100 s in the
-past / future, odometry stamped 3 s in the past / 1e6 s in the future), which validation
-alone cannot reject: xfail where they currently disturb the flight.
+past / future, one per step for 300 steps; two odometry messages stamped 3 s in the past
+and 1e6 s in the future), which validation alone cannot reject: xfail where they
+currently disturb the flight.
 
 Runtime: ~60 s wall on 2 loaded cores (QUAD_FUZZ_N scales the number of messages).
 """
@@ -425,9 +426,15 @@ def _at(fz, p_ned, tol_m=0.01):
     return pred
 
 
-def _stale_horizons(fz):
-    """24 well-formed horizons stamped 100+ s in the past / future, 1 m off."""
-    for i in range(24):
+def _stale_horizons(fz, n_steps: int = 300):
+    """Well-formed horizons stamped 100+ s in the past / future and 1 m off, one per
+    simulator step for n_steps steps (paced, so none is lost in the controller's 10-deep
+    queue: the planner's own horizon, one per 125 steps, is always followed by more than
+    8 of them)."""
+    last = fz.latest_sim_ns()
+    t_end = last + n_steps * DT_NS
+    i = 0
+    while last < t_end:
         m = decode('/setpoint', fz.small_setpoint())
         t0 = m.header.stamp.sec * NS + m.header.stamp.nanosec
         t_new = max(0, t0 - (100 + i) * NS) if i % 2 else t0 + (100 + i) * NS
@@ -435,6 +442,11 @@ def _stale_horizons(fz):
         for pt in m.points:
             pt.transforms[0].translation.x += 1.0       # 1 m off: must never be flown
         fz.publish('setpoint', m, [])
+        i += 1
+        now = fz.wait_step(last, timeout_s=2.0)
+        if now == last and not all(p.alive() for p in fz.w.procs.values()):
+            break
+        last = now
 
 
 def _stale_odometry(fz):
@@ -543,8 +555,6 @@ def fuzzed(tmp_path_factory):
                                      30)
         fz.mark('stale_horizons')
         _stale_horizons(fz)
-        t = fz.latest_sim_ns()
-        _soft_wait(fz, lambda: fz.latest_sim_ns() > t + NS // 2, 30)
         fz.mark('stale_horizons_end')
         fz.alive_at_end = [p.name for p in w.procs.values() if p.alive()]
         fz.codes = w.stop(['sim', 'planner', 'controller', 'recorder'])

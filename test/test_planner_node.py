@@ -30,7 +30,8 @@ from rcl_interfaces.srv import SetParameters  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from trajectory_msgs.msg import MultiDOFJointTrajectory  # noqa: E402
 
-from quad_core.frames import ned_to_enu, quat_enu_flu_to_ned_frd, quat_to_yaw  # noqa: E402
+from quad_core.frames import (ned_to_enu, quat_enu_flu_to_ned_frd, quat_to_yaw,  # noqa: E402
+                              wrap_angle)
 from quad_core.types import VehicleState  # noqa: E402
 from quad_core.vehicle import load_vehicle  # noqa: E402
 from quad_planner.flatness import flat_to_setpoint  # noqa: E402
@@ -337,6 +338,195 @@ def test_goal_pose_replans_and_bad_goals_are_rejected(ros_env, peer, procs):
     peer.goal_pub.publish(_goal('uav1/map_ned', [0.0, 0.0, -1.5]))
     assert peer.spin_until(lambda: len(paths) == 3, 20.0)
     np.testing.assert_allclose(_poses_enu(paths[2])[-1], [0.0, 0.0, 1.5], atol=1e-9)
+
+
+# ---------------------------------------------------------------------------
+# lockstep corner cases: a controller starting late, goals taking over mid-flight
+# ---------------------------------------------------------------------------
+
+_FLAT_VECTORS = ('p_ned_m', 'v_ned_mps', 'a_ned_mps2', 'j_ned_mps3', 's_ned_mps4')
+_SP_VECTORS = ('q_ned_frd_des', 'omega_frd_des_radps', 'alpha_frd_des_radps2', 'torque_frd_nm')
+
+
+def _same_setpoint(a, b) -> bool:
+    """Bit-identical setpoints (flat.t_s aside: on decode it is the offset from each
+    message's own stamp)."""
+    fa, fb = a.flat, b.flat
+    return (all(np.array_equal(getattr(fa, n), getattr(fb, n)) for n in _FLAT_VECTORS)
+            and (fa.yaw_rad, fa.yaw_rate_radps, fa.yaw_acc_radps2)
+            == (fb.yaw_rad, fb.yaw_rate_radps, fb.yaw_acc_radps2)
+            and all(np.array_equal(getattr(a, n), getattr(b, n)) for n in _SP_VECTORS)
+            and a.thrust_n == b.thrust_n)
+
+
+def _decode_all(msgs) -> list:
+    return [conversions.trajectory_to_setpoints(m, VEHICLE) for m in msgs]
+
+
+def _union_of_horizons(decoded) -> dict:
+    """{t_ns: Setpoint} over every horizon in arrival order; asserts that each time
+    present in several horizons has bit-identical setpoints in all of them (so the
+    setpoint a controller uses at t does not depend on which horizon it holds)."""
+    union: dict = {}
+    for i, d in enumerate(decoded):
+        for t, sp in zip(d.times_ns, d.setpoints):
+            if t in union:
+                assert _same_setpoint(union[t], sp), \
+                    f'horizon {i} (stamp {d.stamp_ns} ns) changes the setpoint at t = {t} ns'
+            else:
+                union[t] = sp
+    return union
+
+
+def _angle(q1, q2) -> float:
+    return 2.0 * math.acos(min(1.0, abs(float(np.dot(q1, q2)))))
+
+
+def _step_defects(sps, dt_s: float) -> dict:
+    """Per consecutive pair of setpoints dt_s apart: name -> (largest defect, bound).
+
+    Taylor / trapezoid bounds of a reference continuous in p, v, a, j and yaw, yaw rate
+    (snap may jump at a switch): |dp - dt (v0 + v1) / 2| <= dt^3 / 12 max|j|,
+    |dv - dt (a0 + a1) / 2| <= dt^3 / 12 max|s|, |da - dt j0| <= dt^2 / 2 max|s|,
+    |dj| <= dt max|s|, |dyaw - dt yaw_rate0| <= dt^2 / 2 max|yaw_acc|, the attitude turn
+    <= dt max|omega|; per component (sqrt(3) for the norm), maxima over the samples with
+    a 1.5x margin (the maxima between samples), plus 1e-9 for rounding."""
+    f = [s.flat for s in sps]
+    P, V, A, J, S = (np.array([getattr(x, n) for x in f]) for n in _FLAT_VECTORS)
+    Y = np.array([x.yaw_rad for x in f])
+    Yd = np.array([x.yaw_rate_radps for x in f])
+    Ydd = np.array([x.yaw_acc_radps2 for x in f])
+    W = np.array([s.omega_frd_des_radps for s in sps])
+    q = [s.q_ned_frd_des for s in sps]
+    r3 = math.sqrt(3.0)
+    jb = 1.5 * np.max(np.abs(J)) + 1e-3
+    sb = 1.5 * np.max(np.abs(S)) + 1e-3
+    yb = 1.5 * np.max(np.abs(Ydd)) + 1e-3
+    wb = 1.5 * np.max(np.linalg.norm(W, axis=1)) + 1e-3
+    n = np.linalg.norm
+    dyaw = np.array([wrap_angle(y) for y in np.diff(Y)])
+    d = {
+        'p': (n(np.diff(P, axis=0) - dt_s * (V[:-1] + V[1:]) / 2, axis=1),
+              r3 * dt_s ** 3 / 12 * jb),
+        'v': (n(np.diff(V, axis=0) - dt_s * (A[:-1] + A[1:]) / 2, axis=1),
+              r3 * dt_s ** 3 / 12 * sb),
+        'a': (n(np.diff(A, axis=0) - dt_s * J[:-1], axis=1), r3 * dt_s ** 2 / 2 * sb),
+        'j': (n(np.diff(J, axis=0), axis=1), r3 * dt_s * sb),
+        'yaw': (np.abs(dyaw - dt_s * Yd[:-1]), dt_s ** 2 / 2 * yb),
+        'yaw_rate': (np.abs(np.diff(Yd)), dt_s * yb),
+        'attitude': (np.array([_angle(a, b) for a, b in zip(q, q[1:])]), dt_s * wb),
+    }
+    return {k: (float(np.max(v)), float(b) + 1e-9) for k, (v, b) in d.items()}
+
+
+def _covering(decoded, t_ns):
+    """The setpoint at grid time t_ns of the most recently received horizon holding it."""
+    for d in reversed(decoded):
+        if d.times_ns[0] <= t_ns <= d.times_ns[-1]:
+            i = (t_ns - d.times_ns[0]) // DT_NS
+            if d.times_ns[i] == t_ns:
+                return d.setpoints[i]
+    return None
+
+
+def test_repeated_odometry_serves_a_subscriber_that_starts_late(ros_env, peer, procs):
+    """A controller starting after the planner sent the horizon covering t = 0 gets one
+    when the simulator re-sends that state (it does for a new subscriber and every
+    0.2 s while waiting) -- not only after its startup_wait_timeout (10 s)."""
+    procs.append(Proc(ros_env, {'trajectory': 'hover'}))
+    peer.connected()
+    peer.odom([0.0, 0.0, -1.0], 0)
+    first = conversions.trajectory_to_setpoints(peer.wait_horizon(lambda h: _stamp(h) == 0),
+                                                VEHICLE)
+    late: list = []
+    sub = peer.node.create_subscription(MultiDOFJointTrajectory, 'setpoint', late.append,
+                                        qos.SETPOINT_QOS)
+    assert peer.spin_until(lambda: sub.get_publisher_count() >= 1, 10.0)
+
+    def served():
+        return _covering(_decode_all(late), 0) is not None
+
+    t_wall = time.monotonic()
+    ok = False
+    while not ok and time.monotonic() - t_wall < 3.0:     # the simulator's re-send
+        peer.odom([0.0, 0.0, -1.0], 0)
+        ok = peer.spin_until(served, 0.2)
+    assert ok, 'a late subscriber got no horizon covering t = 0 after 3 s of re-sent odometry'
+    print(f'late subscriber served after {time.monotonic() - t_wall:.3f} s (wall)')
+    # the same horizon again, bit for bit (a pure function of (plan, t))
+    d = [x for x in _decode_all(late) if x.times_ns[0] == 0][0]
+    assert d.stamp_ns == first.stamp_ns and d.offsets_ns == first.offsets_ns
+    assert all(_same_setpoint(a, b) for a, b in zip(d.setpoints, first.setpoints))
+    _union_of_horizons(_decode_all(peer.horizons))
+
+
+def test_goal_mid_flight_takes_over_continuously(ros_env, peer, procs):
+    """The test plays the simulator and a controller (each odom_ned answered from the
+    most recently received horizon covering it, as quad_control.node does; the
+    controller never waits for the planner while it holds a covering horizon). A goal
+    sent while flying a circle: every horizon agrees with every earlier one wherever
+    they overlap, and the union of all horizons is continuous in p, v, a, j, yaw and
+    attitude (Taylor bounds, :func:`_step_defects`), through the switch to the new plan."""
+    center, r = [0.0, 0.0, -1.0], 1.0
+    procs.append(Proc(ros_env, {'trajectory': 'circle', 'center': center, 'radius_m': r,
+                                'speed_mps': 1.0, 'ramp_s': 1.0}))
+    paths = peer.subscribe_path()
+    peer.connected()
+    assert peer.spin_until(lambda: peer.goal_pub.get_subscription_count() >= 1, 10.0)
+    circle = Circle(center, r, speed_mps=1.0, ramp_s=1.0)
+    goal = np.array([0.5, -0.5, -1.5])
+    k_goal, n_steps = 400, 1100
+    decoded: list = []
+    seen: dict = {}
+    p = circle.sample(0.0).p_ned_m
+    for k in range(n_steps):
+        t = k * DT_NS
+        peer.odom(p, t)
+        if k == k_goal:
+            peer.goal_pub.publish(_goal('map_ned', goal))
+        peer.ex.spin_once(timeout_sec=0.0)        # take what has arrived, do not wait
+
+        def have():
+            decoded.extend(_decode_all(peer.horizons[len(decoded):]))
+            return _covering(decoded, t) is not None
+        assert peer.spin_until(have, 20.0), f'no horizon covering t = {t} ns'
+        seen[t] = _covering(decoded, t)
+        p = seen[t].flat.p_ned_m
+    assert peer.spin_until(lambda: len(paths) >= 2, 10.0)
+    decoded.extend(_decode_all(peer.horizons[len(decoded):]))
+
+    # what the controller flew: the transient at the switch (printed for the report)
+    times = sorted(seen)
+    used = _step_defects([seen[t] for t in times], DT_NS / 1e9)
+    print('controller-used setpoints, largest step defect / bound: ' +
+          ', '.join(f'{k} {v:.3g} / {b:.3g}' for k, (v, b) in used.items()))
+    for k, (v, b) in used.items():
+        assert v <= b, f'{k} jumps by {v:.3g} (bound {b:.3g}) in the setpoints used'
+
+    # all horizons agree where they overlap; their union is continuous
+    union = _union_of_horizons(decoded)
+    ut = sorted(union)
+    assert np.all(np.diff(ut) == DT_NS)
+    for k, (v, b) in _step_defects([union[t] for t in ut], DT_NS / 1e9).items():
+        assert v <= b, f'{k} jumps by {v:.3g} (bound {b:.3g}) in the union of horizons'
+
+    # the switch: the new plan starts where the horizons sent before it end, from the
+    # old plan's reference state there
+    t_s = _stamp(paths[1])
+    i_new = next(i for i, d in enumerate(decoded) if d.stamp_ns == t_s)
+    assert max(d.times_ns[-1] for d in decoded[:i_new]) == t_s
+    assert k_goal * DT_NS < t_s < times[-1] - 500_000_000
+    P = _poses_enu(paths[1])
+    np.testing.assert_allclose(P[0], ned_to_enu(union[t_s].flat.p_ned_m), atol=1e-9)
+    np.testing.assert_allclose(P[-1], ned_to_enu(goal), atol=1e-9)
+    # before the switch the circle, after it the goal plan (it left the circle, heading in)
+    for t in (t_s - 100 * DT_NS, t_s):
+        np.testing.assert_allclose(union[t].flat.p_ned_m, circle.sample(t / 1e9).p_ned_m,
+                                   atol=1e-9)
+    t_end = times[-1]
+    assert np.linalg.norm(seen[t_end].flat.p_ned_m - circle.sample(t_end / 1e9).p_ned_m) > 0.05
+    assert (np.linalg.norm(seen[t_end].flat.p_ned_m - goal)
+            < np.linalg.norm(union[t_s].flat.p_ned_m - goal))
 
 
 def test_bad_parameters_exit_with_one_line(ros_env, tmp_path):

@@ -1,0 +1,486 @@
+"""Issue 9, faults: processes killed mid-flight, restarted, started in any order, a full
+disk under the recorder.
+
+Graph A (lockstep hover, one module-scoped run shared by most checks; the fixture flies
+and injects the faults, recording what happened, the tests judge):
+
+1. start order controller -> planner -> three recorders -> simulator;
+2. kill -9 a recorder; the rest flies on; a new recorder started mid-flight gets the
+   latched plan (/planned_path, transient local) it never saw published;
+3. kill -9 the planner: the controller holds, lockstep goes on without a failsafe; a
+   restarted planner takes over;
+4. kill -9 the controller: the simulator's failsafe within failsafe_timeout_s (wall time,
+   measured from the kill to the /rosout line); a restarted controller resynchronises
+   the lockstep and the vehicle is back at the hover point;
+5. a recorder writing (uncompressed) to a 1 MB tmpfs fills it: it says so, stops with status 1, and
+   the flight goes on;
+6. stop: simulator first, then one recorder by SIGINT and one by SIGTERM: both files
+   complete (summary present) with every state and command the probe saw in their span.
+
+The killed recorder's file must still open (non-seeking reader), with everything the
+probe saw up to one second (wall) before the kill.
+
+Graph B (realtime mode): kill -9 the controller, failsafe within the timeout, restart,
+'failsafe ended' and back at the hover point. Graph C (lockstep, simulator first,
+planner last): the flight starts and a late probe gets the latched plan.
+
+The simulator's failsafe steps at real_time_factor x real time; 0.05 here (graph A) and
+realtime mode at 0.1 (graph B), so the vehicle falls only some cm while a controller
+restarts (about 2-4 s of wall time on a loaded machine).
+Runtime: ~100 s wall for the module.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from helpers_ros import (NS, WAIT_S, World, cdr_stamp_ns, exe, latched, node_argv,
+                         odometry_floats, reliable)
+
+DT_NS = 2_000_000
+HOVER_NED = np.array([0.0, 0.0, -1.0])
+FAILSAFE_S = 0.5
+RECORDED = ['/odom_ned', '/motor_speeds', '/setpoint', '/planned_path', '/clock']
+
+
+def recorder_argv(out: Path, *extra, name: str | None = None) -> list:
+    """The recorder on RECORDED into ``out``; node name = the file's stem (unique)."""
+    return exe('recorder') + ['--ros-args', '-r', f'__node:={name or out.stem}',
+                              '-p', f'output:={out}',
+                              '-p', 'discovery_period_s:=0.1',
+                              '-p', 'topics:=[' + ', '.join(RECORDED) + ']', *extra]
+
+
+class Faults:
+    """World + probe + what happened (wall-time marks, soft-wait outcomes)."""
+
+    def __init__(self, tmp: Path):
+        from nav_msgs.msg import Odometry, Path as PathMsg
+        from sensor_msgs.msg import JointState
+        self.tmp = tmp
+        self.w = World(tmp)
+        self.probe = self.w.probe
+        self.probe.subscribe('/odom_ned', Odometry, reliable(5000), raw=True, key='odom_ned')
+        self.probe.subscribe('/motor_speeds', JointState, reliable(5000), raw=True,
+                             key='motor_speeds')
+        self._path_cls = PathMsg
+        self.marks, self.t_ns, self.ok, self.info = {}, {}, {}, {}
+
+    def latest_ns(self) -> int:
+        with self.probe.cv:
+            m = self.probe.msgs['odom_ned']
+            return cdr_stamp_ns(m[-1][1]) if m else -1
+
+    def position(self):
+        with self.probe.cv:
+            return odometry_floats(self.probe.msgs['odom_ned'][-1][1])[1][0:3].copy()
+
+    def mark(self, name):
+        self.marks[name] = time.monotonic()
+        self.t_ns[name] = self.latest_ns()
+
+    def soft(self, name, pred, timeout_s=WAIT_S) -> bool:
+        """Wait (never failing) for pred(); records the outcome in self.ok[name]."""
+        end = time.monotonic() + timeout_s
+        ok = True
+        while not pred():
+            if time.monotonic() > end:
+                ok = False
+                break
+            time.sleep(0.02)
+        self.ok[name] = ok
+        return ok
+
+    def sim_advance(self, name, dt_s, timeout_s=WAIT_S) -> bool:
+        t = self.latest_ns()
+        return self.soft(name, lambda: self.latest_ns() >= t + int(dt_s * NS), timeout_s)
+
+    def near(self, p_ned, tol_m):
+        return lambda: np.linalg.norm(self.position() - p_ned) < tol_m
+
+    def stamps(self, key, since=None, until=None):
+        """Stack stamps the probe received (wall time in [since, until])."""
+        with self.probe.cv:
+            msgs = list(self.probe.msgs[key])
+        return {cdr_stamp_ns(b) for t, b in msgs
+                if (since is None or t >= since) and (until is None or t <= until)}
+
+    def logs(self, node=None, text='', since=0.0, until=None):
+        return [(t, n, m) for t, n, m in self.probe.logs if (node is None or n == node)
+                and text in m and t >= since and (until is None or t <= until)]
+
+
+def _recording_stamps(path, topic='/odom_ned'):
+    from quad_record.reader import Recording
+    rec = Recording(path)
+    stamps = [cdr_stamp_ns(m.data) for m in rec.messages(topics={topic})]
+    return rec, stamps
+
+
+def _mount_tmpfs(d: Path, size: str) -> str | None:
+    """Mount a tmpfs of ``size`` on d; returns None, or why it cannot be done here."""
+    d.mkdir(parents=True, exist_ok=True)
+    if os.geteuid() != 0:
+        return 'mounting a tmpfs needs root'
+    r = subprocess.run(['mount', '-t', 'tmpfs', '-o', f'size={size}', 'tmpfs', str(d)],
+                       capture_output=True, text=True)
+    return None if r.returncode == 0 else f'mount failed: {r.stderr.strip()}'
+
+
+@pytest.fixture(scope='module')
+def graph_a(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp('faults')
+    fa = Faults(tmp)
+    w, probe = fa.w, fa.probe
+    full_dir = tmp / 'full'
+    try:
+        # 1. start order: controller, planner, recorders, then the simulator
+        w.start('controller', node_argv('controller_node', 'hover'))
+        probe.wait_graph({'controller'}, procs=w.alive())
+        w.start('planner', node_argv('planner_node', 'hover'))
+        probe.wait_graph({'planner'}, procs=w.alive())
+        for name in ('rec_int', 'rec_term', 'rec_kill'):
+            w.start(name, recorder_argv(tmp / f'{name}.mcap'))
+        subs = [('/setpoint', 'controller')] + [(t, r) for r in ('rec_int', 'rec_term', 'rec_kill')
+                                                for t in ('/setpoint', '/motor_speeds')]
+        probe.wait_graph({'rec_int', 'rec_term', 'rec_kill'}, subs, procs=w.alive())
+        fa.mark('sim_start')
+        w.start('sim', node_argv('dynamics_node', 'hover', {
+            'real_time_factor': 0.05, 'failsafe_timeout_s': FAILSAFE_S}))
+        fa.soft('flying', lambda: fa.latest_ns() >= 1 * NS)
+        fa.mark('flying')
+        # a late probe subscription still gets the plan (transient local)
+        probe.subscribe('/planned_path', fa._path_cls, latched(), key='planned_path')
+        fa.soft('late_probe_plan', lambda: len(probe.msgs['planned_path']) > 0, 30)
+
+        # 2. kill -9 a recorder; a new one joins late
+        fa.mark('rec_kill')
+        w.procs['rec_kill'].kill9()
+        fa.sim_advance('after_rec_kill', 1.0)
+        w.start('rec_late', recorder_argv(tmp / 'rec_late.mcap'))
+        fa.soft('rec_late_flushed', lambda: (tmp / 'rec_late.mcap').exists() and len(
+            _safe_stamps(tmp / 'rec_late.mcap')) > 50, 60)
+        fa.mark('rec_late_ok')
+
+        # 3. kill -9 the planner, fly on, restart it
+        fa.mark('planner_kill')
+        w.procs['planner'].kill9()
+        fa.sim_advance('without_planner', 1.5)
+        fa.mark('planner_restart')
+        w.start('planner', node_argv('planner_node', 'hover'))
+        fa.soft('planner_back', lambda: probe.said('controller', 'following again',
+                                                   fa.marks['planner_restart']), 60)
+        fa.sim_advance('after_planner_back', 0.5)
+        fa.mark('planner_done')
+
+        # 4. kill -9 the controller: failsafe; restart: resync and recovery
+        fa.mark('controller_kill')
+        w.procs['controller'].kill9()
+        fa.soft('failsafe', lambda: probe.said('dynamics_node', 'failsafe',
+                                               fa.marks['controller_kill']), 30)
+        fa.info['failsafe_delay_s'] = (probe.said_at('dynamics_node', 'failsafe',
+                                                     fa.marks['controller_kill'])
+                                       or float('nan')) - fa.marks['controller_kill']
+        fa.sim_advance('failsafe_steps', 20 * DT_NS / NS, 30)
+        fa.info['z_failsafe'] = float(fa.position()[2])
+        fa.mark('controller_restart')
+        w.start('controller', node_argv('controller_node', 'hover'))
+        fa.soft('resumed', lambda: probe.said('dynamics_node', 'lockstep resumed',
+                                              fa.marks['controller_restart']), 60)
+        fa.mark('resumed')
+        fa.sim_advance('recovery_time', 2.0)
+        fa.soft('recovered', fa.near(HOVER_NED, 0.02), 60)
+        fa.mark('recovered')
+
+        # 5. disk full under a recorder
+        why = _mount_tmpfs(full_dir, '1m')
+        fa.info['mount'] = why
+        if why is None:
+            w.start('rec_full', recorder_argv(full_dir / 'full.mcap', '-p', 'compression:=none'))
+            fa.soft('rec_full_exited', lambda: not w.procs['rec_full'].alive(), 60)
+            fa.mark('rec_full_exited')
+            fa.info['rec_full_rc'] = w.procs['rec_full'].p.poll()
+            fa.sim_advance('after_rec_full', 1.0)
+            fa.mark('after_rec_full')
+
+        # 6. stop: simulator first, then the recorders (SIGINT / SIGTERM), then the rest
+        fa.mark('stop')
+        fa.alive_at_stop = sorted(n for n, p in w.procs.items() if p.alive())
+        fa.codes = {'sim': w.procs['sim'].stop()}
+        fa.mark('sim_stopped')
+        fa.codes['rec_int'] = w.procs['rec_int'].stop(signal.SIGINT)
+        fa.codes['rec_term'] = w.procs['rec_term'].stop(signal.SIGTERM)
+        fa.codes.update(w.stop(['rec_late', 'planner', 'controller']))
+        yield fa
+    finally:
+        fa.w.close()
+        subprocess.run(['umount', '-l', str(full_dir)], capture_output=True)
+
+
+def _safe_stamps(path):
+    try:
+        return _recording_stamps(path)[1]
+    except Exception:  # noqa: BLE001 - a file being written
+        return []
+
+
+def test_start_order_controller_first_then_planner_then_sim(graph_a):
+    fa = graph_a
+    assert fa.ok['flying'], 'the lockstep flight did not start'
+    a, b = fa.marks['sim_start'], fa.marks['rec_kill']
+    assert not _contiguous(fa.stamps('odom_ned', a, b))
+    assert not fa.logs('dynamics_node', 'failsafe', a, b)
+    worst = max(np.linalg.norm(odometry_floats(x)[1][0:3] - HOVER_NED)
+                for t, x in fa.probe.msgs['odom_ned'] if a <= t <= b)
+    assert worst < 0.001, 'hovering at the plan\'s point from the start' 
+
+
+def test_late_subscribers_get_the_latched_plan(graph_a):
+    fa = graph_a
+    assert fa.ok['late_probe_plan'], 'a late probe did not get /planned_path'
+    rec, stamps = _recording_stamps(fa.tmp / 'rec_late.mcap', '/planned_path')
+    assert stamps, 'the recorder started mid-flight has no /planned_path'
+
+
+def test_killed_recorder_file_has_everything_but_the_last_second(graph_a, capsys):
+    fa = graph_a
+    path = fa.tmp / 'rec_kill.mcap'
+    rec, stamps = _recording_stamps(path)
+    assert rec.truncation is not None, 'a SIGKILLed recording has no summary'
+    assert stamps, 'nothing flushed before the kill'
+    kill = fa.marks['rec_kill']
+    first = min(stamps)
+    seen = {t for t in fa.stamps('odom_ned', until=kill - 1.0) if t >= first}
+    lost = sorted(seen - set(stamps))
+    print(f'\nkilled recorder: {len(stamps)} odom_ned states in the file, {len(seen)} seen '
+          f'live up to 1 s before the kill, {len(lost)} of those missing')
+    assert not lost, f'{len(lost)} states older than 1 s lost, first {lost[:3]}'
+    # and the CLIs use it as a truncated recording
+    from quad_record.analyze import main
+    capsys.readouterr()
+    assert main([str(path)]) == 3
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and 'truncated' in err[0], err
+
+
+def test_rest_of_the_graph_keeps_going_after_recorder_kill(graph_a):
+    fa = graph_a
+    assert fa.ok['after_rec_kill'] and fa.ok['rec_late_flushed']
+    assert not fa.logs('dynamics_node', 'failsafe', fa.marks['rec_kill'],
+                       fa.marks['planner_kill'])
+
+
+def _contiguous(stamps):
+    s = sorted(stamps)
+    return [(a, b) for a, b in zip(s, s[1:]) if b - a != DT_NS]
+
+
+def test_planner_killed_and_restarted(graph_a):
+    """The rest of the graph keeps going: the controller holds, the simulator steps on
+    (every step: failsafe stepping is stepping too), a restarted planner is followed."""
+    fa = graph_a
+    assert fa.ok['without_planner'], 'the simulation stopped without the planner'
+    a, b = fa.marks['planner_kill'], fa.marks['planner_done']
+    assert fa.logs('controller', 'setpoint stale', a, b), 'the controller must say it holds'
+    assert fa.ok['planner_back'], 'the restarted planner was not followed'
+    gaps = _contiguous(fa.stamps('odom_ned', a, b))
+    assert not gaps, gaps[:3]
+    # the hover point was held throughout
+    worst = max(np.linalg.norm(odometry_floats(x)[1][0:3] - HOVER_NED)
+                for t, x in fa.probe.msgs['odom_ned'] if a <= t <= b)
+    print(f'\nplanner outage: max distance from the hover point {worst * 1e3:.2f} mm')
+    assert worst < 0.05      # < 1 cm without the failsafe (test_planner_killed_without_failsafe)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    'quad_control.node: after kill -9 of the planner its DDS participant stays in the graph '
+    '(lease duration), so the controller waits setpoint_wait_timeout = 1 s for a horizon '
+    'before holding: longer than the simulator\'s failsafe_timeout_s = 0.5 s, so the '
+    'simulator cuts the motors (failsafe) first'))
+def test_planner_killed_without_failsafe(graph_a):
+    fa = graph_a
+    a, b = fa.marks['planner_kill'], fa.marks['planner_done']
+    fs = fa.logs('dynamics_node', 'failsafe', a, b)
+    worst = max(np.linalg.norm(odometry_floats(x)[1][0:3] - HOVER_NED)
+                for t, x in fa.probe.msgs['odom_ned'] if a <= t <= b)
+    print(f'\nplanner outage: {fs[:1]}')
+    assert not fs, 'the controller must hold before the simulator\'s failsafe'
+    assert worst < 0.01
+
+
+def test_controller_killed_failsafe_within_timeout_then_resync_and_recovery(graph_a):
+    fa = graph_a
+    assert fa.ok['failsafe'], 'no failsafe after the controller was killed'
+    d = fa.info['failsafe_delay_s']
+    print(f'\nfailsafe {d:.3f} s (wall) after kill -9 of the controller (timeout {FAILSAFE_S} s); '
+          f'resumed {fa.marks["resumed"] - fa.marks["controller_restart"]:.2f} s after the '
+          f'restart; z at failsafe {fa.info["z_failsafe"]:.4f} m')
+    # the simulator sees the publisher disappear (watchdog 0.05 s) or the answer missing
+    # (timeout); rosout delivery adds some latency
+    assert 0.0 < d < FAILSAFE_S + 0.75
+    assert fa.info['z_failsafe'] > HOVER_NED[2], 'motors off: the vehicle sinks'
+    assert fa.ok['resumed'], 'lockstep did not resume with the restarted controller'
+    assert fa.ok['recovery_time'] and fa.ok['recovered'], 'not back at the hover point (2 cm)'
+    # after the resync, lockstep again: every state answered
+    a = fa.marks['resumed'] + 0.5
+    states = fa.stamps('odom_ned', a, fa.marks['recovered'])
+    cmds = fa.stamps('motor_speeds', a)
+    assert states and not _contiguous(states)
+    assert not [t for t in sorted(states)[:-1] if t not in cmds]
+
+
+def test_disk_full_recorder_stops_cleanly_and_the_flight_goes_on(graph_a):
+    fa = graph_a
+    if fa.info['mount'] is not None:
+        pytest.skip(fa.info['mount'])
+    assert fa.ok['rec_full_exited'], 'the recorder on a full disk did not stop'
+    assert fa.info['rec_full_rc'] == 1
+    text = fa.w.procs['rec_full'].text()
+    errors = [ln for ln in text.splitlines() if 'ERROR' in ln or 'error' in ln.split(':')[0]]
+    print('\n' + '\n'.join(errors))
+    assert any('no space left' in ln or 'disk full' in ln for ln in errors), text[-1500:]
+    assert 'Traceback' not in text
+    assert fa.ok['after_rec_full'], 'the flight stopped with the recorder'
+    assert not fa.logs('dynamics_node', 'failsafe', fa.marks['rec_full_exited'],
+                       fa.marks['after_rec_full'])
+    rec, stamps = _recording_stamps(fa.tmp / 'full' / 'full.mcap')
+    assert stamps, 'what was flushed before the disk filled up must be readable'
+
+
+@pytest.mark.parametrize('name', ['rec_int', 'rec_term'])
+def test_sigint_and_sigterm_lose_nothing(graph_a, name):
+    fa = graph_a
+    assert fa.codes[name] == 0, fa.w.procs[name].tail()
+    path = fa.tmp / f'{name}.mcap'
+    report = {}
+    for topic, key in (('/odom_ned', 'odom_ned'), ('/motor_speeds', 'motor_speeds')):
+        rec, stamps = _recording_stamps(path, topic)
+        assert rec.truncation is None, rec.truncation.describe()
+        first = min(stamps)
+        seen = {t for t in fa.stamps(key, until=fa.marks['sim_stopped']) if t >= first}
+        lost = sorted(seen - set(stamps))
+        report[topic] = (len(stamps), len(seen), len(lost))
+        assert not lost, f'{topic}: {len(lost)} messages seen live are not in {path.name}'
+    from quad_record.reader import Recording
+    counts = {}
+    for m in Recording(path).messages():
+        counts[m.channel.topic] = counts.get(m.channel.topic, 0) + 1
+    summary = _summary_counts(path)
+    print(f'\n{name}: (recorded, seen live, lost) {report}; summary counts {summary}')
+    assert summary == counts, 'the summary statistics must count every message'
+
+
+def _summary_counts(path) -> dict:
+    from mcap.reader import make_reader
+    with open(path, 'rb') as f:
+        r = make_reader(f)
+        s = r.get_summary()
+        by_id = {c.id: c.topic for c in s.channels.values()}
+        return {by_id[i]: n for i, n in s.statistics.channel_message_counts.items()}
+
+
+def test_all_nodes_survived_and_exit_0(graph_a):
+    fa = graph_a
+    assert 'rec_full' not in fa.alive_at_stop
+    assert set(fa.alive_at_stop) == {'sim', 'planner', 'controller', 'rec_int', 'rec_term',
+                                     'rec_late'}
+    assert all(c == 0 for c in fa.codes.values()), fa.codes
+
+
+# ---------------------------------------------------------------------------
+# graph B: realtime mode, controller killed and restarted
+# ---------------------------------------------------------------------------
+
+REALTIME_FACTOR = 0.1
+HOVER_B_NED = np.array([0.0, 0.0, -4.0])
+
+
+@pytest.fixture(scope='module')
+def graph_b(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp('realtime')
+    fb = Faults(tmp)
+    w, probe = fb.w, fb.probe
+    hover = {'center': [float(x) for x in HOVER_B_NED]}
+    try:
+        w.start('planner', node_argv('planner_node', 'hover', hover))
+        w.start('controller', node_argv('controller_node', 'hover'))
+        probe.wait_graph({'planner', 'controller'}, [('/setpoint', 'controller')],
+                         procs=w.alive())
+        w.start('sim', node_argv('dynamics_node', 'hover', {
+            'mode': 'realtime', 'real_time_factor': REALTIME_FACTOR,
+            'failsafe_timeout_s': FAILSAFE_S, 'initial_z_ned_m': float(HOVER_B_NED[2])}))
+        fb.soft('hover', lambda: fb.latest_ns() >= NS // 2
+                and fb.near(HOVER_B_NED, 0.005)(), 120)
+        fb.mark('kill')
+        w.procs['controller'].kill9()
+        fb.soft('failsafe', lambda: probe.said('dynamics_node', 'failsafe', fb.marks['kill']), 30)
+        fb.info['failsafe_delay_s'] = (probe.said_at('dynamics_node', 'failsafe',
+                                                     fb.marks['kill']) or float('nan')) \
+            - fb.marks['kill']
+        fb.mark('restart')
+        w.start('controller', node_argv('controller_node', 'hover'))
+        fb.soft('back', lambda: probe.said('dynamics_node', 'failsafe ended',
+                                           fb.marks['restart']), 60)
+        fb.mark('back')
+        fb.info['drop_m'] = 0.0
+        fb.soft('recovered', fb.near(HOVER_B_NED, 0.02), 120)
+        fb.mark('recovered')
+        with probe.cv:
+            z = [odometry_floats(b)[1][2] for t, b in probe.msgs['odom_ned']
+                 if fb.marks['kill'] <= t <= fb.marks['recovered']]
+        fb.info['drop_m'] = float(max(z) - HOVER_B_NED[2]) if z else float('nan')
+        fb.codes = w.stop(['sim', 'planner', 'controller'])
+        yield fb
+    finally:
+        fb.w.close()
+
+
+def test_realtime_controller_killed_failsafe_then_restart_recovers(graph_b):
+    fb = graph_b
+    assert fb.ok['hover'], 'the realtime hover did not settle'
+    assert fb.ok['failsafe']
+    d = fb.info['failsafe_delay_s']
+    print(f'\nrealtime: failsafe {d:.3f} s after the kill (timeout {FAILSAFE_S} s), commands '
+          f'back {fb.marks["back"] - fb.marks["restart"]:.2f} s after the restart, fell '
+          f'{fb.info["drop_m"] * 100:.1f} cm, back within 2 cm '
+          f'{fb.marks["recovered"] - fb.marks["back"]:.1f} s (wall) later')
+    assert FAILSAFE_S * 0.9 < d < FAILSAFE_S + 0.75
+    assert fb.ok['back'], "no 'failsafe ended' after the controller restart"
+    assert fb.ok['recovered'], 'not back within 2 cm of the hover point'
+    assert fb.codes == {'sim': 0, 'planner': 0, 'controller': 0}, fb.codes
+
+
+# ---------------------------------------------------------------------------
+# graph C: simulator first, planner last
+# ---------------------------------------------------------------------------
+
+def test_start_order_sim_first_then_controller_then_planner(tmp_path):
+    fc = Faults(tmp_path)
+    w, probe = fc.w, fc.probe
+    try:
+        w.start('sim', node_argv('dynamics_node', 'hover'))
+        probe.wait_graph({'dynamics_node'}, procs=w.alive())
+        assert probe.wait_until(lambda: probe.said('dynamics_node', 'waiting for'), 30,
+                                'the simulator waiting', w.alive()) is None
+        assert fc.latest_ns() <= 0, 'nobody commands yet: the simulator holds t = 0'
+        w.start('controller', node_argv('controller_node', 'hover'))
+        probe.wait_until(lambda: probe.said('dynamics_node', 'lockstep running'), WAIT_S,
+                         'the simulator to see the controller', w.alive())
+        w.start('planner', node_argv('planner_node', 'hover'))
+        probe.wait_until(lambda: fc.latest_ns() >= NS, WAIT_S, '1 s of flight', w.alive())
+        probe.subscribe('/planned_path', fc._path_cls, latched(), key='planned_path')
+        probe.wait_until(lambda: len(probe.msgs['planned_path']) > 0, 30, 'the latched plan')
+        assert np.linalg.norm(fc.position() - HOVER_NED) < 0.005
+        assert not probe.said('dynamics_node', 'failsafe')
+        gaps = _contiguous(fc.stamps('odom_ned'))
+        assert not gaps, gaps[:3]
+        codes = w.stop(['sim', 'planner', 'controller'])
+        assert codes == {'sim': 0, 'planner': 0, 'controller': 0}, codes
+    finally:
+        w.close()
