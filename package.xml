@@ -23,6 +23,7 @@
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
   <!-- The mcap Python package (recording) has no rosdep key on every distro: on a ROS install run `pip install mcap` (README). -->
 
   <test_depend>python3-pytest</test_depend>

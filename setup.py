@@ -20,6 +20,7 @@ INSTALL_REQUIRES = [
     'numpy>=1.26',
     'pyyaml>=6.0',
     'mcap>=1.2',
+    'matplotlib>=3.7',   # analysis figures (PNG + HTML page)
     # The ROS 2 Jazzy client library and messages as PyPI wheels. On a real ROS
     # install these come from apt instead; colcon does not install Python
     # requirements, so listing them here costs nothing there.
@@ -40,10 +41,8 @@ EXTRAS = {
         'colcon-core',     # layout test: colcon build of this package
         'colcon-python-setup-py',
         'colcon-ros',
-        'matplotlib',      # analysis figures are exercised by tests
     ],
-    'plots': ['matplotlib'],
-    'bench': ['rotorpy==3.0.0'],
+    'bench': ['rotorpy==3.0.0', 'py-spy'],
 }
 
 setup(

@@ -68,8 +68,10 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState, NavSatFix
 from std_srvs.srv import Trigger
 
+from quad_core.frames import (FRAME_BASE_LINK, FRAME_MAP, ned_frd_to_enu_flu_unchecked,
+                              quat_to_xyzw)
 from quad_core.geodesy import GeoPoint, ned_to_geodetic
-from quad_core.types import MotorCommand, VehicleState
+from quad_core.types import VehicleState
 from quad_core.vehicle import VehicleParams, load_vehicle
 from quad_ros import conversions as conv
 from quad_ros.common import ParamSpec, RejectionCounter, StartupError, declare_parameters, run_node
@@ -267,6 +269,9 @@ class DynamicsNode(Node):
         # Messages built once and refilled each step (no per-step construction).
         self._m_odom_ned = Odometry()
         self._m_odom = Odometry()
+        # Frame ids are fixed (frame_prefix is read-only): set once, see _fill_odom_enu.
+        self._m_odom.header.frame_id = conv.frame_id(FRAME_MAP, fp)
+        self._m_odom.child_frame_id = conv.frame_id(FRAME_BASE_LINK, fp)
         self._m_imu = conv.imu_message(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), fp,
                                        s.gyro_noise_std_radps ** 2, s.accel_noise_std_mps2 ** 2)
         self._m_clock = ClockMsg()
@@ -344,14 +349,15 @@ class DynamicsNode(Node):
         self._pub_odom_ned.publish(conv.state_to_odometry_ned(
             st, t, s.frame_prefix, out=self._m_odom_ned))
         self._pub_clock.publish(conv.clock_message(t, out=self._m_clock))
-        self._pub_odom.publish(conv.state_to_odometry_enu(st, t, s.frame_prefix,
-                                                          out=self._m_odom))
+        self._pub_odom.publish(self._fill_odom_enu(t, f))
         self._dyn.time_s = t * 1e-9
-        sf = self._dyn.specific_force_frd(st, MotorCommand(np.array(self._cmd)))
+        # The sim's own state and command (valid by construction): the unvalidated
+        # flat path (specific_force_frd is its validated form).
+        sf = self._dyn.specific_force_flat(f, self._cmd)
         om = st.omega_frd_radps
         if s.gyro_noise_std_radps or s.accel_noise_std_mps2:
             om = om + self._rng.normal(0.0, s.gyro_noise_std_radps, 3)
-            sf = sf + self._rng.normal(0.0, s.accel_noise_std_mps2, 3)
+            sf = np.array(sf) + self._rng.normal(0.0, s.accel_noise_std_mps2, 3)
         if any(s.gyro_bias_frd_radps):
             om = om + np.array(s.gyro_bias_frd_radps)
         if any(s.accel_bias_frd_mps2):
@@ -365,6 +371,22 @@ class DynamicsNode(Node):
             self._pub_gps.publish(conv.navsat_fix_message(
                 t, ned_to_geodetic(p, s.home), s.frame_prefix,
                 s.gps_noise_std_m if s.gps_noise_std_m else None, out=self._m_gps))
+
+    def _fill_odom_enu(self, t_ns, f):
+        """The reused map -> base_link (ENU/FLU) Odometry at t_ns for the flat state f:
+        what conv.state_to_odometry_enu gives for it, through the unvalidated exact
+        frames conversion (f is the sim's own, valid state; no covariances; frame ids
+        set once in __init__)."""
+        o = ned_frd_to_enu_flu_unchecked(f[0:3], f[6:10], f[3:6], f[10:13])
+        m = self._m_odom
+        conv.ns_to_time(t_ns, m.header.stamp)
+        pose, tw = m.pose.pose, m.twist.twist
+        pose.position.x, pose.position.y, pose.position.z = o.p_enu_m
+        q = pose.orientation
+        q.x, q.y, q.z, q.w = quat_to_xyzw(o.q_enu_flu)
+        tw.linear.x, tw.linear.y, tw.linear.z = o.v_flu_mps
+        tw.angular.x, tw.angular.y, tw.angular.z = o.omega_flu_radps
+        return m
 
     # -- commands -----------------------------------------------------------
     def _on_command(self, msg):
