@@ -4,6 +4,7 @@ node graph, for ``ros2 launch``)::
     ros2 launch quad_flight sim.launch.py
     ros2 launch quad_flight sim.launch.py scenario:=figure8 vehicle:=x500 namespace:=uav1
     ros2 launch quad_flight sim.launch.py scenario:=/path/to/my_scenario.yaml record:=false
+    ros2 launch quad_flight sim.launch.py scenario:=figure8 vehicles:=3 spacing:=2.0
 
 Arguments (the same names as quad-flight's options):
   scenario  built-in scenario name (share/quad_flight/scenarios/<name>.yaml) or a params
@@ -14,12 +15,20 @@ Arguments (the same names as quad-flight's options):
   record    true: run the recorder, writing runs/<name>.mcap under the current directory
             (default true); analyse it afterwards with ``analyze runs/<name>.mcap -o DIR``
   name      recording name (default <scenario>-<UTC time>)
+  vehicles  number of vehicles (default 1). N > 1: one world-mode simulator at the root
+            simulating uav1..uavN (or <namespace>1..N), a planner and a controller per
+            vehicle in its namespace, starts and paths offset East by ``spacing``: the
+            nodes and parameters of ``quad-flight --vehicles N`` (quad_mission.cli.plan_nodes)
+  spacing   East offset between vehicles [m] (default 3.0)
 
 The scenario file is a ROS 2 params file (``/**/<node>: ros__parameters:``) given to every
 node, so the nodes get exactly the parameters quad-flight gives them. Unlike quad-flight,
 the launch runs until Ctrl-C (no --duration; the planner holds its last point when a finite
-trajectory ends) and does not send the goal of the 'goal' scenario (publish one on
-goal_pose yourself). On Ctrl-C launch stops all nodes; the recorder finishes its file.
+trajectory ends), does not send the goal of the 'goal' scenario (publish one on goal_pose
+yourself), and has no start gate: the simulator is started SIM_START_DELAY_S after the
+others instead of paused (so a slow start may cost the recording its first states; or run
+it with ``paused:=true`` via a params file and ``ros2 param set /dynamics_node paused
+false``). On Ctrl-C launch stops all nodes; the recorder finishes its file.
 """
 import os
 from datetime import datetime, timezone
@@ -41,6 +50,8 @@ ARGUMENTS = {
     'realtime': ('false', 'true: step on the wall clock; false: lockstep'),
     'record': ('true', 'record all topics to runs/<name>.mcap'),
     'name': ('', 'recording name (default <scenario>-<UTC time>)'),
+    'vehicles': ('1', 'number of vehicles (N > 1: one world-mode simulator, namespaces uav1..N)'),
+    'spacing': ('3.0', 'East offset between vehicles [m]'),
 }
 
 
@@ -82,11 +93,16 @@ def _nodes(context):
     name = get['name'] or (f'{scenario}-'
                            f'{datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")}')
 
-    sim = {'vehicle': vehicle}
-    if ns:
-        sim['frame_prefix'] = ns + '/'
-    if realtime:
-        sim.update({'mode': 'realtime', 'real_time_factor': 1.0})
+    try:
+        n_vehicles = int(get['vehicles'])
+        spacing = float(get['spacing'])
+    except ValueError:
+        raise RuntimeError(f"vehicles:={get['vehicles']!r} / spacing:={get['spacing']!r}: "
+                           'expected an integer and a number') from None
+    if not 1 <= n_vehicles <= 16 or not spacing >= 0.0:
+        raise RuntimeError(f'vehicles must be 1..16 and spacing >= 0, got {n_vehicles}, '
+                           f'{spacing}')
+
     actions = []
     if record:
         out = os.path.join(os.getcwd(), 'runs', name + '.mcap')
@@ -94,14 +110,37 @@ def _nodes(context):
         actions.append(Node(package=PACKAGE, executable='recorder', output='screen',
                             parameters=[params_file, {'output': out, 'use_sim_time': True,
                                                       'discovery_period_s': 0.1}]))
-    for exe in ('planner_node', 'controller_node'):
-        actions.append(Node(package=PACKAGE, executable=exe, namespace=ns, output='screen',
-                            parameters=[params_file, {'vehicle': vehicle}]))
+    if n_vehicles == 1:
+        sim = {'vehicle': vehicle}
+        if ns:
+            sim['frame_prefix'] = ns + '/'
+        if realtime:
+            sim.update({'mode': 'realtime', 'real_time_factor': 1.0})
+        for exe in ('planner_node', 'controller_node'):
+            actions.append(Node(package=PACKAGE, executable=exe, namespace=ns, output='screen',
+                                parameters=[params_file, {'vehicle': vehicle}]))
+        sim_node = Node(package=PACKAGE, executable='dynamics_node', namespace=ns,
+                        output='screen', parameters=[params_file, sim])
+    else:
+        # quad-flight's own plan (per-vehicle offsets of starts and paths, world mode),
+        # without its start gate and end: the simulator unpaused, no max_sim_time_s.
+        from quad_mission import cli
+        specs = cli.plan_nodes(cli.load_scenario(params_file),
+                               cli.plan_vehicles(n_vehicles, ns, spacing), vehicle,
+                               realtime=realtime, record=False, output=None, overwrite=False)
+        sim_node = None
+        for s in specs:
+            over = {k: v for k, v in s.overrides if k not in ('paused', 'max_sim_time_s')}
+            node = Node(package=PACKAGE, executable=cli.ROLES[s.role][0],
+                        namespace=s.namespace.strip('/'), output='screen',
+                        parameters=[params_file, over])
+            if s.role == 'sim':
+                sim_node = node
+            else:
+                actions.append(node)
     # The simulator last: its lockstep starts as soon as it sees a controller, so give the
     # recorder, planner and controller time to come up and discover each other first.
-    actions.append(TimerAction(period=SIM_START_DELAY_S, actions=[
-        Node(package=PACKAGE, executable='dynamics_node', namespace=ns, output='screen',
-             parameters=[params_file, sim])]))
+    actions.append(TimerAction(period=SIM_START_DELAY_S, actions=[sim_node]))
     return actions
 
 

@@ -71,7 +71,7 @@ from math import isfinite, sqrt, tan
 import numpy as np
 
 from quad_core.constants import GRAVITY_MPS2
-from quad_core.frames import dcm_to_quat, skew
+from quad_core.frames import dcm_to_quat, quat_to_dcm_rows, skew
 from quad_core.types import MotorCommand, Setpoint, VehicleState
 from quad_core.vehicle import VehicleParams
 from quad_control.allocation import AllocationCounters, Allocator
@@ -174,14 +174,6 @@ def _raise_nonfinite(arrays, t, thrust):
         if not np.isfinite(a).all():
             raise ValueError(f'{name} must be finite, got {a}')
     raise ValueError('inputs too large: their sum overflows (values near 1e308)')
-
-
-def _dcm(w, x, y, z):
-    """Rows of R(q) for a unit quaternion [w, x, y, z] (quad_core.frames.quat_to_dcm,
-    as floats)."""
-    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
 
 
 def _mv(A, v):
@@ -395,8 +387,8 @@ class SE3Controller:
         if nq < 1e-6 or nqf < 1e-6:
             raise ValueError('state.q_ned_frd and setpoint.q_ned_frd_des must be non-zero '
                              'quaternions [w, x, y, z] of shape (4,)')
-        R = _dcm(q[0] / nq, q[1] / nq, q[2] / nq, q[3] / nq)
-        Rf = _dcm(q_ff[0] / nqf, q_ff[1] / nqf, q_ff[2] / nqf, q_ff[3] / nqf)
+        R = quat_to_dcm_rows(q[0] / nq, q[1] / nq, q[2] / nq, q[3] / nq)
+        Rf = quat_to_dcm_rows(q_ff[0] / nqf, q_ff[1] / nqf, q_ff[2] / nqf, q_ff[3] / nqf)
         m = self._m
         g = self.gains
 

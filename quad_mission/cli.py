@@ -12,20 +12,25 @@ What it does
 ------------
 1. Checks the command line (scenario, vehicle file, output names) before anything starts;
    a mistake is ONE line on stderr and exit status 2, never a traceback.
-2. Starts the simulator (``dynamics_node``), ``planner_node``, ``controller_node`` and the
-   ``recorder`` as separate processes (each its own console script with
+2. Starts the ``recorder``, ``planner_node``, ``controller_node`` and the simulator
+   (``dynamics_node``) as separate processes (each its own console script with
    ``--ros-args -r __ns:=<namespace> --params-file <scenario yaml> -p ...``), or all of them
    in one process on one executor (``--composed``, :mod:`quad_mission.composed`). Node
    output goes to ``runs/<name>/logs/<node>.log``.
-3. Flies in lockstep as fast as the graph allows (``--realtime``: the simulator steps on the
-   wall clock, control at 250 Hz, and its failsafe holds hover speed until the first
-   command arrives), showing the sim time of ``/clock`` on stderr, and stops at ``--duration``
-   sim seconds (default per scenario): the controllers are frozen (SIGSTOP, so the
-   lockstep halts with the simulator alive while the recorder catches up), then the
-   simulator is stopped (SIGINT), then planner and controller, then the recorder (SIGINT,
-   so it finishes the MCAP file). A node that does not exit in time gets SIGTERM, then
-   SIGKILL.
-4. Prints the analysis (quad_record.analyze) of ``runs/<name>.mcap`` and writes its figures
+3. The start gate: the simulator starts paused (``paused:=true``: it publishes nothing);
+   once the graph is complete (every node up, the controllers and planners subscribed, the
+   recorder subscribed to every topic, the simulator's included: :func:`stack_ready`) this
+   command unpauses it through its set_parameters service (:func:`open_gate`), so the
+   recording is complete from t=0.
+4. Flies in lockstep as fast as the graph allows (``--realtime``: the simulator steps on the
+   wall clock from the first command on, control at 250 Hz, its failsafe at hover speed),
+   showing the sim time of ``/clock`` on stderr. The simulator stops stepping by itself at
+   ``--duration`` sim seconds (default per scenario; its ``max_sim_time_s``: the first
+   state with t >= the duration is the last) and stays alive while the recorder catches
+   up; then the simulator is stopped (SIGINT), then planner and controller, then the
+   recorder (SIGINT, so it finishes the MCAP file). A node that does not exit in time gets
+   SIGTERM, then SIGKILL.
+5. Prints the analysis (quad_record.analyze) of ``runs/<name>.mcap`` and writes its figures
    to ``runs/<name>/`` (index.html, path3d.png, errors.png, motors.png).
 
 Ctrl-C stops everything in the same order and leaves a finished recording (exit 130; a
@@ -39,10 +44,11 @@ plus ``/**/quad_flight`` for this command (description, default duration, option
 
 Multi-vehicle (``--vehicles N``): vehicle k flies in namespace /uav<k> (or /<namespace><k>)
 with frame ids prefixed ``uav<k>/`` (REP-105), its start and path offset East by
-``--spacing`` metres per vehicle. The simulator has no multi-vehicle world mode yet, so
-each vehicle gets its own simulator in lockstep with its own controller; only uav1's
-simulator publishes /clock (the others publish /uav<k>/clock), and the run stops when every
-vehicle has reached the duration.
+``--spacing`` metres per vehicle. ONE simulator at the root simulates all of them in one
+world (quad_sim.node world mode, ``vehicles:=[uav1, ...]``): it publishes
+/uav<k>/odom_ned ... and the single /clock, and advances only when every vehicle's
+controller has answered (common lockstep stamps); each vehicle has its own planner and
+controller in its namespace, and one recorder records everything.
 
 Discovery stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) unless the variable
 is set.
@@ -92,7 +98,8 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 REALTIME_CONTROL_RATE_HZ = 250
 
 #: Wall-time limits [s].
-STARTUP_TIMEOUT_S = 60.0     # until the first /clock tick
+STARTUP_TIMEOUT_S = 60.0     # until the graph is complete; then until the first /clock tick
+GRAPH_SETTLE_S = 0.2         # the graph complete this long before the simulator is unpaused
 STALL_TIMEOUT_S = 30.0       # /clock not advancing
 STOP_TIMEOUTS_S = {'sim': 5.0, 'planner': 5.0, 'controller': 5.0, 'recorder': 30.0}
 TERM_TIMEOUT_S = 3.0
@@ -278,7 +285,11 @@ class Vehicle:
     namespace: str
     frame_prefix: str
     offset_east_m: float
-    clock_topic: str
+
+    @property
+    def name(self) -> str:
+        """The vehicle's name in the simulator's world mode ('uav1'; '' for one vehicle)."""
+        return self.namespace.strip('/')
 
 
 def _shift_positions(values: dict, frame: str, east_m: float) -> dict:
@@ -298,10 +309,9 @@ def _shift_positions(values: dict, frame: str, east_m: float) -> dict:
 def plan_vehicles(n: int, namespace: str, spacing_m: float) -> list[Vehicle]:
     ns = namespace.strip('/')
     if n == 1:
-        return [Vehicle(f'/{ns}' if ns else '', f'{ns}/' if ns else '', 0.0, '/clock')]
+        return [Vehicle(f'/{ns}' if ns else '', f'{ns}/' if ns else '', 0.0)]
     base = ns or 'uav'
-    return [Vehicle(f'/{base}{k}', f'{base}{k}/', (k - 1) * spacing_m,
-                    '/clock' if k == 1 else f'/{base}{k}/clock') for k in range(1, n + 1)]
+    return [Vehicle(f'/{base}{k}', f'{base}{k}/', (k - 1) * spacing_m) for k in range(1, n + 1)]
 
 
 def _hover_speed_radps(vehicle: str) -> float:
@@ -311,9 +321,12 @@ def _hover_speed_radps(vehicle: str) -> float:
 
 def plan_nodes(scenario: Scenario, vehicles: list[Vehicle], vehicle: str, *, realtime: bool,
                record: bool, output: Path | None, overwrite: bool,
-               extra: dict | None = None) -> list[NodeSpec]:
-    """The nodes of a run, in start order: recorder, then per vehicle planner, controller,
-    simulator (the simulator last: its lockstep starts once a controller is up)."""
+               extra: dict | None = None, duration_s: float | None = None) -> list[NodeSpec]:
+    """The nodes of a run, in start order: recorder, per vehicle planner and controller,
+    then the ONE simulator. It starts paused (the start gate, see :func:`run`) and, given
+    ``duration_s``, stops stepping by itself at that sim time (max_sim_time_s). One
+    vehicle: the simulator in the vehicle's namespace; several: one world-mode simulator
+    at the root simulating all of them (``vehicles`` = their names, one /clock)."""
     extra = extra or {}
     specs = []
     pf = scenario.path
@@ -326,39 +339,48 @@ def plan_nodes(scenario: Scenario, vehicles: list[Vehicle], vehicle: str, *, rea
     pl_p = scenario.node_params('planner')
     frame = pl_p.get('input_frame', 'ned')
     for v in vehicles:
-        common = {'vehicle': vehicle}
-        pov = dict(common)
-        cov = dict(common)
-        sov = dict(common)
-        if len(vehicles) > 1:
-            sov['initial_y_ned_m'] = float(sim_p.get('initial_y_ned_m', 0.0)) + v.offset_east_m
+        pov = {'vehicle': vehicle}
+        cov = {'vehicle': vehicle}
+        if v.frame_prefix:          # their published frames, like the simulator's (REP-105)
+            pov['frame_prefix'] = cov['frame_prefix'] = v.frame_prefix
         if v.offset_east_m:
             from quad_planner.node import PARAMETERS, ned_default
             full = {k: pl_p.get(k, ned_default(k, frame)) for k in _PLANNER_POSITIONS
                     if k in PARAMETERS}
             pov.update(_shift_positions(full, frame, v.offset_east_m))
-        if v.frame_prefix:
-            sov['frame_prefix'] = v.frame_prefix
         if realtime:
-            sov['mode'] = 'realtime'
-            sov['real_time_factor'] = 1.0
-            # A realtime simulator steps from its start on, before the first command arrives
-            # (seconds of DDS discovery): its failsafe command then holds the rotors at hover
-            # speed instead of stopping them, so the vehicle does not fall meanwhile.
-            sov['failsafe_mode'] = 'idle'
-            sov['failsafe_idle_speed_radps'] = _hover_speed_radps(vehicle)
             # Python nodes at 500 Hz do not keep up with the wall clock on a 2-core machine
             # (late commands destabilise the vehicle): control at 250 Hz, the planner's
             # setpoint grid with it (override both with --set).
-            sov['control_rate_hz'] = REALTIME_CONTROL_RATE_HZ
             pov['horizon_dt'] = 1.0 / REALTIME_CONTROL_RATE_HZ
         pov.update(extra.get('planner', {}))
         cov.update(extra.get('controller', {}))
-        sov.update(extra.get('sim', {}))
-        remaps = () if v.clock_topic == '/clock' else (f'/clock:={v.clock_topic}',)
         specs.append(NodeSpec('planner', v.namespace, pf, tuple(pov.items())))
         specs.append(NodeSpec('controller', v.namespace, pf, tuple(cov.items())))
-        specs.append(NodeSpec('sim', v.namespace, pf, tuple(sov.items()), remaps))
+    sov = {'vehicle': vehicle, 'paused': True}
+    if duration_s is not None:
+        sov['max_sim_time_s'] = float(duration_s)
+    if len(vehicles) > 1:
+        x0, y0, z0 = (float(sim_p.get(f'initial_{a}_ned_m', 0.0)) for a in 'xyz')
+        sov['vehicles'] = [v.name for v in vehicles]
+        sov['initial_positions_ned_m'] = [c for v in vehicles
+                                          for c in (x0, y0 + v.offset_east_m, z0)]
+        sim_ns = ''
+    else:
+        sim_ns = vehicles[0].namespace
+        if vehicles[0].frame_prefix:
+            sov['frame_prefix'] = vehicles[0].frame_prefix
+    if realtime:
+        sov['mode'] = 'realtime'
+        sov['real_time_factor'] = 1.0
+        # A command later than failsafe_timeout_s (a loaded machine; in world mode a
+        # vehicle whose controller has not answered yet) gives the failsafe command: at
+        # hover speed instead of motors off, so the vehicle does not drop meanwhile.
+        sov['failsafe_mode'] = 'idle'
+        sov['failsafe_idle_speed_radps'] = _hover_speed_radps(vehicle)
+        sov['control_rate_hz'] = REALTIME_CONTROL_RATE_HZ
+    sov.update(extra.get('sim', {}))
+    specs.append(NodeSpec('sim', sim_ns, pf, tuple(sov.items())))
     return specs
 
 
@@ -456,14 +478,17 @@ def _wait_exit(children: list, timeout_s: float, hurry) -> bool:
     return not any(c.running for c in children)
 
 
-def hold_lockstep(children: list[Child], hurry=lambda: False) -> None:
-    """Freeze (SIGSTOP) the controllers, so the lockstep simulators stop stepping at once
-    but stay alive, and give the recorder LOCKSTEP_HOLD_S to receive everything they
-    published (a simulator that exits takes the states a slow subscriber has not received
-    yet with it). Shorter than the simulator's failsafe_timeout_s (0.5 s), after which it
-    would step on by itself."""
-    ctrls = [c for c in children if c.roles == ('controller',) and c.running]
-    if not ctrls or not any('recorder' in c.roles and c.running for c in children):
+def hold_lockstep(children: list[Child], hurry=lambda: False, freeze: bool = True) -> None:
+    """Give the recorder LOCKSTEP_HOLD_S to receive everything the simulator published
+    while the simulator is alive but not stepping (a simulator that exits takes the states
+    a slow subscriber has not received yet with it). ``freeze``: first freeze (SIGSTOP)
+    the controllers, so a lockstep simulator stops stepping at once (an interrupted run;
+    LOCKSTEP_HOLD_S is shorter than its failsafe_timeout_s, 0.5 s, after which it would
+    step on by itself); not needed when it stopped itself at max_sim_time_s."""
+    if not any('recorder' in c.roles and c.running for c in children):
+        return
+    ctrls = [c for c in children if c.roles == ('controller',) and c.running] if freeze else []
+    if freeze and not ctrls:
         return
     for c in ctrls:
         c.signal(signal.SIGSTOP)
@@ -551,10 +576,10 @@ class Progress:
 
 
 class Monitor:
-    """This command's own small node: sim time of each vehicle's clock topic, the gate
-    (starting a paused simulator) and the goal of the 'goal' scenario."""
+    """This command's own small node: sim time of the clock topic(s), the gate (unpausing
+    the simulator, :meth:`set_parameters`) and the goal of the 'goal' scenario."""
 
-    def __init__(self, clock_topics: list[str]):
+    def __init__(self, clock_topics=('/clock',)):
         import rclpy
         from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
@@ -580,6 +605,34 @@ class Monitor:
     def min_ns(self) -> int | None:
         vals = list(self.latest_ns.values())
         return None if any(v is None for v in vals) else min(vals)
+
+    def set_parameters(self, node_fqn: str, values: dict, timeout_s: float,
+                       abort=lambda: False) -> str | None:
+        """Set parameters of the node ``node_fqn`` through its set_parameters service
+        (waiting up to timeout_s of wall time for it). None when done, else why not."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+        cli = self.node.create_client(SetParameters, f'{node_fqn}/set_parameters')
+        try:
+            end = time.monotonic() + timeout_s
+            while not cli.service_is_ready():
+                if abort():
+                    return 'aborted'
+                if time.monotonic() > end:
+                    return f'{node_fqn}/set_parameters not available after {timeout_s:.0f} s'
+                self.spin_once(0.05)
+            fut = cli.call_async(SetParameters.Request(parameters=[
+                Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
+            while not fut.done():
+                if abort():
+                    return 'aborted'
+                if time.monotonic() > end:
+                    return f'{node_fqn}/set_parameters did not answer within {timeout_s:.0f} s'
+                self.spin_once(0.05)
+            bad = [r.reason for r in fut.result().results if not r.successful]
+            return f'{node_fqn} refused {sorted(values)}: {bad[0]}' if bad else None
+        finally:
+            self.node.destroy_client(cli)
 
     def goal_publisher(self, namespace: str):
         """The (cached) goal_pose publisher of a vehicle; create it early, so it is matched
@@ -760,92 +813,72 @@ def parse_args(argv) -> RunConfig | None:
                      figures=not a.no_figures)
 
 
-def _make_children(cfg: RunConfig, specs: list[NodeSpec], logs: Path) -> list[list[Child]]:
-    """Children in start groups. Separate processes: [[recorder, planners, controllers],
-    [simulators]] (a simulator's lockstep starts as soon as it sees a controller, so it
-    comes last); composed: [[one process]] (it orders its nodes itself)."""
+def _make_children(cfg: RunConfig, specs: list[NodeSpec], logs: Path) -> list[Child]:
+    """The processes, in start order: separate processes (recorder, planners, controllers,
+    the simulator, which starts paused), or one composed process running all nodes."""
     if cfg.composed:
         import json
         doc = [{'role': s.role, 'args': s.ros_args()} for s in specs]
         argv = [sys.executable, '-m', 'quad_mission.composed', json.dumps(doc)]
         roles = tuple(dict.fromkeys(s.role for s in specs))
-        return [[Child('composed', roles, argv, logs / 'composed.log')]]
-    first, sims = [], []
-    for s in specs:
-        c = Child(s.label, (s.role,), _executable(s.role) + s.ros_args(), logs / f'{s.label}.log',
-                  namespace=s.namespace)
-        (sims if s.role == 'sim' else first).append(c)
-    return [g for g in (first, sims) if g]
+        return [Child('composed', roles, argv, logs / 'composed.log')]
+    return [Child(s.label, (s.role,), _executable(s.role) + s.ros_args(), logs / f'{s.label}.log',
+                  namespace=s.namespace) for s in specs]
 
 
 def _stop_groups(children: list[Child]) -> list[list[Child]]:
-    """Shutdown order: simulators, then planners and controllers, then the recorder."""
+    """Shutdown order: simulator, then planners and controllers, then the recorder."""
     by = lambda roles: [c for c in children if set(c.roles) & roles]  # noqa: E731
     if any(c.name == 'composed' for c in children):
         return [children]
     return [g for g in (by({'sim'}), by({'planner', 'controller'}), by({'recorder'})) if g]
 
 
-#: The simulator's state topics (relative), their types and quad_ros.qos profiles.
+#: The simulator's state topics (relative; per vehicle in world mode), their types and
+#: quad_ros.qos profiles.
 SIM_TOPICS = (('odom_ned', 'nav_msgs.msg', 'Odometry', 'STATE_QOS'),
               ('odom', 'nav_msgs.msg', 'Odometry', 'STATE_QOS'),
               ('imu', 'sensor_msgs.msg', 'Imu', 'STATE_QOS'),
               ('gps', 'sensor_msgs.msg', 'NavSatFix', 'STATE_QOS'))
 
 
-def clock_topic_of(spec: NodeSpec) -> str:
-    for r in spec.remaps:
-        if r.startswith('/clock:='):
-            return r[len('/clock:='):]
-    return '/clock'
-
-
 def sim_topics(specs: list[NodeSpec]) -> list[tuple[str, str, str, str]]:
-    """(absolute topic, module, type, qos name) of every simulator of ``specs``."""
+    """(absolute topic, module, type, qos name) of everything the simulator(s) of ``specs``
+    publish: per vehicle (its ``vehicles`` in world mode) the state topics, and /clock."""
     out = []
     for s in specs:
         if s.role == 'sim':
             ns = s.namespace.rstrip('/')
-            out += [(f'{ns}/{t}', m, c, q) for t, m, c, q in SIM_TOPICS]
-            out.append((clock_topic_of(s), 'rosgraph_msgs.msg', 'Clock', 'CLOCK_PUB_QOS'))
+            names = dict(s.overrides).get('vehicles') or ['']
+            for v in names:
+                base = f'{ns}/{v}' if v else ns
+                out += [(f'{base}/{t}', m, c, q) for t, m, c, q in SIM_TOPICS]
+            out.append(('/clock', 'rosgraph_msgs.msg', 'Clock', 'CLOCK_PUB_QOS'))
     return out
 
 
-def announce_sim_topics(node, specs: list[NodeSpec]) -> list:
-    """Publishers (never used) on the simulators' topics, with the simulator's types and
-    QoS, created on ``node`` before the simulators start.
-
-    Why: the recorder subscribes to a topic only once it sees a publisher, and the lockstep
-    starts as soon as a simulator sees its controller, without waiting for observers; a
-    recorder that discovers the simulator's topics only then (DDS discovery can take
-    seconds on a loaded machine) misses the first seconds of the flight. Announced topics
-    are subscribed to beforehand, and the simulator's writers match those subscriptions
-    when it starts. (Removable once the simulator can start paused.)"""
-    import importlib
-
-    from quad_ros import qos
-    pubs = []
-    for topic, module, cls, q in sim_topics(specs):
-        msg = getattr(importlib.import_module(module), cls)
-        pubs.append(node.create_publisher(msg, topic, getattr(qos, q)))
-    return pubs
-
-
 def stack_ready(node, specs: list[NodeSpec]) -> bool:
-    """True when the graph (as ``node`` sees it) shows every non-simulator node of
-    ``specs``, each controller subscribed to its setpoint topic and, when recording, the
-    recorder subscribed to each vehicle's setpoint, motor_speeds and planned_path and to
-    the simulators' (announced, see :func:`announce_sim_topics`) topics: then the
-    simulators can start, and the recorder misses nothing they publish."""
+    """True when the graph (as ``node`` sees it) shows every node of ``specs``, each
+    controller subscribed to its setpoint and odom_ned topics and publishing motor_speeds,
+    each planner subscribed to odom_ned and, when recording, the recorder subscribed to
+    each vehicle's setpoint, motor_speeds and planned_path and to everything the
+    simulator publishes: then the simulator can be unpaused, and nobody misses its
+    first state (t=0)."""
     have = {f'{ns.rstrip("/")}/{n}' for n, ns in node.get_node_names_and_namespaces()}
-    if not {s.fqn for s in specs if s.role != 'sim'} <= have:
+    if not {s.fqn for s in specs} <= have:
         return False
 
     def subs(topic):
         return {i.node_name for i in node.get_subscriptions_info_by_topic(topic)}
+
+    def pubs(topic):
+        return {i.node_name for i in node.get_publishers_info_by_topic(topic)}
     rec = any(s.role == 'recorder' for s in specs)
     for ns in sorted({s.namespace for s in specs if s.role == 'controller'}):
-        if 'controller' not in subs(f'{ns}/setpoint'):
+        ns = ns.rstrip('/')
+        if not ('controller' in subs(f'{ns}/setpoint') and 'controller' in subs(f'{ns}/odom_ned')
+                and 'controller' in pubs(f'{ns}/motor_speeds')
+                and 'planner' in subs(f'{ns}/odom_ned')):
             return False
         if rec and not all('recorder' in subs(f'{ns}/{t}')
                            for t in ('setpoint', 'motor_speeds', 'planned_path')):
@@ -853,6 +886,37 @@ def stack_ready(node, specs: list[NodeSpec]) -> bool:
     if rec and not all('recorder' in subs(t) for t, *_ in sim_topics(specs)):
         return False
     return True
+
+
+def open_gate(monitor: Monitor, specs: list[NodeSpec], abort=lambda: False) -> str | None:
+    """The start gate: wait (up to STARTUP_TIMEOUT_S) until :func:`stack_ready` has held for
+    GRAPH_SETTLE_S, then unpause the simulator (set_parameters paused=false), so every node
+    (the recorder above all) gets everything from its first state at t=0.
+
+    Why the settle time: this process seeing the recorder's subscriptions does not prove
+    the simulator's writers have matched them yet (each participant learns of the others
+    by its own discovery traffic); on localhost that follows within milliseconds. After
+    STARTUP_TIMEOUT_S with an incomplete graph the simulation starts anyway (warning).
+    Returns None, or why the simulator could not be unpaused ('aborted' on abort())."""
+    sim = next(s for s in specs if s.role == 'sim')
+    end = time.monotonic() + STARTUP_TIMEOUT_S
+    since = None
+    while True:
+        if abort():
+            return 'aborted'
+        monitor.spin_once(0.05)
+        now = time.monotonic()
+        if stack_ready(monitor.node, specs):
+            since = now if since is None else since
+            if now - since >= GRAPH_SETTLE_S:
+                break
+        else:
+            since = None
+        if now > end:
+            print(f'{_prog()}: warning: the node graph is still incomplete after '
+                  f'{STARTUP_TIMEOUT_S:.0f} s; starting the simulation anyway', file=sys.stderr)
+            break
+    return monitor.set_parameters(sim.fqn, {'paused': False}, STARTUP_TIMEOUT_S, abort)
 
 
 def _failed_block(c: Child) -> str:
@@ -886,9 +950,8 @@ def run(cfg: RunConfig) -> int:
         cfg.mcap.parent.mkdir(parents=True, exist_ok=True)
     specs = plan_nodes(cfg.scenario, cfg.vehicles, cfg.vehicle_arg, realtime=cfg.realtime,
                        record=cfg.record, output=cfg.mcap, overwrite=cfg.overwrite,
-                       extra=cfg.extra)
-    groups = _make_children(cfg, specs, logs)
-    children = [c for g in groups for c in g]
+                       extra=cfg.extra, duration_s=cfg.duration_s)
+    children = _make_children(cfg, specs, logs)
     interrupt = _Interrupt()
     old = {s: signal.signal(s, interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     label = cfg.scenario.name + (f' x{len(cfg.vehicles)}' if len(cfg.vehicles) > 1 else '')
@@ -908,28 +971,21 @@ def run(cfg: RunConfig) -> int:
     from rclpy.signals import SignalHandlerOptions
     try:
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-        monitor = Monitor([v.clock_topic for v in cfg.vehicles])
-        announced = [] if cfg.composed else announce_sim_topics(monitor.node, specs)
+        monitor = Monitor()
         goal_to = list(cfg.vehicles) if cfg.scenario.goal_enu_m is not None else []
         for v in goal_to:
             monitor.goal_publisher(v.namespace)
-        for gi, group in enumerate(groups):
-            for c in group:
-                c.start(env)
-            if gi + 1 < len(groups):
-                end = time.monotonic() + STARTUP_TIMEOUT_S
-                while not (interrupt.count or unexpected_exits() or time.monotonic() > end):
-                    monitor.spin_once(0.05)
-                    if stack_ready(monitor.node, specs):
-                        break
-                if interrupt.count or unexpected_exits():
-                    break
-        for p in announced:
-            monitor.node.destroy_publisher(p)
+        for c in children:
+            c.start(env)
+        if not cfg.composed:          # (quad_mission.composed opens the gate itself)
+            gate = open_gate(monitor, specs, lambda: interrupt.count or unexpected_exits())
+            if gate not in (None, 'aborted'):      # (aborted: the loop below tells why)
+                reason = 'gate'
+                print(f'{_prog()}: error: cannot start the simulation: {gate}', file=sys.stderr)
         goal_ns = (int(round(cfg.scenario.goal_time_s * 1e9))
                    if cfg.scenario.goal_enu_m is not None else None)
         last_change = time.monotonic()
-        while True:
+        while reason == 'done':
             if interrupt.count:
                 reason = 'interrupted'
                 break
@@ -954,16 +1010,6 @@ def run(cfg: RunConfig) -> int:
                         goal_to.remove(v)
                 if not goal_to:
                     goal_ns = None
-            if len(cfg.vehicles) > 1 and not cfg.composed:
-                # Independent simulators: each stops once it has flown the duration.
-                for v in cfg.vehicles:
-                    tv = monitor.latest_ns[v.clock_topic]
-                    if tv is not None and tv >= duration_ns:
-                        for c in children:
-                            if c.roles == ('sim',) and c.namespace == v.namespace \
-                                    and not c.stopping:
-                                c.stopping = True
-                                c.signal(signal.SIGINT)
             if t is not None and t >= duration_ns:
                 break
         sim_end_s = None if monitor.min_ns is None else monitor.min_ns * 1e-9
@@ -971,7 +1017,10 @@ def run(cfg: RunConfig) -> int:
             progress.update(sim_end_s, force=True)
     finally:
         progress.close()
-        if not cfg.realtime and not cfg.composed:
+        if not cfg.composed and reason == 'done':
+            # The simulator stopped by itself at the duration (max_sim_time_s), alive.
+            hold_lockstep(children, lambda: interrupt.count > 1, freeze=False)
+        elif not cfg.composed and not cfg.realtime:
             hold_lockstep(children, lambda: interrupt.count > 1)
         stop_children(_stop_groups(children), lambda: interrupt.count > 1)
         if monitor is not None:

@@ -6,11 +6,14 @@ same ``--ros-args`` each node would get as its own process (namespace remap, par
 ``-p`` overrides), given to the node alone (``cli_args``, no global arguments), so a
 composed run and a multi-process run configure the nodes identically.
 
-Order: the recorder, planners and controllers are created first; the simulators only once
-the graph shows those nodes and the recorder subscribed to their topics (the lockstep starts
-as soon as a simulator sees a controller, see quad_sim.node), exactly as quad-flight does
-with processes. All nodes then spin on one executor (the EventsExecutor through a spin_once
-loop, see quad_ros.common; QUAD_FLIGHT_EXECUTOR=single selects the SingleThreadedExecutor).
+Start gate, as quad-flight does with processes: every node is created at once, the
+simulators paused (``paused:=true`` is appended to their arguments whatever the caller
+passed, so any caller gets a complete recording); they are unpaused (their own parameter,
+set in process) once :func:`quad_mission.cli.stack_ready` holds: every node in the graph,
+controllers and planners subscribed, the recorder subscribed to every topic. All nodes spin
+on one executor (the EventsExecutor through a spin_once loop, see quad_ros.common;
+QUAD_FLIGHT_EXECUTOR=single selects the SingleThreadedExecutor). One process is one DDS
+participant here, so no settle time is needed before unpausing.
 
 SIGINT / SIGTERM end the spinning (between two callbacks): the simulators stop first, the
 others spin DRAIN_S longer for what is still in flight (a second signal skips that); then
@@ -73,9 +76,10 @@ def main(argv=None) -> int:
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
+    from rclpy.parameter import Parameter
 
     from quad_core.vehicle import VehicleConfigError
-    from quad_mission.cli import NodeSpec, announce_sim_topics, stack_ready
+    from quad_mission.cli import NodeSpec, stack_ready
     from quad_record.bag import BagError
 
     import signal
@@ -95,32 +99,29 @@ def main(argv=None) -> int:
     ex = make_executor()
     try:
         try:
-            first = [d for d in doc if d['role'] != 'sim']
-            for d in first:
-                n = make_node(d['role'], d['args'])
+            # Creation order as quad-flight starts processes: the simulators last.
+            for d in sorted(doc, key=lambda d: d['role'] == 'sim'):
+                sim = d['role'] == 'sim'
+                n = make_node(d['role'], list(d['args']) + (['-p', 'paused:=true'] if sim else []))
                 nodes.append(n)
                 ex.add_node(n)
-                if d['role'] == 'recorder':
+                if sim:
+                    sims.append(n)
+                elif d['role'] == 'recorder':
                     recorders.append(n)
-            # stack_ready needs the planned node names: rebuild them from the args.
+            # stack_ready needs the planned nodes and the simulators' topics: rebuild them
+            # from the nodes (namespaces, world-mode vehicles).
             specs = [NodeSpec(d['role'], _namespace_of(d['args']), None,
-                              remaps=tuple(_remaps_of(d['args']))) for d in doc]
-            if nodes:
-                # The simulators' topics announced first, so the recorder is subscribed to
-                # them before the lockstep starts (see quad_mission.cli.announce_sim_topics).
-                announcer = rclpy.create_node('quad_flight_composed')
-                nodes.append(announcer)
-                pubs = announce_sim_topics(announcer, specs)
+                              remaps=tuple(_remaps_of(d['args']))) for d in doc
+                     if d['role'] != 'sim']
+            specs += [NodeSpec('sim', '' if n.get_namespace() == '/' else n.get_namespace(),
+                               None, (('vehicles', list(n.get_parameter('vehicles').value)),))
+                      for n in sims]
+            if len(nodes) > len(sims):
                 _spin_until(ex, ctx, lambda: stack_ready(nodes[0], specs), STACK_TIMEOUT_S,
                             stop)
-                for p in pubs:
-                    announcer.destroy_publisher(p)
-            for d in doc:
-                if d['role'] == 'sim':
-                    n = make_node('sim', d['args'])
-                    nodes.append(n)
-                    sims.append(n)
-                    ex.add_node(n)
+            for n in sims:
+                n.set_parameters([Parameter('paused', value=False)])
         except (StartupError, ParameterException, VehicleConfigError, BagError, ValueError) as e:
             print(f'{prog}: error: {" ".join(str(e).split())}', file=sys.stderr, flush=True)
             return 2

@@ -14,17 +14,34 @@ Topics (names relative to the node namespace):
 Lockstep protocol (planner side):
 
 * The plan's time origin is the stamp of the first odom_ned message after start-up;
-  the setpoint for a time t is ``flat_to_setpoint(trajectory.sample((t - t0) / 1e9))``,
-  a pure function of (plan, t), so overlapping horizons agree bit for bit and a
-  lockstep run is deterministic.
+  the setpoint for a time t is ``flat_to_setpoint(trajectory.sample((t - t0) / 1e9))``
+  of the plan in force at t (see PlanSchedule), a pure function of (plans, their
+  origins, t), so overlapping horizons agree bit for bit and a lockstep run is
+  deterministic.
 * The first horizon starts at t0; a new one is published whenever an odom_ned stamp
   reaches the middle of the last one, starting at the grid time at or before that
   stamp (grid: t0 + k * horizon_dt). Setpoints are cached per grid time, so the
   overlapping half is not recomputed.
-* A new plan (goal_pose, or a parameter change at run time) starts at the next grid
-  time after the latest odom stamp, from the current plan's reference state there
-  (position, velocity, acceleration, jerk, yaw and its rates: continuous), and its
-  first horizon is published at once.
+* An odom_ned stamp equal to the previous one (the simulator re-sends a state that
+  got no answer: to a new subscriber, and every 0.2 s while waiting) publishes a
+  horizon from the grid time at or before it again (the same values), so a
+  controller that started after the horizon covering that time was sent is served
+  at once instead of after its startup_wait_timeout. At most once per 0.1 s of wall
+  time (the simulator re-sends every 0.2 s; a re-publish costs ~13 ms, so a flood of
+  repeated states must not starve the loop) -- the only use of wall time.
+* A new plan (goal_pose, or a parameter change at run time) takes over at the END of
+  the furthest horizon published so far (a controller may have used any setpoint up
+  to there: it answers odom_ned from the horizons it holds, without waiting for the
+  planner, which sees the same odom_ned but may lag, and processes none while it
+  computes the new plan), from the
+  current plan's reference state at that time (position, velocity, acceleration,
+  jerk, yaw and its rates: continuous, see PlanSchedule); first a full horizon of
+  the current plan from the latest odometry is published (so the controller has
+  setpoints while the new plan is computed: a goal takes effect up to horizon_s
+  later), then the new plan's first horizon, from the switch time. Every setpoint
+  ever published stays valid: overlapping horizons are bit-identical. The header
+  stamp of a horizon is the origin of the latest plan started at its first point,
+  planned_path's that of the new plan (the switch time).
 
 Start-up: every parameter is validated (descriptor ranges, frames, array shapes,
 cross checks), the vehicle loaded and the trajectory built and checked for
@@ -36,7 +53,8 @@ the start position instead.
 
 Run-time parameter changes are validated the same way; a change that is invalid or
 gives an infeasible plan is refused with the reason (the old plan continues); an
-accepted one replans from the current reference. ``vehicle`` is read-only.
+accepted one replans from the current reference (as a goal does, above; horizon_dt
+and horizon_s apply from the switch on). ``vehicle`` is read-only.
 """
 from __future__ import annotations
 
@@ -48,6 +66,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -148,6 +167,7 @@ _APPROACH_YAW_TOL_RAD = 0.05
 _GEOFENCE_DT_S = 0.01
 _FEASIBILITY_DT_S = 0.005
 _LIMIT_SLACK = 1.01    # min-snap time refinement meets v/a limits to ~0.5 %
+_REPUBLISH_MIN_INTERVAL_NS = 100_000_000   # wall time between re-publishes (repeated odom)
 
 
 class PlanError(ValueError):
@@ -455,20 +475,32 @@ def _approach(start: TrajectorySample, end: TrajectorySample, s: PlannerSettings
     return tr
 
 
-def build_plan(s: PlannerSettings, start: TrajectorySample) -> Trajectory:
+def build_plan(s: PlannerSettings, start: TrajectorySample,
+               exact_start: bool = False) -> Trajectory:
     """The configured trajectory flown from the reference state ``start`` (NED): the
     shape, with a minimum-snap approach segment first when ``start`` is not at the
     shape's start (position within approach_tolerance_m, velocity within 0.05 m/s,
-    yaw within 0.05 rad). Not yet checked (see :func:`check_plan`)."""
+    yaw within 0.05 rad). ``exact_start`` (a replan from a reference state, which
+    must continue without a jump): no tolerance, the shape is flown directly only if
+    it starts at ``start`` in p, v, a, j and yaw (1e-9). Not yet checked (see
+    :func:`check_plan`)."""
     shape, starts_here = _shape(s, start)
     if starts_here:
         return shape
     _check_geofence(shape, s)       # before building an approach to a shape outside it
     s0 = shape.sample(0.0)
-    if (np.linalg.norm(s0.p_ned_m - start.p_ned_m) <= s.approach_tolerance_m
-            and np.linalg.norm(s0.v_ned_mps - start.v_ned_mps) <= _APPROACH_V_TOL_MPS
-            and abs(wrap_angle(s0.yaw_rad - start.yaw_rad)) <= _APPROACH_YAW_TOL_RAD
-            and np.linalg.norm(start.a_ned_mps2) <= 1e-6):
+    if exact_start:
+        same = (all(np.max(np.abs(getattr(s0, n) - getattr(start, n))) <= 1e-9
+                    for n in ('p_ned_m', 'v_ned_mps', 'a_ned_mps2', 'j_ned_mps3'))
+                and abs(wrap_angle(s0.yaw_rad - start.yaw_rad)) <= 1e-9
+                and abs(s0.yaw_rate_radps - start.yaw_rate_radps) <= 1e-9
+                and abs(s0.yaw_acc_radps2 - start.yaw_acc_radps2) <= 1e-9)
+    else:
+        same = (np.linalg.norm(s0.p_ned_m - start.p_ned_m) <= s.approach_tolerance_m
+                and np.linalg.norm(s0.v_ned_mps - start.v_ned_mps) <= _APPROACH_V_TOL_MPS
+                and abs(wrap_angle(s0.yaw_rad - start.yaw_rad)) <= _APPROACH_YAW_TOL_RAD
+                and np.linalg.norm(start.a_ned_mps2) <= 1e-6)
+    if same:
         return shape
     return TrajectorySequence([_approach(start, s0, s), shape])
 
@@ -569,10 +601,6 @@ class Plan:
         """Latest grid time origin + k dt <= t_ns (k >= 0)."""
         k = max(0, (int(t_ns) - self.origin_ns) // self.dt_ns)
         return self.origin_ns + k * self.dt_ns
-
-    def grid_after(self, t_ns: int) -> int:
-        """First grid time strictly after t_ns."""
-        return self.grid_floor(t_ns) + self.dt_ns if t_ns >= self.origin_ns else self.origin_ns
 
     def setpoints(self, times_ns) -> list[Setpoint]:
         """Setpoints at the given times (cached)."""
@@ -756,10 +784,13 @@ class PlannerNode(Node):
             self._check_nominal(self.settings)
         except ValueError as e:            # PlanError, FeasibilityError, VehicleConfigError
             raise common.StartupError(str(e)) from None
-        self.plan: Plan | None = None
+        self.schedule: PlanSchedule | None = None
         self._pending_plan = None
         self._last_t_ns: int | None = None
-        self._last_horizon: tuple[int, int] | None = None   # (start, end) ns
+        self._last_horizon: tuple[int, int] | None = None   # latest published (start, end) ns
+        self._sent_end_ns: int | None = None   # furthest horizon end published (this run)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._republished_ns: int | None = None   # steady time of the last re-publish
         self._rejects = common.RejectionCounter(self.get_logger(), 'odom_ned')
 
         self._pub_sp = self.create_publisher(MultiDOFJointTrajectory, 'setpoint',
@@ -814,11 +845,10 @@ class PlannerNode(Node):
         self._pending_plan = None
         try:
             s = settings_from_values(values)
-            if self.plan is not None and self._last_t_ns is not None:
-                self._extend_current()
-                t_r = self.plan.grid_after(self._last_t_ns)
-                start = self.plan.sample(t_r)
-                self._pending_plan = (check_plan(build_plan(s, start), s, self.vehicle), t_r)
+            if self.schedule is not None and self._last_t_ns is not None:
+                t_r, start = self._takeover()
+                self._pending_plan = (check_plan(build_plan(s, start, exact_start=True), s,
+                                                 self.vehicle), t_r)
             else:
                 self._check_nominal(s)
         except ValueError as e:        # PlanError, FeasibilityError are ValueErrors
@@ -839,9 +869,16 @@ class PlannerNode(Node):
             self._install(tr, t_r)
 
     # -- plans and horizons -------------------------------------------------
-    def _install(self, trajectory: Trajectory, origin_ns: int):
+    def _install(self, trajectory: Trajectory, origin_ns: int, first: bool = False):
+        """Fly ``trajectory`` from origin_ns: the only plan (``first``: start-up, sim
+        restart) or taking over from the current one there (see PlanSchedule)."""
         s = self.settings
-        self.plan = Plan(trajectory, origin_ns, self.vehicle, s.drag, s.horizon_dt_ns)
+        plan = Plan(trajectory, origin_ns, self.vehicle, s.drag, s.horizon_dt_ns)
+        if first or self.schedule is None:
+            self.schedule = PlanSchedule(plan)
+            self._sent_end_ns = None
+        else:
+            self.schedule.append(plan)
         self._publish_path()
         self._publish_horizon(origin_ns)
 
@@ -857,24 +894,30 @@ class PlannerNode(Node):
             self.get_logger().error(f'cannot fly {self.settings.trajectory} from the start state: '
                                     f'{e}; holding position instead')
             tr = Hover(state.p_ned_m, yaw)
-        self._install(tr, t_ns)
+        self._install(tr, t_ns, first=True)
 
-    def _extend_current(self):
-        """Before a (possibly long) replanning computation: a full horizon of the
-        current plan from the latest odometry, so the controller is not starved
-        meanwhile (the values are the same as in the horizons already sent)."""
-        self._publish_horizon(self.plan.grid_floor(self._last_t_ns))
+    def _takeover(self) -> tuple[int, TrajectorySample]:
+        """(switch time [ns], reference state there) for a new plan. First a full
+        horizon of the current plans from the latest odometry, so the controller is not
+        starved during a (possibly long) planning computation (the values are those
+        already sent); the switch is the end of the furthest horizon published, so no
+        setpoint a controller may already have used changes."""
+        self._publish_horizon(self.schedule.grid_floor(self._last_t_ns))
+        t_r = self._sent_end_ns
+        return t_r, self.schedule.sample(t_r)
 
     def _publish_horizon(self, t_start_ns: int):
         s = self.settings
-        times, sps = self.plan.horizon(t_start_ns, s.horizon_points)
-        o = self.plan.origin_ns
+        times, sps = self.schedule.horizon(t_start_ns, s.horizon_points)
+        o = self.schedule.stamp_ns(t_start_ns)
         self._pub_sp.publish(conversions.setpoints_to_trajectory(
             sps, o, [t - o for t in times], frame_prefix=self._values['frame_prefix']))
         self._last_horizon = (times[0], times[-1])
+        self._sent_end_ns = times[-1] if self._sent_end_ns is None else max(self._sent_end_ns,
+                                                                            times[-1])
 
     def _publish_path(self):
-        plan = self.plan
+        plan = self.schedule.latest
         msg = Path()
         msg.header.frame_id = conversions.frame_id(FRAME_MAP, self._values['frame_prefix'])
         msg.header.stamp = conversions.ns_to_time(plan.origin_ns)
@@ -899,30 +942,39 @@ class PlannerNode(Node):
         except conversions.MessageRejected as e:
             self._rejects.reject(e.kind, str(e))
             return
-        if self.plan is None or (self._last_t_ns is not None and t_ns < self._last_t_ns):
-            if self.plan is not None:
+        if self.schedule is None or (self._last_t_ns is not None and t_ns < self._last_t_ns):
+            if self.schedule is not None:
                 self.get_logger().warning(f'odometry time went back to {t_ns / 1e9:.3f} s: '
                                           'restarting the plan')
             self._last_t_ns = t_ns
             self._start_plan(t_ns, state)
             return
+        if t_ns == self._last_t_ns:
+            # re-sent state: someone (a controller that started late) may lack its horizon
+            now = self._steady.now().nanoseconds
+            if (self._republished_ns is None
+                    or now - self._republished_ns >= _REPUBLISH_MIN_INTERVAL_NS):
+                self._republished_ns = now
+                self._publish_horizon(self.schedule.grid_floor(t_ns))
+            return
         self._last_t_ns = t_ns
         start, end = self._last_horizon
         if t_ns >= start + (end - start) // 2:
-            self._publish_horizon(self.plan.grid_floor(t_ns))
+            t_start = self.schedule.grid_floor(t_ns)
+            self.schedule.forget_before(t_start)     # horizons never start earlier again
+            self._publish_horizon(t_start)
 
     def _on_goal(self, msg: PoseStamped):
         try:
             p, yaw = goal_from_pose(msg)
-            if self.plan is None:
+            if self.schedule is None:
                 raise ValueError('no odometry yet: the current state is unknown')
             if not self.settings.inside_geofence(p):
                 raise ValueError(f'goal p_ned = {np.round(p, 3).tolist()} m is outside the '
                                  f'geofence {self.settings.geofence_min_ned_m.tolist()} .. '
                                  f'{self.settings.geofence_max_ned_m.tolist()} (map_ned)')
-            self._extend_current()
-            t_r = self.plan.grid_after(self._last_t_ns)
-            tr = plan_from_goal(self.settings, self.vehicle, self.plan.sample(t_r), p, yaw)
+            t_r, start = self._takeover()
+            tr = plan_from_goal(self.settings, self.vehicle, start, p, yaw)
         except ValueError as e:
             self.get_logger().warning(f'goal rejected, the current plan continues: {e}')
             return

@@ -60,9 +60,10 @@ A rigid, inelastic plane with sticking friction:
   fails and the vehicle flies.
 :attr:`QuadDynamics.last_contact` (a :class:`ContactInfo`) describes the last step.
 
-Flat state layout (the fast paths :meth:`QuadDynamics.step_flat` and
-:class:`BatchDynamics`): 17 floats [p_ned(3), v_frd(3), q_ned_frd(4),
-omega_frd(3), rotor_speeds(4)]; see :data:`STATE_SIZE` and the IDX_* slices.
+Flat state layout (the fast paths :meth:`QuadDynamics.step_flat`,
+:meth:`QuadDynamics.specific_force_flat` and :class:`BatchDynamics`): 17 floats
+[p_ned(3), v_frd(3), q_ned_frd(4), omega_frd(3), rotor_speeds(4)]; see
+:data:`STATE_SIZE` and the IDX_* slices.
 """
 from __future__ import annotations
 
@@ -219,7 +220,8 @@ def state_from_array(a) -> VehicleState:
 
 
 # ---------------------------------------------------------------------------
-# the derivative, scalar Python floats (about 3.5 us per call)
+# the force model and the derivative, scalar Python floats (rhs about 4 us per
+# call; the wrench alone is what the accelerometer needs)
 # ---------------------------------------------------------------------------
 
 def _model_constants(vehicle: VehicleParams, config: DynamicsConfig) -> dict:

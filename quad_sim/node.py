@@ -43,11 +43,55 @@ Modes (``mode``, read-only)
     ``real_time_factor`` x real time, and resynchronises (logged) as soon as a
     command answers the latest state (a restarted controller answers the latest
     state it gets).
-* ``realtime``: steps on a wall-clock timer at ``real_time_factor`` x real time,
-  applying the latest valid command whatever its stamp; a command older than
-  ``failsafe_timeout_s`` (wall time), or none yet, gives the failsafe command.
+* ``realtime``: publishes the state at t=0 and waits (re-sending it like the
+  lockstep watchdog does) for the first valid command; from then on it steps on a
+  wall-clock timer at ``real_time_factor`` x real time, applying the latest valid
+  command whatever its stamp; a command older than ``failsafe_timeout_s`` (wall
+  time) gives the failsafe command.
 Failsafe command (``failsafe_mode``): ``zero`` = motors off; ``idle`` = all
 rotors at ``failsafe_idle_speed_radps`` (0 = the vehicle's rotor_speed_min).
+
+Start gate and end (both modes)
+-------------------------------
+* ``paused`` (bool, run-time): while true the sim publishes nothing (not even the
+  state at t=0 when it starts paused), ignores motor_speeds, and its watchdog is
+  idle (no re-sends, no failsafe; a failsafe or realtime step timer is stopped).
+  On the change to false it publishes the state t_k at once (only odom_ned again if
+  t_k was already published: a re-sent state is the same message) and restarts its
+  wait timers (a realtime command held counts as received then). A launcher starts
+  the sim paused and unpauses it (set_parameters) once the graph is complete, so
+  observers such as a recorder get everything from t=0.
+* ``max_sim_time_s`` (0 = none, run-time): after publishing the first state with
+  t_k >= it, the sim stops stepping (idle as when paused; logged once) but stays
+  alive, so a run ends at an exact sim time while slow subscribers drain their
+  queues. Raising it again resumes (as an unpause does).
+* ``reset`` while halted changes the state and publishes it on resuming.
+
+World mode (``vehicles``, read-only)
+------------------------------------
+``vehicles`` empty (default): one vehicle, the topics above relative to the node
+namespace. ``vehicles: [uav1, uav2, ...]``: ONE node simulates all of them in one
+world (one quad_sim.dynamics.QuadDynamics each: own crash flag, own gust field with
+seed ``gust_seed + i``, own IMU/GPS noise stream seeded ``[noise_seed, i]``). Per
+vehicle v it publishes ``<v>/odom_ned``, ``<v>/odom``, ``<v>/imu``, ``<v>/gps``
+(relative: ``/uav1/odom_ned`` for a node at the root) with frame ids prefixed
+``<v>/`` (REP-105; ``frame_prefix`` must then be empty) and subscribes
+``<v>/motor_speeds``; it owns the single ``/clock``. Start positions:
+``initial_positions_ned_m`` = [x1, y1, z1, x2, ...] (3 N values, NED [m]); empty =
+every vehicle at initial_{x,y,z}_ned_m. ``reset`` resets every vehicle.
+* lockstep: state t_k of every vehicle is published, and the world advances only
+  when every vehicle's command for t_k is in; per vehicle as in single mode, a
+  vehicle whose controller does not answer within its timeout (or whose
+  motor_speeds publisher disappeared) gets the failsafe command from then on, the
+  others keep flying in lockstep; a command answering the latest state, or any
+  state published during its failsafe (its controller is back, only behind the
+  others, who step the world on at once), ends that vehicle's failsafe: the world
+  waits for its answers again. Only when every vehicle is in failsafe does the world step by
+  itself at ``real_time_factor``. Before any motor_speeds publisher is seen the world
+  waits (said once); after that a vehicle whose controller was never seen gets
+  ``startup_timeout_s``. Re-sends go to the vehicles still owing an answer.
+* realtime: waits for the first command of any vehicle, then every vehicle steps on
+  the common timer with its own latest command (failsafe per vehicle).
 
 Start: at rest at (initial_{x,y,z}_ned_m, initial_yaw_rad); rotors at the hover
 speed when airborne (z < 0), else stopped.
@@ -55,9 +99,10 @@ speed when airborne (z < 0), else stopped.
 from __future__ import annotations
 
 import math
+import re
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -78,9 +123,11 @@ from quad_ros.common import ParamSpec, RejectionCounter, StartupError, declare_p
 from quad_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, STATE_QOS
 from quad_sim.dynamics import DynamicsConfig, GustConfig, QuadDynamics, state_to_array
 
-__all__ = ['PARAMETERS', 'SimSettings', 'settings_from_values', 'DynamicsNode', 'main']
+__all__ = ['PARAMETERS', 'SimSettings', 'settings_from_values', 'vehicle_settings',
+           'DynamicsNode', 'main']
 
 _NS = 1_000_000_000
+_NO_END_NS = 2 ** 63 - 1        # max_sim_time_s = 0: no end
 WATCHDOG_PERIOD_S = 0.05
 RESEND_PERIOD_S = 0.2
 
@@ -91,6 +138,19 @@ def _vec3(name):
             return f'{name} must have 3 entries [x, y, z], got {len(v)}'
         return None
     return check
+
+
+_VEHICLE_NAME = re.compile(r'[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*')
+
+
+def _vehicle_names(v):
+    for n in v:
+        if not _VEHICLE_NAME.fullmatch(n):
+            return (f'vehicles: {n!r} is not a valid ROS name (letters, digits, _, not '
+                    'starting with a digit; parts separated by /)')
+    if len(set(v)) != len(v):
+        return f'vehicles must be unique, got {list(v)}'
+    return None
 
 
 def _nonneg_vec3(name):
@@ -160,6 +220,16 @@ PARAMETERS = (
               "vehicle's rotor_speed_min)", min=0.0, max=1e5),
     ParamSpec('frame_prefix', '', "per-vehicle frame id prefix, e.g. 'uav1/' (REP-105)",
               read_only=True),
+    ParamSpec('paused', False, 'start gate: true = publish nothing, ignore motor_speeds, '
+              'watchdog idle; the change to false publishes the state at once'),
+    ParamSpec('max_sim_time_s', 0.0, 'stop stepping (stay alive, idle) after publishing the '
+              'first state with t >= this [s] (0 = no end)', min=0.0, max=1e7),
+    ParamSpec('vehicles', [], 'world mode: names of the vehicles simulated together (topics '
+              '<v>/odom_ned ..., frame ids <v>/...); empty = one vehicle, relative topics',
+              type='string_array', read_only=True, validator=_vehicle_names),
+    ParamSpec('initial_positions_ned_m', [], 'world mode: start positions [x1, y1, z1, x2, '
+              '...] NED [m] (3 per vehicle); empty = all at initial_{x,y,z}_ned_m',
+              type='double_array', read_only=True),
 )
 
 
@@ -188,6 +258,10 @@ class SimSettings:
     failsafe_mode: str
     failsafe_idle_speed_radps: float
     frame_prefix: str
+    paused: bool = False
+    max_sim_time_ns: int = 0        # 0 = no end
+    vehicles: tuple = ()            # world mode: vehicle names; () = single vehicle
+    initial_positions_ned_m: tuple = ()   # world mode: one (x, y, z) per vehicle [m]
 
 
 def settings_from_values(v: dict) -> SimSettings:
@@ -215,6 +289,9 @@ def settings_from_values(v: dict) -> SimSettings:
                              wind_ned_mps=tuple(float(x) for x in v['wind_ned_mps']), gust=gust)
     except ValueError as e:
         raise StartupError(str(e)) from None
+    vehicles = tuple(v['vehicles'])
+    positions = _world_positions(v, vehicles, (float(v['initial_x_ned_m']),
+                                               float(v['initial_y_ned_m']), z))
     return SimSettings(
         mode=v['mode'], physics_dt_ns=dt_ns, substeps=subs, control_period_ns=dt_ns * subs,
         real_time_factor=float(v['real_time_factor']), vehicle=v['vehicle'],
@@ -230,7 +307,46 @@ def settings_from_values(v: dict) -> SimSettings:
         failsafe_timeout_s=float(v['failsafe_timeout_s']),
         startup_timeout_s=float(v['startup_timeout_s']), failsafe_mode=v['failsafe_mode'],
         failsafe_idle_speed_radps=float(v['failsafe_idle_speed_radps']),
-        frame_prefix=v['frame_prefix'])
+        frame_prefix=v['frame_prefix'], paused=bool(v['paused']),
+        # > 0 s is at least 1 ns (a tiny limit must not read as 'no end')
+        max_sim_time_ns=(max(1, round(float(v['max_sim_time_s']) * _NS))
+                         if v['max_sim_time_s'] > 0.0 else 0),
+        vehicles=vehicles, initial_positions_ned_m=positions)
+
+
+def _world_positions(v: dict, vehicles: tuple, default_p_ned_m: tuple) -> tuple:
+    """initial_positions_ned_m -> one (x, y, z) NED [m] per vehicle (checked)."""
+    flat = [float(x) for x in v['initial_positions_ned_m']]
+    if not vehicles:
+        if flat:
+            raise StartupError('initial_positions_ned_m needs vehicles (world mode); use '
+                               'initial_{x,y,z}_ned_m for one vehicle')
+        return ()
+    if v['frame_prefix']:
+        raise StartupError(f"frame_prefix={v['frame_prefix']!r} with vehicles: world mode "
+                           "prefixes each vehicle's frame ids with '<vehicle>/' itself; "
+                           'leave frame_prefix empty')
+    if not flat:
+        return tuple(default_p_ned_m for _ in vehicles)
+    if len(flat) != 3 * len(vehicles):
+        raise StartupError(f'initial_positions_ned_m must have 3 entries [x, y, z] per vehicle '
+                           f'({3 * len(vehicles)} for {len(vehicles)} vehicles), got {len(flat)}')
+    out = tuple(tuple(flat[3 * i:3 * i + 3]) for i in range(len(vehicles)))
+    for name, p in zip(vehicles, out):
+        if v['ground'] and p[2] > 0.0:
+            raise StartupError(f'initial_positions_ned_m: {name} at z_ned={p[2]} is below the '
+                               'ground (z_ned > 0); use <= 0 or ground:=false')
+    return out
+
+
+def vehicle_settings(s: SimSettings, i: int) -> SimSettings:
+    """The settings of vehicle i of a world (s.vehicles[i]): frame prefix '<name>/', its
+    initial position, and its own gust field (seed gust_seed + i)."""
+    dyn = s.dynamics
+    if dyn.gust is not None:
+        dyn = replace(dyn, gust=replace(dyn.gust, seed=dyn.gust.seed + i))
+    return replace(s, frame_prefix=s.vehicles[i] + '/',
+                   initial_p_ned_m=s.initial_positions_ned_m[i], dynamics=dyn)
 
 
 def initial_state(s: SimSettings, vehicle: VehicleParams) -> VehicleState:
@@ -244,6 +360,28 @@ def failsafe_speeds(s: SimSettings, vehicle: VehicleParams) -> list:
         return [0.0] * 4
     w = s.failsafe_idle_speed_radps or float(vehicle.rotor_speed_min_radps)
     return [w] * 4
+
+
+def _attach_io(h, node: Node, s: SimSettings, ns: str, clock_pub) -> None:
+    """Give holder h (the node itself, or a world-mode _Vehicle) its messages (built
+    once and refilled each step: no per-step construction) and publishers: topics
+    ``ns + name`` (ns '' or '<vehicle>/'), frame ids prefixed with s.frame_prefix,
+    /clock through clock_pub."""
+    fp = s.frame_prefix
+    h._m_odom_ned = Odometry()
+    h._m_odom = Odometry()
+    # Frame ids are fixed (frame_prefix is read-only): set once, see _fill_odom_enu.
+    h._m_odom.header.frame_id = conv.frame_id(FRAME_MAP, fp)
+    h._m_odom.child_frame_id = conv.frame_id(FRAME_BASE_LINK, fp)
+    h._m_imu = conv.imu_message(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), fp,
+                                s.gyro_noise_std_radps ** 2, s.accel_noise_std_mps2 ** 2)
+    h._m_clock = ClockMsg()
+    h._m_gps = NavSatFix()
+    h._pub_odom_ned = node.create_publisher(Odometry, ns + 'odom_ned', STATE_QOS)
+    h._pub_odom = node.create_publisher(Odometry, ns + 'odom', STATE_QOS)
+    h._pub_imu = node.create_publisher(Imu, ns + 'imu', STATE_QOS)
+    h._pub_gps = node.create_publisher(NavSatFix, ns + 'gps', STATE_QOS)
+    h._pub_clock = clock_pub
 
 
 class DynamicsNode(Node):
@@ -260,57 +398,63 @@ class DynamicsNode(Node):
             self._vehicle = load_vehicle(s.vehicle)
         except ValueError as e:
             raise StartupError(f'parameter vehicle: {e}') from None
-        self._dyn = QuadDynamics(self._vehicle, s.dynamics)
-        self._rng = np.random.default_rng(s.noise_seed)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._rejections = RejectionCounter(self.get_logger(), 'motor_speeds')
-        self.stale_commands = 0
-        fp = s.frame_prefix
-        # Messages built once and refilled each step (no per-step construction).
-        self._m_odom_ned = Odometry()
-        self._m_odom = Odometry()
-        # Frame ids are fixed (frame_prefix is read-only): set once, see _fill_odom_enu.
-        self._m_odom.header.frame_id = conv.frame_id(FRAME_MAP, fp)
-        self._m_odom.child_frame_id = conv.frame_id(FRAME_BASE_LINK, fp)
-        self._m_imu = conv.imu_message(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), fp,
-                                       s.gyro_noise_std_radps ** 2, s.accel_noise_std_mps2 ** 2)
-        self._m_clock = ClockMsg()
-        self._m_gps = NavSatFix()
-        self._pub_odom_ned = self.create_publisher(Odometry, 'odom_ned', STATE_QOS)
-        self._pub_odom = self.create_publisher(Odometry, 'odom', STATE_QOS)
-        self._pub_imu = self.create_publisher(Imu, 'imu', STATE_QOS)
-        self._pub_gps = self.create_publisher(NavSatFix, 'gps', STATE_QOS)
         self._pub_clock = self.create_publisher(ClockMsg, '/clock', CLOCK_PUB_QOS)
-        self._sub = self.create_subscription(JointState, 'motor_speeds', self._on_command,
-                                             COMMAND_QOS)
-        self._cmd_topic = self._sub.topic_name
-        self.create_service(Trigger, 'reset', self._on_reset)
         # Sim state.
         self._t_ns = 0
-        self._next_gps_ns = 0
-        self._flat = None
-        self._set_initial()
+        self._t_end_ns = s.max_sim_time_ns or _NO_END_NS
+        self._halted = s.paused          # paused or finished (max_sim_time_s)
+        self._finished = False
+        self._unpublished = False        # state t_k not published yet (paused)
         self._failsafe = False
         self._commands_accepted = 0
         self._latest_cmd = None          # realtime: (speeds, wall time)
-        self._publish_state()
-        if s.mode == 'lockstep':
-            now = time.monotonic()
-            self._wait_since = now
-            self._last_send = now
-            self._n_cmd_pubs = 0
-            self._n_odom_subs = 0
-            self._commander_seen = False
-            self._said_waiting = False
-            self._step_timer = None
-            self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog,
-                                               clock=self._steady)
+        self._step_timer = None          # failsafe (lockstep) or step (realtime) timer
+        if s.vehicles:
+            # World mode: the same per-vehicle code on one _Vehicle per vehicle.
+            self._world = [_Vehicle(self, i, vehicle_settings(s, i))
+                           for i in range(len(s.vehicles))]
+            self._cmd_topic = 'motor_speeds'
         else:
-            self._step_timer = self.create_timer(self._tick_period(), self._on_realtime_tick,
-                                                 clock=self._steady)
+            self._world = None
+            self._dyn = QuadDynamics(self._vehicle, s.dynamics)
+            self._rng = np.random.default_rng(s.noise_seed)
+            self._rejections = RejectionCounter(self.get_logger(), 'motor_speeds')
+            self.stale_commands = 0
+            _attach_io(self, self, s, '', self._pub_clock)
+            self._sub = self.create_subscription(JointState, 'motor_speeds', self._on_command,
+                                                 COMMAND_QOS)
+            self._cmd_topic = self._sub.topic_name
+            self._next_gps_ns = 0
+            self._flat = None
+            self._set_initial()
+        self.create_service(Trigger, 'reset', self._on_reset)
+        now = time.monotonic()
+        self._wait_since = now
+        self._last_send = now
+        self._n_cmd_pubs = 0
+        self._n_odom_subs = 0
+        self._rt_odom_subs = [0] * len(self._world or (self,))   # realtime wait
+        self._commander_seen = False
+        self._said_waiting = False
+        if s.mode == 'lockstep':
+            cb = self._on_watchdog if self._world is None else self._on_world_watchdog
+        else:
+            cb = self._on_realtime_wait
+        self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, cb, clock=self._steady)
+        if s.paused:
+            self._unpublished = True
+            state = 'paused: nothing published until paused is set to false'
+        else:
+            self._publish_all()
+            state = 'state published at t=0'
+        what = (f'vehicle {self._vehicle.name}' if self._world is None else
+                f'world of {len(self._world)} {self._vehicle.name} vehicles '
+                f'({", ".join(s.vehicles)})')
+        end = f', ends at {s.max_sim_time_ns * 1e-9:g} s' if s.max_sim_time_ns else ''
         self.get_logger().info(
-            f'{s.mode}: vehicle {self._vehicle.name}, physics {_NS / s.physics_dt_ns:g} Hz, '
-            f'control {_NS / s.control_period_ns:g} Hz, state published at t=0')
+            f'{s.mode}: {what}, physics {_NS / s.physics_dt_ns:g} Hz, '
+            f'control {_NS / s.control_period_ns:g} Hz{end}, {state}')
 
     # -- state ------------------------------------------------------------
     def _set_initial(self):
@@ -361,7 +505,7 @@ class DynamicsNode(Node):
         if any(s.gyro_bias_frd_radps):
             om = om + np.array(s.gyro_bias_frd_radps)
         if any(s.accel_bias_frd_mps2):
-            sf = sf + np.array(s.accel_bias_frd_mps2)
+            sf = np.asarray(sf) + np.array(s.accel_bias_frd_mps2)
         self._pub_imu.publish(conv.imu_message(t, om, sf, s.frame_prefix, out=self._m_imu))
         if s.gps_period_ns and t >= self._next_gps_ns:
             self._next_gps_ns = t - (t % s.gps_period_ns) + s.gps_period_ns
@@ -390,6 +534,8 @@ class DynamicsNode(Node):
 
     # -- commands -----------------------------------------------------------
     def _on_command(self, msg):
+        if self._halted:                 # paused or finished: motor_speeds ignored
+            return
         try:
             w = conv.motor_speeds_from_joint_state(msg)
         except conv.MessageRejected as e:
@@ -398,6 +544,8 @@ class DynamicsNode(Node):
         stamp = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
         if self._settings.mode == 'realtime':
             self._latest_cmd = (w, time.monotonic())
+            if self._step_timer is None:
+                self._start_realtime()
             return
         if stamp != self._t_ns:
             if stamp > self._t_ns:
@@ -412,9 +560,13 @@ class DynamicsNode(Node):
         self._advance(w)
         self._publish_state()
         self._wait_since = self._last_send = time.monotonic()
+        if self._t_ns >= self._t_end_ns:
+            self._finish()
 
     # -- lockstep watchdog and failsafe ------------------------------------
     def _on_watchdog(self):
+        if self._halted:
+            return
         now = time.monotonic()
         n_pubs = self.count_publishers(self._cmd_topic)
         n_subs = self._pub_odom_ned.get_subscription_count()
@@ -469,12 +621,41 @@ class DynamicsNode(Node):
     def _on_failsafe_tick(self):
         self._advance(self._failsafe_cmd())
         self._publish_state()
+        if self._t_ns >= self._t_end_ns:
+            self._finish()
 
     # -- realtime -----------------------------------------------------------
+    def _start_realtime(self):
+        """The first valid command arrived: step on the wall clock from now on."""
+        cb = self._on_realtime_tick if self._world is None else self._on_world_realtime_tick
+        self._step_timer = self.create_timer(self._tick_period(), cb, clock=self._steady)
+        self.get_logger().info(f'first command at t={self._t_ns * 1e-9:.3f} s: stepping at '
+                               f'{self._settings.real_time_factor:g}x real time')
+
+    def _on_realtime_wait(self):
+        """Realtime before the first command: re-send odom_ned at t_k to a new subscriber
+        and every RESEND_PERIOD_S, so a controller that joins late still gets a state
+        to answer (as the lockstep watchdog does)."""
+        if self._halted or self._step_timer is not None:
+            return
+        if not self._said_waiting:
+            self._said_waiting = True
+            self.get_logger().info('waiting for the first motor_speeds command (realtime: '
+                                   f'holding the state at t={self._t_ns * 1e-9:.3f} s)')
+        now = time.monotonic()
+        periodic = now - self._last_send >= RESEND_PERIOD_S
+        if periodic:
+            self._last_send = now
+        for i, h in enumerate(self._world or (self,)):
+            n = h._pub_odom_ned.get_subscription_count()
+            if periodic or n > self._rt_odom_subs[i]:
+                h._pub_odom_ned.publish(h._m_odom_ned)
+            self._rt_odom_subs[i] = n
+
     def _on_realtime_tick(self):
         now = time.monotonic()
         lc = self._latest_cmd
-        if lc is not None and now - lc[1] <= self._settings.failsafe_timeout_s:
+        if now - lc[1] <= self._settings.failsafe_timeout_s:
             if self._failsafe:
                 self._failsafe = False
                 self.get_logger().info(f'{self._cmd_topic} commands are back: failsafe ended')
@@ -482,12 +663,217 @@ class DynamicsNode(Node):
         else:
             if not self._failsafe:
                 self._failsafe = True
-                why = ('no command yet' if lc is None else
-                       f'no command for {self._settings.failsafe_timeout_s:g} s')
-                self.get_logger().warning(f'failsafe ({self._settings.failsafe_mode}): {why}')
+                self.get_logger().warning(
+                    f'failsafe ({self._settings.failsafe_mode}): no command for '
+                    f'{self._settings.failsafe_timeout_s:g} s')
             cmd = self._failsafe_cmd()
         self._advance(cmd)
         self._publish_state()
+        if self._t_ns >= self._t_end_ns:
+            self._finish()
+
+    # -- start gate (paused) and end (max_sim_time_s) ---------------------------
+    def _publish_all(self):
+        """Publish the state t_k (of every vehicle, in world mode)."""
+        if self._world is None:
+            self._publish_state()
+        else:
+            self._world_publish()
+
+    def _finish(self):
+        self._finished = True
+        self.get_logger().info(
+            f'max_sim_time_s = {self._t_end_ns * 1e-9:g} s reached: stopped stepping at '
+            f't={self._t_ns * 1e-9:.3f} s (idle, still alive)')
+        self._update_gate()
+
+    def _update_gate(self):
+        """Halt (paused or finished) or resume, after a change of either."""
+        halted = self._settings.paused or self._finished
+        if halted == self._halted:
+            return
+        self._halted = halted
+        if halted:
+            if self._step_timer is not None:
+                self._step_timer.cancel()
+            return
+        now = time.monotonic()
+        self._wait_since = self._last_send = now
+        for h in self._world or (self,):
+            if h._latest_cmd is not None:      # realtime: the held command counts from now
+                h._latest_cmd = (h._latest_cmd[0], now)
+        if self._step_timer is not None:
+            self._step_timer.reset()
+        if self._unpublished:
+            self._unpublished = False
+            self._publish_all()
+        else:                                  # t_k was published: the same message again
+            for h in self._world or (self,):
+                h._pub_odom_ned.publish(h._m_odom_ned)
+        self.get_logger().info(f'running: state at t={self._t_ns * 1e-9:.3f} s published')
+        if self._t_ns >= self._t_end_ns:
+            self._finish()
+
+    # -- world mode ---------------------------------------------------------------
+    def _world_publish(self):
+        """Publish state t_k of every vehicle (the first one also publishes /clock)."""
+        for v in self._world:
+            v.pending = None
+            v._publish_state()
+        self._wait_since = self._last_send = time.monotonic()
+
+    def _world_step(self):
+        """Advance every vehicle one control period with its pending command (the
+        failsafe command if it has none) and publish t_{k+1}."""
+        for v in self._world:
+            c = v.pending
+            v._advance(v._failsafe_cmd() if c is None else c)
+        self._t_ns += self._settings.control_period_ns
+        self._world_publish()
+        if self._t_ns >= self._t_end_ns:
+            self._finish()
+
+    def _world_try_step(self):
+        """Step once every vehicle not in failsafe has its command for t_k (and at least
+        one command is in: with every vehicle in failsafe the failsafe timer steps)."""
+        ready = False
+        for v in self._world:
+            if v.pending is not None:
+                ready = True
+            elif not v._failsafe:
+                return
+        if ready:
+            self._world_step()
+
+    def _on_world_command(self, v, msg):
+        if self._halted:
+            return
+        try:
+            w = conv.motor_speeds_from_joint_state(msg)
+        except conv.MessageRejected as e:
+            v._rejections.reject(e.kind, str(e))
+            return
+        if self._settings.mode == 'realtime':
+            v._latest_cmd = (w, time.monotonic())
+            if self._step_timer is None:
+                self._start_realtime()
+            return
+        stamp = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
+        if stamp != self._t_ns:
+            if stamp > self._t_ns:
+                v._rejections.reject('future_stamp', f'stamp {stamp} ns is ahead of the '
+                                     f'latest state t={self._t_ns} ns')
+            else:
+                v.stale_commands += 1
+                if v._failsafe and stamp > v._failsafe_since_ns:
+                    # Its controller answers states published during the failsafe: it is
+                    # back, only behind the others (who step the world on at once), so it
+                    # would never catch up. The world waits for its answer to t_k again.
+                    self._world_leave_failsafe(v)
+            return
+        if v.pending is not None:
+            return                       # a repeated answer (to a re-sent state)
+        v.pending = w
+        v._commands_accepted += 1
+        if v._failsafe:
+            self._world_leave_failsafe(v)
+        self._world_try_step()
+
+    def _on_world_watchdog(self):
+        """The lockstep watchdog per vehicle (see _on_watchdog and the module docstring)."""
+        if self._halted:
+            return
+        now = time.monotonic()
+        lost, fresh = [], []
+        for v in self._world:
+            n_pubs = self.count_publishers(v._cmd_topic)
+            n_subs = v._pub_odom_ned.get_subscription_count()
+            if n_pubs > v._n_cmd_pubs:
+                if not v._commander_seen:
+                    v._commander_seen = True
+                    first = not self._commander_seen
+                    self.get_logger().info(f'{v._cmd_topic} publisher found'
+                                           + (': lockstep running' if first else ''))
+                    if first:
+                        self._commander_seen = True
+                        self._wait_since = now
+                fresh.append(v)
+            elif n_pubs == 0 and v._n_cmd_pubs > 0 and not v._failsafe:
+                lost.append((v, f'the {v._cmd_topic} publisher disappeared'))
+            if n_subs > v._n_odom_subs:
+                fresh.append(v)
+            v._n_cmd_pubs, v._n_odom_subs = n_pubs, n_subs
+        if not self._commander_seen:
+            if not self._said_waiting:
+                self._said_waiting = True
+                self.get_logger().info(
+                    f'waiting for a motor_speeds publisher of {", ".join(self._settings.vehicles)} '
+                    f'(lockstep: holding the states at t={self._t_ns * 1e-9:.3f} s)')
+            return
+        if self._step_timer is not None:      # every vehicle in failsafe: the timer steps
+            return
+        s = self._settings
+        for v in self._world:
+            if v.pending is None and not v._failsafe and all(v is not x for x, _ in lost):
+                timeout = s.failsafe_timeout_s if v._commands_accepted else s.startup_timeout_s
+                if now - self._wait_since > timeout:
+                    lost.append((v, f'no {v._cmd_topic} answer for t={self._t_ns * 1e-9:.3f} s '
+                                    f'within {timeout:g} s'))
+        if lost:
+            for v, why in lost:
+                self._world_enter_failsafe(v, why)
+            self._world_try_step()
+            return
+        periodic = now - self._last_send >= RESEND_PERIOD_S
+        if periodic:
+            self._last_send = now
+        for v in self._world:                 # re-send to the vehicles still owing an answer
+            if v.pending is None and not v._failsafe and (periodic or v in fresh):
+                v._pub_odom_ned.publish(v._m_odom_ned)
+
+    def _world_enter_failsafe(self, v, reason):
+        v._failsafe = True
+        v._failsafe_since_ns = self._t_ns
+        s = self._settings
+        flying = sum(1 for x in self._world if not x._failsafe)
+        then = (f'it gets the failsafe command, {flying} other vehicle(s) keep flying in '
+                'lockstep' if flying else
+                f'every vehicle in failsafe: stepping on at {s.real_time_factor:g}x real time')
+        self.get_logger().warning(f'failsafe ({s.failsafe_mode}) for {v.name}: {reason}; '
+                                  f'{then} until its commands answer the latest state')
+        if not flying:
+            self._step_timer = self.create_timer(self._tick_period(),
+                                                 self._on_world_failsafe_tick, clock=self._steady)
+
+    def _world_leave_failsafe(self, v):
+        v._failsafe = False
+        if self._step_timer is not None:
+            self.destroy_timer(self._step_timer)
+            self._step_timer = None
+        self.get_logger().info(f'{v._cmd_topic} answers are back at t={self._t_ns * 1e-9:.3f} s: '
+                               f'lockstep resumed for {v.name}')
+
+    def _on_world_failsafe_tick(self):
+        self._world_step()
+
+    def _on_world_realtime_tick(self):
+        now = time.monotonic()
+        s = self._settings
+        for v in self._world:
+            lc = v._latest_cmd
+            if lc is not None and now - lc[1] <= s.failsafe_timeout_s:
+                if v._failsafe:
+                    v._failsafe = False
+                    self.get_logger().info(f'{v._cmd_topic} commands are back: failsafe ended')
+                v.pending = lc[0]
+            else:
+                if not v._failsafe:
+                    v._failsafe = True
+                    why = ('no command yet' if lc is None else
+                           f'no command for {s.failsafe_timeout_s:g} s')
+                    self.get_logger().warning(f'failsafe ({s.failsafe_mode}) for {v.name}: {why}')
+                v.pending = None
+        self._world_step()
 
     # -- reset and parameters ---------------------------------------------
     def _on_reset(self, request, response):
@@ -495,13 +881,19 @@ class DynamicsNode(Node):
             # Never publish two different states with one stamp: the reset state
             # is the state at t_{k+1}.
             self._t_ns += self._settings.control_period_ns
-        self._set_initial()
-        self._publish_state()
-        if self._settings.mode == 'lockstep':
+        for h in self._world or (self,):
+            h._t_ns = self._t_ns
+            h._set_initial()
+        if self._halted:
+            self._unpublished = True          # published on resuming
+        else:
+            self._publish_all()
             self._wait_since = self._last_send = time.monotonic()
         response.success = True
         response.message = f'reset to the initial state at t={self._t_ns * 1e-9:.3f} s'
         self.get_logger().info(response.message)
+        if not self._halted and self._t_ns >= self._t_end_ns:
+            self._finish()
         return response
 
     def _on_change(self, changed: dict):
@@ -512,27 +904,95 @@ class DynamicsNode(Node):
             return str(e)
         old = self._settings
         self._values, self._settings = values, s
-        if s.dynamics != old.dynamics:
-            t = self._dyn.time_s
-            crashed = self._dyn.crashed
-            self._dyn = QuadDynamics(self._vehicle, s.dynamics)
-            self._dyn.reset(t)
-            self._dyn.crashed = crashed
-        if (s.gyro_noise_std_radps, s.accel_noise_std_mps2) != (old.gyro_noise_std_radps,
-                                                                 old.accel_noise_std_mps2):
-            conv.imu_message(self._t_ns, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), s.frame_prefix,
-                             s.gyro_noise_std_radps ** 2, s.accel_noise_std_mps2 ** 2,
-                             out=self._m_imu)
+        for i, h in enumerate(self._world or (self,)):
+            hs = s if self._world is None else vehicle_settings(s, i)
+            ho = old if self._world is None else h._settings
+            h._settings = hs
+            if hs.dynamics != ho.dynamics:
+                t = h._dyn.time_s
+                crashed = h._dyn.crashed
+                h._dyn = QuadDynamics(self._vehicle, hs.dynamics)
+                h._dyn.reset(t)
+                h._dyn.crashed = crashed
+            if (hs.gyro_noise_std_radps, hs.accel_noise_std_mps2) != (ho.gyro_noise_std_radps,
+                                                                       ho.accel_noise_std_mps2):
+                conv.imu_message(self._t_ns, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), hs.frame_prefix,
+                                 hs.gyro_noise_std_radps ** 2, hs.accel_noise_std_mps2 ** 2,
+                                 out=h._m_imu)
         if s.real_time_factor != old.real_time_factor and self._step_timer is not None:
-            cb = (self._on_realtime_tick if s.mode == 'realtime' else self._on_failsafe_tick)
+            world = self._world is not None
+            if s.mode == 'realtime':
+                cb = self._on_world_realtime_tick if world else self._on_realtime_tick
+            else:
+                cb = self._on_world_failsafe_tick if world else self._on_failsafe_tick
             self.destroy_timer(self._step_timer)
             self._step_timer = self.create_timer(self._tick_period(), cb, clock=self._steady)
+            if self._halted:
+                self._step_timer.cancel()
+        if s.max_sim_time_ns != old.max_sim_time_ns:
+            self._t_end_ns = s.max_sim_time_ns or _NO_END_NS
+            if self._finished and self._t_ns < self._t_end_ns:
+                self._finished = False        # raised: step on (resumed below)
+            elif not (self._finished or self._unpublished) and self._t_ns >= self._t_end_ns:
+                self._finish()                # the state at t_k >= the new end is out
+        self._update_gate()
         return None
 
     # -- introspection (tests) ----------------------------------------------
     @property
     def rejection_counts(self) -> dict:
-        return self._rejections.counts
+        """{kind: count}; world mode: {vehicle: {kind: count}}."""
+        if self._world is None:
+            return self._rejections.counts
+        return {v.name: v._rejections.counts for v in self._world}
+
+
+class _NoPublisher:
+    """Stands in for /clock on every vehicle of a world but the first: one /clock per
+    step."""
+
+    @staticmethod
+    def publish(msg):
+        pass
+
+
+class _Vehicle:
+    """One vehicle of a world-mode DynamicsNode: its settings (vehicle_settings),
+    dynamics, noise stream, messages, publishers, motor_speeds subscription and
+    lockstep bookkeeping. Its state and publication methods ARE the single-vehicle
+    node's (same code, same per-step cost): they use only the attributes set here."""
+
+    _set_initial = DynamicsNode._set_initial
+    _failsafe_cmd = DynamicsNode._failsafe_cmd
+    _advance = DynamicsNode._advance
+    _publish_state = DynamicsNode._publish_state
+    _fill_odom_enu = DynamicsNode._fill_odom_enu
+
+    def __init__(self, node: DynamicsNode, i: int, s: SimSettings):
+        self.name = s.vehicles[i]
+        self._settings = s
+        self._vehicle = node._vehicle
+        self._dyn = QuadDynamics(self._vehicle, s.dynamics)
+        self._rng = np.random.default_rng([s.noise_seed, i])
+        self._rejections = RejectionCounter(node.get_logger(), f'{self.name}/motor_speeds')
+        self.stale_commands = 0
+        _attach_io(self, node, s, self.name + '/', node._pub_clock if i == 0 else _NoPublisher)
+        self._sub = node.create_subscription(JointState, self.name + '/motor_speeds',
+                                             lambda m: node._on_world_command(self, m),
+                                             COMMAND_QOS)
+        self._cmd_topic = self._sub.topic_name
+        self._t_ns = node._t_ns
+        self._next_gps_ns = 0
+        self._flat = None
+        self._set_initial()
+        self.pending = None                # command for t_k (speeds) or None
+        self._failsafe = False
+        self._failsafe_since_ns = 0        # t_k when the failsafe began
+        self._commands_accepted = 0
+        self._latest_cmd = None            # realtime: (speeds, wall time)
+        self._n_cmd_pubs = 0
+        self._n_odom_subs = 0
+        self._commander_seen = False
 
 
 def main(args=None) -> int:

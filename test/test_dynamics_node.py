@@ -454,37 +454,44 @@ def test_runtime_parameter_changes(ros):
     assert set_('failsafe_timeout_s', 1.5).successful
 
 
-def test_realtime_mode_steps_on_wall_clock(ros):
-    sim, g = ros('-p', 'mode:=realtime', '-p', 'real_time_factor:=2.0')
+def test_realtime_mode_waits_for_the_first_command_then_steps_on_wall_clock(ros):
+    sim, g = ros('-p', 'mode:=realtime', '-p', 'real_time_factor:=2.0', '-p',
+                 'initial_z_ned_m:=-1.0')
     odom = Recorder(g, 'odom_ned', Odometry)
     # /clock with a depth-1 reader: always the newest time, no queue to lag behind.
     clock = Recorder(g, '/clock', Clock, CLOCK_SUB_QOS)
+    ans = Answerer(g)
+    ans.answer = False
 
     def now_ns():
         return conv.time_to_ns(clock.msgs[-1].clock)
-    assert g.spin_until(lambda: len(odom.msgs) >= 5 and clock.msgs, 15), sim.log()
-    assert g.spin_until(lambda: sim.has('failsafe (zero): no command yet'), 5)
+    # No command yet: the state at t=0 (re-sent to late subscribers), no stepping.
+    assert g.spin_until(lambda: sim.has('waiting for the first motor_speeds command'), 15), \
+        sim.log()
+    assert g.spin_until(lambda: odom.msgs, 10), sim.log()
+    g.spin_for(0.6)                         # > failsafe_timeout_s (0.5 s): still waiting
+    assert set(odom.stamps()) == {0}, 'realtime stepped before the first command'
+    assert all(conv.time_to_ns(c.clock) == 0 for c in clock.msgs)
+    assert 'failsafe' not in sim.log()
+    # One command: stepping starts, at 2x real time.
+    ans.send(0)
+    assert g.spin_until(lambda: sim.has('first command at t=0.000 s'), 5), sim.log()
+    assert g.spin_until(lambda: len(set(odom.stamps())) >= 5 and clock.msgs, 5), sim.log()
     t0, w0 = now_ns(), time.monotonic()
     g.spin_for(1.0)
     sim_dt = (now_ns() - t0) * 1e-9
     wall = time.monotonic() - w0
-    assert np.all(np.diff(odom.stamps()) == PERIOD_NS)
+    s = sorted(set(odom.stamps()))
+    assert np.all(np.diff(s) == PERIOD_NS)
     # Never faster than asked (2x); not absurdly slower on a loaded machine.
     assert 0.3 * 2.0 * wall < sim_dt < 2.0 * wall * 1.05 + 0.02, (sim_dt, wall)
+    # That one command is older than failsafe_timeout_s by now: failsafe, stepping on.
+    assert g.spin_until(lambda: sim.has('failsafe (zero): no command for 0.5 s'), 5), sim.log()
 
 
 # ---------------------------------------------------------------------------
 # Ctrl-C while callbacks run (quad_ros.common.StopRequest / run_node)
 # ---------------------------------------------------------------------------
-
-
-def _wait(cond, timeout, what, proc):
-    """Poll a condition on a subprocess (its log / CPU time) with a deadline."""
-    end = time.monotonic() + timeout
-    while not cond():
-        assert proc.p.poll() is None, f'{what}: exited ({proc.p.returncode}):\n{proc.log()}'
-        assert time.monotonic() < end, f'timeout waiting for {what}:\n{proc.log()[-3000:]}'
-        time.sleep(0.02)
 
 
 def _assert_quiet_exit(proc, name):
@@ -496,23 +503,31 @@ def _assert_quiet_exit(proc, name):
 
 @pytest.mark.parametrize('executor, rounds', [('events', 3), ('single', 1)])
 def test_sigint_while_callbacks_run_exits_cleanly(ros_env, tmp_path, executor, rounds):
-    """SIGINT to a simulator that is busy in its timer callback all the time (realtime at
-    100x: it cannot keep up, so the step callback runs back to back and the signal lands
-    inside a callback, where each step publishes four messages). rclpy's own handler
-    used to shut the context down behind the running callback (FATAL "Exception in
-    'timers' callback: ... publisher's context is invalid", traceback, often status 1)
-    or raise KeyboardInterrupt in it. Now: status 0, no traceback, no FATAL. Runtime
-    ~2 s per round."""
+    """SIGINT to a simulator that is busy in its step callback all the time (realtime at
+    100x, commanded once: it cannot keep up, so the timer callback runs back to back and
+    the signal lands inside a callback, where each step publishes four messages).
+    rclpy's own handler used to shut the context down behind the running callback
+    (FATAL "Exception in 'timers' callback: ... publisher's context is invalid",
+    traceback, often status 1) or raise KeyboardInterrupt in it. Now: status 0, no
+    traceback, no FATAL. Runtime ~2-3 s per round."""
     env = dict(ros_env, QUAD_FLIGHT_EXECUTOR=executor)
     for i in range(rounds):
         sim = SimProc(env, tmp_path, '-p', 'mode:=realtime', '-p', 'real_time_factor:=100.0',
-                      name=f'busy_{executor}_{i}')
+                      '-p', 'failsafe_timeout_s:=3600.0', name=f'busy_{executor}_{i}')
+        g = Graph(ros_env)
         try:
-            _wait(lambda: sim.has('failsafe (zero): no command yet'), 60, 'the first step', sim)
-            c0 = sim.cpu_s()
-            _wait(lambda: sim.cpu_s() - c0 >= 0.2, 30, 'busy stepping', sim)
-        finally:
+            clock = Recorder(g, '/clock', Clock, CLOCK_SUB_QOS)
+            pub = g.node.create_publisher(JointState, 'motor_speeds', COMMAND_QOS)
+            assert g.spin_until(lambda: pub.get_subscription_count() > 0, 60), sim.log()
+            pub.publish(conv.motor_command_to_joint_state(MotorCommand(np.full(4, HOVER)), 0))
+            # 0.5 s of sim time = 250 steps run back to back: callbacks all the time.
+            assert g.spin_until(lambda: clock.msgs and conv.time_to_ns(clock.msgs[-1].clock)
+                                >= 500_000_000, 60), sim.log()[-3000:]
             _assert_quiet_exit(sim, f'dynamics_node ({executor}, round {i})')
+        finally:
+            g.close()
+            if sim.p.poll() is None:
+                sim.stop()
 
 
 def test_sigint_to_the_whole_stack_in_flight_exits_cleanly(ros_env, tmp_path):

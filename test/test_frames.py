@@ -553,6 +553,10 @@ BAD = [
     (F.yaw_to_quat, ('north',), r'shape \(\)'),
     (F.check_skew_symmetric, (np.eye(3),), r'\(3, 3\)'),
     (F.check_vector, ('abc',), r'\(3,\)'),
+    (F.quats_to_dcms, (np.zeros((5, 3)),), r'\(\.\.\., 4\)'),
+    (F.quats_normalize, (1.0,), r'\(\.\.\., 4\)'),
+    (F.quat_angles_between, (np.zeros((5, 4)), np.zeros((5, 3))), r'\(\.\.\., 4\)'),
+    (F.quats_to_yaw, (np.zeros((2, 5)),), r'\(\.\.\., 4\)'),
 ]
 
 
@@ -570,3 +574,75 @@ def test_hot_functions_accept_lists_and_arrays():
         a = fn(*args)
         b = fn(*[np.array(x, float) for x in args])
         assert np.array_equal(a, b) and a.dtype == float
+
+
+# ---------------------------------------------------------------------------
+# batch forms (rows of quaternions) against the scalar functions and scipy
+# ---------------------------------------------------------------------------
+
+
+def _quat_rows(n, seed):
+    """n unit quaternions: random, plus gimbal lock (pitch +-90 deg), pure yaw,
+    identity and half turns."""
+    rng = np.random.default_rng(seed)
+    Q = rng.normal(size=(n, 4))
+    Q /= np.linalg.norm(Q, axis=1, keepdims=True)
+    special = [F.euler_zyx_to_quat((0.3, PI / 2, 1.0)), F.euler_zyx_to_quat((-0.2, -PI / 2, -2.0)),
+               F.yaw_to_quat(3.1), F.yaw_to_quat(-PI), [1.0, 0, 0, 0], [0, 1.0, 0, 0],
+               [0, 0, 0, -1.0], F.euler_zyx_to_quat((0.0, PI / 2 - 1e-14, 0.5))]
+    Q[:len(special)] = special
+    return Q
+
+
+def test_batch_dcms_equal_the_scalar_function_and_scipy():
+    Q = _quat_rows(400, 1)
+    R = F.quats_to_dcms(Q)
+    assert R.shape == (400, 3, 3)
+    for q, Ri in zip(Q, R):
+        assert np.array_equal(Ri, F.quat_to_dcm(q))      # same formula, same bits
+    np.testing.assert_allclose(R, Rotation.from_quat(Q[:, [1, 2, 3, 0]]).as_matrix(), atol=1e-15)
+    # any leading shape, and the row form used by the hot paths
+    assert np.array_equal(F.quats_to_dcms(Q.reshape(20, 20, 4)), R.reshape(20, 20, 3, 3))
+    assert np.array_equal(F.quats_to_dcms(Q[7]), F.quat_to_dcm(Q[7]))
+    for q in Q[:50]:
+        assert np.array_equal(np.array(F.quat_to_dcm_rows(*q.tolist())), F.quat_to_dcm(q))
+
+
+def test_batch_angles_yaw_wrap_equal_the_scalar_functions():
+    Q1, Q2 = _quat_rows(300, 2), _quat_rows(300, 3)[::-1]
+    ang = F.quat_angles_between(Q1, Q2)
+    yaw = F.quats_to_yaw(Q1)
+    for i in range(len(Q1)):
+        assert ang[i] == pytest.approx(F.quat_angle_between(Q1[i], Q2[i]), abs=1e-12)
+        assert yaw[i] == pytest.approx(F.quat_to_yaw(Q1[i]), abs=1e-12)
+    # independent: scipy's relative rotation magnitude, and its ZYX yaw away from the lock
+    rel = Rotation.from_quat(Q1[:, [1, 2, 3, 0]]).inv() * Rotation.from_quat(Q2[:, [1, 2, 3, 0]])
+    np.testing.assert_allclose(ang, rel.magnitude(), atol=1e-9)
+    assert np.all((0.0 <= ang) & (ang <= PI))
+    free = np.abs(F.quats_to_dcms(Q1)[:, 2, 0]) < 0.999
+    sy = Rotation.from_quat(Q1[free][:, [1, 2, 3, 0]]).as_euler('ZYX')[:, 0]
+    assert np.max(wrapdiff(yaw[free], sy)) < 1e-9
+    # the double cover and tiny angles
+    assert np.all(F.quat_angles_between(Q1, -Q1) < 1e-7)
+    tiny = np.array([F.axis_angle_to_quat([0, 0, 1], 1e-10)])
+    assert F.quat_angles_between(Q1[2:3], F.quat_multiply(Q1[2], tiny[0])[None])[0] == \
+        pytest.approx(1e-10, rel=1e-6)
+    a = np.random.default_rng(4).uniform(-20.0, 20.0, 200)
+    a[:4] = [PI, -PI, 0.0, 3 * PI]
+    assert np.array_equal(F.wrap_angles(a), [F.wrap_angle(x) for x in a])
+    y = np.random.default_rng(5).uniform(-4.0, 4.0, 50)
+    assert np.array_equal(F.yaws_to_quats(y), [F.yaw_to_quat(x) for x in y])
+    assert np.array_equal(F.quats_normalize(3.0 * Q1), Q1 * 3.0 / np.linalg.norm(3.0 * Q1, axis=1,
+                                                                                  keepdims=True))
+    assert np.allclose(np.linalg.norm(F.quats_normalize(3.0 * Q1), axis=1), 1.0, atol=1e-15)
+
+
+@given(vectors, unit_quats(), vectors, vectors)
+def test_unchecked_odometry_conversion_equals_the_checked_one(p, q, v, w):
+    """The simulator's fast path: same exact maps; the quaternion differs at most by the
+    checked version's renormalisation (a few ulp)."""
+    u = F.ned_frd_to_enu_flu_unchecked(p.tolist(), q.tolist(), v.tolist(), w.tolist())
+    c = F.ned_frd_to_enu_flu(p, q, v, w)
+    assert u.p_enu_m == tuple(c.p_enu_m) and u.v_flu_mps == tuple(c.v_flu_mps)
+    assert u.omega_flu_radps == tuple(c.omega_flu_radps)
+    assert np.max(np.abs(np.array(u.q_enu_flu) - c.q_enu_flu)) < 1e-15

@@ -92,7 +92,9 @@ def test_launch_file_parses_and_imports_only_the_launch_api():
             mods |= {a.name.split('.')[0] for a in n.names}
         elif isinstance(n, ast.ImportFrom):
             mods.add(n.module.split('.')[0])
-    assert mods <= {'os', 'datetime', 'launch', 'launch_ros', 'ament_index_python'}, mods
+    # (quad_mission: this package's own plan, for vehicles:=N > 1)
+    assert mods <= {'os', 'datetime', 'launch', 'launch_ros', 'ament_index_python',
+                    'quad_mission'}, mods
     funcs = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
     assert 'generate_launch_description' in funcs
 
@@ -241,6 +243,33 @@ def test_launch_arguments_take_effect(launch_file, share_dir, tmp_path):
     assert nodes['recorder']['parameters'][1]['output'] == str(tmp_path / 'runs' / 'x.mcap')
 
 
+def test_launch_vehicles_starts_one_world_simulator_and_per_vehicle_stacks(launch_file,
+                                                                           share_dir):
+    """vehicles:=2: quad-flight --vehicles 2's plan (one world-mode simulator at the root,
+    planner and controller per namespace, paths offset East), without the start gate."""
+    _, run = launch_file
+    nodes = run(scenario='figure8', vehicles='2', spacing='2.5', record='true', name='w')
+    assert sorted(e for e, _ in nodes) == ['controller_node', 'controller_node',
+                                           'dynamics_node', 'planner_node', 'planner_node',
+                                           'recorder']
+    sims = [kw for e, kw in nodes if e == 'dynamics_node']
+    assert len(sims) == 1 and sims[0]['namespace'] == ''
+    params_file, sim = sims[0]['parameters']
+    assert params_file == str(share_dir / 'scenarios' / 'figure8.yaml')
+    assert sim['vehicles'] == ['uav1', 'uav2']
+    assert sim['initial_positions_ned_m'][1::3] == [0.0, 2.5]
+    assert 'paused' not in sim and 'max_sim_time_s' not in sim and 'frame_prefix' not in sim
+    for exe in ('planner_node', 'controller_node'):
+        got = [kw for e, kw in nodes if e == exe]
+        assert [kw['namespace'] for kw in got] == ['uav1', 'uav2']
+        assert [kw['parameters'][1]['frame_prefix'] for kw in got] == ['uav1/', 'uav2/']
+    planners = [kw['parameters'][1] for e, kw in nodes if e == 'planner_node']
+    c0 = cli.load_scenario('figure8').node_params('planner').get('center')
+    assert 'center' not in planners[0] and planners[1]['center'][1] == c0[1] + 2.5
+    with pytest.raises(RuntimeError, match='vehicles'):
+        run(vehicles='two')
+
+
 def test_launch_unknown_scenario_names_the_known_ones(launch_file):
     _, run = launch_file
     with pytest.raises(RuntimeError, match=r"unknown scenario 'nope'.*figure8"):
@@ -324,10 +353,16 @@ def test_parameters_passed_by_cli_and_launch_are_declared(ros_context, tmp_path)
     names = {}
     for s in specs:
         names.setdefault(s.role, set()).update(k for k, _ in s.overrides)
+    one = cli.plan_nodes(sc, cli.plan_vehicles(1, 'ns1', 3.0), 'crazyflie', realtime=False,
+                         record=True, output=tmp_path / 'x.mcap', overwrite=False,
+                         duration_s=1.0)
+    for s in one:
+        names.setdefault(s.role, set()).update(k for k, _ in s.overrides)
     names['sim'] |= {'vehicle', 'frame_prefix', 'mode', 'real_time_factor'}       # launch
     names['recorder'] |= {'output', 'use_sim_time', 'discovery_period_s'}         # launch
-    assert names['planner'] >= {'vehicle', 'waypoints'}
-    assert names['sim'] >= {'initial_y_ned_m', 'frame_prefix', 'mode'}
+    assert names['planner'] >= {'vehicle', 'waypoints', 'frame_prefix'}
+    assert names['sim'] >= {'vehicles', 'initial_positions_ned_m', 'frame_prefix', 'mode',
+                            'paused', 'max_sim_time_s'}
     for role, wanted in names.items():
         extra = ['-p', f'output:={tmp_path / "r.mcap"}'] if role == 'recorder' else []
         node = _instantiate(role, extra, ros_context)
@@ -344,13 +379,21 @@ def test_multi_vehicle_plan_offsets_starts_and_paths(tmp_path):
     sc = cli.load_scenario('takeoff_land')
     vs = cli.plan_vehicles(3, '', 2.5)
     assert [v.namespace for v in vs] == ['/uav1', '/uav2', '/uav3']
-    assert [v.clock_topic for v in vs] == ['/clock', '/uav2/clock', '/uav3/clock']
+    assert [v.name for v in vs] == ['uav1', 'uav2', 'uav3']
     specs = cli.plan_nodes(sc, vs, 'crazyflie', realtime=False, record=True,
-                           output=tmp_path / 'x.mcap', overwrite=False)
-    assert [s.role for s in specs] == ['recorder'] + ['planner', 'controller', 'sim'] * 3
-    sims = [dict(s.overrides) for s in specs if s.role == 'sim']
-    assert [s['initial_y_ned_m'] for s in sims] == [0.0, 2.5, 5.0]
-    assert [s['frame_prefix'] for s in sims] == ['uav1/', 'uav2/', 'uav3/']
+                           output=tmp_path / 'x.mcap', overwrite=False, duration_s=4.0)
+    # one world-mode simulator for all (last: started paused, see quad_mission.cli.run)
+    assert [s.role for s in specs] == ['recorder'] + ['planner', 'controller'] * 3 + ['sim']
+    sim = dict(specs[-1].overrides)
+    assert specs[-1].namespace == '' and sim['vehicles'] == ['uav1', 'uav2', 'uav3']
+    z0 = sc.node_params('sim')['initial_z_ned_m']
+    assert sim['initial_positions_ned_m'] == [0.0, 0.0, z0, 0.0, 2.5, z0, 0.0, 5.0, z0]
+    assert sim['paused'] is True and sim['max_sim_time_s'] == 4.0
+    assert 'frame_prefix' not in sim
+    assert [dict(s.overrides)['frame_prefix'] for s in specs if s.role == 'controller'] == \
+        ['uav1/', 'uav2/', 'uav3/']
+    topics = [t for t, *_ in cli.sim_topics(specs)]
+    assert topics.count('/clock') == 1 and '/uav3/odom_ned' in topics and len(topics) == 13
     planners = [dict(s.overrides) for s in specs if s.role == 'planner']
     wp0 = sc.node_params('planner')['waypoints']
     assert 'waypoints' not in planners[0]
@@ -358,5 +401,7 @@ def test_multi_vehicle_plan_offsets_starts_and_paths(tmp_path):
         w = p['waypoints']
         assert w[0::3] == wp0[0::3] and w[2::3] == wp0[2::3]       # North, Down unchanged
         assert w[1::3] == [y + 2.5 * k for y in wp0[1::3]]          # East shifted
-    args = [s for s in specs if s.role == 'sim'][1].ros_args()
-    assert args[:3] == ['--ros-args', '-r', '__ns:=/uav2'] and '/clock:=/uav2/clock' in args
+    args = specs[-1].ros_args()
+    assert args[:3] == ['--ros-args', '-r', '__ns:=/'] and "vehicles:=[uav1, uav2, uav3]" in args
+    args = [s for s in specs if s.role == 'planner'][1].ros_args()
+    assert args[:3] == ['--ros-args', '-r', '__ns:=/uav2']

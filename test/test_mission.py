@@ -71,25 +71,22 @@ def test_default_scenario_flies_records_and_analyses(default_run):
     assert mcap.is_file()
     stamps = independent_odom_stamps(mcap)
     duration_ns = int(cli.load_scenario(cli.DEFAULT_SCENARIO).duration_s * 1e9)
-    # Lockstep: every state once (a re-sent state twice), none missing from the first one
-    # recorded to the end. The start may be missing: the lockstep does not wait for the
-    # recorder, whose DDS match with the simulator can take seconds on a loaded machine
-    # (fixed only by a simulator that can start paused; see quad_mission.cli).
-    # Gaps: a recorder stalled for more than the simulator's writer history (quad_ros.qos
-    # STATE_QOS, 100 states = 0.2 s) loses states; seen on a heavily loaded machine.
+    # Lockstep: every state once (a re-sent state twice), from t=0 (the simulator starts
+    # paused and is unpaused once the recorder is subscribed: the start gate) to exactly the
+    # duration (the simulator's max_sim_time_s), none missing in between (the writer history,
+    # quad_ros.qos STATE_QOS, is 2 s of states deep).
     s = sorted(set(stamps))
-    every = range(s[0], s[-1] + 1, 2_000_000)
+    every = list(range(0, duration_ns + 1, 2_000_000))
     print(f'\nrecorded states {s[0] / 1e9:.3f} .. {s[-1] / 1e9:.3f} s of sim time, '
-          f'{len(every) - len(s)} missing in between')
-    assert set(s) <= set(every) and len(s) >= 0.95 * len(every)
-    assert s[-1] >= duration_ns - 20e6 and s[0] <= 3e9
+          f'{len(set(every) - set(s))} missing')
+    assert s == every, (s[:3], s[-3:], len(s), len(every))
+    assert len(stamps) - len(s) <= 5          # a few re-sent states (same stamp twice)
     out = p.stdout
     assert 'tracking' in out and 'position error [m]' in out and 'motors:' in out
     # take-off from the ground and landing: the analysis sees both
     m = re.search(r'ground: started on ground (\w+), touchdowns (\d+), crashes (\d+)', out)
     assert m and int(m.group(2)) >= 1 and m.group(3) == '0', out
-    if s[0] < 0.3e9:      # the take-off is in the recording (see above)
-        assert m.group(1) == 'True', out
+    assert m.group(1) == 'True', out          # the take-off is in the recording
     rms = float(re.search(r'position error \[m\].*RMS norm ([0-9.e+-]+)', out).group(1))
     assert rms < 0.01
     assert 'Traceback' not in p.stderr
@@ -245,18 +242,38 @@ def test_composed_runs_all_nodes_in_one_process(tmp_path):
     assert 'position error [m]' in p.stdout
 
 
-def test_two_vehicles_fly_in_their_namespaces(tmp_path):
+def test_two_vehicles_fly_in_one_world_with_one_clock_and_common_stamps(tmp_path):
     p, wall = run_cli(['--scenario', 'hover', '--duration', '2', '--vehicles', '2', '--name',
                        'two', '--no-figures'], tmp_path)
     print(f'\ntwo vehicles, 2 s hover: {wall:.1f} s wall')
     assert p.returncode == 0, p.stderr[-3000:]
     mcap = tmp_path / 'runs' / 'two.mcap'
+    # one simulator (world mode) for both, per-vehicle planner and controller
+    assert sorted(f.name for f in (tmp_path / 'runs' / 'two' / 'logs').iterdir()) == [
+        'dynamics_node.log', 'recorder.log', 'uav1.controller.log', 'uav1.planner.log',
+        'uav2.controller.log', 'uav2.planner.log']
+    from mcap.reader import make_reader
     from mcap_ros2.reader import read_ros2_messages
-    frames = {}
+    with open(mcap, 'rb') as f:
+        topics = sorted(c.topic for c in make_reader(f).get_summary().channels.values())
+    assert [t for t in topics if t.endswith('clock')] == ['/clock'], topics
+    assert '/odom_ned' not in topics
+    frames, stamps = {}, {}
     for m in read_ros2_messages(str(mcap), topics=['/uav1/odom_ned', '/uav2/odom_ned']):
         o = m.ros_msg
         frames.setdefault(m.channel.topic, set()).add(
             (o.header.frame_id, o.child_frame_id, round(o.pose.pose.position.y, 3)))
+        stamps.setdefault(m.channel.topic, set()).add(conv_stamp(o))
     assert frames['/uav1/odom_ned'] == {('uav1/map_ned', 'uav1/base_link_frd', 0.0)}
     assert frames['/uav2/odom_ned'] == {('uav2/map_ned', 'uav2/base_link_frd', 3.0)}
+    # the common lockstep: identical stamp sets, complete from t=0 to the duration
+    assert stamps['/uav1/odom_ned'] == stamps['/uav2/odom_ned'] == set(
+        range(0, 2_000_000_001, 2_000_000))
+    clock = {m.ros_msg.clock.sec * 10 ** 9 + m.ros_msg.clock.nanosec
+             for m in read_ros2_messages(str(mcap), topics=['/clock'])}
+    assert clock == stamps['/uav1/odom_ned']
     assert p.stdout.count('position error [m]') == 2
+
+
+def conv_stamp(msg) -> int:
+    return msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec

@@ -27,7 +27,9 @@ module ~15 s.
 from __future__ import annotations
 
 import math
+import os
 import re
+import signal
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -235,20 +237,29 @@ def changed_valid_value(d: Declared):
 def run_main(kind: NodeKind, args: list[str], capfd) -> tuple[object, str]:
     """Run the node's main in this process; returns (exit status or 'accepted' or the
     exception, stderr text). A node that accepted the value is stopped after
-    ACCEPT_WAIT_S."""
+    ACCEPT_WAIT_S by the SIGINT its runner handles (quad_ros.common.StopRequest; only
+    while that handler is installed, so pytest itself is never interrupted), or, failing
+    that, by shutting its context down."""
     accepted = {'v': False}
+    done = threading.Event()
 
     def stop():
-        accepted['v'] = True
-        rclpy.try_shutdown()
-    t = threading.Timer(ACCEPT_WAIT_S, stop)
+        while not done.wait(ACCEPT_WAIT_S):
+            accepted['v'] = True
+            if signal.getsignal(signal.SIGINT) not in (signal.default_int_handler,
+                                                      signal.SIG_DFL, signal.SIG_IGN):
+                os.kill(os.getpid(), signal.SIGINT)
+            else:
+                rclpy.try_shutdown()
+    t = threading.Thread(target=stop, daemon=True)
     t.start()
     try:
         rc = kind.main()([kind.prog, *args])
     except BaseException as e:  # noqa: BLE001 - a traceback is the failure being reported
         rc = e
     finally:
-        t.cancel()
+        done.set()
+        t.join()
         rclpy.try_shutdown()
     err = capfd.readouterr().err
     if accepted['v']:
@@ -274,13 +285,7 @@ def _startup_problem(kind: NodeKind, name: str, value, rc, err: str) -> str | No
 
 
 @pytest.mark.parametrize('kind', KINDS, ids=KIND_IDS)
-def test_startup_rejects_every_bad_value(kind, declared, tmp_path, capfd, request):
-    if kind.key == 'recorder':
-        request.applymarker(pytest.mark.xfail(strict=True, reason=(
-            'recorder_node.main: a wrong-typed value of any parameter '
-            '(InvalidParameterTypeException) and an invalid topic name in topics / '
-            'exclude_topics (RCLError) end in a traceback instead of one line; '
-            'max_duration_s < 0 or NaN and max_prestart_messages < 0 are accepted')))
+def test_startup_rejects_every_bad_value(kind, declared, tmp_path, capfd):
     problems, n = [], 0
     capfd.readouterr()
     for name, d in declared[kind.key].items():
@@ -353,13 +358,7 @@ def _runtime_problem(node, name, value, before) -> str | None:
 
 
 @pytest.mark.parametrize('kind', KINDS, ids=KIND_IDS)
-def test_runtime_refuses_every_bad_value_and_keeps_the_old_one(kind, declared, live, tmp_path,
-                                                                request):
-    if kind.key == 'recorder':
-        request.applymarker(pytest.mark.xfail(strict=True, reason=(
-            'recorder_node declares its parameters without descriptors and has no '
-            'on-set-parameters callback: flush_period_s = -1 etc. are accepted at run time '
-            '(and then ignored: the values are read only at start-up)')))
+def test_runtime_refuses_every_bad_value_and_keeps_the_old_one(kind, declared, live, tmp_path):
     node = live(kind)
     problems, n = [], 0
     for name, d in declared[kind.key].items():
@@ -378,8 +377,7 @@ def test_runtime_refuses_every_bad_value_and_keeps_the_old_one(kind, declared, l
 def test_read_only_parameters_refuse_valid_changes(kind, declared, live):
     node = live(kind)
     ro = [d for d in declared[kind.key].values() if d.read_only]
-    if kind.key != 'recorder':
-        assert ro, f'{kind.prog} declares no read-only parameter (vehicle at least must be)'
+    assert ro, f'{kind.prog} declares no read-only parameter'
     problems = []
     for d in ro:
         why = _runtime_problem(node, d.name, changed_valid_value(d), _current(node, d.name))
@@ -389,12 +387,8 @@ def test_read_only_parameters_refuse_valid_changes(kind, declared, live):
 
 
 @pytest.mark.parametrize('kind', KINDS, ids=KIND_IDS)
-def test_numeric_parameters_declare_their_range(kind, declared, request):
+def test_numeric_parameters_declare_their_range(kind, declared):
     """describe_parameters must tell a user the allowed range of every number."""
-    if kind.key == 'recorder':
-        request.applymarker(pytest.mark.xfail(strict=True, reason=(
-            'recorder_node: no ParameterDescriptor ranges (chunk_size_bytes, flush_period_s, '
-            'discovery_period_s, qos_depth, max_prestart_messages, max_duration_s)')))
     missing = [d.name for d in declared[kind.key].values()
                if d.type in _NUMERIC and d.fp_range is None and d.int_range is None]
     assert not missing, f'{kind.prog}: numeric parameters without a declared range: {missing}'

@@ -266,15 +266,23 @@ def test_params_file_horizons_on_the_grid_latched_path_and_set_parameters(ros_en
         res = peer.set_parameters(**kw)
         assert not res.successful and word in res.reason, (kw, res.reason)
     assert len(paths) == 1
-    # an accepted change replans (approach from the current reference, then the new circle)
+    # an accepted change replans: the new plan (approach, then the new circle) takes over
+    # at the end of the horizons sent -- after a full one from the latest odometry
+    # (k_mid), horizon_s = 0.1 s -- from the old plan's reference there
     res = peer.set_parameters(radius_m=0.6)
     assert res.successful, res.reason
     assert peer.spin_until(lambda: len(paths) >= 2, 20.0)
     P = _poses_enu(paths[1])
     assert np.hypot(*(P[-1, :2] - c_enu[:2])) == pytest.approx(0.6, abs=1e-9)
-    np.testing.assert_allclose(P[0], ned_to_enu(circle.sample(k_mid * DT_NS / 1e9 + 0.002)
-                                                .p_ned_m), atol=1e-9)
-    assert _stamp(paths[1]) == t0 + (k_mid + 1) * DT_NS       # next grid time
+    t_s = _stamp(paths[1])
+    assert t_s == t0 + k_mid * DT_NS + 100_000_000
+    np.testing.assert_allclose(P[0], ned_to_enu(circle.sample((t_s - t0) / 1e9).p_ned_m),
+                               atol=1e-9)
+    peer.wait_horizon(lambda h: _stamp(h) == t_s)
+    dec = _decode_all(peer.horizons)
+    i_new = next(i for i, d in enumerate(dec) if d.stamp_ns == t_s)
+    assert max(d.times_ns[-1] for d in dec[:i_new]) == t_s
+    _union_of_horizons(dec)                 # no setpoint already sent has changed
 
 
 def _goal(frame, p, q_wxyz=(1.0, 0.0, 0.0, 0.0)) -> PoseStamped:
@@ -305,9 +313,9 @@ def test_goal_pose_replans_and_bad_goals_are_rejected(ros_env, peer, procs):
     q_end = paths[1].poses[-1].pose.orientation
     yaw_end = quat_to_yaw(quat_enu_flu_to_ned_frd([q_end.w, q_end.x, q_end.y, q_end.z]))
     assert yaw_end == pytest.approx(math.pi / 2, abs=1e-9)
-    # the new plan starts at the next grid time after the latest odometry (t = 0)
-    t_r = DT_NS
-    assert _stamp(paths[1]) == t_r
+    # the new plan takes over at the end of the horizon from the latest odometry (t = 0)
+    t_r = (len(conversions.trajectory_to_setpoints(peer.horizons[0], VEHICLE)) - 1) * DT_NS
+    assert t_r == 500_000_000 and _stamp(paths[1]) == t_r
     h = peer.wait_horizon(lambda h: _stamp(h) == t_r)
     d = conversions.trajectory_to_setpoints(h, VEHICLE)
     assert d.offsets_ns[0] == 0
@@ -327,9 +335,10 @@ def test_goal_pose_replans_and_bad_goals_are_rejected(ros_env, peer, procs):
     reasons = '\n'.join(x for x in proc.lines if 'goal rejected' in x)
     for word in ('non-finite', 'geofence', "unknown frame 'odom'", 'unit quaternion'):
         assert word in reasons
-    # the current plan continues: odometry past the middle gives a horizon of the goal plan
+    # the current plan continues: odometry past the middle of the goal plan's first
+    # horizon gives the next one
     n = len(d.setpoints)
-    for k in range(1, n // 2 + 2):
+    for k in range(1, t_r // DT_NS + n // 2 + 2):
         peer.odom([0.0, 0.0, -1.0], k * DT_NS)
     h = peer.wait_horizon(lambda h: _stamp(h) == t_r
                           and conversions.trajectory_to_setpoints(h, VEHICLE).offsets_ns[0] > 0)
@@ -460,13 +469,15 @@ def test_repeated_odometry_serves_a_subscriber_that_starts_late(ros_env, peer, p
     _union_of_horizons(_decode_all(peer.horizons))
 
 
-def test_goal_mid_flight_takes_over_continuously(ros_env, peer, procs):
+def test_goals_mid_flight_take_over_continuously(ros_env, peer, procs):
     """The test plays the simulator and a controller (each odom_ned answered from the
     most recently received horizon covering it, as quad_control.node does; the
-    controller never waits for the planner while it holds a covering horizon). A goal
-    sent while flying a circle: every horizon agrees with every earlier one wherever
-    they overlap, and the union of all horizons is continuous in p, v, a, j, yaw and
-    attitude (Taylor bounds, :func:`_step_defects`), through the switch to the new plan."""
+    controller never waits for the planner while it holds a covering horizon). Two
+    goals sent while flying a circle, the second before the first plan has taken over:
+    every horizon agrees with every earlier one wherever they overlap, the union of all
+    horizons is continuous in p, v, a, j, yaw and attitude (Taylor bounds,
+    :func:`_step_defects`) through both switches, and each new plan starts at the end
+    of the horizons sent before it from the reference state there."""
     center, r = [0.0, 0.0, -1.0], 1.0
     procs.append(Proc(ros_env, {'trajectory': 'circle', 'center': center, 'radius_m': r,
                                 'speed_mps': 1.0, 'ramp_s': 1.0}))
@@ -474,16 +485,16 @@ def test_goal_mid_flight_takes_over_continuously(ros_env, peer, procs):
     peer.connected()
     assert peer.spin_until(lambda: peer.goal_pub.get_subscription_count() >= 1, 10.0)
     circle = Circle(center, r, speed_mps=1.0, ramp_s=1.0)
-    goal = np.array([0.5, -0.5, -1.5])
-    k_goal, n_steps = 400, 1100
+    goals = {400: np.array([0.5, -0.5, -1.5]), 450: np.array([-0.5, 0.5, -1.2])}
+    n_steps = 1250
     decoded: list = []
     seen: dict = {}
     p = circle.sample(0.0).p_ned_m
     for k in range(n_steps):
         t = k * DT_NS
         peer.odom(p, t)
-        if k == k_goal:
-            peer.goal_pub.publish(_goal('map_ned', goal))
+        if k in goals:
+            peer.goal_pub.publish(_goal('map_ned', goals[k]))
         peer.ex.spin_once(timeout_sec=0.0)        # take what has arrived, do not wait
 
         def have():
@@ -492,10 +503,10 @@ def test_goal_mid_flight_takes_over_continuously(ros_env, peer, procs):
         assert peer.spin_until(have, 20.0), f'no horizon covering t = {t} ns'
         seen[t] = _covering(decoded, t)
         p = seen[t].flat.p_ned_m
-    assert peer.spin_until(lambda: len(paths) >= 2, 10.0)
+    assert peer.spin_until(lambda: len(paths) >= 3, 10.0)
     decoded.extend(_decode_all(peer.horizons[len(decoded):]))
 
-    # what the controller flew: the transient at the switch (printed for the report)
+    # what the controller flew: the transient at the switches (printed for the report)
     times = sorted(seen)
     used = _step_defects([seen[t] for t in times], DT_NS / 1e9)
     print('controller-used setpoints, largest step defect / bound: ' +
@@ -510,23 +521,33 @@ def test_goal_mid_flight_takes_over_continuously(ros_env, peer, procs):
     for k, (v, b) in _step_defects([union[t] for t in ut], DT_NS / 1e9).items():
         assert v <= b, f'{k} jumps by {v:.3g} (bound {b:.3g}) in the union of horizons'
 
-    # the switch: the new plan starts where the horizons sent before it end, from the
-    # old plan's reference state there
-    t_s = _stamp(paths[1])
-    i_new = next(i for i, d in enumerate(decoded) if d.stamp_ns == t_s)
-    assert max(d.times_ns[-1] for d in decoded[:i_new]) == t_s
-    assert k_goal * DT_NS < t_s < times[-1] - 500_000_000
-    P = _poses_enu(paths[1])
-    np.testing.assert_allclose(P[0], ned_to_enu(union[t_s].flat.p_ned_m), atol=1e-9)
-    np.testing.assert_allclose(P[-1], ned_to_enu(goal), atol=1e-9)
-    # before the switch the circle, after it the goal plan (it left the circle, heading in)
-    for t in (t_s - 100 * DT_NS, t_s):
-        np.testing.assert_allclose(union[t].flat.p_ned_m, circle.sample(t / 1e9).p_ned_m,
-                                   atol=1e-9)
-    t_end = times[-1]
-    assert np.linalg.norm(seen[t_end].flat.p_ned_m - circle.sample(t_end / 1e9).p_ned_m) > 0.05
-    assert (np.linalg.norm(seen[t_end].flat.p_ned_m - goal)
-            < np.linalg.norm(union[t_s].flat.p_ned_m - goal))
+    # the switches: each new plan starts where the horizons sent before it end
+    t_s = [_stamp(x) for x in paths[1:3]]
+    for ts, path, g in zip(t_s, paths[1:3], goals.values()):
+        i_new = next(i for i, d in enumerate(decoded) if d.stamp_ns == ts)
+        assert max(d.times_ns[-1] for d in decoded[:i_new]) == ts
+        P = _poses_enu(path)
+        np.testing.assert_allclose(P[0], ned_to_enu(union[ts].flat.p_ned_m), atol=1e-9)
+        np.testing.assert_allclose(P[-1], ned_to_enu(g), atol=1e-9)
+    assert 400 * DT_NS < t_s[0] < 450 * DT_NS + 500_000_000 < t_s[1] < times[-1] - 400_000_000
+    assert any(d.times_ns[0] < t_s[0] < d.times_ns[-1] for d in decoded)   # spanning a switch
+    # the circle up to the first switch, then each goal plan from the state of the plan
+    # before at its switch (re-planned here with the same settings) up to the next one
+    for t in (t_s[0] - 100 * DT_NS, t_s[0]):
+        _assert_setpoint_equal(union[t], flat_to_setpoint(circle.sample(t / 1e9), VEHICLE))
+    s = pn.settings_from_values(_values(trajectory='circle', center=center, radius_m=r,
+                                        speed_mps=1.0, ramp_s=1.0))
+    g1, g2 = goals.values()
+    new1 = pn.plan_from_goal(s, VEHICLE, circle.sample(t_s[0] / 1e9), g1, 0.0)
+    new2 = pn.plan_from_goal(s, VEHICLE, new1.sample((t_s[1] - t_s[0]) / 1e9), g2, 0.0)
+    for t in (t_s[0] + DT_NS, t_s[0] + 100 * DT_NS, t_s[1]):
+        _assert_setpoint_equal(union[t], flat_to_setpoint(new1.sample((t - t_s[0]) / 1e9),
+                                                          VEHICLE), tol=1e-9)
+    for t in (t_s[1] + DT_NS, times[-1]):
+        _assert_setpoint_equal(seen[t], flat_to_setpoint(new2.sample((t - t_s[1]) / 1e9),
+                                                         VEHICLE), tol=1e-9)
+    assert np.linalg.norm(seen[times[-1]].flat.p_ned_m
+                          - circle.sample(times[-1] / 1e9).p_ned_m) > 0.05
 
 
 def test_bad_parameters_exit_with_one_line(ros_env, tmp_path):
@@ -619,3 +640,48 @@ def test_approach_from_a_moving_state_is_continuous_and_reaches_the_shape():
                                            v_max_mps=0.5, line_end=[6.0, 0.0, -1.0]))
     tr = pn.check_plan(pn.build_plan(slow, pn.rest_sample([0.0, 0.0, -1.0])), slow, VEHICLE)
     assert tr.sample(tr.duration_s).p_ned_m == pytest.approx([6.0, 0.0, -1.0])
+
+
+def test_plan_schedule_switch_grid_and_stamps():
+    """PlanSchedule: plan i in force on (o_i, o_(i+1)] (the old plan's setpoint at the
+    switch), each plan's own grid after its origin (here the spacing changes), header
+    stamps with offsets >= 0, forgetting what no later horizon needs. Oracle: the
+    flatness map of each trajectory at its own time."""
+    from quad_planner.trajectories import Hover
+    a_tr = Circle([0.0, 0.0, -1.0], 1.0, speed_mps=0.5, ramp_s=1.0)
+    o_a = 1_000_000
+    sch = pn.PlanSchedule(pn.Plan(a_tr, o_a, VEHICLE, dt_ns=DT_NS))
+    t1, s1 = sch.horizon(o_a, 11)
+    assert t1 == [o_a + i * DT_NS for i in range(11)] and sch.stamp_ns(o_a) == o_a
+    T = t1[-1]                                   # switch at the end of what was sent
+    b_tr = Hover([1.0, 2.0, -1.5], 0.3)
+    dt_b = 5_000_000
+    with pytest.raises(ValueError, match='after'):
+        sch.append(pn.Plan(b_tr, o_a, VEHICLE, dt_ns=dt_b))
+    sch.append(pn.Plan(b_tr, T, VEHICLE, dt_ns=dt_b))
+    t_start = sch.grid_floor(T - 3 * DT_NS - 1)
+    assert t_start == T - 4 * DT_NS
+    t2, s2 = sch.horizon(t_start, 8)
+    assert t2 == [T - 4 * DT_NS, T - 3 * DT_NS, T - 2 * DT_NS, T - DT_NS, T,
+                  T + dt_b, T + 2 * dt_b, T + 3 * dt_b]
+    assert sch.stamp_ns(t_start) == o_a and sch.stamp_ns(T) == T
+    first = dict(zip(t1, s1))
+    for t, sp in zip(t2[:5], s2[:5]):            # up to and at the switch: the old plan
+        assert _same_setpoint(sp, first[t])
+        _assert_setpoint_equal(sp, flat_to_setpoint(a_tr.sample((t - o_a) / 1e9), VEHICLE))
+    for t, sp in zip(t2[5:], s2[5:]):
+        _assert_setpoint_equal(sp, flat_to_setpoint(b_tr.sample((t - T) / 1e9), VEHICLE))
+    assert sch.sample(T).p_ned_m == pytest.approx(a_tr.sample((T - o_a) / 1e9).p_ned_m)
+    assert sch.grid_floor(T + 7_000_000) == T + dt_b
+    # forgetting: a horizon at the switch still needs the old plan; after it, not
+    sch.forget_before(T)
+    assert len(sch.plans) == 2
+    t3, s3 = sch.horizon(T, 3)
+    assert _same_setpoint(s3[0], first[T])
+    sch.forget_before(T + dt_b)
+    assert len(sch.plans) == 1 and sch.latest.trajectory is b_tr
+    # recomputed after the cache was dropped (one batch): still bit-identical
+    sch.forget_before(T + 100 * dt_b)
+    assert not sch.latest._cache
+    t4, s4 = sch.horizon(T + dt_b, 3)
+    assert all(_same_setpoint(x, y) for x, y in zip(s4, s2[5:8]))

@@ -1,0 +1,184 @@
+"""Issue 9, long runs: a soak flight of one simulated hour in lockstep (marked ``slow``).
+
+The graph: dynamics_node, planner_node (the circle scenario, endless), controller_node and
+a recorder of every topic, as subprocesses; this process only follows /clock (to know
+when to stop) and samples each process's VmRSS (/proc/<pid>/status) and CPU time.
+
+Checks, from the recording (a separate process with deep queues):
+* no missed step: the odom_ned stamps are every control period from the first to the
+  last, the same stamps are on /clock, and every state but the last was answered on
+  /motor_speeds;
+* no growing latency: the median wall time per lockstep step (the recorded publish
+  times of consecutive states, i.e. the simulator's own clock) in the last window is at
+  most 1.5 x the first window's (windows: 5 simulated minutes, or a quarter of a shorter
+  run);
+* memory: every process's RSS grows by less than 20 MB between the end of the first
+  window and the end;
+* |q| of every recorded state within 1e-12 of 1;
+* the recording is complete: its summary counts are the messages it holds, and it holds
+  one state per step.
+
+Length: QUAD_SOAK_SIM_S (default 3600 simulated seconds). Measured lockstep speed on 2
+cores: about 0.6-1 x real time, so the hour takes about 1-1.7 h of wall time (plus about
+1 minute to read the 250-300 MB recording). Skipped unless the marker is selected:
+``pytest -m slow test/test_soak.py``.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+
+from helpers_ros import (NS, World, best_effort, cdr_stamp_ns, exe, node_argv,
+                         odometry_floats)
+
+pytestmark = pytest.mark.slow
+
+SIM_S = float(os.environ.get('QUAD_SOAK_SIM_S', '3600'))
+WINDOW_S = min(300.0, SIM_S / 4)
+DT_NS = 2_000_000
+RSS_GROWTH_KB = 20 * 1024
+LATENCY_GROWTH = 1.5
+QUAT_TOL = 1e-12
+
+
+@pytest.fixture(autouse=True)
+def _only_when_selected(request):
+    if 'slow' not in (request.config.getoption('markexpr') or '') \
+            or 'not slow' in request.config.getoption('markexpr'):
+        pytest.skip('soak flight: run with  pytest -m slow test/test_soak.py')
+
+
+@pytest.fixture(scope='module')
+def soak(tmp_path_factory):
+    from rosgraph_msgs.msg import Clock
+    tmp = tmp_path_factory.mktemp('soak')
+    w = World(tmp)
+    probe = w.probe
+    mcap = tmp / 'soak.mcap'
+    last = {'ns': -1}
+
+    def on_clock(m):
+        last['ns'] = m.clock.sec * NS + m.clock.nanosec
+    probe.node.create_subscription(Clock, '/clock', on_clock, best_effort(1))
+    try:
+        w.start('recorder', exe('recorder') + ['--ros-args', '-p', f'output:={mcap}',
+                                               '-p', 'discovery_period_s:=0.1'])
+        w.start('planner', node_argv('planner_node', 'circle', {'duration_s': 0.0}))
+        w.start('controller', node_argv('controller_node', 'circle'))
+        probe.wait_graph({'planner', 'controller', 'recorder'}, [('/setpoint', 'controller'),
+                                                                  ('/setpoint', 'recorder')],
+                         procs=w.alive())
+        w.start('sim', node_argv('dynamics_node', 'circle'))
+        procs = list(w.procs.values())
+        samples = []          # (sim s, wall s, {name: (rss kB, cpu s)})
+        t_wall0 = time.monotonic()
+        next_sample = 0.0
+        while last['ns'] < SIM_S * NS:
+            dead = [p for p in procs if not p.alive()]
+            assert not dead, f'{dead[0].name} exited:\n{dead[0].tail()}'
+            t = last['ns'] / NS
+            if t >= next_sample:
+                samples.append((t, time.monotonic() - t_wall0,
+                                {p.name: (p.rss_kb(), p.cpu_s()) for p in procs}))
+                next_sample += 30.0
+            time.sleep(1.0)
+        samples.append((last['ns'] / NS, time.monotonic() - t_wall0,
+                        {p.name: (p.rss_kb(), p.cpu_s()) for p in procs}))
+        wall = time.monotonic() - t_wall0
+        codes = w.stop(['sim', 'planner', 'controller', 'recorder'])
+        yield {'mcap': mcap, 'samples': samples, 'wall_s': wall, 'codes': codes, 'world': w}
+    finally:
+        w.close()
+
+
+@pytest.fixture(scope='module')
+def recorded(soak):
+    """Per topic: stamps (header or clock) and publish times, read once."""
+    from quad_record.reader import Recording
+    rec = Recording(soak['mcap'])
+    out = {'/odom_ned': ([], [], []), '/clock': ([], [], []), '/motor_speeds': ([], [], [])}
+    counts = {}
+    worst_q = 0.0
+    for m in rec.messages():
+        topic = m.channel.topic
+        counts[topic] = counts.get(topic, 0) + 1
+        if topic not in out:
+            continue
+        stamps, pub, _ = out[topic]
+        stamps.append(cdr_stamp_ns(m.data))
+        pub.append(m.publish_time_ns)
+        if topic == '/odom_ned':
+            q = odometry_floats(m.data)[1][3:7]
+            worst_q = max(worst_q, abs(float(np.sqrt(q @ q)) - 1.0))
+    return {'rec': rec, 'counts': counts, 'topics': out, 'worst_q': worst_q}
+
+
+def test_soak_ran_and_exited_cleanly(soak):
+    s = soak
+    t_end = s['samples'][-1][0]
+    print(f'\nsoak: {t_end:.0f} sim s in {s["wall_s"]:.0f} s wall '
+          f'({t_end / s["wall_s"]:.2f} x real time)')
+    assert t_end >= SIM_S
+    assert s['codes'] == {'sim': 0, 'planner': 0, 'controller': 0, 'recorder': 0}, s['codes']
+
+
+def test_no_missed_step(recorded):
+    odom = np.unique(recorded['topics']['/odom_ned'][0])
+    assert odom[-1] >= SIM_S * NS
+    d = np.diff(odom)
+    assert np.all(d == DT_NS), f'{int(np.sum(d != DT_NS))} gaps, first at ' \
+        f'{odom[1:][d != DT_NS][:3]}'
+    clock = np.unique(recorded['topics']['/clock'][0])
+    assert np.array_equal(clock, odom[:len(clock)]) and len(clock) >= len(odom) - 1
+    cmds = set(recorded['topics']['/motor_speeds'][0])
+    missing = [t for t in odom[:-1] if t not in cmds]
+    assert not missing, f'{len(missing)} states unanswered, first {missing[:3]}'
+
+
+def test_no_growing_latency(recorded):
+    stamps, pub, _ = recorded['topics']['/odom_ned']
+    first = {}
+    for t, p in zip(stamps, pub):
+        first.setdefault(t, p)          # a re-sent state keeps its first publication
+    t = np.array(sorted(first))
+    p = np.array([first[x] for x in t], dtype=np.int64)
+    cyc = np.diff(p) / 1e6              # wall ms per step
+    ts = t[1:] / NS
+    w0 = cyc[(ts >= ts[0]) & (ts < ts[0] + WINDOW_S)]
+    w1 = cyc[ts > ts[-1] - WINDOW_S]
+    m0, m1 = float(np.median(w0)), float(np.median(w1))
+    print(f'\ncycle time: median {m0:.3f} ms in the first {WINDOW_S:.0f} s, {m1:.3f} ms in '
+          f'the last; p99 {np.percentile(w0, 99):.2f} / {np.percentile(w1, 99):.2f} ms')
+    assert m1 <= LATENCY_GROWTH * m0
+
+
+def test_memory_growth_under_20_mb(soak):
+    samples = soak['samples']
+    base = next(s for s in samples if s[0] >= WINDOW_S)
+    end = samples[-1]
+    growth = {n: end[2][n][0] - base[2][n][0] for n in end[2]}
+    print('\nRSS growth [kB] from the end of the first window to the end: '
+          + ', '.join(f'{n} {g} (now {end[2][n][0]})' for n, g in growth.items())
+          + '; CPU s: ' + ', '.join(f'{n} {end[2][n][1]:.0f}' for n in end[2]))
+    assert all(g < RSS_GROWTH_KB for g in growth.values()), growth
+
+
+def test_quaternion_norm(recorded):
+    print(f'\nmax | |q| - 1 | over the flight: {recorded["worst_q"]:.3e}')
+    assert recorded['worst_q'] <= QUAT_TOL
+
+
+def test_recording_complete(soak, recorded):
+    from mcap.reader import make_reader
+    with open(soak['mcap'], 'rb') as f:
+        s = make_reader(f).get_summary()
+        by_id = {c.id: c.topic for c in s.channels.values()}
+        summary = {by_id[i]: n for i, n in s.statistics.channel_message_counts.items()}
+    assert recorded['rec'].truncation is None
+    assert summary == recorded['counts']
+    n_states = len(np.unique(recorded['topics']['/odom_ned'][0]))
+    assert recorded['counts']['/clock'] >= n_states - 1
+    print(f'\nrecording: {sum(summary.values())} messages, {soak["mcap"].stat().st_size / 1e6:.0f} MB')

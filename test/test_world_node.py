@@ -1,0 +1,327 @@
+"""dynamics_node's start gate (``paused``), exact end (``max_sim_time_s``) and multi-vehicle
+world mode (``vehicles``), as a real process driven by this test process acting as the
+controller(s); plus an in-process check that vehicle 0 of a world is exactly the
+single-vehicle simulator.
+
+Harness (SimProc, Graph, Recorder, Answerer) from test_dynamics_node. Waits are conditions
+with timeouts; the fixed-length spins only check that nothing happens meanwhile.
+Runtime ~25 s.
+"""
+import math
+import random
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState, NavSatFix
+
+from quad_core.types import MotorCommand
+from quad_ros import conversions as conv
+from quad_ros.qos import CLOCK_SUB_QOS, COMMAND_QOS, STATE_QOS
+from test_dynamics_node import HOVER, PERIOD_NS, Answerer, Graph, Recorder, SimProc
+
+
+@pytest.fixture
+def ros(ros_env, tmp_path):
+    made = []
+
+    def start(*ros_args, name='sim'):
+        sim = SimProc(ros_env, tmp_path, *ros_args, name=name)
+        g = Graph(ros_env)
+        made.append((sim, g))
+        return sim, g
+
+    yield start
+    for sim, g in made:
+        g.close()
+        rc = sim.stop()
+        assert rc == 0, f'dynamics_node exit status {rc} after SIGINT:\n{sim.log()[-2000:]}'
+        assert 'Traceback' not in sim.log(), sim.log()[-3000:]
+
+
+def set_params(g, **values):
+    """set_parameters on /dynamics_node through its service (as quad-flight does)."""
+    from rcl_interfaces.srv import SetParameters
+    cli = g.node.create_client(SetParameters, '/dynamics_node/set_parameters')
+    try:
+        assert cli.wait_for_service(10)
+        f = cli.call_async(SetParameters.Request(parameters=[
+            Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
+        assert g.spin_until(f.done, 10)
+        return f.result().results
+    finally:
+        g.node.destroy_client(cli)
+
+
+# ---------------------------------------------------------------------------
+# start gate and end (single vehicle)
+# ---------------------------------------------------------------------------
+
+
+def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
+    sim, g = ros('-p', 'paused:=true', '-p', 'initial_z_ned_m:=-1.0',
+                 '-p', 'failsafe_timeout_s:=0.3', '-p', 'startup_timeout_s:=0.3')
+    clock = Recorder(g, '/clock', Clock, STATE_QOS)
+    imu = Recorder(g, 'imu', Imu)
+    ans = Answerer(g)
+    assert g.spin_until(lambda: sim.has('paused: nothing published'), 15), sim.log()
+    assert g.spin_until(lambda: ans.pub.get_subscription_count() == 1
+                        and ans.sub.get_publisher_count() == 1, 10)
+    # Paused: > startup_timeout_s and > the re-send period, and a command for t=0: nothing.
+    ans.send(0)
+    g.spin_for(0.8)
+    assert not ans.states and not clock.msgs and not imu.msgs, 'published while paused'
+    assert 'failsafe' not in sim.log() and 'waiting for' not in sim.log(), sim.log()
+
+    ans.answered.clear()                     # that command was ignored: answer t=0 again
+    assert all(r.successful for r in set_params(g, paused=False))
+    assert g.spin_until(lambda: len(ans.states) >= 50, 15), sim.log()
+    stamps = [t for t, _ in ans.states]
+    assert stamps[0] == 0 and np.all(np.diff(stamps) == PERIOD_NS)
+    # the complete state at t=0: clock and imu too (reliable /clock reader here)
+    assert conv.time_to_ns(clock.msgs[0].clock) == 0 and conv.odometry_stamp_ns(imu.msgs[0]) == 0
+
+    # Paused mid-run: stops at once, no re-sends and no failsafe for > failsafe_timeout_s.
+    assert all(r.successful for r in set_params(g, paused=True))
+    g.spin_for(0.2)                          # in-flight messages
+    n, t_hold = len(ans.states), ans.last
+    n_imu = len(imu.msgs)
+    g.spin_for(0.6)
+    assert len(ans.states) == n and len(imu.msgs) == n_imu, 'published while paused'
+    assert 'failsafe' not in sim.log()
+    # Unpaused: the same state t_k again (odom_ned only: the rest was out), then on.
+    n_odom = len(ans.states)
+    raw = Recorder(g, 'odom_ned', Odometry)
+    assert all(r.successful for r in set_params(g, paused=False))
+    assert g.spin_until(lambda: raw.stamps()[:1] == [t_hold], 5), (raw.stamps()[:3], t_hold)
+    ans.send(t_hold)                         # a controller answers a repeated state again
+    assert g.spin_until(lambda: len(ans.states) >= n_odom + 20, 10), sim.log()
+    imu_stamps = [conv.odometry_stamp_ns(m) for m in imu.msgs]
+    assert len(set(imu_stamps)) == len(imu_stamps), 'a state other than odom_ned was re-sent'
+    stamps = [t for t, _ in ans.states]
+    assert np.all(np.diff(stamps) == PERIOD_NS)
+    assert 'failsafe' not in sim.log(), sim.log()
+
+
+def test_max_sim_time_stops_exactly_stays_alive_and_can_be_raised(ros):
+    # 0.0999 s: the first t_k >= it is 0.1 s (control period 2 ms).
+    sim, g = ros('-p', 'max_sim_time_s:=0.0999', '-p', 'initial_z_ned_m:=-1.0',
+                 '-p', 'failsafe_timeout_s:=0.3')
+    ans = Answerer(g)
+    assert g.spin_until(lambda: sim.has('max_sim_time_s = 0.0999 s reached'), 20), sim.log()
+    g.spin_for(0.8)                          # > failsafe_timeout_s: idle, no failsafe
+    stamps = [t for t, _ in ans.states]
+    assert stamps[-1] == 100_000_000 and stamps[0] == 0
+    assert np.all(np.diff(stamps) == PERIOD_NS)
+    assert sim.p.poll() is None and 'failsafe' not in sim.log()
+    assert sim.log().count('reached') == 1
+    # Raised: steps on (the controller answers the re-sent state) to the new end.
+    assert all(r.successful for r in set_params(g, max_sim_time_s=0.15))
+    ans.send(ans.last)
+    assert g.spin_until(lambda: sim.log().count('reached') == 2, 10), sim.log()
+    g.spin_for(0.2)
+    assert ans.last == 150_000_000
+    assert np.all(np.diff([t for t, _ in ans.states]) == PERIOD_NS)
+
+
+# ---------------------------------------------------------------------------
+# world mode
+# ---------------------------------------------------------------------------
+
+VEHICLES = ('uav1', 'uav2')
+POSITIONS = [0.0, 0.0, -1.0, 0.0, 3.0, -5.0]
+
+
+class VehicleAnswerer(Answerer):
+    """Answerer of one world vehicle (absolute topics /<v>/odom_ned, /<v>/motor_speeds)."""
+
+    def __init__(self, g, vehicle, speed=HOVER):
+        self.g, self.speed, self.answer = g, speed, True
+        self.states, self.answered = [], set()
+        self.pub = g.node.create_publisher(JointState, f'/{vehicle}/motor_speeds', COMMAND_QOS)
+        self.sub = g.node.create_subscription(Odometry, f'/{vehicle}/odom_ned', self._cb,
+                                              STATE_QOS)
+
+
+def test_world_two_vehicles_one_clock_common_lockstep_and_per_vehicle_failsafe(ros):
+    sim, g = ros('-p', 'vehicles:=[uav1, uav2]', '-p', f'initial_positions_ned_m:={POSITIONS}',
+                 '-p', 'failsafe_timeout_s:=0.4', '-p', 'startup_timeout_s:=5.0')
+    a = {v: VehicleAnswerer(g, v) for v in VEHICLES}
+    rec = {(v, t): Recorder(g, f'/{v}/{t}', c) for v in VEHICLES
+           for t, c in (('odom', Odometry), ('imu', Imu), ('gps', NavSatFix))}
+    clock = Recorder(g, '/clock', Clock, CLOCK_SUB_QOS)
+
+    def topics_ok():
+        have = dict(g.node.get_topic_names_and_types())
+        want = {f'/{v}/{t}' for v in VEHICLES for t in ('odom_ned', 'odom', 'imu', 'gps',
+                                                         'motor_speeds')}
+        return want <= set(have) and g.node.count_publishers('/clock') == 1 \
+            and all(g.node.count_subscribers(f'/{v}/motor_speeds') == 1 for v in VEHICLES)
+    assert g.spin_until(topics_ok, 15), g.node.get_topic_names_and_types()
+    assert not {'/odom_ned', '/motor_speeds'} & {n for n, _ in g.node.get_topic_names_and_types()}
+
+    # Common lockstep: both answer -> both advance with the same stamps.
+    assert g.spin_until(lambda: all(len(x.states) >= 100 for x in a.values()), 30), sim.log()
+    s1, s2 = ([t for t, _ in a[v].states] for v in VEHICLES)
+    n = min(len(s1), len(s2))
+    assert s1[:n] == s2[:n] and s1[0] == 0 and np.all(np.diff(s1) == PERIOD_NS)
+    # One vehicle's answer is not enough.
+    for x in a.values():
+        x.answer = False
+    g.spin_for(0.15)                         # in flight
+    t_k = a['uav1'].last
+    assert a['uav2'].last == t_k
+    a['uav1'].send(t_k)
+    g.spin_for(0.15)                         # < failsafe_timeout_s
+    assert a['uav1'].last == t_k and a['uav2'].last == t_k, 'advanced on one answer'
+    a['uav2'].send(t_k)
+    assert g.spin_until(lambda: a['uav1'].last == t_k + PERIOD_NS
+                        and a['uav2'].last == t_k + PERIOD_NS, 5)
+    assert g.spin_until(lambda: clock.msgs and conv.time_to_ns(clock.msgs[-1].clock)
+                        == t_k + PERIOD_NS, 5)
+
+    # Frames per vehicle (REP-105 prefixes), start positions, exact hover.
+    for v, y, z in (('uav1', 0.0, -1.0), ('uav2', 3.0, -5.0)):
+        m = a[v].states[-1][1]
+        assert (m.header.frame_id, m.child_frame_id) == (f'{v}/map_ned', f'{v}/base_link_frd')
+        st = conv.odometry_ned_to_state(m, frame_prefix=f'{v}/')
+        assert st.p_ned_m[1] == y and abs(st.p_ned_m[2] - z) < 1e-6
+        o = rec[(v, 'odom')].msgs[-1]
+        assert (o.header.frame_id, o.child_frame_id) == (f'{v}/map', f'{v}/base_link')
+        assert o.pose.pose.position.x == pytest.approx(y, abs=1e-9)        # ENU x = East
+        assert rec[(v, 'imu')].msgs[-1].header.frame_id == f'{v}/base_link'
+        assert rec[(v, 'gps')].msgs[-1].header.frame_id == f'{v}/base_link'
+
+    # uav2's controller goes quiet: failsafe for uav2 only, uav1 keeps flying in lockstep.
+    a['uav1'].answer = True
+    a['uav1'].send(a['uav1'].last)
+    assert g.spin_until(lambda: sim.has('failsafe (zero) for uav2: no /uav2/motor_speeds '
+                                        'answer'), 5), sim.log()
+    t_fs = a['uav2'].last
+    assert g.spin_until(lambda: a['uav1'].last >= t_fs + 100 * PERIOD_NS, 10), sim.log()
+    a['uav1'].answer = False
+    g.spin_for(0.15)
+    t1 = a['uav1'].last
+    g.spin_for(0.15)
+    assert a['uav1'].last == t1, 'uav1 ran ahead of its answers while uav2 was in failsafe'
+    assert a['uav2'].last == t1, 'the vehicles left the common stamps'
+    # uav2 (motors off) falls, uav1 hovers exactly.
+    v_down = conv.odometry_ned_to_state(a['uav2'].states[-1][1]).v_ned_mps[2]
+    assert v_down > 0.5, v_down
+    assert abs(conv.odometry_ned_to_state(a['uav1'].states[-1][1]).p_ned_m[2] + 1.0) < 1e-6
+    # uav2 answers the latest state again: resynchronised, lockstep for both.
+    for x in a.values():
+        x.answer = True
+        x.send(t1)
+    assert g.spin_until(lambda: sim.has('lockstep resumed for uav2'), 5), sim.log()
+    assert g.spin_until(lambda: a['uav2'].last >= t1 + 20 * PERIOD_NS, 5)
+    for x in a.values():
+        x.answer = False
+    g.spin_for(0.15)
+    t2 = a['uav1'].last
+    a['uav1'].send(t2)
+    g.spin_for(0.15)
+    assert a['uav1'].last == t2 == a['uav2'].last, 'uav2 not back in the lockstep'
+    # uav2's publisher disappears: failsafe at once; then uav1 times out too: every vehicle
+    # in failsafe, the world steps on by itself.
+    g.node.destroy_publisher(a['uav2'].pub)
+    assert g.spin_until(lambda: sim.has('the /uav2/motor_speeds publisher disappeared'), 5)
+    assert g.spin_until(lambda: sim.has('every vehicle in failsafe'), 5), sim.log()
+    assert g.spin_until(lambda: a['uav1'].last >= t2 + 50 * PERIOD_NS, 5)
+    assert sim.log().count('failsafe (zero) for uav1') == 1
+    # Both stamp sequences: one common, gap-free sequence.
+    s1, s2 = ([t for t, _ in a[v].states] for v in VEHICLES)
+    n = min(len(s1), len(s2))
+    assert s1[:n] == s2[:n] and np.all(np.diff(s1) == PERIOD_NS)
+    assert 'Traceback' not in sim.log()
+
+
+def test_world_vehicle_without_controller_gets_startup_failsafe_paused_start(ros):
+    """Only uav1 is answered: the world waits for uav2 startup_timeout_s, then flies uav1
+    on with uav2 in failsafe. Started paused: nothing before the unpause."""
+    sim, g = ros('-p', 'vehicles:=[uav1, uav2]', '-p', 'startup_timeout_s:=0.5',
+                 '-p', 'paused:=true', '-p', 'max_sim_time_s:=0.2')
+    a1 = VehicleAnswerer(g, 'uav1')
+    o2 = Recorder(g, '/uav2/odom_ned', Odometry)
+    assert g.spin_until(lambda: sim.has('paused: nothing published'), 15), sim.log()
+    assert g.spin_until(lambda: a1.sub.get_publisher_count() == 1
+                        and o2.sub.get_publisher_count() == 1, 10)
+    g.spin_for(0.3)
+    assert not a1.states and not o2.msgs
+    assert all(r.successful for r in set_params(g, paused=False))
+    assert g.spin_until(lambda: sim.has('failsafe (zero) for uav2: no /uav2/motor_speeds '
+                                        'answer for t=0.000 s within 0.5 s'), 10), sim.log()
+    assert g.spin_until(lambda: sim.has('max_sim_time_s = 0.2 s reached'), 10), sim.log()
+    g.spin_for(0.2)
+    s1 = [t for t, _ in a1.states]
+    assert s1[0] == 0 and s1[-1] == 200_000_000 and np.all(np.diff(s1) == PERIOD_NS)
+    assert sorted(set(o2.stamps())) == s1
+    assert 'every vehicle in failsafe' not in sim.log()
+
+
+@pytest.mark.parametrize('args, words', [
+    (['-p', 'vehicles:=[uav1, uav1]'], 'unique'),
+    (['-p', 'vehicles:=[uav1, 2bad]'], 'not a valid ROS name'),
+    (['-p', 'vehicles:=[a, b]', '-p', 'initial_positions_ned_m:=[0.0, 0.0, -1.0]'],
+     '3 entries [x, y, z] per vehicle'),
+    (['-p', 'initial_positions_ned_m:=[0.0, 0.0, -1.0]'], 'needs vehicles'),
+    (['-p', 'vehicles:=[a]', '-p', 'frame_prefix:=x/'], 'frame_prefix'),
+    (['-p', 'vehicles:=[a]', '-p', 'initial_positions_ned_m:=[0.0, 0.0, 1.0]'],
+     'below the ground'),
+])
+def test_bad_world_parameters_give_one_line(ros_env, args, words):
+    import subprocess
+    from test_dynamics_node import SIM
+    r = subprocess.run([SIM, '--ros-args', *args], env=ros_env, capture_output=True, text=True,
+                       timeout=30)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1, (r.returncode, r.stderr)
+    assert lines[0].startswith('dynamics_node: error:') and words in lines[0], lines[0]
+
+
+# ---------------------------------------------------------------------------
+# in process: vehicle 0 of a world is the single-vehicle simulator
+# ---------------------------------------------------------------------------
+
+
+def test_world_vehicle_matches_the_single_vehicle_simulator_exactly():
+    """Same parameters (gusts on), same state-dependent commands: vehicle 0 of a
+    two-vehicle world and a single-vehicle node step to bit-identical states; the second
+    vehicle has its own gust field (seed + 1), so it differs. Commands are fed to the
+    nodes' callbacks directly (no DDS), so this is exact and fast."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=random.randint(60, 99),
+               signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    from quad_sim.node import DynamicsNode
+    common = ['-p', 'gust_sigma_ned_mps:=[0.8, 0.8, 0.3]', '-p', 'gust_seed:=5',
+              '-p', 'initial_z_ned_m:=-2.0']
+    try:
+        single = DynamicsNode(cli_args=['--ros-args', *common], use_global_arguments=False,
+                              context=ctx)
+        world = DynamicsNode(cli_args=['--ros-args', *common, '-p', 'vehicles:=[a, b]'],
+                             use_global_arguments=False, context=ctx)
+        va, vb = world._world
+
+        def cmd(flat, t):
+            f = 1.0 + 0.4 * (flat[2] + 2.0) + 0.3 * flat[5]    # crude altitude hold
+            w = HOVER * math.sqrt(max(f, 0.0))
+            return conv.motor_command_to_joint_state(MotorCommand(np.full(4, w)), t)
+        for _ in range(300):
+            t = single._t_ns
+            assert world._t_ns == t
+            single._on_command(cmd(single._flat, t))
+            world._on_world_command(va, cmd(va._flat, t))
+            assert world._t_ns == t, 'the world advanced before b answered'
+            world._on_world_command(vb, cmd(vb._flat, t))
+            assert va._flat == single._flat
+        assert world._t_ns == single._t_ns == 300 * PERIOD_NS
+        assert vb._flat != va._flat                # its own gusts
+        assert abs(va._flat[2] + 2.0) < 0.1
+        single.destroy_node()
+        world.destroy_node()
+    finally:
+        ctx.try_shutdown()
