@@ -64,9 +64,17 @@ import pytest
 NS = 1_000_000_000
 DT_NS = 2_000_000                  # control period of the scenarios (500 Hz)
 T_END_S = 5.0                      # dynamics_node max_sim_time_s: it stops stepping here
-CONTIGUOUS_S = 3.0                 # lockstep stamps received without a gap for this long
 FIGURE8_RMS_BOUND_M = 0.0046       # controller issue bound (test_integration.py)
 WAIT_S = 90.0                      # wall-time limit of one wait (loaded 2-core machine)
+# The simulator's wait for a command before it steps on alone. Its default (0.5 s) is
+# tuned for one host, where the state and the command go through shared memory. Across
+# UDP, a datagram dropped by a full receive buffer (seen here: tens per run in the
+# loaded namespace B) is resent by DDS reliability once a heartbeat reveals the gap, at
+# worst the writer's periodic one (Fast DDS: every 3 s), and wall gaps of 0.3-0.55 s between two states were
+# measured without any drop (CPU contention on 2 shared cores); with 0.5 s the lockstep
+# broke into the failsafe in 2 runs of 8. A wait longer than one heartbeat period keeps
+# the run exact lockstep; it only delays noticing a dead controller.
+FAILSAFE_TIMEOUT_S = 5.0
 IP_TIMEOUT_S = 20.0
 
 
@@ -79,6 +87,8 @@ def observe(name: str = 'observer') -> int:
 
     * ``{"ev": "node", "name": n, "w": wall}`` a node name seen in the graph for the
       first time (checked at 10 Hz of wall time);
+    * ``{"ev": "odom_publishers", "n": count, "w": wall}`` the number of /odom_ned
+      publishers in the graph changed;
     * ``{"ev": "odom", "t": stamp_ns, "p": p_ned_m [3], "w": wall}`` every odom_ned;
     * ``{"ev": "ref", "t": t_ns, "p": p_ned_ref_m [3]}`` every setpoint time of the
       received horizons, once (header.stamp + time_from_start, transforms[0]);
@@ -101,6 +111,7 @@ def observe(name: str = 'observer') -> int:
         def __init__(self):
             super().__init__(name, enable_rosout=False)
             self.names: set = set()
+            self.n_pub = 0
             self.ref: dict = {}
             self.create_subscription(Odometry, '/odom_ned', self.on_odom, STATE_QOS)
             self.create_subscription(MultiDOFJointTrajectory, '/setpoint', self.on_setpoint,
@@ -112,6 +123,10 @@ def observe(name: str = 'observer') -> int:
                 if name not in self.names:
                     self.names.add(name)
                     emit(ev='node', name=name, w=time.monotonic())
+            n = self.count_publishers('/odom_ned')
+            if n != self.n_pub:
+                self.n_pub = n
+                emit(ev='odom_publishers', n=n, w=time.monotonic())
 
         def on_odom(self, m):
             s, p = m.header.stamp, m.pose.pose.position
@@ -147,6 +162,7 @@ class ObserverLog:
         self.odom: list[tuple[int, list, float]] = []
         self.ref: dict[int, list] = {}
         self.conflicts: list[int] = []
+        self.odom_publishers = 0
         self.other: list[str] = []
 
     def update(self) -> 'ObserverLog':
@@ -169,6 +185,8 @@ class ObserverLog:
                 self.odom.append((e['t'], e['p'], e['w']))
             elif ev == 'ref':
                 self.ref[e['t']] = e['p']
+            elif ev == 'odom_publishers':
+                self.odom_publishers = e['n']
             elif ev == 'ref_conflict':
                 self.conflicts.append(e['t'])
             else:
@@ -228,6 +246,13 @@ class NetnsPair:
 
     def links(self, ns: str) -> set:
         return {link['ifname'] for link in json.loads(ip('-n', ns, '-j', 'link', 'show').stdout)}
+
+    def udp_counters(self, ns: str) -> dict:
+        """UDP counters of ``ns`` (its /proc/net/snmp: InDatagrams, RcvbufErrors, ...)."""
+        r = subprocess.run(self.exec_argv(ns, ['cat', '/proc/net/snmp']), capture_output=True,
+                           text=True, check=True, timeout=IP_TIMEOUT_S)
+        rows = [line.split()[1:] for line in r.stdout.splitlines() if line.startswith('Udp:')]
+        return dict(zip(rows[0], map(int, rows[1])))
 
     def pids(self, ns: str) -> list[int]:
         r = ip('netns', 'pids', ns, check=False)
@@ -348,25 +373,35 @@ def test_lockstep_figure8_across_two_network_namespaces(netns_pair, tmp_path, ca
     host_links = {link['ifname'] for link in json.loads(ip('-j', 'link', 'show').stdout)}
     assert not host_links & set(pair.dev.values())
 
+    # Start order: observers and planner (B), the simulator (A: it holds the state at
+    # t=0, re-sending it, until a controller appears), then once the observer has
+    # discovered the simulator's odom_ned the controller (B), so that the observer gets
+    # the whole flight from t=0 (the lockstep does not wait for observers).
     obs = pair.start('observer', b, observer + ['observer'], env_b, tmp_path)
     lo_obs = pair.start('observer_localhost', b, observer + ['observer_localhost'], env_lo,
                         tmp_path)
     planner = pair.start('planner', b, node_argv('planner_node', 'figure8'), env_b, tmp_path)
-    controller = pair.start('controller', b, node_argv('controller_node', 'figure8'), env_b,
-                            tmp_path)
-    side_b = [obs, lo_obs, planner, controller]
     log, lo_log = ObserverLog(obs.log), ObserverLog(lo_obs.log)
-    wait_for(lambda: {'planner', 'controller'} <= set(log.update().nodes), WAIT_S,
-             'planner and controller in the graph of namespace B', side_b)
+    wait_for(lambda: 'planner' in log.update().nodes, WAIT_S,
+             'the planner in the graph of namespace B', [obs, lo_obs, planner])
     tx_a0, rx_a0 = pair.veth_bytes(a)
+    udp0 = {ns: pair.udp_counters(ns) for ns in (a, b)}
     t_sim = time.monotonic()
     sim = pair.start('sim', a, node_argv('dynamics_node', 'figure8',
-                                         {'max_sim_time_s': T_END_S}), env_a, tmp_path)
-    procs = side_b + [sim]
+                                         {'max_sim_time_s': T_END_S,
+                                          'failsafe_timeout_s': FAILSAFE_TIMEOUT_S}),
+                     env_a, tmp_path)
+    wait_for(lambda: log.update().odom_publishers > 0, WAIT_S,
+             'the simulator\'s odom_ned discovered from namespace B', [obs, lo_obs, planner, sim])
+    t_discovered = time.monotonic()
+    controller = pair.start('controller', b, node_argv('controller_node', 'figure8'), env_b,
+                            tmp_path)
+    procs = [obs, lo_obs, planner, controller, sim]
     t_end_ns = int(round(T_END_S * NS))
     wait_for(lambda: log.update().latest_ns() >= t_end_ns, WAIT_S,
              f'odom_ned across the link up to sim time {T_END_S} s', procs)
-    t_done = time.monotonic()
+    udp1 = {ns: pair.udp_counters(ns) for ns in (a, b)}
+    lost = {ns: udp1[ns]['RcvbufErrors'] - udp0[ns]['RcvbufErrors'] for ns in (a, b)}
     wait_for(lambda: {'planner', 'controller'} <= set(lo_log.update().nodes), WAIT_S,
              'planner and controller in the localhost observer\'s graph', procs)
     tx_a1, rx_a1 = pair.veth_bytes(a)
@@ -384,14 +419,16 @@ def test_lockstep_figure8_across_two_network_namespaces(netns_pair, tmp_path, ca
                                               if codes[p.name] != 0}
     assert not log.other and not lo_log.other, (log.other[:5], lo_log.other[:5])
 
-    # lockstep across the link: contiguous stamps up to the stop time, >= CONTIGUOUS_S
-    stamps = np.array(sorted({t for t, _, _ in log.odom}))
-    assert stamps[-1] == t_end_ns, 'the simulator stops stepping exactly at max_sim_time_s'
-    gaps = np.flatnonzero(np.diff(stamps) != DT_NS)
-    run = stamps[gaps[-1] + 1:] if gaps.size else stamps
-    assert (run[-1] - run[0]) >= CONTIGUOUS_S * NS, \
-        f'contiguous run only {(run[-1] - run[0]) / NS:.3f} s (gaps at {stamps[gaps][:5]})'
-    assert stamps[0] % DT_NS == 0
+    # lockstep across the link: every state from t=0 to the stop time, none missing (the
+    # observer was matched before the lockstep started; re-sent states count once)
+    run = np.array(sorted({t for t, _, _ in log.odom}))
+    want = np.arange(0, t_end_ns + DT_NS, DT_NS)
+    if not np.array_equal(run, want):
+        lost_t = sorted(set(want.tolist()) - set(run.tolist()))
+        extra = sorted(set(run.tolist()) - set(want.tolist()))
+        pytest.fail(f'odom_ned stamps are not every 2 ms from 0 to {T_END_S} s: '
+                    f'{len(lost_t)} missing (first {lost_t[:3]}), {len(extra)} unexpected '
+                    f'(first {extra[:3]})')
 
     # tracking: every state of the run has its setpoint; figure-8 RMS within the bound
     assert not log.conflicts, f'overlapping horizons disagree at {log.conflicts[:3]}'
@@ -405,15 +442,22 @@ def test_lockstep_figure8_across_two_network_namespaces(netns_pair, tmp_path, ca
     e = np.linalg.norm(p_odom - p_ref, axis=1)
     rms = float(np.sqrt(np.mean(e ** 2)))
     span = np.ptp(p_ref, axis=0)
-    steps_per_s = len(run) / max(t_done - t_sim, 1e-9)
-    first_seen = log.nodes.get('dynamics_node', float('nan')) - log.nodes['planner']
+    # lockstep pace: from the first step (t = 2 ms received) to the stop time
+    w_step = {}
+    for t, _, w in log.odom:
+        w_step.setdefault(t, w)
+    steps_per_s = (len(run) - 2) / max(w_step[run[-1]] - w_step[run[1]], 1e-9)
+    w_run = sorted(w for t, _, w in log.odom if t >= run[1])
+    stall = max(np.diff(w_run)) if len(w_run) > 1 else 0.0
     print(f'\n[{case}] {a}/{b} {pair.addr[a]}<->{pair.addr[b]} domain {domain}: '
-          f'{len(run)} contiguous states {run[0] / NS:.3f}..{run[-1] / NS:.3f} s, '
-          f'{steps_per_s:.0f} steps/s wall incl. discovery; figure-8 RMS {rms * 1e3:.3f} mm, '
+          f'{len(run)} states {run[0] / NS:.3f}..{run[-1] / NS:.3f} s, every 2 ms; '
+          f'lockstep {steps_per_s:.0f} steps/s wall; figure-8 RMS {rms * 1e3:.3f} mm, '
           f'max {e.max() * 1e3:.3f} mm; ref span N {span[0]:.2f} m E {span[1]:.2f} m; '
           f'veth A tx {(tx_a1 - tx_a0) / 1e6:.2f} MB rx {(rx_a1 - rx_a0) / 1e6:.2f} MB; '
-          f'sim start -> first state in B {log.odom[0][2] - t_sim:.2f} s; '
-          f'dynamics_node seen {first_seen:.2f} s after planner')
+          f'sim start -> its odom_ned discovered in B {t_discovered - t_sim:.2f} s; '
+          f'longest wall gap between '
+          f'states {stall:.3f} s; UDP receive-buffer drops {lost}')
+    assert 'failsafe' not in sim.text(), 'the lockstep broke (sim failsafe):\n' + sim.tail()
     assert span[0] > 0.5 and span[1] > 0.2, 'the vehicle must have flown the figure-8'
     assert rms < FIGURE8_RMS_BOUND_M
     assert e.max() < 2 * FIGURE8_RMS_BOUND_M

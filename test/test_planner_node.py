@@ -3,8 +3,12 @@ in, setpoint horizons and the latched planned_path out, goal_pose and parameters
 
 Oracles: the trajectory classes and the flatness map called here with the same
 numbers (so a horizon point must equal flat_to_setpoint(trajectory.sample(t))),
-quad_core.frames for ENU, geometry (circle radius, goal position) for the path.
-Waits are conditions with timeouts. Runtime: about 20 s.
+quad_core.frames for ENU, geometry (circle radius, goal position) for the path;
+for replans, bit-identity of overlapping horizons and Taylor bounds on the union of
+all horizons (continuity through a plan switch). The lockstep corner cases: a
+subscriber starting late is served on the simulator's re-sent state; goals sent
+mid-flight take over at the end of the horizons already sent.
+Waits are conditions with timeouts. Runtime: about 15 s.
 """
 from __future__ import annotations
 
@@ -685,3 +689,52 @@ def test_plan_schedule_switch_grid_and_stamps():
     assert not sch.latest._cache
     t4, s4 = sch.horizon(T + dt_b, 3)
     assert all(_same_setpoint(x, y) for x, y in zip(s4, s2[5:8]))
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=15)      # ~0.15 s each (flatness map per new grid time)
+@given(st.lists(st.tuples(st.sampled_from([1_000_000, 2_000_000, 5_000_000]),
+                          st.integers(3, 12), st.floats(0.0, 1.0)), min_size=1, max_size=4),
+       st.integers(0, 2**31))
+def test_plan_schedule_property_horizons_agree_and_stay_on_grid(switches, seed):
+    """Plans appended at the end of the furthest horizon sent (as the node does), with
+    their own spacing; horizons from random grid times in between: times increase on
+    the grid of the plan started there, offsets from the stamp are >= 0, every time
+    has one setpoint in all horizons (bit-identical), the in-force plan's."""
+    rng = np.random.default_rng(seed)
+    trs = [Circle([float(i), 0.0, -1.0], 0.5 + 0.1 * i, speed_mps=0.3, ramp_s=1.0)
+           for i in range(len(switches) + 1)]
+    sch = pn.PlanSchedule(pn.Plan(trs[0], 0, VEHICLE, dt_ns=DT_NS))
+    sent: dict = {}
+    origins = [0]
+    end = 0
+
+    def publish(t_start, n):
+        nonlocal end
+        times, sps = sch.horizon(t_start, n)
+        stamp = sch.stamp_ns(t_start)
+        assert all(b > a for a, b in zip(times, times[1:])) and times[0] - stamp >= 0
+        for t, sp in zip(times, sps):
+            p = sch._started(t)
+            assert (t - p.origin_ns) % p.dt_ns == 0
+            if t in sent:
+                assert _same_setpoint(sent[t], sp)
+            sent[t] = sp
+        end = max(end, times[-1])
+        return times
+
+    publish(0, 6)
+    for i, (dt, n, u) in enumerate(switches):
+        lo = sch.grid_floor(origins[-1])
+        t = sch.grid_floor(lo + int(u * (end - lo)))       # a later odometry time
+        publish(t, n)
+        origins.append(end)
+        sch.append(pn.Plan(trs[i + 1], end, VEHICLE, dt_ns=dt))
+        publish(end, n)
+        publish(sch.grid_floor(int(rng.integers(t, end + 1))), n)
+    for t, sp in sent.items():
+        i = max([0] + [k for k, o in enumerate(origins) if o < t])
+        _assert_setpoint_equal(sp, flat_to_setpoint(trs[i].sample((t - origins[i]) / 1e9),
+                                                    VEHICLE))

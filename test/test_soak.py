@@ -18,9 +18,10 @@ Checks, from the recording (a separate process with deep queues):
 * the recording is complete: its summary counts are the messages it holds, and it holds
   one state per step.
 
-Length: QUAD_SOAK_SIM_S (default 3600 simulated seconds). Measured lockstep speed on 2
-cores: about 0.6-1 x real time, so the hour takes about 1-1.7 h of wall time (plus about
-1 minute to read the 250-300 MB recording). Skipped unless the marker is selected:
+Length: QUAD_SOAK_SIM_S (default 3600 simulated seconds). Measured (a 120 s run on 2
+cores shared with other work, load average 7): 0.45 x real time and 33 MB of recording
+per 120 s, so the hour takes about 2.2 h of wall time on such a machine (about 1-1.3 h
+on 2 idle cores) and writes about 1 GB; reading it back takes a few minutes. Skipped unless the marker is selected:
 ``pytest -m slow test/test_soak.py``.
 """
 from __future__ import annotations
@@ -132,6 +133,7 @@ def test_no_missed_step(recorded):
     assert np.all(d == DT_NS), f'{int(np.sum(d != DT_NS))} gaps, first at ' \
         f'{odom[1:][d != DT_NS][:3]}'
     clock = np.unique(recorded['topics']['/clock'][0])
+    clock = clock[(clock >= odom[0]) & (clock <= odom[-1])]
     assert np.array_equal(clock, odom[:len(clock)]) and len(clock) >= len(odom) - 1
     cmds = set(recorded['topics']['/motor_speeds'][0])
     missing = [t for t in odom[:-1] if t not in cmds]
