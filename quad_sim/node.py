@@ -1,7 +1,8 @@
 """Simulator node (``dynamics_node``): a thin ROS shell over quad_sim.dynamics.
 
 Topics (relative names, so one namespace = one vehicle; frame ids optionally
-prefixed with the ``frame_prefix`` parameter, e.g. ``uav1/``):
+prefixed with the ``frame_prefix`` parameter, e.g. ``uav1/``; several vehicles in one
+node: world mode below):
 
 * pub ``/clock`` (rosgraph_msgs/Clock, absolute): sim time, once per control step.
   The simulator is the clock source: it never uses sim time itself

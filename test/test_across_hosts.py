@@ -30,17 +30,24 @@ discovery, and the flight depends on the opt-in. In the static-peers case it IS 
 default is not a firewall: a host naming this one in ROS_STATIC_PEERS reaches its
 LOCALHOST processes; the test pins that, as the README states it.
 
-Checks: lockstep stamps received across the link contiguous (every 2 ms) for >= 3 sim s
-up to the simulator's stop time (``max_sim_time_s``); every state has the planner's
-setpoint; figure-8 tracking RMS < 4.6 mm (the controller issue's bound, as in
-test_integration.py) with the vehicle really moving; the veth byte counters account for
-at least two copies of every state A -> B and one command per state B -> A (the data
-went through the link, not a same-host shared-memory shortcut); SIGINT ends every
-process with status 0. Teardown (kill what is left, by pid, then ``ip netns del``) runs
-in the fixture's finalizer, so also when a check fails; the test also checks it worked.
+Start order: observers and planner in B, the simulator in A (it holds the state at t=0
+until a controller appears), the controller in B once the observer has discovered the
+simulator's odom_ned, so that the observer receives the whole flight.
+
+Checks: every lockstep state from t=0 to the simulator's stop time (``max_sim_time_s`` =
+4 s, 2001 states) received across the link, every 2 ms, none missing, and no failsafe
+(the lockstep never broke); every state has the planner's setpoint; figure-8 tracking
+RMS < 4.6 mm and max < 9.2 mm (the controller issue's bound, as in test_integration.py)
+with the vehicle really moving; the veth byte counters account for at least two copies
+of every state A -> B and one command per state B -> A (the data went through the
+link, not a same-host shared-memory shortcut); SIGINT ends every process with status 0.
+The simulator's ``failsafe_timeout_s`` is raised to 30 s for this (FAILSAFE_TIMEOUT_S
+says why). Teardown (kill what is left, by pid, then ``ip netns del``) runs in the
+fixture's finalizer, so also when a check fails; the test also checks it worked.
 
 Skipped, with the reason, where ``ip netns add`` fails (not root, no CAP_SYS_ADMIN, no
-iproute2). Runtime: ~15-25 s per case on the shared 2-core machine (two cases).
+iproute2). Runtime: ~12-25 s per case on the shared 2-core machine (two cases); the
+lockstep runs at ~100-330 steps/s across the link there under load.
 
 The observer runs as ``python test_across_hosts.py --observe NAME`` (see :func:`observe`):
 a node printing JSON lines (wall times are its time.monotonic()).
@@ -63,18 +70,20 @@ import pytest
 
 NS = 1_000_000_000
 DT_NS = 2_000_000                  # control period of the scenarios (500 Hz)
-T_END_S = 5.0                      # dynamics_node max_sim_time_s: it stops stepping here
+T_END_S = 4.0                      # dynamics_node max_sim_time_s: it stops stepping here
 FIGURE8_RMS_BOUND_M = 0.0046       # controller issue bound (test_integration.py)
 WAIT_S = 90.0                      # wall-time limit of one wait (loaded 2-core machine)
 # The simulator's wait for a command before it steps on alone. Its default (0.5 s) is
 # tuned for one host, where the state and the command go through shared memory. Across
-# UDP, a datagram dropped by a full receive buffer (seen here: tens per run in the
-# loaded namespace B) is resent by DDS reliability once a heartbeat reveals the gap, at
-# worst the writer's periodic one (Fast DDS: every 3 s), and wall gaps of 0.3-0.55 s between two states were
-# measured without any drop (CPU contention on 2 shared cores); with 0.5 s the lockstep
-# broke into the failsafe in 2 runs of 8. A wait longer than one heartbeat period keeps
-# the run exact lockstep; it only delays noticing a dead controller.
-FAILSAFE_TIMEOUT_S = 5.0
+# UDP a datagram can be lost (receive-buffer drops were counted in the loaded namespace
+# B, tens per run), and DDS reliability resends it only once a heartbeat reveals the
+# gap, at worst the writer's periodic one (Fast DDS: every 3 s); the lockstep then waits
+# for it. Measured on the shared 2-core machine (load 8-15): the longest wall gap
+# between two states 0.2-0.65 s in most runs, 2.8 s with 42 drops, once over 5 s; with
+# 0.5 s and then 5 s the lockstep broke into the failsafe (vehicle falls, test fails)
+# in 3 runs of ~14. The wait only delays noticing a dead controller, which this test
+# notices itself (every wait fails when a process exits), so it is long here.
+FAILSAFE_TIMEOUT_S = 30.0
 IP_TIMEOUT_S = 20.0
 
 
@@ -238,10 +247,14 @@ class NetnsPair:
         self.procs.append(p)
         return p
 
+    def veth_stats(self, ns: str) -> dict:
+        """Counters of the veth end in ``ns``: {'tx': {'bytes', 'dropped', ...}, 'rx': ...}."""
+        s = json.loads(ip('-n', ns, '-s', '-j', 'link', 'show', self.dev[ns]).stdout)[0]
+        return s.get('stats64', s.get('stats'))
+
     def veth_bytes(self, ns: str) -> tuple[int, int]:
         """(tx, rx) byte counters of the veth end in ``ns``."""
-        s = json.loads(ip('-n', ns, '-s', '-j', 'link', 'show', self.dev[ns]).stdout)[0]
-        st = s.get('stats64', s.get('stats'))
+        st = self.veth_stats(ns)
         return int(st['tx']['bytes']), int(st['rx']['bytes'])
 
     def links(self, ns: str) -> set:
@@ -401,7 +414,11 @@ def test_lockstep_figure8_across_two_network_namespaces(netns_pair, tmp_path, ca
     wait_for(lambda: log.update().latest_ns() >= t_end_ns, WAIT_S,
              f'odom_ned across the link up to sim time {T_END_S} s', procs)
     udp1 = {ns: pair.udp_counters(ns) for ns in (a, b)}
-    lost = {ns: udp1[ns]['RcvbufErrors'] - udp0[ns]['RcvbufErrors'] for ns in (a, b)}
+    lost = {ns: {k: udp1[ns][k] - udp0[ns][k] for k in ('RcvbufErrors', 'SndbufErrors',
+                                                        'InErrors')} for ns in (a, b)}
+    for ns in (a, b):
+        st = pair.veth_stats(ns)
+        lost[ns]['veth_dropped'] = st['tx']['dropped'] + st['rx']['dropped']
     wait_for(lambda: {'planner', 'controller'} <= set(lo_log.update().nodes), WAIT_S,
              'planner and controller in the localhost observer\'s graph', procs)
     tx_a1, rx_a1 = pair.veth_bytes(a)
@@ -456,7 +473,7 @@ def test_lockstep_figure8_across_two_network_namespaces(netns_pair, tmp_path, ca
           f'veth A tx {(tx_a1 - tx_a0) / 1e6:.2f} MB rx {(rx_a1 - rx_a0) / 1e6:.2f} MB; '
           f'sim start -> its odom_ned discovered in B {t_discovered - t_sim:.2f} s; '
           f'longest wall gap between '
-          f'states {stall:.3f} s; UDP receive-buffer drops {lost}')
+          f'states {stall:.3f} s; UDP and veth drops {lost}')
     assert 'failsafe' not in sim.text(), 'the lockstep broke (sim failsafe):\n' + sim.tail()
     assert span[0] > 0.5 and span[1] > 0.2, 'the vehicle must have flown the figure-8'
     assert rms < FIGURE8_RMS_BOUND_M

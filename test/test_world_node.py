@@ -5,7 +5,7 @@ single-vehicle simulator.
 
 Harness (SimProc, Graph, Recorder, Answerer) from test_dynamics_node. Waits are conditions
 with timeouts; the fixed-length spins only check that nothing happens meanwhile.
-Runtime ~25 s.
+Runtime ~25 s (about 8 s of CPU; up to ~55 s of wall time on a heavily loaded 2-core machine).
 """
 import math
 import random
@@ -64,7 +64,7 @@ def set_params(g, **values):
 
 def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
     sim, g = ros('-p', 'paused:=true', '-p', 'initial_z_ned_m:=-1.0',
-                 '-p', 'failsafe_timeout_s:=0.3', '-p', 'startup_timeout_s:=0.3')
+                 '-p', 'failsafe_timeout_s:=0.5', '-p', 'startup_timeout_s:=0.5')
     clock = Recorder(g, '/clock', Clock, STATE_QOS)
     imu = Recorder(g, 'imu', Imu)
     ans = Answerer(g)
@@ -73,7 +73,7 @@ def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
                         and ans.sub.get_publisher_count() == 1, 10)
     # Paused: > startup_timeout_s and > the re-send period, and a command for t=0: nothing.
     ans.send(0)
-    g.spin_for(0.8)
+    g.spin_for(0.9)
     assert not ans.states and not clock.msgs and not imu.msgs, 'published while paused'
     assert 'failsafe' not in sim.log() and 'waiting for' not in sim.log(), sim.log()
 
@@ -90,7 +90,7 @@ def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
     g.spin_for(0.2)                          # in-flight messages
     n, t_hold = len(ans.states), ans.last
     n_imu = len(imu.msgs)
-    g.spin_for(0.6)
+    g.spin_for(0.8)
     assert len(ans.states) == n and len(imu.msgs) == n_imu, 'published while paused'
     assert 'failsafe' not in sim.log()
     # Unpaused: the same state t_k again (odom_ned only: the rest was out), then on.
@@ -110,7 +110,7 @@ def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
 def test_max_sim_time_stops_exactly_stays_alive_and_can_be_raised(ros):
     # 0.0999 s: the first t_k >= it is 0.1 s (control period 2 ms).
     sim, g = ros('-p', 'max_sim_time_s:=0.0999', '-p', 'initial_z_ned_m:=-1.0',
-                 '-p', 'failsafe_timeout_s:=0.3')
+                 '-p', 'failsafe_timeout_s:=0.5')
     ans = Answerer(g)
     assert g.spin_until(lambda: sim.has('max_sim_time_s = 0.0999 s reached'), 20), sim.log()
     g.spin_for(0.8)                          # > failsafe_timeout_s: idle, no failsafe
@@ -149,7 +149,7 @@ class VehicleAnswerer(Answerer):
 
 def test_world_two_vehicles_one_clock_common_lockstep_and_per_vehicle_failsafe(ros):
     sim, g = ros('-p', 'vehicles:=[uav1, uav2]', '-p', f'initial_positions_ned_m:={POSITIONS}',
-                 '-p', 'failsafe_timeout_s:=0.4', '-p', 'startup_timeout_s:=5.0')
+                 '-p', 'failsafe_timeout_s:=0.6', '-p', 'startup_timeout_s:=5.0')
     a = {v: VehicleAnswerer(g, v) for v in VEHICLES}
     rec = {(v, t): Recorder(g, f'/{v}/{t}', c) for v in VEHICLES
            for t, c in (('odom', Odometry), ('imu', Imu), ('gps', NavSatFix))}
@@ -264,14 +264,9 @@ def test_world_vehicle_without_controller_gets_startup_failsafe_paused_start(ros
 
 
 @pytest.mark.parametrize('args, words', [
-    (['-p', 'vehicles:=[uav1, uav1]'], 'unique'),
-    (['-p', 'vehicles:=[uav1, 2bad]'], 'not a valid ROS name'),
+    (['-p', 'vehicles:=[uav1, uav1]'], 'unique'),                      # parameter validator
     (['-p', 'vehicles:=[a, b]', '-p', 'initial_positions_ned_m:=[0.0, 0.0, -1.0]'],
-     '3 entries [x, y, z] per vehicle'),
-    (['-p', 'initial_positions_ned_m:=[0.0, 0.0, -1.0]'], 'needs vehicles'),
-    (['-p', 'vehicles:=[a]', '-p', 'frame_prefix:=x/'], 'frame_prefix'),
-    (['-p', 'vehicles:=[a]', '-p', 'initial_positions_ned_m:=[0.0, 0.0, 1.0]'],
-     'below the ground'),
+     '3 entries [x, y, z] per vehicle'),                              # settings cross-check
 ])
 def test_bad_world_parameters_give_one_line(ros_env, args, words):
     import subprocess
@@ -281,6 +276,41 @@ def test_bad_world_parameters_give_one_line(ros_env, args, words):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1, (r.returncode, r.stderr)
     assert lines[0].startswith('dynamics_node: error:') and words in lines[0], lines[0]
+
+
+@pytest.mark.parametrize('over, words', [
+    ({'vehicles': ['uav1', '2bad']}, 'not a valid ROS name'),
+    ({'vehicles': ['a', 'a']}, 'unique'),
+    ({'initial_positions_ned_m': [0.0, 0.0, -1.0]}, 'needs vehicles'),
+    ({'vehicles': ['a'], 'frame_prefix': 'x/'}, 'frame_prefix'),
+    ({'vehicles': ['a'], 'initial_positions_ned_m': [0.0, 0.0, 1.0]}, 'below the ground'),
+    ({'vehicles': ['a', 'b'], 'initial_positions_ned_m': [0.0] * 5}, '(6 for 2 vehicles)'),
+])
+def test_world_parameter_checks(over, words):
+    """The checks behind those one-line errors (validator, then settings_from_values)."""
+    from quad_ros.common import StartupError
+    from quad_sim.node import PARAMETERS, settings_from_values
+    spec = {p.name: p for p in PARAMETERS}
+    values = {**{p.name: p.default for p in PARAMETERS}, **over}
+    whys = [spec[k].check(v) for k, v in over.items()]
+    why = next((w for w in whys if w), None)
+    if why is None:
+        with pytest.raises(StartupError) as e:
+            settings_from_values(values)
+        why = str(e.value)
+    assert words in why, why
+
+
+def test_world_settings_per_vehicle():
+    from quad_sim.node import PARAMETERS, settings_from_values, vehicle_settings
+    values = {**{p.name: p.default for p in PARAMETERS}, 'vehicles': ['a', 'b/c'],
+              'initial_z_ned_m': -2.0, 'gust_sigma_ned_mps': [1.0, 0.0, 0.0], 'gust_seed': 4}
+    s = settings_from_values(values)
+    assert s.initial_positions_ned_m == ((0.0, 0.0, -2.0), (0.0, 0.0, -2.0))
+    b = vehicle_settings(s, 1)
+    assert b.frame_prefix == 'b/c/' and b.dynamics.gust.seed == 5
+    assert vehicle_settings(s, 0).dynamics == s.dynamics
+    assert settings_from_values({**values, 'vehicles': []}).initial_positions_ned_m == ()
 
 
 # ---------------------------------------------------------------------------
