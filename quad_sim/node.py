@@ -408,6 +408,7 @@ class DynamicsNode(Node):
         self._finished = False
         self._unpublished = False        # state t_k not published yet (paused)
         self._failsafe = False
+        self._failsafe_since_ns = 0        # t_k when the failsafe began
         self._commands_accepted = 0
         self._latest_cmd = None          # realtime: (speeds, wall time)
         self._step_timer = None          # failsafe (lockstep) or step (realtime) timer
@@ -554,6 +555,13 @@ class DynamicsNode(Node):
                                         f'latest state t={self._t_ns} ns')
             else:
                 self.stale_commands += 1
+                if self._failsafe and stamp > self._failsafe_since_ns:
+                    # The controller is back but answers the states the failsafe
+                    # published meanwhile, from its queue: stop stepping and wait for
+                    # its answer to t_k, or it would never catch up (world mode does
+                    # the same per vehicle).
+                    self._leave_failsafe()
+                    self._wait_since = self._last_send = time.monotonic()
             return
         if self._failsafe:
             self._leave_failsafe()
@@ -604,6 +612,7 @@ class DynamicsNode(Node):
 
     def _enter_failsafe(self, reason):
         self._failsafe = True
+        self._failsafe_since_ns = self._t_ns
         self.get_logger().warning(
             f'failsafe ({self._settings.failsafe_mode}): {reason}; stepping on at '
             f'{self._settings.real_time_factor:g}x real time until commands answer the '

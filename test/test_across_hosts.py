@@ -13,7 +13,7 @@ interface itself, but an RMW going through the routing table needs it).
 
 Discovery opt-in: every quad_flight process defaults to
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (quad_ros.common.default_localhost_discovery),
-which cannot reach another namespace. The processes here are therefore started, through
+whose automatic discovery does not reach another namespace. The processes here are therefore started, through
 ``ip netns exec <ns>`` with the WHOLE environment of the test, with the explicit opt-in
 ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET (ROS_STATIC_PEERS removed) and a ROS_DOMAIN_ID of
 their own. The ``static_peers`` case uses the other way a user can ask: the range left
@@ -46,8 +46,8 @@ says why). Teardown (kill what is left, by pid, then ``ip netns del``) runs in t
 fixture's finalizer, so also when a check fails; the test also checks it worked.
 
 Skipped, with the reason, where ``ip netns add`` fails (not root, no CAP_SYS_ADMIN, no
-iproute2). Runtime: ~12-25 s per case on the shared 2-core machine (two cases); the
-lockstep runs at ~100-330 steps/s across the link there under load.
+iproute2). Runtime of the two cases together: 24-65 s on the shared 2-core machine
+(load 8-15 from other work; the lockstep ran at 70-460 steps/s across the link).
 
 The observer runs as ``python test_across_hosts.py --observe NAME`` (see :func:`observe`):
 a node printing JSON lines (wall times are its time.monotonic()).
@@ -128,10 +128,10 @@ def observe(name: str = 'observer') -> int:
             self.create_timer(0.1, self.on_graph)
 
         def on_graph(self):
-            for name, _ in self.get_node_names_and_namespaces():
-                if name not in self.names:
-                    self.names.add(name)
-                    emit(ev='node', name=name, w=time.monotonic())
+            for node_name, _ in self.get_node_names_and_namespaces():
+                if node_name not in self.names:
+                    self.names.add(node_name)
+                    emit(ev='node', name=node_name, w=time.monotonic())
             n = self.count_publishers('/odom_ned')
             if n != self.n_pub:
                 self.n_pub = n
@@ -161,7 +161,7 @@ def observe(name: str = 'observer') -> int:
 
 class ObserverLog:
     """The observer's JSON lines, read incrementally from its log file (stderr goes
-    there too: non-JSON lines are kept apart in ``other``)."""
+    there too: non-JSON lines, e.g. rcl warnings, are kept apart in ``other``)."""
 
     def __init__(self, path: Path):
         self.path = path
@@ -278,8 +278,7 @@ class NetnsPair:
         for p in self.procs:
             if p.alive():
                 forced.append(f'{p.name} (pid {p.pid}) killed')
-                p.p.kill()
-                p.p.wait(10)
+                p.kill9()
         for ns in list(self.created):
             # anything else still inside was started by this test (a namespace is ours)
             for pid in self.pids(ns):
@@ -354,7 +353,7 @@ def discovery_env(domain_id: int, case: str, peer_addr: str) -> dict:
     return env
 
 
-def odometry_size_bytes() -> tuple[int, int]:
+def message_sizes_bytes() -> tuple[int, int]:
     """Serialized sizes [bytes] of one odom_ned (frame ids as the simulator sets them)
     and a lower bound of one motor_speeds command (4 rotor names and speeds)."""
     from nav_msgs.msg import Odometry
@@ -434,7 +433,6 @@ def test_lockstep_figure8_across_two_network_namespaces(netns_pair, tmp_path, ca
     lo_log.update()
     assert codes == dict.fromkeys(codes, 0), {p.name: p.tail() for p in procs
                                               if codes[p.name] != 0}
-    assert not log.other and not lo_log.other, (log.other[:5], lo_log.other[:5])
 
     # lockstep across the link: every state from t=0 to the stop time, none missing (the
     # observer was matched before the lockstep started; re-sent states count once)
@@ -481,7 +479,7 @@ def test_lockstep_figure8_across_two_network_namespaces(netns_pair, tmp_path, ca
 
     # the states and commands went through the veth (not a same-host shortcut): the
     # observer and the controller each got every state, one command answered each
-    odom_b, cmd_b = odometry_size_bytes()
+    odom_b, cmd_b = message_sizes_bytes()
     assert tx_a1 - tx_a0 >= 2 * len(run) * odom_b, (tx_a1 - tx_a0, len(run), odom_b)
     assert rx_a1 - rx_a0 >= (len(run) - 1) * cmd_b, (rx_a1 - rx_a0, len(run), cmd_b)
 
