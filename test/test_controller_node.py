@@ -449,12 +449,17 @@ def _fly(env, procs, sim_params, planner_params, T_ns):
             lambda m: log.append((conversions.odometry_stamp_ns(m),
                                   conversions.odometry_ned_to_state(m).p_ned_m,
                                   time.monotonic())), LOG_QOS)
-        run = [Proc('dynamics_node', sim_params, env)]
+        # The sim starts paused (its start gate) and is released once the whole graph
+        # is connected, so this logger sees every state from t = 0.
+        run = [Proc('dynamics_node', {**sim_params, 'paused': True}, env),
+               Proc('controller_node', {}, env), Proc('planner_node', planner_params, env)]
         procs.extend(run)
-        # the sim waits for a controller: connect this logger first, so it sees t = 0
-        assert t.spin_until(lambda: sub.get_publisher_count() >= 1, 30.0), 'no sim'
-        run += [Proc('controller_node', {}, env), Proc('planner_node', planner_params, env)]
-        procs.extend(run[1:])
+        n = t.node
+        assert t.spin_until(lambda: sub.get_publisher_count() >= 1
+                            and n.count_subscribers('odom_ned') >= 3
+                            and n.count_publishers('motor_speeds') >= 1
+                            and n.count_publishers('setpoint') >= 1, 60.0), 'graph incomplete'
+        assert all(r.successful for r in t.set_parameters('dynamics_node', paused=False))
         ok = t.spin_until(lambda: bool(log) and log[-1][0] >= T_ns, 90.0)
         assert ok, f'lockstep did not reach {T_ns / 1e9} s of sim time:\n' + '\n'.join(
             p.output()[-2000:] for p in run)
