@@ -300,6 +300,8 @@ def replay(path, topics=None, remaps=None, rate: float = 1.0, start_s: float = 0
     from rclpy.duration import Duration
     from rclpy.executors import ExternalShutdownException
 
+    from quad_ros.common import default_localhost_discovery
+    default_localhost_discovery()    # localhost-only unless the user chose otherwise
     rclpy.init(args=ros_args)
     node = None
     published = {p.out_name: 0 for p in plan}

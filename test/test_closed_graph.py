@@ -131,11 +131,6 @@ SCRIPT_NAMES = ['dynamics_node', 'planner_node', 'controller_node', 'recorder', 
 
 @pytest.mark.parametrize('name', SCRIPT_NAMES)
 def test_console_script_is_localhost_only_by_default(unset_runs, name, request):
-    if name == 'replay':
-        request.applymarker(pytest.mark.xfail(strict=True, reason=(
-            'quad_record.replay.replay: rclpy.init without quad_ros.common.'
-            'default_localhost_discovery(): with ROS_AUTOMATIC_DISCOVERY_RANGE unset the '
-            'replay participant uses SUBNET discovery')))
     proc, domain = unset_runs[name]
     _wait(lambda: _participant_up(proc, domain) or not proc.alive(), 60,
           f'{name} to create its participant')
