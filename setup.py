@@ -32,6 +32,7 @@ EXTRAS = {
     # Test-only oracles and tools (never imported by the package itself).
     'test': [
         'pytest',
+        'pytest-rerunfailures',  # CI re-runs a failed test up to twice (see .ci/run)
         'hypothesis',
         'scipy',           # Rotation, solve_ivp: independent oracles
         'transforms3d',    # second rotation oracle

@@ -18,10 +18,10 @@ Checks, from the recording (a separate process with deep queues):
 * the recording is complete: its summary counts are the messages it holds, and it holds
   one state per step.
 
-Length: QUAD_SOAK_SIM_S (default 3600 simulated seconds). Measured (a 120 s run on 2
-cores shared with other work, load average 7): 0.45 x real time and 33 MB of recording
-per 120 s, so the hour takes about 2.2 h of wall time on such a machine (about 1-1.3 h
-on 2 idle cores) and writes about 1 GB; reading it back takes a few minutes. Skipped unless the marker is selected:
+Length: QUAD_SOAK_SIM_S (default 3600 simulated seconds). Measured on 2 cores: 300 s
+in 354 s of wall time (0.85 x real time, machine lightly loaded; 0.45 x with a load
+average of 7) and 83 MB of recording per 300 s: the hour takes about 70 min of wall time
+(up to ~2.2 h on a busy machine), writes about 1 GB and takes a few minutes to read back. Skipped unless the marker is selected:
 ``pytest -m slow test/test_soak.py``.
 """
 from __future__ import annotations
