@@ -74,8 +74,11 @@ CONTROLLER_PARAMETERS: dict[str, tuple] = {
                 'read-only'),
     'drag_aware': (True, None, 'cancel the predicted rotor / body drag at the current state'),
     'publish_debug': (False, None, 'publish attitude_setpoint and commanded_wrench'),
-    'setpoint_wait_timeout': (1.0, (0.0, 3600.0), 'wall time to wait for a horizon covering '
-                              'the odometry time while a setpoint publisher exists [s]'),
+    # Shorter than dynamics_node's failsafe_timeout_s (0.5 s): with a dead planner the
+    # controller must hold position before the simulator cuts the motors.
+    'setpoint_wait_timeout': (0.3, (0.0, 3600.0), 'wall time to wait for a horizon covering '
+                              'the odometry time while a setpoint publisher exists; keep it '
+                              "below the simulator's failsafe_timeout_s [s]"),
     'startup_wait_timeout': (10.0, (0.0, 3600.0), 'wall time to wait for the first horizon '
                              'ever (planner not discovered yet) [s]'),
     'setpoint_timeout': (0.1, (0.0, 3600.0), 'sim time after the end of the latest horizon '

@@ -7,8 +7,9 @@
   A best-effort subscriber (e.g. rviz's default sensor QoS) still matches a
   reliable publisher. 1000 (2 s at 500 Hz): 100 was seen to drop 30 states when a
   recorder stalled under load.
-* COMMAND_QOS (motor_speeds): RELIABLE, KEEP_LAST 10, VOLATILE. One command per
-  state; the sim consumes them in order, so a few in flight is all there is.
+* COMMAND_QOS (motor_speeds): RELIABLE, KEEP_LAST STATE_DEPTH, VOLATILE. One command
+  per state, so the sim itself needs few in flight; the depth is for the recorder,
+  which must not lose commands when it stalls (depth 10 lost 89 in a row in a soak).
 * SETPOINT_QOS (setpoint horizons): RELIABLE, KEEP_LAST 10, VOLATILE. Horizons are
   superseded by newer ones; old ones are not worth replaying to a late joiner.
 * PLAN_QOS (planned_path and other latched data): RELIABLE, TRANSIENT_LOCAL,
@@ -34,7 +35,7 @@ STATE_DEPTH = 1000
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_DEPTH,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_DEPTH,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 SETPOINT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,

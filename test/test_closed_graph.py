@@ -20,10 +20,7 @@ Runtime: ~25 s (the processes start in parallel).
 from __future__ import annotations
 
 import ast
-import os
-import re
 import signal
-import threading
 import time
 from pathlib import Path
 

@@ -160,7 +160,9 @@ def graph_a(tmp_path_factory):
         probe.subscribe('/planned_path', fa._path_cls, latched(), key='planned_path')
         fa.soft('late_probe_plan', lambda: len(probe.msgs['planned_path']) > 0, 30)
 
-        # 2. kill -9 a recorder; a new one joins late
+        # 2. kill -9 a recorder (after 2 s of wall time: what it flushed more than 1 s
+        # before the kill is checked); a new one joins late
+        fa.soft('recorded_a_while', lambda: time.monotonic() > fa.marks['flying'] + 2.0, 30)
         fa.mark('rec_kill')
         w.procs['rec_kill'].kill9()
         fa.sim_advance('after_rec_kill', 1.0)
@@ -263,8 +265,12 @@ def test_killed_recorder_file_has_everything_but_the_last_second(graph_a, capsys
     first = min(stamps)
     seen = {t for t in fa.stamps('odom_ned', until=kill - 1.0) if t >= first}
     lost = sorted(seen - set(stamps))
-    print(f'\nkilled recorder: {len(stamps)} odom_ned states in the file, {len(seen)} seen '
-          f'live up to 1 s before the kill, {len(lost)} of those missing')
+    assert len(seen) > 100, 'the check needs states seen more than 1 s before the kill'
+    behind_s = (max(fa.stamps('odom_ned', until=kill)) - max(stamps)) / 1e9
+    with capsys.disabled():
+        print(f'\nkilled recorder: {len(stamps)} odom_ned states in the file, {len(seen)} '
+              f'seen live up to 1 s before the kill, {len(lost)} of those missing; the file '
+              f'ends {behind_s:.3f} sim s before the last state seen before the kill')
     assert not lost, f'{len(lost)} states older than 1 s lost, first {lost[:3]}'
     # and the CLIs use it as a truncated recording
     from quad_record.analyze import main
@@ -320,11 +326,6 @@ def test_planner_killed_and_restarted(graph_a):
     assert worst < 0.05      # < 1 cm without the failsafe (test_planner_killed_without_failsafe)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'quad_control.node: after kill -9 of the planner its DDS participant stays in the graph '
-    '(lease duration), so the controller waits setpoint_wait_timeout = 1 s for a horizon '
-    'before holding: longer than the simulator\'s failsafe_timeout_s = 0.5 s, so the '
-    'simulator cuts the motors (failsafe) first'))
 def test_planner_killed_without_failsafe(graph_a):
     fa = graph_a
     a, b = fa.marks['planner_kill'], fa.marks['planner_done']
@@ -386,7 +387,9 @@ def test_sigint_and_sigterm_lose_nothing(graph_a, name):
         rec, stamps = _recording_stamps(path, topic)
         assert rec.truncation is None, rec.truncation.describe()
         first = min(stamps)
-        seen = {t for t in fa.stamps(key, until=fa.marks['sim_stopped']) if t >= first}
+        # what the probe received until 0.2 s before the simulator was stopped (its very
+        # last samples die with it if a reader still needed a retransmission)
+        seen = {t for t in fa.stamps(key, until=fa.marks['stop'] - 0.2) if t >= first}
         lost = sorted(seen - set(stamps))
         report[topic] = (len(stamps), len(seen), len(lost))
         # /motor_speeds is only reported: its writer keeps 10 samples (COMMAND_QOS), so a

@@ -36,8 +36,8 @@ one more message of each kind, whose log line then carries the total.
 
 Then two phases with *well-formed* but hostile messages (horizons stamped 100 s in the
 past / future, one per step for 300 steps; two odometry messages stamped 3 s in the past
-and 1e6 s in the future), which validation alone cannot reject: xfail where they
-currently disturb the flight.
+and 1e6 s in the future), which validation alone cannot reject: the flight must not be
+disturbed (xfail for the odometry: see its reason).
 
 Runtime: ~60 s wall on 2 loaded cores (QUAD_FUZZ_N scales the number of messages).
 """
@@ -781,19 +781,22 @@ def _disturbances(fz, a, b):
         'went back' in m or 'setpoint stale' in m or 'failsafe' in m or 'restarting' in m)]
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'quad_control.node: HorizonStore keeps the 8 latest horizons whatever their times, so '
-    'well-formed horizons stamped in the past or far future evict the planner\'s covering '
-    'horizon; the controller then waits setpoint_wait_timeout (1 s) for a horizon, longer '
-    'than the simulator\'s failsafe_timeout (0.5 s): motors off'))
 def test_valid_horizons_with_stale_or_future_stamps_do_not_disturb(fuzzed):
     fz = fuzzed
     if not (fz.ok['tracking_again'] and fz.ok['moving']):
         pytest.skip(f'precondition: tracking again and flying to the second goal {fz.ok}')
     e, _, missing = _tracking(fz, *_window(fz, 'stale_horizons', 'stale_horizons_end'))
     dist = _disturbances(fz, 'stale_horizons', 'stale_horizons_end')
+    wall = fz.marks['stale_horizons_end'] - fz.marks['stale_horizons']
+    steps = (fz.t_ns['stale_horizons_end'] - fz.t_ns['stale_horizons']) // DT_NS
+    # The controller's store keeps the 8 latest horizons whatever their times, so 8
+    # stale ones evict the planner's; the lockstep then stalls until the simulator
+    # re-sends the state (0.2 s) and the planner re-publishes its horizon for it: slow
+    # (steps per wall second, printed) but correct, as long as that stays under the
+    # simulator's failsafe_timeout_s (0.5 s).
     print(f'\nstale/future horizons: {dist[:3]}, max error {e.max() * 1e3:.2f} mm, '
-          f'{len(missing)} states without a reference')
+          f'{len(missing)} states without a reference; {steps} steps in {wall:.1f} s wall '
+          f'({steps / wall:.0f} steps/s)')
     assert not dist and not missing and e.max() < TRACK_MAX_M
 
 

@@ -39,6 +39,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from conftest import next_domain_id
+from quad_mission.cli import GRAPH_SETTLE_S   # the CLI's start-gate settle time
 
 SCENARIOS = Path(__file__).resolve().parents[1] / 'quad_mission' / 'scenarios'
 BIN = Path(sys.executable).parent
@@ -165,6 +166,10 @@ class Probe:
             self.node.create_subscription(cls, '/' + t, self._cb(t), qos, raw=True)
         self.msgs = _LazyMessages(self)
         self.goal_pub = None
+        # Created before the executor thread starts spinning this node.
+        from rcl_interfaces.srv import SetParameters
+        self.set_params_cli = self.node.create_client(SetParameters,
+                                                      '/dynamics_node/set_parameters')
         from rclpy.experimental import EventsExecutor
         self.ex = EventsExecutor(context=self.ctx)
         self.ex.add_node(self.node)
@@ -228,13 +233,17 @@ class Probe:
             with self.cv:
                 self.cv.wait(0.1)
 
-    def announce_sim_topics(self) -> list[str]:
-        """Never-used publishers on the simulator's topics (its types and QoS)."""
-        from quad_ros.qos import CLOCK_PUB_QOS, STATE_QOS
-        for t in ('odom_ned', 'odom', 'imu', 'gps', 'clock'):
-            self.node.create_publisher(self.types[t][0], '/' + t,
-                                       CLOCK_PUB_QOS if t == 'clock' else STATE_QOS)
-        return ['/odom_ned', '/odom', '/imu', '/gps', '/clock']
+    def unpause_sim(self, procs=(), timeout_s: float = WAIT_S) -> None:
+        """Open the simulator's start gate (set_parameters paused=false)."""
+        from rcl_interfaces.msg import Parameter as ParamMsg, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+        self.wait_until(self.set_params_cli.service_is_ready, timeout_s,
+                        'the simulator\'s set_parameters service', procs)
+        fut = self.set_params_cli.call_async(SetParameters.Request(parameters=[ParamMsg(
+            name='paused', value=ParameterValue(type=ParameterType.PARAMETER_BOOL,
+                                                bool_value=False))]))
+        self.wait_until(fut.done, timeout_s, 'the simulator to unpause', procs)
+        assert all(r.successful for r in fut.result().results), fut.result().results
 
     def send_goal_enu(self, p_enu, yaw_enu_rad=0.0):
         from geometry_msgs.msg import PoseStamped
@@ -325,23 +334,37 @@ class World:
 
     def start_stack(self, scenario: str, mcap: Path | None, planner=None, sim=None,
                     controller=None):
-        """recorder + planner + controller, wait for the graph, then the simulator."""
+        """recorder + planner + controller + a paused simulator; once the whole graph is
+        connected (held for GRAPH_SETTLE_S, as quad-flight's start gate does), unpause
+        it, so the probe and the recorder see every state from t = 0."""
         if mcap is not None:
             self.start('recorder', node_argv('recorder', scenario, output=str(mcap),
                                              discovery_period_s=0.1))
         self.start('planner', node_argv('planner_node', scenario, **(planner or {})))
         self.start('controller', node_argv('controller_node', scenario, **(controller or {})))
-        subs = [('/setpoint', 'controller')]
+        self.start('sim', node_argv('dynamics_node', scenario, **{**(sim or {}), 'paused': True}))
+        sim_topics = ['/odom_ned', '/odom', '/imu', '/gps', '/clock']
+        subs = [('/setpoint', 'controller'), ('/odom_ned', 'controller'),
+                ('/odom_ned', 'planner')] + [(t, 'probe') for t in sim_topics]
         if mcap is not None:
             subs += [('/setpoint', 'recorder'), ('/motor_speeds', 'recorder'),
-                     ('/planned_path', 'recorder')]
-        names = {'planner', 'controller'} | ({'recorder'} if mcap is not None else set())
-        if mcap is not None:
-            # Announce the simulator's topics so the recorder subscribes before the lockstep
-            # starts (it does not wait for observers), as quad-flight does.
-            subs += [(t, 'recorder') for t in self.probe.announce_sim_topics()]
-        self.probe.wait_graph(names, subs, list(self.procs.values()))
-        self.start('sim', node_argv('dynamics_node', scenario, **(sim or {})))
+                     ('/planned_path', 'recorder')] + [(t, 'recorder') for t in sim_topics]
+        names = {'planner', 'controller', 'dynamics_node'} | (
+            {'recorder'} if mcap is not None else set())
+        procs = list(self.procs.values())
+        self.probe.wait_graph(names, subs, procs)
+        # this process seeing the subscriptions does not prove the simulator's writers
+        # matched them yet: require the complete graph to hold for a moment
+        held_since = [None]
+
+        def settled():
+            if not self.probe.graph_has(names, subs):
+                held_since[0] = None
+                return False
+            held_since[0] = held_since[0] or time.monotonic()
+            return time.monotonic() - held_since[0] >= GRAPH_SETTLE_S
+        self.probe.wait_until(settled, WAIT_S, 'a settled graph', procs)
+        self.probe.unpause_sim(procs)
 
     def wait_sim_time(self, t_s: float, timeout_s: float = WAIT_S):
         t_ns = int(round(t_s * NS))
@@ -559,8 +582,8 @@ def test_two_lockstep_runs_give_byte_identical_odometry(figure8, figure8_again):
     assert set(codes.values()) == {0}
     a, b = _odom_payloads(figure8[1]), _odom_payloads(mcap_b)
     common = sorted(set(a) & set(b))
-    # (both recordings may lack the first states: the recorder joins while the lockstep runs)
-    assert len(common) >= 500, (len(common), common[:3])
+    # both runs start through the simulator's start gate: recorded from t = 0
+    assert len(common) >= 1000 and common[0] == 0, (len(common), common[:3])
     diff = [t for t in common if a[t] != b[t]]
     assert not diff, f'{len(diff)} of {len(common)} odom_ned payloads differ, first at {diff[0]} ns'
     # and the vehicle really moved in that window (identical hovering proves less)

@@ -18,18 +18,16 @@ hand-picked per parameter:
 * parameters whose constraint is not in the descriptor (file names, recorder settings):
   the semantic bad values of SEMANTIC below.
 
-Start-up runs the node's console entry point (``main(argv)``) in this process (the whole
-check takes ~0.03 s per value instead of ~2 s per subprocess); a value that is accepted
-would make the node spin, so a watchdog shuts the context down after ACCEPT_WAIT_S and the
-case counts as accepted. Runtime (~4 minutes budget shared by all issue-9 tests): this
-module ~15 s.
+Start-up runs the node's console entry point (``main(argv)``) once per bad value, all
+values of one node in one worker process (~0.05 s per value instead of ~2 s per
+process; and no rclpy state shared with this process); a value that is accepted would
+make the node spin, so a watchdog stops it after ACCEPT_WAIT_S and the case counts as
+accepted. Runtime: ~20 s.
 """
 from __future__ import annotations
 
 import math
-import os
 import re
-import signal
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +38,7 @@ import rclpy
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
 
-from helpers_ros import Probe, World, exe, make_env, ros_value
+from helpers_ros import World, exe, make_env, ros_value
 
 ACCEPT_WAIT_S = 2.0
 #: Declared by rclpy itself on every node, not by quad_flight.
@@ -57,16 +55,11 @@ class NodeKind:
     prog: str           # console script (first word of its error line)
     node_name: str
 
-    def main(self):
-        if self.key == 'sim':
-            from quad_sim.node import main
-        elif self.key == 'planner':
-            from quad_planner.node import main
-        elif self.key == 'controller':
-            from quad_control.node import main
-        else:
-            from quad_record.recorder_node import main
-        return main
+    @property
+    def module(self) -> str:
+        return {'sim': 'quad_sim.node', 'planner': 'quad_planner.node',
+                'controller': 'quad_control.node',
+                'recorder': 'quad_record.recorder_node'}[self.key]
 
     def construct(self, context, overrides=()):
         kw = dict(context=context, parameter_overrides=list(overrides))
@@ -159,7 +152,8 @@ def declared(tmp_path_factory):
     out = {}
     try:
         for k in KINDS:
-            over = [Parameter('output', value=str(tmp / 'enum.mcap'))] if k.key == 'recorder' else []
+            over = ([Parameter('output', value=str(tmp / 'enum.mcap'))]
+                    if k.key == 'recorder' else [])
             node = k.construct(ctx, over)
             try:
                 out[k.key] = declared_parameters(node)
@@ -234,45 +228,81 @@ def changed_valid_value(d: Declared):
 # start-up: one line, non-zero exit
 # ---------------------------------------------------------------------------
 
-def run_main(kind: NodeKind, args: list[str], capfd) -> tuple[object, str]:
-    """Run the node's main in this process; returns (exit status or 'accepted' or the
-    exception, stderr text). A node that accepted the value is stopped after
-    ACCEPT_WAIT_S by the SIGINT its runner handles (quad_ros.common.StopRequest; only
-    while that handler is installed, so pytest itself is never interrupted), or, failing
-    that, by shutting its context down."""
-    accepted = {'v': False}
+#: Runs a batch of console-script mains in one fresh process (stdin: JSON list of
+#: {module, prog, args}); prints 'RESULT <json>' per case: the exit status (or
+#: 'accepted' / 'raised ...') and everything written to fd 2 meanwhile. A node that
+#: accepted the value is stopped after ACCEPT_WAIT_S by the SIGINT its runner handles
+#: (quad_ros.common.StopRequest), or by shutting its context down.
+_WORKER = r"""
+import importlib, json, os, signal, sys, tempfile, threading
+import rclpy
+wait_s = float(sys.argv[1])
+for case in json.load(sys.stdin):
+    main = importlib.import_module(case['module']).main
+    accepted = []
     done = threading.Event()
-
     def stop():
-        while not done.wait(ACCEPT_WAIT_S):
-            accepted['v'] = True
+        while not done.wait(wait_s):
+            accepted.append(1)
             if signal.getsignal(signal.SIGINT) not in (signal.default_int_handler,
                                                       signal.SIG_DFL, signal.SIG_IGN):
                 os.kill(os.getpid(), signal.SIGINT)
             else:
                 rclpy.try_shutdown()
     t = threading.Thread(target=stop, daemon=True)
+    err_file = tempfile.TemporaryFile()
+    sys.stderr.flush()
+    saved = os.dup(2)
+    os.dup2(err_file.fileno(), 2)
     t.start()
     try:
-        rc = kind.main()([kind.prog, *args])
-    except BaseException as e:  # noqa: BLE001 - a traceback is the failure being reported
-        rc = e
+        rc = main([case['prog'], *case['args']])
+    except BaseException as e:
+        rc = f'raised {type(e).__name__}: {e}'
     finally:
         done.set()
         t.join()
         rclpy.try_shutdown()
-    err = capfd.readouterr().err
-    if accepted['v']:
-        rc = 'accepted'
-    return rc, err
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+    err_file.seek(0)
+    err = err_file.read().decode(errors='replace')
+    print('RESULT ' + json.dumps({'rc': 'accepted' if accepted else rc, 'err': err}),
+          flush=True)
+"""
+
+
+def run_mains(cases: list[tuple[NodeKind, list[str]]], timeout_s: float = 240.0) -> list:
+    """Each (node kind, ROS arguments) through the node's console entry point main(argv),
+    all in one fresh Python process (no rclpy state shared with this one, and a hang
+    there fails this test instead of the whole run). Returns [(status, stderr text)],
+    status an int, 'accepted' or 'raised <exception>'."""
+    import json
+    import subprocess
+    import sys
+    payload = json.dumps([{'module': k.module, 'prog': k.prog, 'args': list(map(str, a))}
+                          for k, a in cases])
+    try:
+        r = subprocess.run([sys.executable, '-c', _WORKER, str(ACCEPT_WAIT_S)], input=payload,
+                           capture_output=True, text=True, env=make_env(), timeout=timeout_s)
+        out = r.stdout
+    except subprocess.TimeoutExpired as e:
+        out = e.stdout.decode() if isinstance(e.stdout, bytes) else (e.stdout or '')
+    results = [json.loads(ln[7:]) for ln in out.splitlines() if ln.startswith('RESULT ')]
+    if len(results) < len(cases):
+        k, a = cases[len(results)]
+        pytest.fail(f'the worker stopped (hung or crashed) at case {len(results)}: '
+                    f'{k.prog} {" ".join(map(str, a))}')
+    return [(x['rc'], x['err']) for x in results]
 
 
 def _startup_problem(kind: NodeKind, name: str, value, rc, err: str) -> str | None:
     lines = [ln for ln in err.splitlines() if ln.strip()]
     if rc == 'accepted':
         return 'accepted (the node started)'
-    if isinstance(rc, BaseException):
-        return f'raised {type(rc).__name__}: {rc}'
+    if isinstance(rc, str):
+        return rc
     if rc == 0:
         return 'exit status 0'
     if len(lines) != 1:
@@ -285,19 +315,21 @@ def _startup_problem(kind: NodeKind, name: str, value, rc, err: str) -> str | No
 
 
 @pytest.mark.parametrize('kind', KINDS, ids=KIND_IDS)
-def test_startup_rejects_every_bad_value(kind, declared, tmp_path, capfd):
-    problems, n = [], 0
-    capfd.readouterr()
+def test_startup_rejects_every_bad_value(kind, declared, tmp_path):
+    cases, what = [], []
     for name, d in declared[kind.key].items():
         for label, value in bad_values(kind.key, d, tmp_path):
             args = ['--ros-args', '-p', f'{name}:={ros_value(value)}']
             if kind.key == 'recorder' and name != 'output':
-                args += ['-p', f'output:={tmp_path / f"r{n}.mcap"}']
-            n += 1
-            rc, err = run_main(kind, args, capfd)
-            why = _startup_problem(kind, name, value, rc, err)
-            if why:
-                problems.append(f'{name} = {value!r} ({label}): {why}')
+                args += ['-p', f'output:={tmp_path / f"r{len(cases)}.mcap"}']
+            cases.append((kind, args))
+            what.append((name, label, value))
+    problems = []
+    for (name, label, value), (rc, err) in zip(what, run_mains(cases)):
+        why = _startup_problem(kind, name, value, rc, err)
+        if why:
+            problems.append(f'{name} = {value!r} ({label}): {why}')
+    n = len(cases)
     print(f'\n{kind.prog}: {n} bad start-up values over {len(declared[kind.key])} parameters, '
           f'{n - len(problems)} rejected with one line')
     assert not problems, f'{len(problems)} of {n} bad values not rejected cleanly:\n' \
@@ -494,8 +526,7 @@ VEHICLE_CASES = [
 
 
 @pytest.mark.parametrize('case,text,key', VEHICLE_CASES, ids=[c[0] for c in VEHICLE_CASES])
-def test_malformed_vehicle_yaml_gives_one_line_with_file_and_key(case, text, key, tmp_path,
-                                                                 capfd):
+def test_malformed_vehicle_yaml_gives_one_line_with_file_and_key(case, text, key, tmp_path):
     from quad_core.vehicle import VehicleConfigError, load_vehicle
     f = tmp_path / 'bad_vehicle.yaml'
     f.write_text(text)
@@ -503,14 +534,24 @@ def test_malformed_vehicle_yaml_gives_one_line_with_file_and_key(case, text, key
         load_vehicle(str(f))
     msg = str(ei.value)
     assert '\n' not in msg and str(f) in msg and key in msg, msg
-    # and what a user of each node sees
-    capfd.readouterr()
-    for kind in KINDS[:3]:
-        rc, err = run_main(kind, ['--ros-args', '-p', f'vehicle:={f}'], capfd)
+
+
+def test_nodes_report_a_malformed_vehicle_file_in_one_line(tmp_path):
+    """What a user of each node sees for each file above: one line naming file and key."""
+    cases, what = [], []
+    for i, (case, text, key) in enumerate(VEHICLE_CASES):
+        f = tmp_path / f'vehicle_{i}.yaml'
+        f.write_text(text)
+        for kind in KINDS[:3]:
+            cases.append((kind, ['--ros-args', '-p', f'vehicle:={f}']))
+            what.append((case, kind, f, key))
+    problems = []
+    for (case, kind, f, key), (rc, err) in zip(what, run_mains(cases)):
         lines = [ln for ln in err.splitlines() if ln.strip()]
-        assert rc == 2 and len(lines) == 1, (kind.prog, rc, err)
-        assert lines[0].startswith(f'{kind.prog}: error:') and str(f) in lines[0] \
-            and key in lines[0], lines[0]
+        if not (rc == 2 and len(lines) == 1 and lines[0].startswith(f'{kind.prog}: error:')
+                and str(f) in lines[0] and key in lines[0]):
+            problems.append(f'{case} / {kind.prog}: status {rc}, {lines[:3]}')
+    assert not problems, problems
 
 
 def test_good_vehicle_file_is_accepted(tmp_path):
@@ -527,28 +568,40 @@ def _params_file(tmp_path, body: str) -> Path:
     return f
 
 
-def test_waypoint_yaml_syntax_error_names_file_and_line(tmp_path, capfd):
-    f = _params_file(tmp_path, '    waypoints: [1.0, 0.0, -1.0,\n')
-    capfd.readouterr()
-    rc, err = run_main(KINDS[1], ['--ros-args', '--params-file', str(f)], capfd)
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert rc == 2 and len(lines) == 1, (rc, err)
+WAYPOINT_BODIES = {
+    'syntax': '    waypoints: [1.0, 0.0, -1.0,\n',
+    'length': '    waypoints: [1.0, 0.0]\n',                 # not a multiple of 3
+    'nan': '    waypoints: [1.0, 0.0, .nan]\n',              # NaN
+    'type': '    waypoints: "north"\n',                      # wrong type
+}
+
+
+@pytest.fixture(scope='module')
+def waypoint_results(tmp_path_factory):
+    """planner_node started with each malformed params file: {case: (file, status, lines)}."""
+    tmp = tmp_path_factory.mktemp('waypoints')
+    files = {}
+    for case, body in WAYPOINT_BODIES.items():
+        (tmp / case).mkdir()
+        files[case] = _params_file(tmp / case, body)
+    res = run_mains([(KINDS[1], ['--ros-args', '--params-file', str(f)])
+                     for f in files.values()])
+    return {case: (files[case], rc, [ln for ln in err.splitlines() if ln.strip()])
+            for case, (rc, err) in zip(files, res)}
+
+
+def test_waypoint_yaml_syntax_error_names_file_and_line(waypoint_results):
+    f, rc, lines = waypoint_results['syntax']
+    assert rc == 2 and len(lines) == 1, (rc, lines)
     assert str(f) in lines[0] and 'line' in lines[0], lines[0]
 
 
 @pytest.mark.xfail(strict=True, reason=(
     'quad_ros.common.run_node: a parameter from a --params-file that the node rejects is '
     'reported with the key but without the file name'))
-@pytest.mark.parametrize('body', [
-    '    waypoints: [1.0, 0.0]\n',                       # not a multiple of 3
-    '    waypoints: [1.0, 0.0, .nan]\n',                 # NaN
-    '    waypoints: "north"\n',                          # wrong type
-], ids=['length', 'nan', 'type'])
-def test_malformed_waypoints_name_file_and_key(body, tmp_path, capfd):
-    f = _params_file(tmp_path, body)
-    capfd.readouterr()
-    rc, err = run_main(KINDS[1], ['--ros-args', '--params-file', str(f)], capfd)
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert rc == 2 and len(lines) == 1, (rc, err)
+@pytest.mark.parametrize('case', ['length', 'nan', 'type'])
+def test_malformed_waypoints_name_file_and_key(case, waypoint_results):
+    f, rc, lines = waypoint_results[case]
+    assert rc == 2 and len(lines) == 1, (rc, lines)
     assert 'waypoints' in lines[0], lines[0]
     assert str(f) in lines[0], lines[0]

@@ -6,10 +6,11 @@ when to stop) and samples each process's VmRSS (/proc/<pid>/status) and CPU time
 
 Checks, from the recording (a separate process with deep queues):
 * no missed step: the odom_ned stamps are every control period from the first to the
-  last, the same stamps are on /clock, and every state but the last was answered on
-  /motor_speeds;
-* no growing latency: the median wall time per lockstep step (the recorded publish
-  times of consecutive states, i.e. the simulator's own clock) in the last window is at
+  last, the same stamps are on /clock; every state but the last has its answer on
+  /motor_speeds in the recording;
+* no growing latency: the wall time per lockstep step (the recorded publish times of
+  consecutive states, i.e. the simulator's own clock; 10th percentile, robust to other
+  load on the machine) and the CPU time per simulated second in the last window are at
   most 1.5 x the first window's (windows: 5 simulated minutes, or a quarter of a shorter
   run);
 * memory: every process's RSS grows by less than 20 MB between the end of the first
@@ -21,7 +22,8 @@ Checks, from the recording (a separate process with deep queues):
 Length: QUAD_SOAK_SIM_S (default 3600 simulated seconds). Measured on 2 cores: 300 s
 in 354 s of wall time (0.85 x real time, machine lightly loaded; 0.45 x with a load
 average of 7) and 83 MB of recording per 300 s: the hour takes about 70 min of wall time
-(up to ~2.2 h on a busy machine), writes about 1 GB and takes a few minutes to read back. Skipped unless the marker is selected:
+(up to ~2.2 h on a busy machine), writes about 1 GB and takes a few minutes to read back.
+Deselected unless selected (setup.cfg addopts = -m "not slow"):
 ``pytest -m slow test/test_soak.py``.
 """
 from __future__ import annotations
@@ -39,21 +41,24 @@ pytestmark = pytest.mark.slow
 
 SIM_S = float(os.environ.get('QUAD_SOAK_SIM_S', '3600'))
 WINDOW_S = min(300.0, SIM_S / 4)
+SAMPLE_S = min(30.0, WINDOW_S / 5)       # RSS / CPU sampling period [sim s]
 DT_NS = 2_000_000
 RSS_GROWTH_KB = 20 * 1024
 LATENCY_GROWTH = 1.5
 QUAT_TOL = 1e-12
 
 
-@pytest.fixture(autouse=True)
-def _only_when_selected(request):
-    if 'slow' not in (request.config.getoption('markexpr') or '') \
-            or 'not slow' in request.config.getoption('markexpr'):
-        pytest.skip('soak flight: run with  pytest -m slow test/test_soak.py')
+def _selected(config) -> bool:
+    expr = config.getoption('markexpr') or ''
+    return 'slow' in expr and 'not slow' not in expr
 
 
 @pytest.fixture(scope='module')
-def soak(tmp_path_factory):
+def soak(tmp_path_factory, request):
+    # setup.cfg deselects 'slow' by default; this guards a run that names the file
+    # without -m slow (a module fixture starts before any function-scoped skip).
+    if not _selected(request.config):
+        pytest.skip('soak flight: run with  pytest -m slow test/test_soak.py')
     from rosgraph_msgs.msg import Clock
     tmp = tmp_path_factory.mktemp('soak')
     w = World(tmp)
@@ -84,7 +89,7 @@ def soak(tmp_path_factory):
             if t >= next_sample:
                 samples.append((t, time.monotonic() - t_wall0,
                                 {p.name: (p.rss_kb(), p.cpu_s()) for p in procs}))
-                next_sample += 30.0
+                next_sample += SAMPLE_S
             time.sleep(1.0)
         samples.append((last['ns'] / NS, time.monotonic() - t_wall0,
                         {p.name: (p.rss_kb(), p.cpu_s()) for p in procs}))
@@ -132,15 +137,39 @@ def test_no_missed_step(recorded):
     d = np.diff(odom)
     assert np.all(d == DT_NS), f'{int(np.sum(d != DT_NS))} gaps, first at ' \
         f'{odom[1:][d != DT_NS][:3]}'
+    # one /clock per state (on the span both were recorded: the recorder subscribes to
+    # each topic when it discovers it)
     clock = np.unique(recorded['topics']['/clock'][0])
-    clock = clock[(clock >= odom[0]) & (clock <= odom[-1])]
-    assert np.array_equal(clock, odom[:len(clock)]) and len(clock) >= len(odom) - 1
+    lo, hi = max(clock[0], odom[0]), min(clock[-1], odom[-1])
+    assert np.array_equal(clock[(clock >= lo) & (clock <= hi)], odom[(odom >= lo) & (odom <= hi)])
+    assert hi - lo >= (odom[-1] - odom[0]) - NS
+
+
+def test_every_command_recorded(recorded):
+    """Every state but the last was answered (lockstep) and the recorder has the answer."""
+    odom = np.unique(recorded['topics']['/odom_ned'][0])
     cmds = set(recorded['topics']['/motor_speeds'][0])
-    missing = [t for t in odom[:-1] if t not in cmds]
-    assert not missing, f'{len(missing)} states unanswered, first {missing[:3]}'
+    missing = [int(t) for t in odom[:-1] if t not in cmds]
+    runs = sum(1 for a, b in zip([None] + missing, missing) if a is None or b - a != DT_NS)
+    assert not missing, f'{len(missing)} commands not recorded ({runs} runs), first ' \
+        f'{missing[:3]}'
 
 
-def test_no_growing_latency(recorded):
+def _cpu_per_sim_s(samples, t0, t1):
+    """CPU seconds (all four processes) per simulated second between the samples
+    nearest to sim times t0 and t1."""
+    a = min(samples, key=lambda x: abs(x[0] - t0))
+    b = min(samples, key=lambda x: abs(x[0] - t1))
+    cpu = sum(b[2][n][1] - a[2][n][1] for n in b[2])
+    return cpu / max(b[0] - a[0], 1e-9)
+
+
+def test_no_growing_latency(soak, recorded):
+    """Per-step wall time (the recorded publish times of consecutive states, i.e. the
+    simulator's clock) and CPU per simulated second, first window vs last. The machine
+    is shared, so the wall-time check uses the 10th percentile (the cycles nobody else
+    delayed: a latency that grows with the run, e.g. an ever longer list, raises those
+    too) and CPU time; medians and the 99th percentile are printed."""
     stamps, pub, _ = recorded['topics']['/odom_ned']
     first = {}
     for t, p in zip(stamps, pub):
@@ -151,10 +180,15 @@ def test_no_growing_latency(recorded):
     ts = t[1:] / NS
     w0 = cyc[(ts >= ts[0]) & (ts < ts[0] + WINDOW_S)]
     w1 = cyc[ts > ts[-1] - WINDOW_S]
-    m0, m1 = float(np.median(w0)), float(np.median(w1))
-    print(f'\ncycle time: median {m0:.3f} ms in the first {WINDOW_S:.0f} s, {m1:.3f} ms in '
-          f'the last; p99 {np.percentile(w0, 99):.2f} / {np.percentile(w1, 99):.2f} ms')
-    assert m1 <= LATENCY_GROWTH * m0
+    q0, q1 = (np.percentile(w, [10, 50, 99]) for w in (w0, w1))
+    end = soak['samples'][-1][0]
+    c0 = _cpu_per_sim_s(soak['samples'], 0.0, WINDOW_S)
+    c1 = _cpu_per_sim_s(soak['samples'], end - WINDOW_S, end)
+    print(f'\ncycle time [ms] p10 / median / p99: first {WINDOW_S:.0f} s '
+          f'{q0[0]:.3f} / {q0[1]:.3f} / {q0[2]:.2f}, last {q1[0]:.3f} / {q1[1]:.3f} / '
+          f'{q1[2]:.2f}; CPU per sim second {c0:.2f} -> {c1:.2f}')
+    assert q1[0] <= LATENCY_GROWTH * q0[0]
+    assert c1 <= LATENCY_GROWTH * c0
 
 
 def test_memory_growth_under_20_mb(soak):
@@ -183,4 +217,5 @@ def test_recording_complete(soak, recorded):
     assert summary == recorded['counts']
     n_states = len(np.unique(recorded['topics']['/odom_ned'][0]))
     assert recorded['counts']['/clock'] >= n_states - 1
-    print(f'\nrecording: {sum(summary.values())} messages, {soak["mcap"].stat().st_size / 1e6:.0f} MB')
+    size_mb = soak['mcap'].stat().st_size / 1e6
+    print(f'\nrecording: {sum(summary.values())} messages, {size_mb:.0f} MB')
