@@ -24,6 +24,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- optional at run time (quad_core/jit.py falls back to plain Python) -->
+  <exec_depend>python3-numba</exec_depend>
   <!-- The mcap Python package (recording) has no rosdep key on every distro: on a ROS install run `pip install mcap` (README). -->
 
   <test_depend>python3-pytest</test_depend>
