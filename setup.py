@@ -75,10 +75,11 @@ setup(
     python_requires='>=3.10',
     entry_points={
         'console_scripts': [
-            'dynamics_node = quad_sim.node:main',
-            'planner_node = quad_planner.node:main',
-            'controller_node = quad_control.node:main',
-            'recorder = quad_record.recorder_node:main',
+            # The nodes start through quad_ros.entry (signal handling before imports).
+            'dynamics_node = quad_ros.entry:dynamics_node',
+            'planner_node = quad_ros.entry:planner_node',
+            'controller_node = quad_ros.entry:controller_node',
+            'recorder = quad_ros.entry:recorder',
             'replay = quad_record.replay:main',
             'analyze = quad_record.analyze:main',
             'quad-flight = quad_mission.cli:main',

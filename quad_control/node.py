@@ -60,6 +60,7 @@ from quad_control.gains import RANGES, VECTOR_GAINS, SE3Gains, default_gains
 from quad_control.se3 import SE3Controller
 from quad_planner.flatness import flat_to_setpoint
 from quad_ros import common, conversions, qos
+from quad_ros.timeline import Stamp, StampTimeline
 
 __all__ = ['Horizon', 'HorizonStore', 'interpolate_setpoint', 'hold_setpoint',
            'RotorSpeedModel', 'gains_from_values', 'parameter_specs', 'ControllerNode', 'main',
@@ -161,11 +162,20 @@ class Horizon:
 
 class HorizonStore:
     """The latest few horizons; lookup takes the most recently received one that
-    covers the time."""
+    covers the time.
 
-    def __init__(self, keep: int = 8):
+    A horizon is only stored when it is near the current state (``now_ns``, or a
+    restart candidate ``also_ns``): it must not end before it, nor start more than
+    ``max_lead_ns`` after it. Well-formed horizons stamped in the past or the far
+    future (a replay, another planner on the domain) would otherwise push the
+    planner's covering horizon out of the store (issue 9). When full, the oldest
+    horizon that does not cover ``now_ns`` goes first.
+    """
+
+    def __init__(self, keep: int = 8, max_lead_ns: int = 5_000_000_000):
         self._h: list[Horizon] = []
         self._keep = int(keep)
+        self._max_lead_ns = int(max_lead_ns)
         self._seq = 0
 
     def __len__(self):
@@ -176,15 +186,31 @@ class HorizonStore:
         """Sequence number of the latest horizon (0 = none yet)."""
         return self._seq
 
-    def add(self, times_ns, setpoints) -> Horizon:
+    def _near(self, start: int, end: int, t_ns: int | None) -> bool:
+        return t_ns is not None and start - self._max_lead_ns <= t_ns <= end
+
+    def add(self, times_ns, setpoints, now_ns: int | None = None,
+            also_ns: int | None = None) -> Horizon:
+        """Store a horizon; ValueError when malformed or (with ``now_ns``) not near
+        the current state."""
         if len(times_ns) == 0 or len(times_ns) != len(setpoints):
             raise ValueError('a horizon needs as many setpoints as times, at least one')
         if any(b <= a for a, b in zip(times_ns, times_ns[1:])):
             raise ValueError('horizon times must increase strictly')
+        start, end = int(times_ns[0]), int(times_ns[-1])
+        if now_ns is not None and not (self._near(start, end, now_ns)
+                                       or self._near(start, end, also_ns)):
+            raise ValueError(
+                f'horizon {start / 1e9:.3f} .. {end / 1e9:.3f} s is not near the current '
+                f'state at t = {now_ns / 1e9:.3f} s (it ends before it or starts more than '
+                f'{self._max_lead_ns / 1e9:g} s after it)')
         self._seq += 1
         h = Horizon(tuple(int(t) for t in times_ns), tuple(setpoints), self._seq)
         self._h.append(h)
-        del self._h[:-self._keep]
+        while len(self._h) > self._keep:
+            victim = next((x for x in self._h if now_ns is None or not x.covers(now_ns)),
+                          self._h[0])
+            self._h.remove(victim)
         return h
 
     def find(self, t_ns: int) -> Horizon | None:
@@ -328,6 +354,7 @@ class ControllerNode(Node):
         self._hold_sp: Setpoint | None = None
         self._last_sp: Setpoint | None = None
         self._last_t_ns: int | None = None
+        self._timeline = StampTimeline()
         self._last_answer: tuple[int, JointState] | None = None
         self._seq_at_last_odom = 0
         self._pending_values = None
@@ -391,7 +418,8 @@ class ControllerNode(Node):
     def _on_setpoint(self, msg: MultiDOFJointTrajectory):
         try:
             h = conversions.trajectory_to_setpoints(msg, self.vehicle)
-            self.horizons.add(h.times_ns, h.setpoints)
+            self.horizons.add(h.times_ns, h.setpoints, now_ns=self._timeline.last_ns,
+                              also_ns=self._timeline.candidate_ns)
         except conversions.MessageRejected as e:
             self._sp_rejects.reject(e.kind, str(e))
             return
@@ -423,11 +451,21 @@ class ControllerNode(Node):
         except conversions.MessageRejected as e:
             self._odom_rejects.reject(e.kind, str(e))
             return
+        kind = self._timeline.classify(t_ns)
+        if kind is Stamp.STRAY:
+            # Out of line with the simulator's timeline: a restart only once the next
+            # stamp confirms it (quad_ros.timeline); a one-off never resets the flight.
+            self._odom_rejects.reject(
+                'time', f'stamp {t_ns / 1e9:.3f} s is out of line with the timeline '
+                        f'(last {self._timeline.last_ns / 1e9:.3f} s): ignored unless the '
+                        'next state confirms a restart')
+            return
         if self._last_answer is not None and t_ns == self._last_answer[0]:
             self._pub.publish(self._last_answer[1])   # repeated odometry: same answer
             return
-        if self._last_t_ns is not None and t_ns < self._last_t_ns:
-            self.get_logger().warning(f'odometry time went back to {t_ns / 1e9:.3f} s: '
+        if kind is Stamp.RESTART:
+            went = 'went back' if t_ns < (self._last_t_ns or 0) else 'jumped'
+            self.get_logger().warning(f'odometry time {went} to {t_ns / 1e9:.3f} s: '
                                       'controller reset')
             self.controller.reset()
             self.rotor_model.reset()

@@ -83,6 +83,7 @@ from quad_planner.minsnap import MinSnapTrajectory, solve_min_derivative
 from quad_planner.trajectories import (Circle, Figure8, Helix, Hover, Line, TakeoffLand,
                                        Trajectory, TrajectorySequence, YawMode)
 from quad_ros import common, conversions, qos
+from quad_ros.timeline import Stamp, StampTimeline
 
 __all__ = ['PlannerSettings', 'PlanError', 'PARAMETERS', 'settings_from_values',
            'build_plan', 'check_plan', 'plan_from_goal', 'rest_sample', 'goal_from_pose',
@@ -727,20 +728,24 @@ def _frame_of(frame_id: str) -> str | None:
 
 def goal_from_pose(msg: PoseStamped) -> tuple[np.ndarray, float]:
     """(p_ned_m, yaw_ned_rad) of a goal PoseStamped in 'map' (ENU, q_enu_flu) or
-    'map_ned' (NED, q_ned_frd). Raises ValueError (unknown frame, NaN, non-unit q)."""
+    'map_ned' (NED, q_ned_frd). Raises conversions.MessageRejected (a ValueError) with
+    kind 'frame' (unknown frame), 'non_finite' or 'quaternion' (not unit)."""
     frame = _frame_of(msg.header.frame_id)
     if frame is None:
-        raise ValueError(f"unknown frame {msg.header.frame_id!r} (expected 'map' (ENU) or "
-                         "'map_ned', optionally with a prefix)")
+        raise conversions.MessageRejected(
+            'frame', f"unknown frame {msg.header.frame_id!r} (expected 'map' (ENU) or "
+                     "'map_ned', optionally with a prefix)")
     pp, qq = msg.pose.position, msg.pose.orientation
     p = np.array([pp.x, pp.y, pp.z], dtype=float)
     q = np.array([qq.w, qq.x, qq.y, qq.z], dtype=float)
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
-        raise ValueError(f'non-finite goal: position {p.tolist()}, quaternion [w,x,y,z] '
-                         f'{q.tolist()}')
+        raise conversions.MessageRejected(
+            'non_finite', f'non-finite goal: position {p.tolist()}, quaternion [w,x,y,z] '
+                          f'{q.tolist()}')
     n = float(np.linalg.norm(q))
     if abs(n - 1.0) > 1e-3:
-        raise ValueError(f'goal orientation is not a unit quaternion (norm {n:.6g})')
+        raise conversions.MessageRejected(
+            'quaternion', f'goal orientation is not a unit quaternion (norm {n:.6g})')
     q = q / n
     if frame == FRAME_MAP:
         p, q = enu_to_ned(p), quat_enu_flu_to_ned_frd(q)
@@ -787,11 +792,13 @@ class PlannerNode(Node):
         self.schedule: PlanSchedule | None = None
         self._pending_plan = None
         self._last_t_ns: int | None = None
+        self._timeline = StampTimeline()
         self._last_horizon: tuple[int, int] | None = None   # latest published (start, end) ns
         self._sent_end_ns: int | None = None   # furthest horizon end published (this run)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._republished_ns: int | None = None   # steady time of the last re-publish
         self._rejects = common.RejectionCounter(self.get_logger(), 'odom_ned')
+        self._goal_rejects = common.RejectionCounter(self.get_logger(), 'goal_pose')
 
         self._pub_sp = self.create_publisher(MultiDOFJointTrajectory, 'setpoint',
                                              qos.SETPOINT_QOS)
@@ -942,9 +949,19 @@ class PlannerNode(Node):
         except conversions.MessageRejected as e:
             self._rejects.reject(e.kind, str(e))
             return
-        if self.schedule is None or (self._last_t_ns is not None and t_ns < self._last_t_ns):
+        kind = self._timeline.classify(t_ns)
+        if kind is Stamp.STRAY:
+            # Out of line with the simulator's timeline: a restart only once the next
+            # stamp confirms it (quad_ros.timeline); a one-off never restarts the plan.
+            self._rejects.reject(
+                'time', f'stamp {t_ns / 1e9:.3f} s is out of line with the timeline '
+                        f'(last {self._timeline.last_ns / 1e9:.3f} s): ignored unless the '
+                        'next state confirms a restart')
+            return
+        if self.schedule is None or kind is Stamp.RESTART:
             if self.schedule is not None:
-                self.get_logger().warning(f'odometry time went back to {t_ns / 1e9:.3f} s: '
+                went = 'went back' if t_ns < (self._last_t_ns or 0) else 'jumped'
+                self.get_logger().warning(f'odometry time {went} to {t_ns / 1e9:.3f} s: '
                                           'restarting the plan')
             self._last_t_ns = t_ns
             self._start_plan(t_ns, state)
@@ -965,18 +982,30 @@ class PlannerNode(Node):
             self._publish_horizon(t_start)
 
     def _on_goal(self, msg: PoseStamped):
+        # Rejections are counted per kind and logged at most once per kind per period
+        # (RejectionCounter), like every other input: a flood of bad goals must not
+        # flood the log. The current plan always continues.
         try:
             p, yaw = goal_from_pose(msg)
-            if self.schedule is None:
-                raise ValueError('no odometry yet: the current state is unknown')
-            if not self.settings.inside_geofence(p):
-                raise ValueError(f'goal p_ned = {np.round(p, 3).tolist()} m is outside the '
-                                 f'geofence {self.settings.geofence_min_ned_m.tolist()} .. '
-                                 f'{self.settings.geofence_max_ned_m.tolist()} (map_ned)')
+        except conversions.MessageRejected as e:
+            self._goal_rejects.reject(e.kind, f'the current plan continues: {e}')
+            return
+        if self.schedule is None:
+            self._goal_rejects.reject('no_state', 'the current plan continues: no odometry '
+                                      'yet, the current state is unknown')
+            return
+        if not self.settings.inside_geofence(p):
+            self._goal_rejects.reject(
+                'range', f'the current plan continues: goal p_ned = '
+                         f'{np.round(p, 3).tolist()} m is outside the geofence '
+                         f'{self.settings.geofence_min_ned_m.tolist()} .. '
+                         f'{self.settings.geofence_max_ned_m.tolist()} (map_ned)')
+            return
+        try:
             t_r, start = self._takeover()
             tr = plan_from_goal(self.settings, self.vehicle, start, p, yaw)
         except ValueError as e:
-            self.get_logger().warning(f'goal rejected, the current plan continues: {e}')
+            self._goal_rejects.reject('infeasible', f'the current plan continues: {e}')
             return
         self.get_logger().info(f'new goal p_ned = {np.round(p, 3).tolist()} m, yaw {yaw:.3f} rad: '
                                f'replanned from t = {t_r / 1e9:.3f} s ({tr.duration_s:.3f} s)')

@@ -50,7 +50,8 @@ from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 __all__ = ['default_localhost_discovery', 'StartupError', 'ParamSpec', 'declare_parameters',
-           'parameter_help', 'RejectionCounter', 'StopRequest', 'spin_node', 'run_node',
+           'parameter_help', 'RejectionCounter', 'StopRequest', 'install_early_stop', 'spin_node',
+           'run_node',
            'DISCOVERY_ENV']
 
 DISCOVERY_ENV = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
@@ -461,6 +462,21 @@ class StopRequest:
         return False
 
 
+_EARLY_STOP: StopRequest | None = None
+
+
+def install_early_stop() -> StopRequest:
+    """Install the StopRequest before the node's heavy imports (numpy, numba, rclpy:
+    up to a second or more on a loaded machine), so that a Ctrl-C during start-up is a
+    quiet stop, not a KeyboardInterrupt traceback and a death by SIGINT (status -2).
+    The next :func:`run_node` in this process adopts it. Used by quad_ros.entry."""
+    global _EARLY_STOP
+    if _EARLY_STOP is None:
+        _EARLY_STOP = StopRequest()
+        _EARLY_STOP.install()
+    return _EARLY_STOP
+
+
 def spin_node(node, executor: str | None = None, stop: StopRequest | None = None) -> None:
     """Spin ``node`` until its context shuts down or ``stop`` is requested (see the
     module docstring for the executor choice: EventsExecutor through a spin_once
@@ -530,6 +546,44 @@ def _check_params_files(args: Sequence[str]) -> str | None:
     return None
 
 
+def _flat_keys(d: dict, prefix: str = ''):
+    for k, v in d.items():
+        name = f'{prefix}{k}'
+        if isinstance(v, dict):
+            yield from _flat_keys(v, name + '.')
+        else:
+            yield name
+
+
+def _parameter_source(args: Sequence[str], name: str) -> str | None:
+    """The params file that gave parameter ``name`` its value (the last --params-file
+    setting it), or None when a ``-p name:=...`` override (which wins in rcl) or no
+    file set it. The files were checked by _check_params_files already."""
+    import yaml
+    ros, files = False, []
+    for i, a in enumerate(args):
+        nxt = args[i + 1] if i + 1 < len(args) else ''
+        if a == '--ros-args':
+            ros = True
+        elif a == '--' and ros:
+            ros = False
+        elif ros and a == '--params-file':
+            files.append(nxt)
+        elif ros and a in ('-p', '--param') and nxt.split(':=', 1)[0] == name:
+            return None
+    for path in reversed(files):
+        try:
+            with open(path, encoding='utf-8') as f:
+                d = yaml.safe_load(f)
+        except (OSError, yaml.YAMLError):
+            continue
+        for section in (d.values() if isinstance(d, dict) else ()):
+            params = section.get('ros__parameters') if isinstance(section, dict) else None
+            if isinstance(params, dict) and name in _flat_keys(params):
+                return path
+    return None
+
+
 def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None, *,
              prog: str | None = None, description: str = '',
              specs: Sequence[ParamSpec] = (),
@@ -573,14 +627,23 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
     from quad_core.vehicle import VehicleConfigError
 
     def fail(msg) -> int:
-        print(f'{prog}: error: {" ".join(str(msg).split())}', file=sys.stderr, flush=True)
+        text = ' '.join(str(msg).split())
+        # A rejected value from a params file: name the file, not only the key.
+        m = re.match(r"parameter '([^']+)'", text)
+        source = _parameter_source(args, m.group(1)) if m else None
+        if source:
+            text = f'params file {source}: {text}'
+        print(f'{prog}: error: {text}', file=sys.stderr, flush=True)
         return 2
 
-    stop = StopRequest()
+    global _EARLY_STOP
+    stop, _EARLY_STOP = (_EARLY_STOP or StopRequest()), None
     # Off the main thread (a caller running main() in a thread) Python cannot set
     # signal handlers: rclpy's defaults then stay in force.
     own_signals = stop.install()
     try:
+        if stop.requested:          # stopped during start-up (install_early_stop)
+            return 0
         try:
             rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO
                        if own_signals else None)

@@ -37,7 +37,8 @@ one more message of each kind, whose log line then carries the total.
 Then two phases with *well-formed* but hostile messages (horizons stamped 100 s in the
 past / future, one per step for 300 steps; two odometry messages stamped 3 s in the past
 and 1e6 s in the future), which validation alone cannot reject: the flight must not be
-disturbed (xfail for the odometry: see its reason).
+disturbed: the controller and the planner hold an out-of-line stamp as a restart
+candidate until the next state confirms it (quad_ros.timeline).
 
 Runtime: ~60 s wall on 2 loaded cores (QUAD_FUZZ_N scales the number of messages).
 """
@@ -758,13 +759,10 @@ def test_each_rejection_kind_is_logged_throttled_and_counted(fuzzed, node, inp):
     assert not problems, problems
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "quad_planner.node.PlannerNode._on_goal: rejected goal_pose messages are not counted "
-    "(no RejectionCounter) and every one logs a warning ('goal rejected, ...'): not throttled"))
 def test_goal_rejections_are_throttled_and_counted(fuzzed):
     fz = fuzzed
     n_bad = sum(v for k, v in fz.sent.items() if k[1] == 'goal_pose')
-    warnings = sum(1 for _, n, m in fz.probe.logs if n == 'planner' and 'goal rejected' in m)
+    warnings = sum(1 for _, n, m in fz.probe.logs if n == 'planner' and 'rejected goal_pose' in m)
     counted = [k for k in fz.rejection_logs() if k[0] == 'planner' and k[1] == 'goal_pose']
     span = fz.marks['final'] - fz.marks['fuzz'] + 2.0
     print(f'\n{n_bad} bad goals: {warnings} warnings, counted kinds {counted}')
@@ -789,22 +787,15 @@ def test_valid_horizons_with_stale_or_future_stamps_do_not_disturb(fuzzed):
     dist = _disturbances(fz, 'stale_horizons', 'stale_horizons_end')
     wall = fz.marks['stale_horizons_end'] - fz.marks['stale_horizons']
     steps = (fz.t_ns['stale_horizons_end'] - fz.t_ns['stale_horizons']) // DT_NS
-    # The controller's store keeps the 8 latest horizons whatever their times, so 8
-    # stale ones evict the planner's; the lockstep then stalls until the simulator
-    # re-sends the state (0.2 s) and the planner re-publishes its horizon for it: slow
-    # (steps per wall second, printed) but correct, as long as that stays under the
-    # simulator's failsafe_timeout_s (0.5 s).
+    # The controller's HorizonStore refuses horizons not near the current state
+    # (counted as 'time' rejections), so the planner's covering horizon stays: no
+    # disturbance, no state without a reference, no stall.
     print(f'\nstale/future horizons: {dist[:3]}, max error {e.max() * 1e3:.2f} mm, '
           f'{len(missing)} states without a reference; {steps} steps in {wall:.1f} s wall '
           f'({steps / wall:.0f} steps/s)')
     assert not dist and not missing and e.max() < TRACK_MAX_M
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    'quad_control.node.ControllerNode._on_odom and quad_planner.node.PlannerNode._on_odom: '
-    'one well-formed odom_ned stamped in the past is taken as a simulator restart '
-    '(controller reset, horizons dropped; the planner restarts its plan from that state); '
-    'a far-future stamp makes the next real state look like one'))
 def test_valid_odometry_with_stale_or_future_stamps_does_not_disturb(fuzzed):
     fz = fuzzed
     if not fz.ok['goal']:

@@ -596,9 +596,6 @@ def test_waypoint_yaml_syntax_error_names_file_and_line(waypoint_results):
     assert str(f) in lines[0] and 'line' in lines[0], lines[0]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'quad_ros.common.run_node: a parameter from a --params-file that the node rejects is '
-    'reported with the key but without the file name'))
 @pytest.mark.parametrize('case', ['length', 'nan', 'type'])
 def test_malformed_waypoints_name_file_and_key(case, waypoint_results):
     f, rc, lines = waypoint_results[case]

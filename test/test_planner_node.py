@@ -327,16 +327,16 @@ def test_goal_pose_replans_and_bad_goals_are_rejected(ros_env, peer, procs):
     np.testing.assert_allclose(d.setpoints[0].flat.v_ned_mps, 0.0, atol=1e-12)
     assert np.linalg.norm(d.setpoints[-1].flat.v_ned_mps) > 1e-3     # on its way
 
-    # bad goals: a warning each, no new plan
+    # bad goals (four different kinds): a warning each, no new plan
     bad = [_goal('map', [float('nan'), 0.0, 1.0]),
            _goal('map', [500.0, 0.0, 1.0]),                      # outside the geofence
            _goal('odom', [1.0, 0.0, 1.0]),                       # unknown frame
            _goal('map_ned', [1.0, 0.0, -1.0], (0.5, 0.0, 0.0, 0.0))]   # non-unit quaternion
     for i, g in enumerate(bad):
         peer.goal_pub.publish(g)
-        assert peer.spin_until(lambda: proc.count('goal rejected') == i + 1, 10.0), \
+        assert peer.spin_until(lambda: proc.count('rejected goal_pose') == i + 1, 10.0), \
             '\n'.join(proc.lines[-10:])
-    reasons = '\n'.join(x for x in proc.lines if 'goal rejected' in x)
+    reasons = '\n'.join(x for x in proc.lines if 'rejected goal_pose' in x)
     for word in ('non-finite', 'geofence', "unknown frame 'odom'", 'unit quaternion'):
         assert word in reasons
     # the current plan continues: odometry past the middle of the goal plan's first
