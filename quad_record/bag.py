@@ -88,7 +88,14 @@ class BagExistsError(BagError, FileExistsError):
 
 
 class BagWriteError(BagError, OSError):
-    """The file could not be created or written (disk full, permissions, ...)."""
+    """The file could not be created or written (disk full, permissions, ...).
+
+    ``errno`` and ``strerror`` are those of the OSError; ``str()`` is the message
+    alone (it already says what failed, e.g. 'no space left on device'), without
+    OSError's '[Errno 28]' prefix, because commands print it as their one error line."""
+
+    def __str__(self):
+        return str(self.strerror) if self.strerror is not None else super().__str__()
 
 
 class BagClosedError(BagError):
