@@ -6,8 +6,8 @@ of mass relative to map_ned expressed in the body frame FRD, attitude q_ned_frd
 ([w, x, y, z], rotates FRD vectors into NED), body rates omega_frd_radps, rotor
 speeds [rad/s] (numbering of quad_core.vehicle.x_layout). SI units throughout.
 
-Equations (per RK4 stage; see :func:`_make_rhs`)
--------------------------------------------------
+Equations (per RK4 stage; see :func:`quad_sim._kernels.rhs`)
+-------------------------------------------------------------
 * Newton in the body frame with the transport theorem (doc 001, "Linear
   Equations of Motion"):  m (v_dot + omega x v) = F_frd + m R^T g_ned,
   g_ned = (0, 0, GRAVITY_MPS2). Doc 001's expanded component form has the signs
@@ -17,7 +17,7 @@ Equations (per RK4 stage; see :func:`_make_rhs`)
   J omega_dot = tau_frd - omega x (J omega).
 * Kinematics: p_dot = R v (doc 001); q_dot = 1/2 q (x) [0, omega] (doc 004,
   "Propagating the Quaternion Vector"; quad_core.frames.quat_derivative, inlined
-  here for speed and tested equal to it).
+  in the kernel for speed and tested equal to it).
 * Rotor i at r_i with spin s_i and speed w_i (doc 000, "Thrust force & torques";
   quad_core.vehicle): thrust k_f w_i^2 along -z_FRD, reaction torque
   s_i k_m w_i^2 about z_FRD, moment r_i x F_i of every force applied at the hub.
@@ -73,7 +73,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from quad_core.constants import GRAVITY_MPS2
-from quad_core.frames import check_vector, quat_to_dcm_rows, yaw_to_quat, yaws_to_quats
+from quad_core.frames import check_vector
 from quad_core.types import MotorCommand, VehicleState
 from quad_core.vehicle import VehicleParams
 from quad_sim.wind import GustConfig, GustField
@@ -220,174 +220,68 @@ def state_from_array(a) -> VehicleState:
 
 
 # ---------------------------------------------------------------------------
-# the force model and the derivative, scalar Python floats (rhs about 4 us per
-# call; the wrench alone is what the accelerometer needs)
+# the kernels (quad_sim._kernels): imported on first use, so a process that only
+# reads DynamicsConfig (parameter parsing, docs) does not import numba
 # ---------------------------------------------------------------------------
 
-def _model_constants(vehicle: VehicleParams, config: DynamicsConfig) -> dict:
-    """Plain floats the scalar and the batched derivative share."""
-    J = vehicle.inertia_frd_kg_m2.tolist()
-    Ji = vehicle.inertia_inv_frd.tolist()
-    rotors = tuple((float(r[0]), float(r[1]), float(r[2]), float(s) * vehicle.k_m)
-                   for r, s in zip(vehicle.rotor_pos_frd_m, vehicle.rotor_spin))
-    return dict(
-        inv_m=1.0 / vehicle.mass_kg, g=GRAVITY_MPS2, kf=float(vehicle.k_f),
-        kd=float(vehicle.k_d), kz=float(vehicle.k_z), rotor_drag=config.rotor_drag,
-        cx=float(vehicle.body_drag_frd[0]), cy=float(vehicle.body_drag_frd[1]),
-        cz=float(vehicle.body_drag_frd[2]),
-        body_drag=config.body_drag and bool(np.any(vehicle.body_drag_frd > 0)),
-        J=J, Ji=Ji, rotors=rotors)
+_K = None
 
 
-def _make_wrench(C: dict):
-    """Return wrench(x, W, wn, we, wd) -> 15-tuple (r00, r01, r02, r10, r11, r12, r20,
-    r21, r22, Fx, Fy, Fz, Mx, My, Mz): R_ned_frd of x's q / |q| (row by row) and the
-    non-gravitational force F_frd [N] and moment M_frd [N m] about the CoM (thrust,
-    rotor reaction torques, rotor drag, body drag; module docstring) for
-    x = (p_ned, v_frd, q_ned_frd, omega_frd, ...), rotor speeds W (4 floats) [rad/s]
-    and wind (wn, we, wd) in NED [m/s]. The one force model: the RK4 derivative
-    (:func:`_make_rhs`) and the accelerometer (F / m,
-    :meth:`QuadDynamics.specific_force_flat`) both use it."""
-    kf, kd, kz = C['kf'], C['kd'], C['kz']
-    rotor_drag, body_drag = C['rotor_drag'], C['body_drag']
-    cx, cy, cz = C['cx'], C['cy'], C['cz']
-    rotors = C['rotors']
-    sqrt = math.sqrt
-
-    def wrench(x, W, wn, we, wd):
-        vx, vy, vz, qw, qx, qy, qz, ox, oy, oz = x[3:13]
-        # R_ned_frd of q / |q| (homogeneous form: a rotation even for the slightly
-        # non-unit q of the RK4 stages; for the unit formula see
-        # quad_core.frames.quat_to_dcm_rows).
-        s = 2.0 / (qw * qw + qx * qx + qy * qy + qz * qz)
-        xx = qx * qx * s
-        yy = qy * qy * s
-        zz = qz * qz * s
-        xy = qx * qy * s
-        xz = qx * qz * s
-        yz = qy * qz * s
-        wx = qw * qx * s
-        wy = qw * qy * s
-        wz = qw * qz * s
-        r00 = 1.0 - (yy + zz)
-        r01 = xy - wz
-        r02 = xz + wy
-        r10 = xy + wz
-        r11 = 1.0 - (xx + zz)
-        r12 = yz - wx
-        r20 = xz - wy
-        r21 = yz + wx
-        r22 = 1.0 - (xx + yy)
-        # Air-relative velocity in FRD: v - R^T wind.
-        ax = vx - (r00 * wn + r10 * we + r20 * wd)
-        ay = vy - (r01 * wn + r11 * we + r21 * wd)
-        az = vz - (r02 * wn + r12 * we + r22 * wd)
-        Fx = 0.0
-        Fy = 0.0
-        Fz = 0.0
-        Mx = 0.0
-        My = 0.0
-        Mz = 0.0
-        for (rx, ry, rz, skm), w in zip(rotors, W):
-            w2 = w * w
-            f = kf * w2
-            # thrust (0, 0, -f) at r: moment r x (0, 0, -f) = (-ry f, rx f, 0)
-            Fz -= f
-            Mx -= ry * f
-            My += rx * f
-            Mz += skm * w2
-            if rotor_drag:
-                # hub air velocity u = v_rel + omega x r; H = -w diag(kd, kd, kz) u
-                hx = -w * kd * (ax + (oy * rz - oz * ry))
-                hy = -w * kd * (ay + (oz * rx - ox * rz))
-                hz = -w * kz * (az + (ox * ry - oy * rx))
-                Fx += hx
-                Fy += hy
-                Fz += hz
-                Mx += ry * hz - rz * hy
-                My += rz * hx - rx * hz
-                Mz += rx * hy - ry * hx
-        if body_drag:
-            n = sqrt(ax * ax + ay * ay + az * az)
-            Fx -= n * cx * ax
-            Fy -= n * cy * ay
-            Fz -= n * cz * az
-        return r00, r01, r02, r10, r11, r12, r20, r21, r22, Fx, Fy, Fz, Mx, My, Mz
-
-    return wrench
+def _kernels():
+    global _K
+    if _K is None:
+        from quad_sim import _kernels as k
+        _K = k
+    return _K
 
 
-def _make_rhs(C: dict, wrench):
-    """Return rhs(x, W, wn, we, wd) -> 13-tuple: time derivative of
-    x = (p_ned, v_frd, q_ned_frd, omega_frd) for rotor speeds W (4 floats) and
-    wind (wn, we, wd) in NED [m/s] (equations: module docstring), with the forces
-    and moments of ``wrench`` (:func:`_make_wrench`)."""
-    inv_m, g = C['inv_m'], C['g']
-    (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = C['J']
-    (I00, I01, I02), (I10, I11, I12), (I20, I21, I22) = C['Ji']
-
-    def rhs(x, W, wn, we, wd):
-        (r00, r01, r02, r10, r11, r12, r20, r21, r22,
-         Fx, Fy, Fz, Mx, My, Mz) = wrench(x, W, wn, we, wd)
-        vx, vy, vz, qw, qx, qy, qz, ox, oy, oz = x[3:13]
-        # Newton (transport theorem): v_dot = F/m + R^T g - omega x v
-        dvx = Fx * inv_m + g * r20 - (oy * vz - oz * vy)
-        dvy = Fy * inv_m + g * r21 - (oz * vx - ox * vz)
-        dvz = Fz * inv_m + g * r22 - (ox * vy - oy * vx)
-        # Euler: J omega_dot = M - omega x J omega
-        hx = J00 * ox + J01 * oy + J02 * oz
-        hy = J10 * ox + J11 * oy + J12 * oz
-        hz = J20 * ox + J21 * oy + J22 * oz
-        tx = Mx - (oy * hz - oz * hy)
-        ty = My - (oz * hx - ox * hz)
-        tz = Mz - (ox * hy - oy * hx)
-        return (r00 * vx + r01 * vy + r02 * vz,
-                r10 * vx + r11 * vy + r12 * vz,
-                r20 * vx + r21 * vy + r22 * vz,
-                dvx, dvy, dvz,
-                0.5 * (-qx * ox - qy * oy - qz * oz),
-                0.5 * (qw * ox + qy * oz - qz * oy),
-                0.5 * (qw * oy - qx * oz + qz * ox),
-                0.5 * (qw * oz + qx * oy - qy * ox),
-                I00 * tx + I01 * ty + I02 * tz,
-                I10 * tx + I11 * ty + I12 * tz,
-                I20 * tx + I21 * ty + I22 * tz)
-
-    return rhs
+def _model_constants(vehicle: VehicleParams, config: DynamicsConfig) -> np.ndarray:
+    """The constants vector C of the kernels (layout K_* in quad_sim._kernels),
+    float64, packed once per model."""
+    K = _kernels()
+    C = np.zeros(K.N_CONSTANTS)
+    C[K.K_INV_M] = 1.0 / vehicle.mass_kg
+    C[K.K_G] = GRAVITY_MPS2
+    C[K.K_KF] = vehicle.k_f
+    C[K.K_KD] = vehicle.k_d
+    C[K.K_KZ] = vehicle.k_z
+    C[K.K_ROTOR_DRAG] = float(config.rotor_drag)
+    C[K.K_BODY_DRAG] = float(config.body_drag and bool(np.any(vehicle.body_drag_frd > 0)))
+    C[K.K_CX:K.K_CX + 3] = vehicle.body_drag_frd
+    C[K.K_J:K.K_J + 9] = np.asarray(vehicle.inertia_frd_kg_m2, dtype=float).reshape(9)
+    C[K.K_JI:K.K_JI + 9] = np.asarray(vehicle.inertia_inv_frd, dtype=float).reshape(9)
+    for i, (r, s) in enumerate(zip(vehicle.rotor_pos_frd_m, vehicle.rotor_spin)):
+        j = K.K_ROTORS + 4 * i
+        C[j:j + 3] = r
+        C[j + 3] = float(s) * vehicle.k_m
+    C[K.K_WMIN] = vehicle.rotor_speed_min_radps
+    C[K.K_WMAX] = vehicle.rotor_speed_max_radps
+    C[K.K_MOTOR_LAG] = float(config.motor_lag)
+    C[K.K_TAU_UP], C[K.K_TAU_DOWN] = vehicle.motor_time_constants_s
+    C[K.K_GROUND] = float(config.ground)
+    C[K.K_CRASH_SPEED] = config.crash_speed_mps
+    C[K.K_CRASH_TILT] = config.crash_tilt_rad
+    return C
 
 
-def _level_keep_yaw(qw, qx, qy, qz):
-    """Level attitude with the heading of q: yaw = atan2(R10, R00)."""
-    (r00, _, _), (r10, _, _), _ = quat_to_dcm_rows(qw, qx, qy, qz)
-    return tuple(yaw_to_quat(math.atan2(r10, r00)).tolist())
-
-
-class _MotorLag:
-    """Closed-form first-order lag factors exp(-dt/(2 tau)), exp(-dt/tau), cached
-    for the last dt (up and down time constants)."""
-
-    def __init__(self, vehicle: VehicleParams):
-        self.tau_up, self.tau_down = vehicle.motor_time_constants_s
-        self.dt = None
-
-    def factors(self, dt):
-        if dt != self.dt:
-            uh = math.exp(-0.5 * dt / self.tau_up)
-            dh = math.exp(-0.5 * dt / self.tau_down)
-            self.f = (uh, uh * uh, dh, dh * dh)
-            self.dt = dt
-        return self.f
+def _container(jit: bool):
+    """float vectors as the kernels take them: float64 arrays compiled, lists
+    interpreted (CPython floats are faster than numpy scalars)."""
+    return (lambda v: np.array(v, dtype=float)) if jit else (lambda v: [float(x) for x in v])
 
 
 class _Wind:
     """Mean wind + gusts as a function of time, with a one-entry cache (the end of
     one step is the start of the next)."""
 
-    def __init__(self, config: DynamicsConfig):
+    def __init__(self, config: DynamicsConfig, vec):
         self.mean = config.wind_ned_mps
         self.gust = GustField(config.gust) if config.gust is not None else None
         self._t = None
         self._v = self.mean
+        # The kernels' 9 wind values (stage times t, t + dt/2, t + dt): constant
+        # without gusts, refilled per step with them.
+        self._stages = vec(self.mean * 3)
 
     def __call__(self, t):
         if self.gust is None:
@@ -398,6 +292,16 @@ class _Wind:
             self._v = (m[0] + gn, m[1] + ge, m[2] + gd)
             self._t = t
         return self._v
+
+    def stages(self, t, dt):
+        """Wind at the RK4 stage times of the step [t, t + dt], 9 floats."""
+        if self.gust is not None:
+            self._stages[:] = self(t) + self(t + 0.5 * dt) + self(t + dt)
+        return self._stages
+
+
+_FLIGHT = (False, False, 0.0, 0.0, False)
+_REST = (True, False, 0.0, 0.0, False)
 
 
 class QuadDynamics:
@@ -418,13 +322,13 @@ class QuadDynamics:
             raise ValueError('config must be a DynamicsConfig')
         self.vehicle = vehicle
         self.config = config
-        self._C = _model_constants(vehicle, config)
-        self._wrench = _make_wrench(self._C)
-        self._rhs = _make_rhs(self._C, self._wrench)
-        self._lag = _MotorLag(vehicle)
-        self._wind = _Wind(config)
-        self._wmin = float(vehicle.rotor_speed_min_radps)
-        self._wmax = float(vehicle.rotor_speed_max_radps)
+        K = self._K = _kernels()
+        self._jit = K.JIT_ENABLED
+        self._vec = _container(self._jit)
+        C = _model_constants(vehicle, config)
+        self._C = C if self._jit else C.tolist()
+        self._wind = _Wind(config, self._vec)
+        self._info = self._vec([0.0, 0.0])
         self.reset()
 
     def reset(self, t_s: float = 0.0):
@@ -432,7 +336,7 @@ class QuadDynamics:
         self.time_s = float(t_s)
         self.crashed = False
         self.crash_time_s = None
-        self._contact = (False, False, 0.0, 0.0, False)
+        self._contact = _FLIGHT
 
     @property
     def last_contact(self) -> ContactInfo:
@@ -456,10 +360,18 @@ class QuadDynamics:
         dt = _check_dt(dt)
         n = max(1, math.ceil(duration / dt - 1e-9))
         h = duration / n
-        s = _flat_from_state(state)
-        c = _cmd_list(cmd)
+        vec = self._vec
+        s = vec(_flat_from_state(state))
+        c = vec(_cmd_list(cmd))
+        out = vec(s)
+        step, C, wind, info = self._K.step, self._C, self._wind, self._info
         for _ in range(n):
-            s = self.step_flat(s, c, h)
+            # Kernel to kernel without lists in between; s and out swap roles.
+            t = self.time_s
+            code = step(C, s, c, h, wind.stages(t, h), out, info)
+            self.time_s = t + h
+            self._note(code)
+            s, out = out, s
         return _state_from_flat(s)
 
     def state_derivative(self, state: VehicleState, cmd: MotorCommand,
@@ -468,16 +380,13 @@ class QuadDynamics:
         rotor_accel] of the flight model (ground ignored) at t_s (default: now),
         with the clamped command (rotor_accel from the motor lag; 0 with
         motor_lag=False, when the forces use the command itself)."""
-        s = _flat_from_state(state)
-        c = self._clamp(_cmd_list(cmd))
-        W = s[13:17]
-        if self.config.motor_lag:
-            tu, td = self._lag.tau_up, self._lag.tau_down
-            wdot = [(ci - wi) / (tu if ci >= wi else td) for ci, wi in zip(c, W)]
-        else:
-            W, wdot = c, [0.0] * 4
-        k = self._rhs(s, W, *self._wind(self.time_s if t_s is None else float(t_s)))
-        return np.array(list(k) + wdot)
+        vec = self._vec
+        s = vec(_flat_from_state(state))
+        c = vec(_cmd_list(cmd))
+        out = vec([0.0] * STATE_SIZE)
+        wn, we, wd = self._wind(self.time_s if t_s is None else float(t_s))
+        self._K.derivative(self._C, s, c, wn, we, wd, out)
+        return np.array(out, dtype=float)
 
     def specific_force_frd(self, state: VehicleState, cmd: MotorCommand) -> np.ndarray:
         """Accelerometer reading at the CoM [m/s^2, FRD]: (total force - gravity)/m,
@@ -489,200 +398,57 @@ class QuadDynamics:
         return np.array(self.specific_force_flat(_flat_from_state(state), _cmd_list(cmd)))
 
     # -- fast path -----------------------------------------------------------
-    def _clamp(self, c):
-        lo, hi = self._wmin, self._wmax
-        return [lo if ci < lo else hi if ci > hi else ci for ci in c]
-
     def specific_force_flat(self, s, c) -> tuple:
         """:meth:`specific_force_frd` on a flat state s (17 floats, layout in the module
         docstring) with commanded rotor speeds c (4 floats) [rad/s], at time_s; returns
         3 floats [m/s^2, FRD]. No validation (the simulator's per-step IMU)."""
-        W = s[13:17] if self.config.motor_lag else self._clamp(c)
-        wind = self._wind(self.time_s)
-        if self.config.ground and s[2] >= 0.0 and _resting(s, self._rhs(s, W, *wind)):
-            g = self._C['g']
-            r20, r21, r22 = _third_row(s)
-            return -g * r20, -g * r21, -g * r22
-        F = self._wrench(s, W, *wind)
-        inv_m = self._C['inv_m']
-        return F[9] * inv_m, F[10] * inv_m, F[11] * inv_m
+        wn, we, wd = self._wind(self.time_s)
+        if self._jit:
+            s, c = tuple(s), tuple(c)
+        return self._K.specific_force(self._C, s, c, wn, we, wd)
 
     def step_flat(self, s, c, dt: float) -> list:
         """One step on a flat state (17 floats, layout in the module docstring)
         with commanded rotor speeds c (4 floats) [rad/s]; returns a new list. No
-        validation: step() is the checked entry point."""
-        cfg = self.config
-        lo, hi = self._wmin, self._wmax
-        c = [lo if ci < lo else hi if ci > hi else ci for ci in c]
-        if cfg.motor_lag:
-            uh, uf, dh, df = self._lag.factors(dt)
-            W0 = s[13:17]
-            Wm = []
-            W1 = []
-            for ci, wi in zip(c, W0):
-                e = wi - ci
-                if ci >= wi:
-                    Wm.append(ci + e * uh)
-                    W1.append(ci + e * uf)
-                else:
-                    Wm.append(ci + e * dh)
-                    W1.append(ci + e * df)
-        else:
-            W0 = Wm = W1 = c
+        validation: step() is the checked entry point. (Compiled, the kernel is
+        specialised on the element types: pass floats, as every caller here does;
+        ints work but compile once more.)"""
         t = self.time_s
-        rhs = self._rhs
-        h2 = 0.5 * dt
-        wa = self._wind(t)
-        wb = self._wind(t + h2)
-        k1 = rhs(s, W0, *wa)
-        if cfg.ground and s[2] >= 0.0 and _resting(s, k1):
-            self.time_s = t + dt
-            self._contact = (True, False, 0.0, 0.0, False)
-            return [s[0], s[1], 0.0, 0.0, 0.0, 0.0, s[6], s[7], s[8], s[9],
-                    0.0, 0.0, 0.0] + list(W1)
-        x = s[0:13]
-        k2 = rhs([xi + h2 * ki for xi, ki in zip(x, k1)], Wm, *wb)
-        k3 = rhs([xi + h2 * ki for xi, ki in zip(x, k2)], Wm, *wb)
-        k4 = rhs([xi + dt * ki for xi, ki in zip(x, k3)], W1, *self._wind(t + dt))
-        h6 = dt / 6.0
-        n = [xi + h6 * (a + 2.0 * b + 2.0 * c_ + d)
-             for xi, a, b, c_, d in zip(x, k1, k2, k3, k4)]
-        qw, qx, qy, qz = n[6:10]
-        iq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        n[6:10] = qw * iq, qx * iq, qy * iq, qz * iq
+        wind = self._wind.stages(t, dt)
+        if self._jit:
+            code, n = self._K.step_tuple(self._C, tuple(s), tuple(c), dt, wind, self._info)
+            n = list(n)
+        else:
+            n = [0.0] * STATE_SIZE
+            code = self._K.step(self._C, s, c, dt, wind, n, self._info)
         self.time_s = t + dt
-        if cfg.ground and n[2] > 0.0:
-            return self._touchdown(n, W1)
-        self._contact = (False, False, 0.0, 0.0, False)
-        n += W1
+        self._note(code)
         return n
 
-    def _touchdown(self, n, W1):
-        r20, r21, r22 = _third_row(n)
-        v_down = r20 * n[3] + r21 * n[4] + r22 * n[5]
-        tilt = math.acos(max(-1.0, min(1.0, r22)))
-        crash = v_down > self.config.crash_speed_mps or tilt > self.config.crash_tilt_rad
-        q = tuple(n[6:10]) if crash else _level_keep_yaw(*n[6:10])
-        if crash and not self.crashed:
-            self.crashed = True
-            self.crash_time_s = self.time_s
-        self._contact = (True, True, v_down, tilt, crash)
-        return [n[0], n[1], 0.0, 0.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0] + list(W1)
-
-
-def _third_row(s):
-    """Third row of R_ned_frd (body components of NED down) of a unit q in s[6:10]."""
-    return quat_to_dcm_rows(*s[6:10])[2]
-
-
-def _resting(s, k):
-    """Contact rest test (state on or below the plane): not moving up, and the
-    non-ground forces do not accelerate it up. d/dt (R v)_z = (R (v_dot + omega x v))_z."""
-    r20, r21, r22 = _third_row(s)
-    vx, vy, vz, ox, oy, oz = s[3], s[4], s[5], s[10], s[11], s[12]
-    v_down = r20 * vx + r21 * vy + r22 * vz
-    a_down = (r20 * (k[3] + (oy * vz - oz * vy)) + r21 * (k[4] + (oz * vx - ox * vz))
-              + r22 * (k[5] + (ox * vy - oy * vx)))
-    return v_down >= 0.0 and a_down >= 0.0
+    def _note(self, code):
+        """Contact info and crash flag of the step just taken (time_s at its end)."""
+        K = self._K
+        if code == K.FLIGHT:
+            self._contact = _FLIGHT
+        elif code == K.REST:
+            self._contact = _REST
+        else:
+            crash = code == K.CRASH
+            if crash and not self.crashed:
+                self.crashed = True
+                self.crash_time_s = self.time_s
+            self._contact = (True, True, float(self._info[0]), float(self._info[1]), crash)
 
 
 # ---------------------------------------------------------------------------
-# batched stepper: the same equations, vectorised over N vehicles
+# batched stepper: the same kernel, looped over N vehicles
 # ---------------------------------------------------------------------------
-
-def _make_rhs_batch(C: dict):
-    """Vectorised twin of _make_rhs (same operations in the same order, so results
-    agree with the scalar path to rounding): x is a list of 13 arrays (N,), W a
-    list of 4 arrays (N,)."""
-    inv_m, g, kf, kd, kz = C['inv_m'], C['g'], C['kf'], C['kd'], C['kz']
-    rotor_drag, body_drag = C['rotor_drag'], C['body_drag']
-    cx, cy, cz = C['cx'], C['cy'], C['cz']
-    (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = C['J']
-    (I00, I01, I02), (I10, I11, I12), (I20, I21, I22) = C['Ji']
-    rotors = C['rotors']
-    sqrt = np.sqrt
-
-    def rhs(x, W, wn, we, wd):
-        vx, vy, vz, qw, qx, qy, qz, ox, oy, oz = x[3:13]
-        s = 2.0 / (qw * qw + qx * qx + qy * qy + qz * qz)
-        xx = qx * qx * s
-        yy = qy * qy * s
-        zz = qz * qz * s
-        xy = qx * qy * s
-        xz = qx * qz * s
-        yz = qy * qz * s
-        wx = qw * qx * s
-        wy = qw * qy * s
-        wz = qw * qz * s
-        r00 = 1.0 - (yy + zz)
-        r01 = xy - wz
-        r02 = xz + wy
-        r10 = xy + wz
-        r11 = 1.0 - (xx + zz)
-        r12 = yz - wx
-        r20 = xz - wy
-        r21 = yz + wx
-        r22 = 1.0 - (xx + yy)
-        ax = vx - (r00 * wn + r10 * we + r20 * wd)
-        ay = vy - (r01 * wn + r11 * we + r21 * wd)
-        az = vz - (r02 * wn + r12 * we + r22 * wd)
-        Fx = 0.0
-        Fy = 0.0
-        Fz = 0.0
-        Mx = 0.0
-        My = 0.0
-        Mz = 0.0
-        for (rx, ry, rz, skm), w in zip(rotors, W):
-            w2 = w * w
-            f = kf * w2
-            Fz = Fz - f
-            Mx = Mx - ry * f
-            My = My + rx * f
-            Mz = Mz + skm * w2
-            if rotor_drag:
-                hx = -w * kd * (ax + (oy * rz - oz * ry))
-                hy = -w * kd * (ay + (oz * rx - ox * rz))
-                hz = -w * kz * (az + (ox * ry - oy * rx))
-                Fx = Fx + hx
-                Fy = Fy + hy
-                Fz = Fz + hz
-                Mx = Mx + (ry * hz - rz * hy)
-                My = My + (rz * hx - rx * hz)
-                Mz = Mz + (rx * hy - ry * hx)
-        if body_drag:
-            n = sqrt(ax * ax + ay * ay + az * az)
-            Fx = Fx - n * cx * ax
-            Fy = Fy - n * cy * ay
-            Fz = Fz - n * cz * az
-        dvx = Fx * inv_m + g * r20 - (oy * vz - oz * vy)
-        dvy = Fy * inv_m + g * r21 - (oz * vx - ox * vz)
-        dvz = Fz * inv_m + g * r22 - (ox * vy - oy * vx)
-        hx = J00 * ox + J01 * oy + J02 * oz
-        hy = J10 * ox + J11 * oy + J12 * oz
-        hz = J20 * ox + J21 * oy + J22 * oz
-        tx = Mx - (oy * hz - oz * hy)
-        ty = My - (oz * hx - ox * hz)
-        tz = Mz - (ox * hy - oy * hx)
-        return [r00 * vx + r01 * vy + r02 * vz,
-                r10 * vx + r11 * vy + r12 * vz,
-                r20 * vx + r21 * vy + r22 * vz,
-                dvx, dvy, dvz,
-                0.5 * (-qx * ox - qy * oy - qz * oz),
-                0.5 * (qw * ox + qy * oz - qz * oy),
-                0.5 * (qw * oy - qx * oz + qz * ox),
-                0.5 * (qw * oz + qx * oy - qy * ox),
-                I00 * tx + I01 * ty + I02 * tz,
-                I10 * tx + I11 * ty + I12 * tz,
-                I20 * tx + I21 * ty + I22 * tz]
-
-    return rhs
-
 
 class BatchDynamics:
-    """N independent copies of one vehicle, stepped together with numpy (for
-    parameter sweeps and Monte Carlo). Same model, equations, ground handling and
-    configuration as QuadDynamics; results agree with it to rounding (~1e-15
-    relative per step).
+    """N independent copies of one vehicle, stepped together (for parameter sweeps
+    and Monte Carlo). Same model, equations, ground handling and configuration as
+    QuadDynamics: the same step kernel, called per vehicle inside compiled code,
+    so results equal QuadDynamics.step_flat bit for bit.
 
     States are (N, 17) arrays in the flat layout [p_ned, v_frd, q_ned_frd,
     omega_frd, rotor_speeds]; commands (N, 4) rotor speeds [rad/s].
@@ -697,10 +463,11 @@ class BatchDynamics:
             raise ValueError('config must be a DynamicsConfig')
         self.vehicle = vehicle
         self.config = config
-        self._C = _model_constants(vehicle, config)
-        self._rhs = _make_rhs_batch(self._C)
-        self._lag = _MotorLag(vehicle)
-        self._wind = _Wind(config)
+        K = self._K = _kernels()
+        self._jit = K.JIT_ENABLED
+        C = _model_constants(vehicle, config)
+        self._C = C if self._jit else C.tolist()
+        self._wind = _Wind(config, _container(self._jit))
         self.reset()
 
     def reset(self, t_s: float = 0.0):
@@ -729,7 +496,9 @@ class BatchDynamics:
             X[off, 6:10] /= nq[off, None]
         if self.crashed is None or self.crashed.shape != (X.shape[0],):
             self.crashed = np.zeros(X.shape[0], dtype=bool)
-        return X, U
+        # One compiled specialisation: C-contiguous, writable float64 (a view or a
+        # read-only array would compile another).
+        return _plain(X), _plain(U)
 
     def step(self, states, cmds, dt: float) -> np.ndarray:
         """One RK4 step of dt [s] for all N vehicles; returns a new (N, 17) array."""
@@ -748,74 +517,29 @@ class BatchDynamics:
         return X
 
     def _step(self, X, U, dt):
-        cfg = self.config
-        vh = self.vehicle
-        Uc = np.clip(U, vh.rotor_speed_min_radps, vh.rotor_speed_max_radps)
-        c = [Uc[:, i] for i in range(4)]
-        if cfg.motor_lag:
-            uh, uf, dh, df = self._lag.factors(dt)
-            W0 = [X[:, 13 + i] for i in range(4)]
-            Wm, W1 = [], []
-            for ci, wi in zip(c, W0):
-                e = wi - ci
-                up = ci >= wi
-                Wm.append(ci + e * np.where(up, uh, dh))
-                W1.append(ci + e * np.where(up, uf, df))
-        else:
-            W0 = Wm = W1 = c
-        t = self.time_s
-        rhs = self._rhs
-        h2 = 0.5 * dt
-        x = [X[:, i] for i in range(13)]
-        k1 = rhs(x, W0, *self._wind(t))
-        wb = self._wind(t + h2)
-        k2 = rhs([xi + h2 * ki for xi, ki in zip(x, k1)], Wm, *wb)
-        k3 = rhs([xi + h2 * ki for xi, ki in zip(x, k2)], Wm, *wb)
-        k4 = rhs([xi + dt * ki for xi, ki in zip(x, k3)], W1, *self._wind(t + dt))
-        h6 = dt / 6.0
-        out = np.empty_like(X)
-        for i in range(13):
-            out[:, i] = x[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        q = out[:, 6:10]
-        # Same operation order as the scalar path: q * (1 / |q|).
-        iq = 1.0 / np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2]
-                           + q[:, 3] * q[:, 3])
-        q *= iq[:, None]
-        for i in range(4):
-            out[:, 13 + i] = W1[i]
-        self.time_s = t + dt
+        K = self._K
         N = X.shape[0]
-        if not cfg.ground:
-            self.in_contact = np.zeros(N, dtype=bool)
-            self.touchdown = np.zeros(N, dtype=bool)
-            return out
-        # Resting vehicles (start of step, same test as the scalar _resting).
-        r20, r21, r22 = quat_to_dcm_rows(*x[6:10])[2]
-        vx, vy, vz, ox, oy, oz = x[3], x[4], x[5], x[10], x[11], x[12]
-        v_down = r20 * vx + r21 * vy + r22 * vz
-        a_down = (r20 * (k1[3] + (oy * vz - oz * vy)) + r21 * (k1[4] + (oz * vx - ox * vz))
-                  + r22 * (k1[5] + (ox * vy - oy * vx)))
-        rest = (x[2] >= 0.0) & (v_down >= 0.0) & (a_down >= 0.0)
-        if np.any(rest):
-            out[rest, 0:2] = X[rest, 0:2]
-            out[rest, 2:6] = 0.0
-            out[rest, 6:10] = X[rest, 6:10]
-            out[rest, 10:13] = 0.0
-        touch = ~rest & (out[:, 2] > 0.0)
-        if np.any(touch):
-            T = out[touch]
-            (r00, _, _), (r10, _, _), (r20, r21, r22) = quat_to_dcm_rows(
-                T[:, 6], T[:, 7], T[:, 8], T[:, 9])
-            vd = r20 * T[:, 3] + r21 * T[:, 4] + r22 * T[:, 5]
-            tilt = np.arccos(np.clip(r22, -1.0, 1.0))
-            crash = (vd > cfg.crash_speed_mps) | (tilt > cfg.crash_tilt_rad)
-            level = yaws_to_quats(np.arctan2(r10, r00))
-            T[:, 6:10] = np.where(crash[:, None], T[:, 6:10], level)
-            T[:, 2:6] = 0.0
-            T[:, 10:13] = 0.0
-            out[touch] = T
-            idx = np.flatnonzero(touch)
-            self.crashed[idx[crash]] = True
-        self.in_contact = rest | touch
-        self.touchdown = touch
+        t = self.time_s
+        wind = self._wind.stages(t, dt)
+        if self._jit:
+            out = np.empty_like(X)
+            codes = np.empty(N, dtype=np.int64)
+            K.step_batch(self._C, X, U, dt, wind, out, codes, np.empty((N, 2)))
+        else:
+            rows = [[0.0] * STATE_SIZE for _ in range(N)]
+            codes = [0] * N
+            K.step_batch(self._C, X.tolist(), U.tolist(), dt, wind, rows, codes,
+                         [[0.0, 0.0] for _ in range(N)])
+            out = np.array(rows, dtype=float).reshape(N, STATE_SIZE)
+            codes = np.array(codes, dtype=np.int64)
+        self.time_s = t + dt
+        self.in_contact = codes != K.FLIGHT
+        self.touchdown = codes >= K.TOUCHDOWN
+        self.crashed |= codes == K.CRASH
         return out
+
+
+def _plain(a: np.ndarray) -> np.ndarray:
+    if a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=float, order='C')
