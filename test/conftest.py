@@ -6,8 +6,9 @@
   loopback; subprocesses get the whole environment (the ROS wheels re-exec Python
   to set LD_LIBRARY_PATH, so a clean environment would break them).
 """
-import itertools
+import fcntl
 import os
+import tempfile
 
 import pytest
 from hypothesis import HealthCheck, settings
@@ -19,13 +20,61 @@ settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'ci'))
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
-# Domain ids 1..100 (Linux: ids <= 101 keep the DDS port range valid). Spread by
-# pid so two pytest runs on one machine are unlikely to collide.
-_domain_ids = itertools.count()
+# Domain ids 1..100 (Linux: ids <= 101 keep the DDS port range valid). Several test
+# runs may share a machine (a soak run beside the suite, two checkouts): an id is only
+# handed out when no live process has it in its environment (/proc/*/environ) and no
+# other test run holds its lock file (flock; a run holds the locks of its latest
+# _HOLD ids, so that the moment between choosing an id and starting the processes,
+# and an in-process probe on it, are covered without starving other runs).
+_LOCK_DIR = os.path.join(tempfile.gettempdir(), 'quad_flight_ros_domains')
+_HOLD = 20
+_held: dict = {}     # id -> fd, oldest first
+_cursor = [os.getpid() * 7]
+
+
+def _ids_in_use() -> set:
+    busy = set()
+    for pid in os.listdir('/proc'):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f'/proc/{pid}/environ', 'rb') as f:
+                env = f.read()
+        except OSError:
+            continue
+        i = env.find(b'ROS_DOMAIN_ID=')
+        if i >= 0 and (i == 0 or env[i - 1] == 0):
+            value = env[i + len(b'ROS_DOMAIN_ID='):].split(b'\0', 1)[0]
+            if value.isdigit():
+                busy.add(int(value))
+    return busy
+
+
+def _lock(d: int) -> bool:
+    if d in _held:
+        return True
+    os.makedirs(_LOCK_DIR, exist_ok=True)
+    fd = os.open(os.path.join(_LOCK_DIR, f'{d}.lock'), os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return False
+    _held[d] = fd
+    while len(_held) > _HOLD:
+        os.close(_held.pop(next(iter(_held))))
+    return True
 
 
 def next_domain_id() -> int:
-    return 1 + (os.getpid() * 7 + next(_domain_ids)) % 100
+    busy = _ids_in_use()
+    for k in range(100):
+        d = 1 + (_cursor[0] + k) % 100
+        if d not in busy and _lock(d):
+            _cursor[0] += k + 1
+            return d
+    raise RuntimeError('no free ROS_DOMAIN_ID in 1..100: live processes or other test '
+                       'runs hold them all')
 
 
 @pytest.fixture
