@@ -519,3 +519,42 @@ def test_start_order_sim_first_then_controller_then_planner(tmp_path):
         assert codes == {'sim': 0, 'planner': 0, 'controller': 0}, codes
     finally:
         w.close()
+
+
+# ---------------------------------------------------------------------------
+# graph D: the simulator killed and restarted (a new timeline from t = 0)
+# ---------------------------------------------------------------------------
+
+def test_simulator_killed_and_restarted_starts_a_new_flight(tmp_path):
+    """kill -9 the simulator mid-flight and start a new one, which begins at t = 0 again:
+    the controller and the planner take the new timeline once the simulator's re-send
+    confirms it (quad_ros.timeline; a single out-of-line stamp would be ignored), and
+    the new flight holds the hover point without a failsafe."""
+    fc = Faults(tmp_path)
+    w, probe = fc.w, fc.probe
+    try:
+        w.start('controller', node_argv('controller_node', 'hover'))
+        w.start('planner', node_argv('planner_node', 'hover'))
+        probe.wait_graph({'controller', 'planner'}, [('/odom_ned', 'controller'),
+                                                     ('/odom_ned', 'planner')], procs=w.alive())
+        w.start('sim', node_argv('dynamics_node', 'hover'))
+        probe.wait_until(lambda: fc.latest_ns() >= NS, WAIT_S, '1 s of flight', w.alive())
+        w.procs['sim'].kill9()
+        t_kill = time.monotonic()
+        w.start('sim2', node_argv('dynamics_node', 'hover'))
+        probe.wait_until(lambda: probe.said('planner', 'restarting the plan', t_kill)
+                         and probe.said('controller', 'controller reset', t_kill),
+                         WAIT_S, 'the planner and the controller to take the restart', w.alive())
+        probe.wait_until(lambda: fc.latest_ns() >= NS, WAIT_S, '1 s of the new flight',
+                         w.alive())
+        err = float(np.linalg.norm(fc.position() - HOVER_NED))
+        print(f'\nsimulator restarted: new flight at t = {fc.latest_ns() / NS:.3f} s, '
+              f'{err * 1e3:.3f} mm from the hover point')
+        assert err < 0.005
+        assert not probe.said('dynamics_node', 'failsafe', t_kill)
+        new = sorted(fc.stamps('odom_ned', since=t_kill))
+        assert new and new[0] == 0, new[:3]
+        codes = w.stop(['sim2', 'planner', 'controller'])
+        assert codes == {'sim2': 0, 'planner': 0, 'controller': 0}, codes
+    finally:
+        w.close()
