@@ -21,6 +21,9 @@ Measured, repeats interleaved (raw, raw, ROS, ROS, raw, ...):
                   the recorder going idle); CPU per message = the recorder process's CPU
                   time (all threads, schedstat) / messages recorded; loss = published - in
                   the file, per topic.
+* ROS ceiling     the saturated run with the recorder replaced by raw subscriptions that
+                  only count (same topics, QoS and executor loop): what rclpy and Fast DDS
+                  let any Python recorder take on this machine.
 * ROS full rate   the same at the stack's full rates (1 kHz odom_ned + odom + imu + /clock,
                   500 Hz motor_speeds) for a fixed time: the count per topic in the file
                   must equal the count published (zero loss); recorder CPU load.
@@ -217,6 +220,43 @@ def publisher_main(spec: dict) -> int:
     return 0
 
 
+def listener_main(spec: dict) -> int:
+    """The middleware's ceiling for the recorder: raw subscriptions of the same topics
+    with the recorder's QoS (reliable, keep-last 1000; /clock too), a callback that
+    only counts, spun the recorder's way (quad_ros.common.spin_node: EventsExecutor
+    through spin_once). Prints one JSON line with the counts when stopped (SIGINT)."""
+    import importlib
+
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from quad_ros import common
+    stop = common.StopRequest()
+    stop.install()
+    rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = rclpy.create_node('recorder', start_parameter_services=False)
+    counts = {}
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=spec.get('depth', 1000),
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+    subs = []
+    for topic, typ, _, _ in TOPICS:
+        pkg, _, cls = typ.split('/')
+        msg = getattr(importlib.import_module(f'{pkg}.msg'), cls)
+        counts[topic] = 0
+
+        def cb(_data, topic=topic):
+            counts[topic] += 1
+        subs.append(node.create_subscription(msg, topic, cb, qos, raw=True))
+    try:
+        common.spin_node(node, None, stop)
+    finally:
+        print(json.dumps({'counts': counts}), flush=True)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
 # ===========================================================================
 # ROS runs
 # ===========================================================================
@@ -226,10 +266,12 @@ def _cpu(pid) -> int:
     return a[0] + a[1]
 
 
-def run_ros(rate: str, seconds: float, work: Path, log_dir: Path, instrument: bool = False) -> dict:
+def run_ros(rate: str, seconds: float, work: Path, log_dir: Path, instrument: bool = False,
+            listener: bool = False) -> dict:
     """One recorder run (see the module docstring). instrument: the recorder runs under
     bench_ros_loop's thread-CPU instrumentation, snapshots at the first publish and when
-    idle."""
+    idle. listener: the no-op raw subscriber (listener_main) instead of the recorder;
+    its counts replace the file's."""
     domain, mon = open_monitor()
     mon.close()                # only needed to pick a free domain
     env = ros_env(domain)
@@ -238,7 +280,10 @@ def run_ros(rate: str, seconds: float, work: Path, log_dir: Path, instrument: bo
     args = ['--ros-args', '-p', f'output:={out}', '-p', 'overwrite:=true',
             '-p', 'use_sim_time:=true', '-p', f'topics:={topics}', '-p', 'discovery_period_s:=0.1']
     instr_file = log_dir / f'instr_recorder_{domain}.jsonl'
-    if instrument:
+    if listener:
+        cmd = [sys.executable, str(Path(__file__).resolve()), '--listener', json.dumps({})]
+        rec = Child('listener', cmd, env, log_dir, stdout_pipe=True)
+    elif instrument:
         cmd = [sys.executable, str(Path(__file__).resolve().parent / 'bench_ros_loop.py'),
                '--instrument', json.dumps({'role': 'recorder', 'argv': args})]
         rec = Child('recorder', cmd, dict(env, BENCH_INSTR_OUT=str(instr_file)), log_dir)
@@ -290,8 +335,23 @@ def run_ros(rate: str, seconds: float, work: Path, log_dir: Path, instrument: bo
         cpu_ns = cpu_at(t_idle) - cpu_at(r['t_start_ns'])
         rec.stop(30.0)
         pub.stop()
-        counts = _count(out)
-        gaps = _gaps(out, r['ticks'])
+        if listener:
+            got = None
+            while True:
+                try:
+                    ln = rec.lines.get(timeout=5.0)
+                except queue.Empty:
+                    break
+                if ln is None:
+                    break
+                if ln.startswith('{'):
+                    got = json.loads(ln)
+            if got is None:
+                raise RuntimeError(f'listener gave no counts:\n{rec.tail()}')
+            counts, gaps = got['counts'], {}
+        else:
+            counts = _count(out)
+            gaps = _gaps(out, r['ticks'])
         n_pub = sum(r['counts'].values())
         n_rec = sum(counts.get(t, 0) for t in r['counts'])
         window_s = (t_idle - r['t_start_ns']) * 1e-9
@@ -303,7 +363,8 @@ def run_ros(rate: str, seconds: float, work: Path, log_dir: Path, instrument: bo
                'msgs_per_s': n_rec / window_s, 'recorder_cpu_s': cpu_ns * 1e-9,
                'cpu_us_per_msg': cpu_ns / max(1, n_rec) / 1e3,
                'recorder_cpu_load': cpu_ns * 1e-9 / window_s, 'acked': r['acked'],
-               'drain_s': (t_idle - r['t_end_ns']) * 1e-9, 'bytes': out.stat().st_size,
+               'drain_s': (t_idle - r['t_end_ns']) * 1e-9,
+               'bytes': out.stat().st_size if out.exists() else 0,
                'loadavg_1min': os.getloadavg()[0], 'missing_runs': gaps}
         if instrument:
             # per message instead of per cycle
@@ -360,9 +421,12 @@ def main(argv=None) -> int:
     ap.add_argument('--seconds', type=float, default=3.0, help='publishing time per ROS run')
     ap.add_argument('--raw-messages', type=int, default=60000)
     ap.add_argument('--publisher', help=argparse.SUPPRESS)
+    ap.add_argument('--listener', help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.publisher:
         return publisher_main(json.loads(a.publisher))
+    if a.listener:
+        return listener_main(json.loads(a.listener))
     info = machine_info(extra_packages=('mcap', 'rclpy'))
     t0 = time.monotonic()
     work = Path(tempfile.mkdtemp(prefix='bench_recorder_'))
@@ -372,6 +436,8 @@ def main(argv=None) -> int:
              ('raw BagWriter none', lambda: raw_bagwriter(work / 'bwn.mcap', a.raw_messages, 'none')),
              ('raw mcap Writer zstd', lambda: raw_mcap(work / 'mc.mcap', a.raw_messages, 'zstd')),
              ('ROS saturated', lambda: run_ros('max', a.seconds, work, log_dir)),
+             ('ROS ceiling: no-op raw subscriber, saturated',
+              lambda: run_ros('max', a.seconds, work, log_dir, listener=True)),
              ('ROS full rate', lambda: run_ros('full', a.seconds, work, log_dir))]
     runs = {k: [] for k, _ in cases}
     try:
@@ -418,7 +484,7 @@ def report(runs, instr, a, info, total):
         rate = summarize([r['msgs_per_s'] for r in rs])
         cpu = summarize([r['cpu_us_per_msg'] for r in rs])
         extra = ''
-        if name.startswith('ROS'):
+        if name.startswith('ROS') and 'ceiling' not in name:
             lost = sum(sum(r['lost'].values()) for r in rs)
             pubd = sum(r['messages_published'] for r in rs)
             extra = (f'published {statistics.median(r["publish_msgs_per_s"] for r in rs):.0f} msg/s; '
@@ -451,6 +517,16 @@ def report(runs, instr, a, info, total):
                       'CPU us/msg (min / med / max)', 'CPU x raw', 'msgs per CPU-second (median)',
                       'notes'], rows) + '\n\n'
     goal = 'met' if ratio >= 0.5 else 'NOT met'
+    ceil = runs.get('ROS ceiling: no-op raw subscriber, saturated')
+    if ceil:
+        c_rate = statistics.median(r['msgs_per_s'] for r in ceil)
+        res['ratio_ceiling_over_raw'] = c_rate / raw['median']
+        res['ratio_saturated_over_ceiling'] = ratio * raw['median'] / c_rate
+        body += (f'- The middleware\'s ceiling: a subscriber that only counts (raw, the '
+                 f'recorder\'s QoS and executor) takes {c_rate:.0f} msg/s = '
+                 f'{c_rate / raw["median"]:.2f} of the raw writer; the recorder reaches '
+                 f'{ratio * raw["median"] / c_rate:.2f} of that ceiling. A goal above the '
+                 f'ceiling cannot be met by any recorder on rclpy here.\n')
     cap = (1.0 / statistics.median(r['cpu_us_per_msg'] for r in sat)) / (1.0 / raw_cpu['median'])
     res['ratio_cpu_capacity'] = cap
     body += (f'- Goal (ROS >= half the raw writer\'s rate): saturated recorder / raw BagWriter zstd = '
