@@ -29,11 +29,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from quad_control import _kernels as _k
+from quad_core.jit import JIT_ENABLED
 from quad_core.vehicle import VehicleParams
 
 # Tolerance, relative to w_max^2, under which a bound violation is rounding and not
 # saturation (the inverse mixer is exact to ~1e-16 relative).
-_REL_TOL = 1e-12
+_REL_TOL = _k.REL_TOL
 
 
 @dataclass(frozen=True)
@@ -91,20 +93,35 @@ class AllocationCounters:
     thrust_clamped: int = 0
 
 
-def _max_step(base: np.ndarray, d: np.ndarray, lo: float, hi: float) -> float:
-    """Largest s in [0, 1] with lo <= base + s d <= hi elementwise (base assumed
-    inside, up to rounding)."""
-    s = 1.0
-    for b, di in zip(base.tolist(), d.tolist()):
-        if di > 0.0:
-            lim = (hi - b) / di
-        elif di < 0.0:
-            lim = (lo - b) / di
-        else:
-            continue
-        if lim < s:
-            s = lim
-    return max(0.0, s)
+def _kernel_matrices(vehicle: VehicleParams):
+    """(mixer_inv, mixer) of the vehicle as the allocation kernel takes them: the
+    vehicle's own arrays (compiled), nested lists (interpreted: indexing lists is
+    what is fast in CPython)."""
+    if JIT_ENABLED:
+        return vehicle.mixer_inv, vehicle.mixer
+    return vehicle.mixer_inv.tolist(), vehicle.mixer.tolist()
+
+
+def _new_counters():
+    # AllocationCounters field order; the kernels add to it in place.
+    return np.zeros(_k.N_COUNTERS, dtype=np.int64) if JIT_ENABLED else [0] * _k.N_COUNTERS
+
+
+def _allocate(vehicle: VehicleParams, W: np.ndarray, counters, matrices=None) -> AllocationResult:
+    # Unchecked core of allocate(): W is a finite float array of shape (4,); the
+    # allocation is added to ``counters``.
+    Minv, Mix = _kernel_matrices(vehicle) if matrices is None else matrices
+    out = np.empty(_k.N_A)
+    _k.allocate_wrench(W if JIT_ENABLED else W.tolist(), Minv, Mix,
+                       vehicle.rotor_speed_min_radps ** 2, vehicle.rotor_speed_max_radps ** 2,
+                       out, counters)
+    o = out.tolist()
+    return AllocationResult(
+        rotor_speeds_radps=out[_k.A_W:_k.A_W + 4], wrench_requested=W,
+        wrench_achieved=out[_k.A_WRENCH:_k.A_WRENCH + 4],
+        thrust_clamped=o[_k.A_THRUST_CLAMPED] != 0.0, rollpitch_scale=o[_k.A_RP_SCALE],
+        yaw_scale=o[_k.A_YAW_SCALE], n_negative_sq=int(o[_k.A_N_NEG]),
+        n_clipped=int(o[_k.A_N_CLIP]))
 
 
 def allocate(vehicle: VehicleParams, wrench) -> AllocationResult:
@@ -117,65 +134,7 @@ def allocate(vehicle: VehicleParams, wrench) -> AllocationResult:
     if W.shape != (4,) or not np.isfinite(W).all():
         raise ValueError(f'wrench must be 4 finite numbers [T, tau_x, tau_y, tau_z], '
                          f'got shape {W.shape}: {W}')
-    return _allocate(vehicle, W)
-
-
-def _allocate(vehicle: VehicleParams, W: np.ndarray) -> AllocationResult:
-    # Unchecked core of allocate(): W is a finite float array of shape (4,).
-    lo = vehicle.rotor_speed_min_radps ** 2
-    hi = vehicle.rotor_speed_max_radps ** 2
-    tol = _REL_TOL * hi
-    Minv = vehicle.mixer_inv
-
-    w2 = vehicle.rotor_speeds_sq_from_wrench(W)
-    w2_min, w2_max = float(w2.min()), float(w2.max())
-    # Rounding-level negatives (a rotor exactly at zero) are not counted.
-    n_neg = int(np.count_nonzero(w2 < -tol)) if w2_min < -tol else 0
-    thrust_clamped = False
-    rp_scale = 1.0
-    yaw_scale = 1.0
-    if w2_min < lo - tol or w2_max > hi + tol:
-        # 1. Thrust: a torque-free wrench puts T / (4 k_f) on every rotor only for a
-        # symmetric layout; in general use the thrust column of the inverse mixer.
-        t_col = Minv[:, 0]
-        T = W[0]
-        # Squared speeds for pure thrust T are T * t_col; feasible T is an interval.
-        T_lo, T_hi = -np.inf, np.inf
-        for c in t_col.tolist():
-            if c > 0.0:
-                T_lo, T_hi = max(T_lo, lo / c), min(T_hi, hi / c)
-            elif c < 0.0:  # not for real layouts; kept for completeness
-                T_lo, T_hi = max(T_lo, hi / c), min(T_hi, lo / c)
-        if T < T_lo or T > T_hi:
-            # Beyond rounding it is a real clamp (flagged); at rounding level only snapped.
-            thrust_clamped = T < T_lo - _REL_TOL * T_hi or T > T_hi * (1.0 + _REL_TOL)
-            T = min(max(T, T_lo), T_hi)
-        base = T * t_col
-        # 2. Roll/pitch with zero yaw.
-        d_rp = Minv[:, 1] * W[1] + Minv[:, 2] * W[2]
-        rp_scale = _max_step(base, d_rp, lo, hi)
-        if rp_scale > 1.0 - 1e-12:
-            rp_scale = 1.0
-        base = base + rp_scale * d_rp
-        # 3. Yaw gets the remaining room.
-        d_yaw = Minv[:, 3] * W[3]
-        yaw_scale = _max_step(base, d_yaw, lo, hi)
-        if yaw_scale > 1.0 - 1e-12:
-            yaw_scale = 1.0
-        w2 = base + yaw_scale * d_yaw
-        w2_min, w2_max = float(w2.min()), float(w2.max())
-    n_clip = 0
-    if w2_min < lo or w2_max > hi:
-        # Rounding at a bound after the box search (or, if the search were wrong, a
-        # real violation: counted, never passed to sqrt).
-        n_clip = int(np.count_nonzero((w2 < lo - tol) | (w2 > hi + tol)))
-        w2 = np.clip(w2, lo, hi)
-    w = np.sqrt(w2)
-    return AllocationResult(
-        rotor_speeds_radps=w, wrench_requested=W,
-        wrench_achieved=vehicle.mixer @ w2, thrust_clamped=thrust_clamped,
-        rollpitch_scale=float(rp_scale), yaw_scale=float(yaw_scale),
-        n_negative_sq=n_neg, n_clipped=n_clip)
+    return _allocate(vehicle, W, _new_counters())
 
 
 class Allocator:
@@ -185,16 +144,21 @@ class Allocator:
         if not isinstance(vehicle, VehicleParams):
             raise ValueError(f'vehicle must be a VehicleParams, got {type(vehicle).__name__}')
         self.vehicle = vehicle
+        self._matrices = _kernel_matrices(vehicle)
         self.reset_counters()
 
     @property
     def counters(self) -> AllocationCounters:
         """Snapshot of the running counts."""
-        return AllocationCounters(*self._c)
+        return AllocationCounters(*(int(c) for c in self._c))
 
     def reset_counters(self):
-        # Plain list in AllocationCounters field order (the hot path only adds ints).
-        self._c = [0] * 7
+        # In AllocationCounters field order; the kernels add to it in place (an
+        # SE3Controller's update counts into its allocator's array).
+        if hasattr(self, '_c'):
+            self._c[:] = _new_counters()
+        else:
+            self._c = _new_counters()
 
     def __call__(self, wrench) -> AllocationResult:
         W = np.asarray(wrench, dtype=float)
@@ -205,14 +169,4 @@ class Allocator:
 
     def allocate_unchecked(self, W: np.ndarray) -> AllocationResult:
         """As __call__ for a wrench already known to be a finite float array (4,)."""
-        r = _allocate(self.vehicle, W)
-        c = self._c
-        c[0] += 1
-        if r.n_negative_sq:
-            c[1] += r.n_negative_sq
-            c[2] += 1
-        c[3] += r.n_clipped
-        c[4] += r.yaw_scale < 1.0
-        c[5] += r.rollpitch_scale < 1.0
-        c[6] += r.thrust_clamped
-        return r
+        return _allocate(self.vehicle, W, self._c, self._matrices)

@@ -3,6 +3,8 @@
 Oracles: the forward mixer (VehicleParams.wrench_from_rotor_speeds) and, for the
 "largest yaw that fits" property, scipy's linear programme over the squared speeds.
 """
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -180,3 +182,101 @@ def test_uses_the_shared_mixer():
     np.testing.assert_allclose(v.wrench_from_rotor_speeds(w1), W, rtol=1e-9)
     np.testing.assert_allclose(v2.wrench_from_rotor_speeds(w2), W, rtol=1e-9)
     assert not np.allclose(w1, w2)
+
+
+# ---------------------------------------------------------------------------
+# the compiled kernel (quad_control._kernels, issue 8)
+# ---------------------------------------------------------------------------
+
+from quad_control import _kernels as K   # noqa: E402
+from quad_core.jit import JIT_ENABLED   # noqa: E402
+
+
+def load_interpreted_kernels():
+    """quad_control._kernels loaded once more with the shim's numba switch off (every
+    function plain Python; .py_func alone would still call compiled helpers)."""
+    import importlib.util
+
+    import quad_core.jit as jit
+    spec = importlib.util.find_spec('quad_control._kernels')
+    saved = jit._NJIT
+    jit._NJIT = None
+    try:
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    finally:
+        jit._NJIT = saved
+    return mod
+
+
+KI = load_interpreted_kernels()
+
+
+@pytest.mark.skipif(not JIT_ENABLED, reason='numba off: only the interpreted kernel')
+@settings(max_examples=300)
+@given(names, st.floats(-0.3, 1.5), st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1),
+       st.floats(-4, 1))
+def test_compiled_and_interpreted_allocation_agree(name, tf, a, b, c, log_mag):
+    """allocate_wrench compiled and as plain Python (lists): same speeds, wrench,
+    scales and counts, to 1e-12 of their scale."""
+    v = VEHICLES[name]
+    W = np.array([tf * v.max_thrust_n, *(np.array([a, b, c]) * v.k_f
+                                          * v.rotor_speed_max_radps ** 2 * 10.0 ** log_mag)])
+    lo, hi = box(v)
+    o1, o2 = np.zeros(K.N_A), np.zeros(K.N_A)
+    c1, c2 = np.zeros(K.N_COUNTERS, dtype=np.int64), [0] * K.N_COUNTERS
+    K.allocate_wrench(W, v.mixer_inv, v.mixer, lo, hi, o1, c1)
+    KI.allocate_wrench(W.tolist(), v.mixer_inv.tolist(), v.mixer.tolist(), lo, hi, o2, c2)
+    for s in (slice(K.A_W, K.A_W + 4), slice(K.A_WRENCH, K.A_WRENCH + 4)):
+        np.testing.assert_allclose(o1[s], o2[s], rtol=0,
+                                   atol=1e-12 * max(1.0, float(np.abs(o2[s]).max())))
+    np.testing.assert_allclose(o1[K.A_THRUST_CLAMPED:], o2[K.A_THRUST_CLAMPED:], rtol=0,
+                               atol=1e-12)
+    assert c1.tolist() == c2
+
+
+def test_result_types():
+    v = VEHICLES['crazyflie']
+    for W in ([v.weight_n, 0.0, 0.0, 0.0], [0.2 * v.weight_n, 5e-3, 0.0, 2e-2]):
+        r = allocate(v, W)
+        assert type(r.thrust_clamped) is bool
+        assert type(r.rollpitch_scale) is float and type(r.yaw_scale) is float
+        assert type(r.n_negative_sq) is int and type(r.n_clipped) is int
+        assert r.rotor_speeds_radps.shape == (4,) and r.wrench_achieved.shape == (4,)
+    a = Allocator(v)
+    a(W)
+    assert all(type(x) is int for x in dataclasses.astuple(a.counters))
+
+
+def test_controller_allocates_like_the_allocator():
+    """The allocation inside the controller's kernel is allocate() on the wrench it
+    asked for (same speeds, achieved wrench and scales, bit for bit) and its counters
+    are an Allocator's over the same wrenches, saturated or not."""
+    from quad_control.se3 import SE3Controller
+    from quad_core.types import Setpoint, TrajectorySample, VehicleState
+    rng = np.random.default_rng(5)
+    for name, v in VEHICLES.items():
+        ctrl = SE3Controller(v)
+        ref = Allocator(v)
+        wh = v.hover_rotor_speed_radps
+        for k in range(60):
+            sc = (0.01, 1.0, 5.0)[k % 3]
+            q = np.r_[1.0, rng.normal(size=3) * 0.3 * sc]
+            st_ = VehicleState(rng.normal(size=3) * sc, rng.normal(size=3) * sc,
+                               q / np.linalg.norm(q), rng.normal(size=3) * 2 * sc,
+                               np.full(4, wh))
+            z = np.zeros(3)
+            sp = Setpoint(TrajectorySample(0.0, z, z, z, z, z, 0.0, 0.0, 0.0),
+                          np.array([1.0, 0, 0, 0]), z, z, v.weight_n, z, np.full(4, wh))
+            ctrl.update(0.002 * k, st_, sp)
+            o = ctrl.last_output
+            r = ref([o.thrust_n, *o.torque_frd_nm])
+            np.testing.assert_array_equal(o.rotor_speeds_alloc_radps, r.rotor_speeds_radps)
+            np.testing.assert_array_equal(o.wrench_achieved, r.wrench_achieved)
+            assert (o.thrust_clamped, o.rollpitch_scale, o.yaw_scale) == \
+                (r.thrust_clamped, r.rollpitch_scale, r.yaw_scale)
+            assert_in_limits(v, o.rotor_speeds_alloc_radps)
+        assert ctrl.counters == ref.counters
+        assert ref.counters.rollpitch_scaled > 0 and ref.counters.calls == 60
+        ctrl.reset_counters()
+        assert ctrl.counters == AllocationCounters()

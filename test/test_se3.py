@@ -463,3 +463,252 @@ def test_deterministic():
         c = SE3Controller(CF)
         outs.append([c.update(t, s, p).rotor_speeds_radps for t, s, p in seq])
     assert all(np.array_equal(a, b) for a, b in zip(*outs))
+
+
+# ---------------------------------------------------------------------------
+# the compiled kernel (quad_control._kernels, issue 8)
+# ---------------------------------------------------------------------------
+
+from quad_control import _kernels as K   # noqa: E402
+from quad_control import se3 as se3_module   # noqa: E402
+from quad_core.jit import JIT_ENABLED   # noqa: E402
+
+needs_jit = pytest.mark.skipif(not JIT_ENABLED, reason='numba off: only the interpreted kernel')
+
+
+def load_interpreted_kernels():
+    """quad_control._kernels loaded once more with the shim's numba switch off, so
+    every function in it is plain Python (a compiled function's .py_func alone would
+    still call the compiled helpers)."""
+    import importlib.util
+
+    import quad_core.jit as jit
+    spec = importlib.util.find_spec('quad_control._kernels')
+    saved = jit._NJIT
+    jit._NJIT = None
+    try:
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    finally:
+        jit._NJIT = saved
+    assert not hasattr(mod.update, 'py_func') and hasattr(K.update, 'py_func') == JIT_ENABLED
+    return mod
+
+
+KI = load_interpreted_kernels()
+
+
+def kernel_inputs(v, rng, scale):
+    """12 input arrays of a random (state, setpoint) pair for the update kernel."""
+    wh = v.hover_rotor_speed_radps
+    q = rng.normal(size=4)
+    q_d = np.r_[1.0, rng.normal(size=3) * 0.2]
+    return [rng.normal(size=3) * scale + [0, 0, -1], rng.normal(size=3) * scale, q / np.linalg.norm(q),
+            rng.normal(size=3) * scale, np.abs(wh + rng.normal(size=4) * 0.2 * wh * scale),
+            rng.normal(size=3) + [0, 0, -1], rng.normal(size=3), rng.normal(size=3) * 2 * scale,
+            q_d / np.linalg.norm(q_d), rng.normal(size=3), rng.normal(size=3) * 3 * scale,
+            wh + rng.normal(size=4) * 5 * scale]
+
+
+def assert_close_to_scale(a, b, rtol=1e-12):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    np.testing.assert_allclose(a, b, rtol=0, atol=rtol * max(1.0, float(np.abs(b).max())))
+
+
+@needs_jit
+@settings(max_examples=60)
+@given(st.integers(0, 2 ** 32 - 1), st.sampled_from(sorted(VEHICLES)), st.booleans(),
+       st.sampled_from([0.05, 1.0, 10.0]), st.sampled_from(['default', 'generic', 'ff']))
+def test_compiled_and_interpreted_kernel_agree(seed, name, drag_aware, scale, gains):
+    """Same kernel, compiled (numba) and as plain Python (on arrays, and on the lists
+    the interpreted controller passes): outputs, memory and counters agree to 1e-12
+    of their scale over a few steps (integrator, lag feed-forward memory)."""
+    rng = np.random.default_rng(seed)
+    v = VEHICLES[name]
+    g = {'default': default_gains(name), 'generic': SE3Gains(),
+         'ff': default_gains(name).replace(motor_lag_ff=0.5)}[gains]
+    P = se3_module._pack(v, g, drag_aware)
+    runs = []
+    for kind in ('compiled', 'py_arrays', 'py_lists'):
+        fn = K.update if kind == 'compiled' else KI.update
+        lists = kind == 'py_lists'
+        S = [0.0] * K.N_S if lists else np.zeros(K.N_S)
+        cnt = [0] * K.N_COUNTERS if lists else np.zeros(K.N_COUNTERS, dtype=np.int64)
+        Pk, Minv, Mix = ((P.tolist(), v.mixer_inv.tolist(), v.mixer.tolist()) if lists
+                         else (P, v.mixer_inv, v.mixer))
+        r = np.random.default_rng(seed)
+        outs = []
+        for k in range(3):
+            x = kernel_inputs(v, r, scale)
+            out = np.zeros(K.N_OUT)
+            assert fn(0.002 * k, v.weight_n, *(a.tolist() if lists else a for a in x), Pk,
+                      Minv, Mix, S, cnt, out) == K.OK
+            outs.append((out, np.array(S, float), np.array(cnt)))
+        runs.append(outs)
+    for other in runs[1:]:
+        for (o1, s1, c1), (o2, s2, c2) in zip(runs[0], other):
+            assert_close_to_scale(o1[K.O_U:K.O_U + 4], o2[K.O_U:K.O_U + 4])
+            for lo_, hi_ in ((0, K.O_WRENCH), (K.O_WRENCH, K.O_WRENCH + 4),
+                             (K.O_WRENCH + 4, K.O_COUNTERS)):
+                assert_close_to_scale(o1[lo_:hi_], o2[lo_:hi_])
+            np.testing.assert_array_equal(o1[K.O_COUNTERS:], o2[K.O_COUNTERS:])
+            assert_close_to_scale(s1, s2)
+            np.testing.assert_array_equal(c1, c2)
+
+
+@needs_jit
+@settings(max_examples=30)
+@given(st.lists(st.floats(-5, 5), min_size=3, max_size=3),
+       st.lists(st.floats(-5, 5), min_size=3, max_size=3),
+       st.lists(st.floats(0, 3000), min_size=4, max_size=4), st.sampled_from(sorted(VEHICLES)))
+def test_compiled_and_interpreted_aero_agree(v_frd, om, w, name):
+    v = VEHICLES[name]
+    P = se3_module._pack(v, default_gains(name), True)
+    o1, o2 = np.zeros(6), np.zeros(6)
+    K.aero_wrench(P, np.array(v_frd), np.array(om), np.array(w), o1)
+    KI.aero_wrench(P.tolist(), v_frd, om, w, o2)
+    assert_close_to_scale(o1[:3], o2[:3])
+    assert_close_to_scale(o1[3:], o2[3:])
+
+
+def test_interpreted_controller_in_a_fresh_process_matches():
+    """QUAD_FLIGHT_NO_JIT=1 (no numba, the whole plain-Python path of SE3Controller)
+    gives the commands and outputs of this process to 1e-12 of their scale."""
+    import json
+    import os
+    import subprocess
+    import sys
+    code = '''
+import json, sys
+import numpy as np
+sys.path.insert(0, {root!r})
+from quad_core.jit import JIT_ENABLED
+assert not JIT_ENABLED
+from test_se3 import deterministic_run
+print(json.dumps(deterministic_run()))
+'''.format(root=os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, QUAD_FLIGHT_NO_JIT='1')
+    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env,
+                       timeout=120, cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert r.returncode == 0, r.stderr
+    theirs = json.loads(r.stdout.strip().splitlines()[-1])
+    ours = deterministic_run()
+    assert len(theirs) == len(ours)
+    for a, b in zip(ours, theirs):
+        for key in a:
+            assert_close_to_scale(b[key], a[key])
+
+
+def deterministic_run():
+    """Commands and outputs of a seeded sequence (both vehicles, drag-aware or not,
+    saturating and not, time gaps and a step back): plain lists, for JSON."""
+    rng = np.random.default_rng(11)
+    res = []
+    for name in sorted(VEHICLES):
+        v = VEHICLES[name]
+        for drag_aware in (True, False):
+            c = SE3Controller(v, drag_aware=drag_aware)
+            t = 0.0
+            for k in range(30):
+                t += (0.002, 0.002, 0.002, 0.3, -0.01)[k % 5]
+                scale = (0.05, 1.0, 10.0)[k % 3]
+                x = kernel_inputs(v, rng, scale)
+                flat = TrajectorySample(0.0, x[5], x[6], x[7], np.zeros(3), np.zeros(3), 0.0, 0.0, 0.0)
+                sp = Setpoint(flat, x[8], x[9], x[10], v.weight_n, np.zeros(3), x[11])
+                cmd = c.update(t, VehicleState(*x[:5]), sp)
+                o = c.last_output
+                res.append({'cmd': cmd.rotor_speeds_radps.tolist(),
+                            'R_d': o.R_ned_frd_des.ravel().tolist(), 'T': [o.thrust_n],
+                            'M': o.torque_frd_nm.tolist(), 'z': o.integral_ned_mps2.tolist(),
+                            'wa': o.wrench_achieved.tolist(),
+                            'flags': [float(o.saturated), float(o.integrator_frozen),
+                                      o.rollpitch_scale, o.yaw_scale, *o.counter_values]})
+    return res
+
+
+def test_inputs_of_any_numeric_kind_give_the_same_command():
+    """Lists, int arrays, read-only and strided arrays are converted like float arrays
+    (the compiled kernel's signature refuses them, the controller converts)."""
+    v = CF
+    base = state(p=(0.1, -0.2, -1.1), v_frd=(0.3, 0.0, -0.1), omega=(0.1, 0.2, -0.3))
+    sp = setpoint(a=(0.5, 0.0, 0.0))
+
+    def cmd_of(st_, sp_):
+        c = SE3Controller(v)
+        c.update(0.0, st_, sp_)
+        return c.update(0.002, st_, sp_).rotor_speeds_radps, c.last_output
+
+    ref, ref_out = cmd_of(base, sp)
+    ro = np.array(base.p_ned_m)
+    ro.setflags(write=False)
+    strided = np.zeros(6)
+    strided[::2] = base.v_frd_mps
+    variants = [dataclasses.replace(base, p_ned_m=list(base.p_ned_m)),
+                dataclasses.replace(base, omega_frd_radps=(0.1, 0.2, -0.3)),
+                dataclasses.replace(base, q_ned_frd=np.array([1, 0, 0, 0])),   # int array
+                dataclasses.replace(base, p_ned_m=ro),
+                dataclasses.replace(base, v_frd_mps=strided[::2]),
+                dataclasses.replace(base, rotor_speeds_radps=base.rotor_speeds_radps.astype(np.float32))]
+    for st_ in variants:
+        u, out = cmd_of(st_, sp)
+        if st_.rotor_speeds_radps.dtype == np.float32:
+            np.testing.assert_allclose(u, ref, rtol=1e-6)
+        else:
+            np.testing.assert_array_equal(u, ref)
+            np.testing.assert_array_equal(out.force_ned_n, ref_out.force_ned_n)
+
+
+def test_failed_update_changes_nothing():
+    """A rejected input (shape, NaN, zero quaternion) leaves the integrator, the
+    time and feed-forward memory, the counters and last_output as they were."""
+    def run(bad):
+        c = SE3Controller(CF, gains=SE3Gains(ki_pos=20.0))
+        st_ = state(p=(0.02, 0.0, -1.0))
+        c.update(0.0, st_, setpoint(rotor=np.full(4, 2000.0)))
+        before = c.last_output
+        if bad is not None:
+            with pytest.raises(ValueError):
+                c.update(0.002, bad, setpoint(rotor=np.full(4, 2100.0)))
+            assert c.last_output is before
+        cmd = c.update(0.004, st_, setpoint(rotor=np.full(4, 2100.0)))
+        return cmd.rotor_speeds_radps, c.integral_ned_mps2, c.counters
+    ref = run(None)
+    for bad in (state(p=(0, 0)), state(omega=(0, np.nan, 0)), state(q=(0, 0, 0, 0)),
+                state(p=[[0, 0, -1]])):
+        u, z, n = run(bad)
+        np.testing.assert_array_equal(u, ref[0])
+        np.testing.assert_array_equal(z, ref[1])
+        assert n == ref[2]
+
+
+def test_last_output_types_and_laziness():
+    """ControlOutput keeps its field types (floats, bools, int counters, arrays) and
+    is built once per update, from that update only."""
+    c = SE3Controller(CF)
+    assert c.last_output is None
+    cmd1 = c.update(0.0, state(p=(0.03, 0, -1)), setpoint())
+    u1 = cmd1.rotor_speeds_radps.copy()
+    c.update(0.002, state(), setpoint())
+    o2 = c.last_output
+    assert c.last_output is o2
+    cmd3 = c.update(0.004, state(p=(5.0, 0, -1)), setpoint())
+    o3 = c.last_output
+    assert o3 is not o2 and o3.t_s == 0.004 and o2.t_s == 0.002
+    assert o3.pos_limited and not o2.pos_limited
+    np.testing.assert_array_equal(o3.rotor_speeds_cmd_radps, cmd3.rotor_speeds_radps)
+    # Each update has its own buffer: earlier commands and outputs stay as they were.
+    np.testing.assert_array_equal(cmd1.rotor_speeds_radps, u1)
+    assert not np.array_equal(u1, cmd3.rotor_speeds_radps)
+    for f in ('t_s', 'thrust_n', 'rollpitch_scale', 'yaw_scale'):
+        assert type(getattr(o3, f)) is float, f
+    for f in ('thrust_clamped', 'thrust_limited', 'tilt_limited', 'pos_limited',
+              'feedback_limited', 'rate_limited', 'lag_comp_saturated', 'integrator_frozen'):
+        assert type(getattr(o3, f)) is bool, f
+    assert o3.counter_values == (3, 0, 0, 0, 0, 0, 0) == dataclasses.astuple(c.counters)
+    assert all(type(x) is int for x in o3.counter_values)
+    assert o3.R_ned_frd_des.shape == (3, 3) and o3.wrench_achieved.shape == (4,)
+    np.testing.assert_allclose(o3.R_ned_frd_des.T @ o3.R_ned_frd_des, np.eye(3), atol=1e-14)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        o3.thrust_n = 1.0
+    c.reset()
+    assert c.last_output is None
