@@ -209,7 +209,7 @@ def _control_output(out: np.ndarray) -> ControlOutput:
     The arrays are views of the buffer, which belongs to that update alone."""
     o = out.tolist()
     k = _k
-    return ControlOutput(
+    fields = dict(
         t_s=o[k.O_T], R_ned_frd_des=out[k.O_RD:k.O_RD + 9].reshape(3, 3).T,
         omega_frd_des_radps=out[k.O_WD:k.O_WD + 3], thrust_n=o[k.O_THRUST],
         torque_frd_nm=out[k.O_TORQUE:k.O_TORQUE + 3],
@@ -224,7 +224,13 @@ def _control_output(out: np.ndarray) -> ControlOutput:
         tilt_limited=o[k.O_TILT_LIMITED] != 0.0, pos_limited=o[k.O_POS_LIMITED] != 0.0,
         feedback_limited=o[k.O_FB_LIMITED] != 0.0, rate_limited=o[k.O_RATE_LIMITED] != 0.0,
         lag_comp_saturated=o[k.O_LAG_SAT] != 0.0, integrator_frozen=o[k.O_FROZEN] != 0.0,
-        counter_values=tuple(int(c) for c in o[k.O_COUNTERS:k.O_COUNTERS + k.N_COUNTERS]))
+        counter_values=tuple(map(int, o[k.O_COUNTERS:k.O_COUNTERS + k.N_COUNTERS])))
+    # The frozen dataclass __init__ (one object.__setattr__ per field) costs ~20x
+    # this; ControlOutput has no __post_init__, so filling __dict__ gives the same
+    # object. The field set is checked by test_se3.
+    c = object.__new__(ControlOutput)
+    c.__dict__.update(fields)
+    return c
 
 
 def _pack(vehicle: VehicleParams, g: SE3Gains, drag_aware: bool) -> np.ndarray:
@@ -307,6 +313,13 @@ class SE3Controller:
         # Compiled kernels take the array; interpreted ones are fastest on a list.
         self._P = P if JIT_ENABLED else P.tolist()
         self._imax = gains.i_max_mps2
+        self._bind()
+
+    def _bind(self):
+        # The kernel's arguments after the inputs, in one tuple (the hot path pays
+        # one attribute lookup); rebuilt whenever one of them is replaced.
+        if hasattr(self, '_S'):
+            self._kargs = (self._P, self._Minv, self._Mix, self._S, self._alloc._c)
 
     def set_gains(self, gains: SE3Gains, drag_aware: bool | None = None):
         """Change gains (and drag_aware) in place, bumplessly: the integrator (clamped
@@ -346,6 +359,7 @@ class SE3Controller:
         self._S = np.zeros(_k.N_S) if JIT_ENABLED else [0.0] * _k.N_S
         self._out: np.ndarray | None = None      # kernel buffer of the latest update
         self._last: ControlOutput | None = None  # built from it on first access
+        self._bind()
 
     def reset_counters(self):
         self._alloc.reset_counters()
@@ -410,14 +424,13 @@ class SE3Controller:
                 # Float64 1-D arrays (what every producer in this project gives) go
                 # straight in; anything else is refused by the signature before the
                 # kernel runs.
-                status = _k.update(t, T_ff, *raw, self._P, self._Minv, self._Mix, self._S,
-                                   self._alloc._c, out)
+                status = _k.update(t, T_ff, *raw, *self._kargs, out)
             except TypeError:
                 pass
         if status < 0:
             arrays = self._converted(raw)
             status = _k.update(t, T_ff, *(arrays if JIT_ENABLED else [a.tolist() for a in arrays]),
-                               self._P, self._Minv, self._Mix, self._S, self._alloc._c, out)
+                               *self._kargs, out)
         else:
             arrays = raw
         if status != _k.OK:

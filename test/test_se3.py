@@ -710,5 +710,9 @@ def test_last_output_types_and_laziness():
     np.testing.assert_allclose(o3.R_ned_frd_des.T @ o3.R_ned_frd_des, np.eye(3), atol=1e-14)
     with pytest.raises(dataclasses.FrozenInstanceError):
         o3.thrust_n = 1.0
+    # Built without __init__ (cheaper): exactly the dataclass's fields.
+    assert set(vars(o3)) == {f.name for f in dataclasses.fields(se3_module.ControlOutput)}
+    o3b = se3_module.ControlOutput(**vars(o3))
+    assert repr(o3b) == repr(o3)
     c.reset()
     assert c.last_output is None
