@@ -1,20 +1,30 @@
-"""Per-step kernels of :mod:`quad_sim.dynamics`: the force model, the Newton-Euler
-derivative, the RK4 step with motor lag and ground contact, for one vehicle and for
-N (issue 8: compiled with numba through :mod:`quad_core.jit`, else plain Python).
+"""Per-step kernels of :mod:`quad_sim.dynamics`: the force model and Newton-Euler
+derivative (:func:`rhs`), the RK4 step with motor lag and ground contact, for one
+vehicle and for N (issue 8: compiled by numba through :mod:`quad_core.jit`, else
+plain Python; one right-hand side for the scalar and the batched stepper).
 
 The equations, frames and units are those of the :mod:`quad_sim.dynamics` module
 docstring (doc 001 Newton-Euler with the transport theorem, doc 004 quaternion
 propagation, doc 000 rotor thrust and torque, Faessler 2018 rotor drag); this module
-is only their arithmetic. It is written in the scalar style numba compiles and that
-also runs as plain Python: containers are only indexed (no numpy calls), so they may
-be float64 arrays (compiled) or lists (interpreted, as fast as tuples of floats get
-in CPython). The operation order is that of the original closure code, so compiled,
-interpreted and earlier results agree bit for bit (fastmath is off in the shim).
+is only their arithmetic, in the operation order of the closure code it replaced,
+so compiled, interpreted and earlier results agree bit for bit (fastmath is off in
+the shim, and nothing here is reassociated).
+
+Written in the scalar style numba compiles and that also runs as plain Python: the
+containers are only indexed, so they may be tuples (the compiled scalar path: the
+cheapest way in and out of compiled code from Python lists), float64 arrays (batch
+rows, outputs) or lists (interpreted: CPython floats, faster than numpy scalars).
+Two rules keep the compile time down (a few seconds, once; numba caches it on disk):
+tuples are indexed with constants only (a loop index compiles to a switch per
+access), and the internal functions have no CPython wrapper, so compiled they are
+callable from other kernels only; the entry points from Python are
+:func:`step_tuple`, :func:`step_batch`, :func:`specific_force` and
+:func:`derivative`.
 
 Arguments:
   C: the constants vector of :func:`quad_sim.dynamics._model_constants`, layout K_*.
   s: flat state, 17 floats [p_ned(3), v_frd(3), q_ned_frd(4), omega_frd(3),
-     rotor_speeds(4)].
+     rotor_speeds(4)]; c: 4 commanded rotor speeds [rad/s].
   x: the 10-tuple (vx, vy, vz, qw, qx, qy, qz, ox, oy, oz) of s[3:13], i.e.
      v_frd [m/s], q_ned_frd, omega_frd [rad/s]; W: 4 rotor speeds [rad/s].
   wind: 9 floats, the NED wind [m/s] at the RK4 stage times t, t + dt/2, t + dt.
@@ -30,8 +40,8 @@ import numpy as np
 
 from quad_core.jit import JIT_ENABLED, njit
 
-__all__ = ['JIT_ENABLED', 'wrench', 'rhs', 'resting', 'step', 'step_tuple', 'step_batch',
-           'specific_force', 'derivative']
+__all__ = ['JIT_ENABLED', 'step', 'step_tuple', 'step_batch', 'specific_force', 'derivative',
+           'FLIGHT', 'REST', 'TOUCHDOWN', 'CRASH', 'N_CONSTANTS']
 
 # Constants vector layout (quad_sim.dynamics._model_constants).
 K_INV_M = 0
@@ -62,13 +72,14 @@ TOUCHDOWN = 2
 CRASH = 3
 
 
-@njit
-def wrench(C, x, W, wn, we, wd):
-    """-> 15-tuple (r00, r01, r02, r10, r11, r12, r20, r21, r22, Fx, Fy, Fz, Mx, My,
-    Mz): R_ned_frd of q / |q| (row by row) and the non-gravitational force F_frd [N]
-    and moment M_frd [N m] about the CoM (thrust, rotor reaction torques, rotor drag,
-    body drag) for wind (wn, we, wd) in NED [m/s]. The one force model: the RK4
-    derivative (:func:`rhs`) and the accelerometer (:func:`specific_force`) use it."""
+@njit(no_cpython_wrapper=True)
+def rhs(C, x, W, wn, we, wd):
+    """-> 16-tuple: the time derivative of (p_ned, v_frd, q_ned_frd, omega_frd) at x
+    (13) for rotor speeds W and wind (wn, we, wd) [m/s, NED], then the specific force
+    F_frd / m [m/s^2] (3; the accelerometer's reading in flight). F and the moment M
+    about the CoM are the non-gravitational ones: thrust, rotor reaction torques,
+    rotor drag, body drag (equations: quad_sim.dynamics module docstring). The one
+    force model: the RK4 step and the accelerometer both use it."""
     vx, vy, vz, qw, qx, qy, qz, ox, oy, oz = x
     # R_ned_frd of q / |q| (homogeneous form: a rotation even for the slightly
     # non-unit q of the RK4 stages; for the unit formula see
@@ -136,17 +147,6 @@ def wrench(C, x, W, wn, we, wd):
         Fx -= n * C[K_CX] * ax
         Fy -= n * C[K_CX + 1] * ay
         Fz -= n * C[K_CX + 2] * az
-    return r00, r01, r02, r10, r11, r12, r20, r21, r22, Fx, Fy, Fz, Mx, My, Mz
-
-
-@njit
-def rhs(C, x, W, wn, we, wd):
-    """-> 13-tuple: time derivative of (p_ned, v_frd, q_ned_frd, omega_frd) at x for
-    rotor speeds W and wind (wn, we, wd) [m/s, NED], with the forces and moments of
-    :func:`wrench` (equations: quad_sim.dynamics module docstring)."""
-    (r00, r01, r02, r10, r11, r12, r20, r21, r22,
-     Fx, Fy, Fz, Mx, My, Mz) = wrench(C, x, W, wn, we, wd)
-    vx, vy, vz, qw, qx, qy, qz, ox, oy, oz = x
     inv_m = C[K_INV_M]
     g = C[K_G]
     # Newton (transport theorem; doc 001, doc 004): v_dot = F/m + R^T g - omega x v
@@ -172,16 +172,11 @@ def rhs(C, x, W, wn, we, wd):
             0.5 * (qw * oz + qx * oy - qy * ox),
             C[K_JI] * tx + C[K_JI + 1] * ty + C[K_JI + 2] * tz,
             C[K_JI + 3] * tx + C[K_JI + 4] * ty + C[K_JI + 5] * tz,
-            C[K_JI + 6] * tx + C[K_JI + 7] * ty + C[K_JI + 8] * tz)
+            C[K_JI + 6] * tx + C[K_JI + 7] * ty + C[K_JI + 8] * tz,
+            Fx * inv_m, Fy * inv_m, Fz * inv_m)
 
 
-@njit
-def _x_of(s):
-    """The rhs argument x (s[3:13] as a tuple) of a flat state."""
-    return s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12]
-
-
-@njit
+@njit(no_cpython_wrapper=True)
 def _stage(s, k, h):
     """x of the RK4 stage state s + h k (only v, q, omega: the rhs ignores p)."""
     return (s[3] + h * k[3], s[4] + h * k[4], s[5] + h * k[5], s[6] + h * k[6],
@@ -189,7 +184,7 @@ def _stage(s, k, h):
             s[11] + h * k[11], s[12] + h * k[12])
 
 
-@njit
+@njit(no_cpython_wrapper=True)
 def _clamp(C, c):
     """Commanded rotor speeds clamped to [rotor_speed_min, rotor_speed_max]."""
     lo = C[K_WMIN]
@@ -201,7 +196,7 @@ def _clamp(C, c):
     return c0, c1, c2, c3
 
 
-@njit
+@njit(no_cpython_wrapper=True)
 def _third_row(s):
     """Third row of R_ned_frd (body components of NED down) of the unit q in
     s[6:10] (the unit formula of quad_core.frames.quat_to_dcm_rows)."""
@@ -212,7 +207,7 @@ def _third_row(s):
     return 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
 
 
-@njit
+@njit(no_cpython_wrapper=True)
 def resting(s, k):
     """Contact rest test (state on or below the plane): not moving up, and the
     non-ground forces do not accelerate it up, for the derivative k of s.
@@ -230,7 +225,7 @@ def resting(s, k):
     return v_down >= 0.0 and a_down >= 0.0
 
 
-@njit
+@njit(no_cpython_wrapper=True)
 def _lag(c, w, f_up, f_down):
     """Closed-form first-order lag from w towards the held command c over a time
     with decay factor f_up (spinning up) or f_down: c + (w - c) f."""
@@ -240,7 +235,13 @@ def _lag(c, w, f_up, f_down):
     return c + e * f_down
 
 
-@njit
+@njit(no_cpython_wrapper=True)
+def _lag_rate(C, c, w):
+    """Motor lag: rotor acceleration (c - w) / tau [rad/s^2] towards the command c."""
+    return (c - w) / (C[K_TAU_UP] if c >= w else C[K_TAU_DOWN])
+
+
+@njit(no_cpython_wrapper=True)
 def _touchdown(C, n, info):
     """End-of-step state n below the plane: clamp to it, stop, level (keep the yaw)
     unless it is a crash; downward speed [m/s] and tilt [rad] into info."""
@@ -270,7 +271,7 @@ def _touchdown(C, n, info):
     return CRASH if crash else TOUCHDOWN
 
 
-@njit
+@njit(no_cpython_wrapper=True)
 def step(C, s, c, dt, wind, out, info):
     """One RK4 step of dt [s] from the flat state s with the command c (4 rotor
     speeds [rad/s], clamped, held over the step) -> contact code; the new flat
@@ -294,26 +295,44 @@ def step(C, s, c, dt, wind, out, info):
         Wm = W0
         W1 = W0
     h2 = 0.5 * dt
-    k1 = rhs(C, _x_of(s), W0, wind[0], wind[1], wind[2])
+    k1 = rhs(C, (s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12]),
+              W0, wind[0], wind[1], wind[2])
     ground = C[K_GROUND] != 0.0
     if ground and s[2] >= 0.0 and resting(s, k1):
         out[0] = s[0]
         out[1] = s[1]
         for i in range(2, 6):
             out[i] = 0.0
-        for i in range(6, 10):
-            out[i] = s[i]
+        out[6] = s[6]
+        out[7] = s[7]
+        out[8] = s[8]
+        out[9] = s[9]
         for i in range(10, 13):
             out[i] = 0.0
-        for i in range(4):
-            out[13 + i] = W1[i]
+        out[13] = W1[0]
+        out[14] = W1[1]
+        out[15] = W1[2]
+        out[16] = W1[3]
         return REST
     k2 = rhs(C, _stage(s, k1, h2), Wm, wind[3], wind[4], wind[5])
     k3 = rhs(C, _stage(s, k2, h2), Wm, wind[3], wind[4], wind[5])
     k4 = rhs(C, _stage(s, k3, dt), W1, wind[6], wind[7], wind[8])
     h6 = dt / 6.0
-    for i in range(13):
-        out[i] = s[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    # Written out: a tuple indexed by a loop variable compiles to a switch per
+    # access (compile time; see the module docstring).
+    out[0] = s[0] + h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+    out[1] = s[1] + h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+    out[2] = s[2] + h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+    out[3] = s[3] + h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+    out[4] = s[4] + h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+    out[5] = s[5] + h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+    out[6] = s[6] + h6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
+    out[7] = s[7] + h6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
+    out[8] = s[8] + h6 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
+    out[9] = s[9] + h6 * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
+    out[10] = s[10] + h6 * (k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10])
+    out[11] = s[11] + h6 * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11])
+    out[12] = s[12] + h6 * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
     qw = out[6]
     qx = out[7]
     qy = out[8]
@@ -323,8 +342,10 @@ def step(C, s, c, dt, wind, out, info):
     out[7] = qx * iq
     out[8] = qy * iq
     out[9] = qz * iq
-    for i in range(4):
-        out[13 + i] = W1[i]
+    out[13] = W1[0]
+    out[14] = W1[1]
+    out[15] = W1[2]
+    out[16] = W1[3]
     if ground and out[2] > 0.0:
         return _touchdown(C, out, info)
     return FLIGHT
@@ -334,10 +355,8 @@ def step(C, s, c, dt, wind, out, info):
 def step_tuple(C, s, c, dt, wind, info):
     """:func:`step` for a state and a command given as tuples (the cheapest way in and
     out of compiled code from Python lists) -> (code, new state as a 17-tuple)."""
-    sa = np.array(s, np.float64)
-    ca = np.array(c, np.float64)
     n = np.empty(17)
-    code = step(C, sa, ca, dt, wind, n, info)
+    code = step(C, s, c, dt, wind, n, info)
     return code, (n[0], n[1], n[2], n[3], n[4], n[5], n[6], n[7], n[8], n[9], n[10], n[11],
                   n[12], n[13], n[14], n[15], n[16])
 
@@ -359,14 +378,13 @@ def specific_force(C, s, c, wn, we, wd):
         W = (s[13], s[14], s[15], s[16])
     else:
         W = _clamp(C, c)
-    x = _x_of(s)
-    if C[K_GROUND] != 0.0 and s[2] >= 0.0 and resting(s, rhs(C, x, W, wn, we, wd)):
+    k = rhs(C, (s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12]),
+            W, wn, we, wd)
+    if C[K_GROUND] != 0.0 and s[2] >= 0.0 and resting(s, k):
         g = C[K_G]
         r20, r21, r22 = _third_row(s)
         return -g * r20, -g * r21, -g * r22
-    F = wrench(C, x, W, wn, we, wd)
-    inv_m = C[K_INV_M]
-    return F[9] * inv_m, F[10] * inv_m, F[11] * inv_m
+    return k[13], k[14], k[15]
 
 
 @njit
@@ -374,16 +392,30 @@ def derivative(C, s, c, wn, we, wd, out):
     """Flight-model time derivative (ground ignored) of the flat state s with the
     clamped command c into out (17): the rhs and the motor-lag rotor accelerations
     (0 without motor lag, when the forces use the command itself)."""
-    cc = _clamp(C, c)
+    c0, c1, c2, c3 = _clamp(C, c)
     if C[K_MOTOR_LAG] != 0.0:
         W = (s[13], s[14], s[15], s[16])
-        for i in range(4):
-            tau = C[K_TAU_UP] if cc[i] >= W[i] else C[K_TAU_DOWN]
-            out[13 + i] = (cc[i] - W[i]) / tau
+        out[13] = _lag_rate(C, c0, s[13])
+        out[14] = _lag_rate(C, c1, s[14])
+        out[15] = _lag_rate(C, c2, s[15])
+        out[16] = _lag_rate(C, c3, s[16])
     else:
-        W = cc
-        for i in range(4):
-            out[13 + i] = 0.0
-    k = rhs(C, _x_of(s), W, wn, we, wd)
-    for i in range(13):
-        out[i] = k[i]
+        W = (c0, c1, c2, c3)
+        for i in range(13, 17):
+            out[i] = 0.0
+    k = rhs(C, (s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12]),
+            W, wn, we, wd)
+    out[0] = k[0]
+    out[1] = k[1]
+    out[2] = k[2]
+    out[3] = k[3]
+    out[4] = k[4]
+    out[5] = k[5]
+    out[6] = k[6]
+    out[7] = k[7]
+    out[8] = k[8]
+    out[9] = k[9]
+    out[10] = k[10]
+    out[11] = k[11]
+    out[12] = k[12]
+

@@ -64,6 +64,14 @@ Flat state layout (the fast paths :meth:`QuadDynamics.step_flat`,
 :meth:`QuadDynamics.specific_force_flat` and :class:`BatchDynamics`): 17 floats
 [p_ned(3), v_frd(3), q_ned_frd(4), omega_frd(3), rotor_speeds(4)]; see
 :data:`STATE_SIZE` and the IDX_* slices.
+
+Implementation: the arithmetic (all of the above per step) is in
+:mod:`quad_sim._kernels`, written once and compiled by numba when it is installed
+(:mod:`quad_core.jit`; ``QUAD_FLIGHT_NO_JIT=1`` runs the same code interpreted, with
+the same results bit for bit); QuadDynamics and BatchDynamics call the same step
+kernel. The classes here validate, keep the clock, evaluate the wind and keep the
+contact and crash bookkeeping. The first step in a process loads the compiled code
+(from numba's on-disk cache; the first process after an install compiles it).
 """
 from __future__ import annotations
 
@@ -360,18 +368,27 @@ class QuadDynamics:
         dt = _check_dt(dt)
         n = max(1, math.ceil(duration / dt - 1e-9))
         h = duration / n
-        vec = self._vec
-        s = vec(_flat_from_state(state))
-        c = vec(_cmd_list(cmd))
-        out = vec(s)
-        step, C, wind, info = self._K.step, self._C, self._wind, self._info
-        for _ in range(n):
-            # Kernel to kernel without lists in between; s and out swap roles.
-            t = self.time_s
-            code = step(C, s, c, h, wind.stages(t, h), out, info)
-            self.time_s = t + h
-            self._note(code)
-            s, out = out, s
+        s = _flat_from_state(state)
+        c = _cmd_list(cmd)
+        C, wind, info = self._C, self._wind, self._info
+        if self._jit:
+            # Kernel to kernel: the tuple a step returns is the next one's input.
+            step = self._K.step_tuple
+            s, c = tuple(s), tuple(c)
+            for _ in range(n):
+                t = self.time_s
+                code, s = step(C, s, c, h, wind.stages(t, h), info)
+                self.time_s = t + h
+                self._note(code)
+        else:
+            step = self._K.step
+            out = [0.0] * STATE_SIZE
+            for _ in range(n):
+                t = self.time_s
+                code = step(C, s, c, h, wind.stages(t, h), out, info)
+                self.time_s = t + h
+                self._note(code)
+                s, out = out, s
         return _state_from_flat(s)
 
     def state_derivative(self, state: VehicleState, cmd: MotorCommand,
@@ -380,10 +397,11 @@ class QuadDynamics:
         rotor_accel] of the flight model (ground ignored) at t_s (default: now),
         with the clamped command (rotor_accel from the motor lag; 0 with
         motor_lag=False, when the forces use the command itself)."""
-        vec = self._vec
-        s = vec(_flat_from_state(state))
-        c = vec(_cmd_list(cmd))
-        out = vec([0.0] * STATE_SIZE)
+        s = _flat_from_state(state)
+        c = _cmd_list(cmd)
+        if self._jit:
+            s, c = tuple(s), tuple(c)
+        out = self._vec([0.0] * STATE_SIZE)
         wn, we, wd = self._wind(self.time_s if t_s is None else float(t_s))
         self._K.derivative(self._C, s, c, wn, we, wd, out)
         return np.array(out, dtype=float)
