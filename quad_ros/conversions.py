@@ -79,6 +79,13 @@ sequence sizes, empty horizon), ``'names'`` (joint names), ``'negative_speed'``,
 quaternion is normalised), ``'frame'`` (frame ids), ``'time'`` (time order,
 out-of-range stamps), ``'range'`` (other out-of-range values: negative thrust,
 latitude). Nodes catch it and count/log throttled (quad_ros.common).
+
+Raw CDR
+-------
+:mod:`quad_ros.cdr` encodes and decodes the hot messages straight from/to CDR bytes
+(publish_raw / raw subscriptions). It only moves floats between bytes and the
+functions here that work on plain floats (``check_*``, ``*_values_to_*``, setpoint
+rows), so both paths give the same results and the same rejections.
 """
 from __future__ import annotations
 
@@ -109,6 +116,12 @@ __all__ = [
     'motor_command_to_joint_state', 'joint_state_to_motor_command', 'motor_speeds_from_joint_state',
     'SetpointHorizon', 'setpoints_to_trajectory', 'trajectory_to_setpoints',
     'ImuReading', 'imu_message', 'imu_to_frd', 'navsat_fix_message', 'navsat_fix_to_geopoint',
+    # the checks and field maps on plain floats, shared with quad_ros.cdr
+    'time_parts', 'duration_parts', 'check_frame', 'check_xyz', 'check_quat_xyzw',
+    'check_odometry_values', 'odometry_ned_values_to_state', 'odometry_enu_values_to_state',
+    'rotor_order', 'motor_speeds_from_values', 'imu_values_to_reading', 'SETPOINT_ROW_LEN',
+    'setpoint_offsets', 'setpoints_to_rows', 'check_trajectory_header', 'reject_point_sizes',
+    'check_setpoint_rows', 'horizon_from_rows',
 ]
 
 #: Rejection kinds (MessageRejected.kind).
@@ -151,7 +164,9 @@ def frame_id(name: str, frame_prefix: str = '') -> str:
     return frame_prefix + name if frame_prefix.endswith('/') else f'{frame_prefix}/{name}'
 
 
-def _check_frame(got: str, name: str, frame_prefix, what: str):
+def check_frame(got: str, name: str, frame_prefix, what: str) -> None:
+    """Raise MessageRejected('frame') unless frame id ``got`` is ``name`` (any prefix
+    with frame_prefix=None, else exactly frame_id(name, frame_prefix))."""
     if frame_prefix is None:
         ok = got == name or got.endswith('/' + name)
     else:
@@ -166,11 +181,26 @@ def time_to_ns(t) -> int:
     return t.sec * _NS + t.nanosec
 
 
-def ns_to_time(ns: int, out: Time | None = None) -> Time:
-    """Integer nanoseconds -> builtin_interfaces/Time (filled into ``out`` if given)."""
+def time_parts(ns: int) -> tuple[int, int]:
+    """Integer nanoseconds -> (sec, nanosec) of builtin_interfaces/Time; ValueError when
+    the seconds do not fit int32 (shared with quad_ros.cdr)."""
     sec, nsec = divmod(int(ns), _NS)
     if not -_INT32_MAX - 1 <= sec <= _INT32_MAX:
         raise ValueError(f'time {ns} ns does not fit builtin_interfaces/Time (int32 seconds)')
+    return sec, nsec
+
+
+def duration_parts(ns: int) -> tuple[int, int]:
+    """Integer nanoseconds -> (sec, nanosec in [0, 1e9)) of builtin_interfaces/Duration."""
+    sec, nsec = divmod(int(ns), _NS)
+    if not -_INT32_MAX - 1 <= sec <= _INT32_MAX:
+        raise ValueError(f'duration {ns} ns does not fit builtin_interfaces/Duration')
+    return sec, nsec
+
+
+def ns_to_time(ns: int, out: Time | None = None) -> Time:
+    """Integer nanoseconds -> builtin_interfaces/Time (filled into ``out`` if given)."""
+    sec, nsec = time_parts(ns)
     t = Time() if out is None else out
     t.sec = sec
     t.nanosec = nsec
@@ -182,9 +212,7 @@ duration_to_ns = time_to_ns
 
 def ns_to_duration(ns: int, out: Duration | None = None) -> Duration:
     """Integer nanoseconds -> builtin_interfaces/Duration (nanosec in [0, 1e9))."""
-    sec, nsec = divmod(int(ns), _NS)
-    if not -_INT32_MAX - 1 <= sec <= _INT32_MAX:
-        raise ValueError(f'duration {ns} ns does not fit builtin_interfaces/Duration')
+    sec, nsec = duration_parts(ns)
     d = Duration() if out is None else out
     d.sec = sec
     d.nanosec = nsec
@@ -211,21 +239,31 @@ def _set_quat(m, q_wxyz):
     m.x, m.y, m.z, m.w = quat_to_xyzw(q_wxyz)
 
 
-def _xyz(m, what):
-    x, y, z = m.x, m.y, m.z
+# The checks on plain floats below are THE validation of every decoder: the typed
+# decoders here read the floats out of message objects, quad_ros.cdr out of CDR bytes,
+# and both call these, so they reject the same messages with the same kind and text.
+
+def check_xyz(x: float, y: float, z: float, what: str) -> None:
+    """MessageRejected('non_finite') unless x, y, z are finite."""
     if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         _reject('non_finite', f'{what} must be finite, got ({x}, {y}, {z})')
-    return np.array([x, y, z])
 
 
-def _quat(m, what):
-    x, y, z, w = m.x, m.y, m.z, m.w
-    if not all(math.isfinite(c) for c in (x, y, z, w)):
+def check_quat_xyzw(x: float, y: float, z: float, w: float, what: str) -> np.ndarray:
+    """Message quaternion (x, y, z, w) -> normalised [w, x, y, z]; MessageRejected
+    ('non_finite', or 'quaternion' when the norm is off by more than QUAT_NORM_TOL)."""
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and math.isfinite(w)):
         _reject('non_finite', f'{what} must be finite')
     n = math.sqrt(x * x + y * y + z * z + w * w)
     if abs(n - 1.0) > QUAT_NORM_TOL:
         _reject('quaternion', f'{what} must be a unit quaternion (x, y, z, w), got norm {n:.6g}')
     return quat_from_xyzw(x / n, y / n, z / n, w / n)
+
+
+def _xyz(m, what):
+    x, y, z = m.x, m.y, m.z
+    check_xyz(x, y, z, what)
+    return np.array([x, y, z])
 
 
 def _covariance(c, n, what):
@@ -277,18 +315,68 @@ def state_to_odometry_ned(state: VehicleState, stamp_ns: int, frame_prefix: str 
                           _covariance(twist_covariance, 6, 'twist_covariance'))
 
 
+def _pose_twist(msg) -> tuple[tuple, tuple]:
+    """(pose 7: position xyz, orientation xyzw; twist 6: linear xyz, angular xyz) of an
+    Odometry, in message (and CDR) order."""
+    pose, tw = msg.pose.pose, msg.twist.twist
+    p, q, lin, ang = pose.position, pose.orientation, tw.linear, tw.angular
+    return (p.x, p.y, p.z, q.x, q.y, q.z, q.w), (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z)
+
+
+def check_odometry_values(pose, twist, enu: bool = False) -> float:
+    """Validate an Odometry's pose (7 floats, message order) and twist (6 floats);
+    returns the quaternion norm. The order of the checks (first rejection wins) is
+    position, twist.linear, orientation, twist.angular for NED (enu=False), position,
+    orientation, twist.linear, twist.angular for ENU."""
+    px, py, pz, qx, qy, qz, qw = pose
+    vx, vy, vz, wx, wy, wz = twist
+    n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    # One sum and one norm decide for a valid message (a non-finite value makes the sum
+    # non-finite, a non-finite quaternion the norm); only otherwise (or when the sum
+    # overflowed) the checks one by one, for the first rejection in order.
+    if not (math.isfinite(px + py + pz + vx + vy + vz + wx + wy + wz)
+            and abs(n - 1.0) <= QUAT_NORM_TOL):
+        check_xyz(px, py, pz, 'pose.position')
+        if enu:
+            check_quat_xyzw(qx, qy, qz, qw, 'pose.orientation')
+        check_xyz(vx, vy, vz, 'twist.linear')
+        if not enu:
+            check_quat_xyzw(qx, qy, qz, qw, 'pose.orientation')
+        check_xyz(wx, wy, wz, 'twist.angular')
+    return n
+
+
+def odometry_ned_values_to_state(pose, twist, rotor_speeds_radps=None) -> VehicleState:
+    """VehicleState from a map_ned -> base_link_frd Odometry's pose and twist floats
+    (:func:`check_odometry_values`). Raises MessageRejected."""
+    n = check_odometry_values(pose, twist)
+    px, py, pz, qx, qy, qz, qw = pose
+    vx, vy, vz, wx, wy, wz = twist
+    return VehicleState(np.array([px, py, pz]), np.array([vx, vy, vz]),
+                        quat_from_xyzw(qx / n, qy / n, qz / n, qw / n), np.array([wx, wy, wz]),
+                        _rotor_speeds_arg(rotor_speeds_radps))
+
+
+def odometry_enu_values_to_state(pose, twist, rotor_speeds_radps=None) -> VehicleState:
+    """VehicleState (NED/FRD) from a map -> base_link (ENU/FLU) Odometry's pose and
+    twist floats. Raises MessageRejected."""
+    n = check_odometry_values(pose, twist, enu=True)
+    px, py, pz, qx, qy, qz, qw = pose
+    vx, vy, vz, wx, wy, wz = twist
+    o = frames.enu_flu_to_ned_frd(np.array([px, py, pz]),
+                                  quat_from_xyzw(qx / n, qy / n, qz / n, qw / n),
+                                  np.array([vx, vy, vz]), np.array([wx, wy, wz]))
+    return VehicleState(o.p_ned_m, o.v_frd_mps, o.q_ned_frd, o.omega_frd_radps,
+                        _rotor_speeds_arg(rotor_speeds_radps))
+
+
 def odometry_ned_to_state(msg: Odometry, rotor_speeds_radps=None,
                           frame_prefix: str | None = None) -> VehicleState:
     """nav_msgs/Odometry map_ned -> base_link_frd -> VehicleState (rotor speeds from
     the argument, default zeros: Odometry has none). Raises MessageRejected."""
-    _check_frame(msg.header.frame_id, FRAME_MAP_NED, frame_prefix, 'header.frame_id')
-    _check_frame(msg.child_frame_id, FRAME_BASE_LINK_FRD, frame_prefix, 'child_frame_id')
-    pose, tw = msg.pose.pose, msg.twist.twist
-    return VehicleState(_xyz(pose.position, 'pose.position'),
-                        _xyz(tw.linear, 'twist.linear'),
-                        _quat(pose.orientation, 'pose.orientation'),
-                        _xyz(tw.angular, 'twist.angular'),
-                        _rotor_speeds_arg(rotor_speeds_radps))
+    check_frame(msg.header.frame_id, FRAME_MAP_NED, frame_prefix, 'header.frame_id')
+    check_frame(msg.child_frame_id, FRAME_BASE_LINK_FRD, frame_prefix, 'child_frame_id')
+    return odometry_ned_values_to_state(*_pose_twist(msg), rotor_speeds_radps)
 
 
 def _rotor_speeds_arg(w):
@@ -321,15 +409,9 @@ def state_to_odometry_enu(state: VehicleState, stamp_ns: int, frame_prefix: str 
 def odometry_enu_to_state(msg: Odometry, rotor_speeds_radps=None,
                           frame_prefix: str | None = None) -> VehicleState:
     """nav_msgs/Odometry map -> base_link (ENU/FLU) -> VehicleState (NED/FRD)."""
-    _check_frame(msg.header.frame_id, FRAME_MAP, frame_prefix, 'header.frame_id')
-    _check_frame(msg.child_frame_id, FRAME_BASE_LINK, frame_prefix, 'child_frame_id')
-    pose, tw = msg.pose.pose, msg.twist.twist
-    o = frames.enu_flu_to_ned_frd(_xyz(pose.position, 'pose.position'),
-                                  _quat(pose.orientation, 'pose.orientation'),
-                                  _xyz(tw.linear, 'twist.linear'),
-                                  _xyz(tw.angular, 'twist.angular'))
-    return VehicleState(o.p_ned_m, o.v_frd_mps, o.q_ned_frd, o.omega_frd_radps,
-                        _rotor_speeds_arg(rotor_speeds_radps))
+    check_frame(msg.header.frame_id, FRAME_MAP, frame_prefix, 'header.frame_id')
+    check_frame(msg.child_frame_id, FRAME_BASE_LINK, frame_prefix, 'child_frame_id')
+    return odometry_enu_values_to_state(*_pose_twist(msg), rotor_speeds_radps)
 
 
 def odometry_stamp_ns(msg) -> int:
@@ -358,26 +440,37 @@ def motor_command_to_joint_state(cmd: MotorCommand, stamp_ns: int,
 _ORDER_CACHE: dict = {}
 
 
-def motor_speeds_from_joint_state(msg: JointState) -> list[float]:
-    """Validated rotor speeds [rad/s] (4 floats, rotor order) from a JointState.
-    Fast path for the simulator; raises MessageRejected ('names', 'size',
-    'non_finite', 'negative_speed')."""
-    names = tuple(msg.name)
+def rotor_order(names: tuple) -> tuple:
+    """Index into ``names`` (a JointState's name list, as a tuple) of rotor_0..rotor_3;
+    MessageRejected('names') unless it holds exactly those four names (any order)."""
     order = _ORDER_CACHE.get(names)
     if order is None:
         if len(names) != 4 or set(names) != set(ROTOR_NAMES):
             _reject('names', f'name must be rotor_0..rotor_3 (any order), got {list(names)}')
         order = _ORDER_CACHE[names] = tuple(names.index(n) for n in ROTOR_NAMES)
-    vel = msg.velocity
-    if len(vel) != 4:
-        _reject('size', f'velocity must have 4 entries (rotor_0..rotor_3), got {len(vel)}')
-    w = [vel[order[0]], vel[order[1]], vel[order[2]], vel[order[3]]]
+    return order
+
+
+def motor_speeds_from_values(order: tuple, velocity) -> list[float]:
+    """Validated rotor speeds [rad/s] (4 floats, rotor order) from a JointState's
+    velocity entries and the :func:`rotor_order` of its names; MessageRejected
+    ('size', 'non_finite', 'negative_speed')."""
+    if len(velocity) != 4:
+        _reject('size', f'velocity must have 4 entries (rotor_0..rotor_3), got {len(velocity)}')
+    w = [velocity[order[0]], velocity[order[1]], velocity[order[2]], velocity[order[3]]]
     s = w[0] + w[1] + w[2] + w[3]
     if not math.isfinite(s):
         _reject('non_finite', f'rotor speeds must be finite, got {w}')
     if w[0] < 0.0 or w[1] < 0.0 or w[2] < 0.0 or w[3] < 0.0:
         _reject('negative_speed', f'rotor speeds must be >= 0 rad/s, got {w}')
     return w
+
+
+def motor_speeds_from_joint_state(msg: JointState) -> list[float]:
+    """Validated rotor speeds [rad/s] (4 floats, rotor order) from a JointState.
+    Fast path for the simulator; raises MessageRejected ('names', 'size',
+    'non_finite', 'negative_speed')."""
+    return motor_speeds_from_values(rotor_order(tuple(msg.name)), msg.velocity)
 
 
 def joint_state_to_motor_command(msg: JointState) -> MotorCommand:
@@ -414,6 +507,63 @@ class SetpointHorizon:
         return iter(self.setpoints)
 
 
+# A horizon point as a row of 38 floats, in message (and CDR) order: transforms[0]
+# translation xyz, rotation xyzw; transforms[1] translation, rotation; velocities[0]
+# linear, angular; velocities[1] linear, angular; accelerations[0] linear, angular;
+# accelerations[1] linear, angular. setpoints_to_rows / horizon_from_rows are the one
+# definition of what each column means (the encoding in the module docstring); the
+# typed messages and quad_ros.cdr's bytes only move rows in and out.
+SETPOINT_ROW_LEN = 38
+_C_P, _C_Q, _C_J, _C_ID = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 14)
+_C_V, _C_OMEGA, _C_SNAP, _C_YAW = slice(14, 17), slice(17, 20), slice(20, 23), 23
+_C_A, _C_ALPHA, _C_THRUST, _C_TORQUE = slice(26, 29), slice(29, 32), 32, slice(35, 38)
+# columns validated on decode: all but transforms[1].rotation (a constant, not carried)
+_C_CHECKED = np.ones(SETPOINT_ROW_LEN, dtype=bool)
+_C_CHECKED[_C_ID] = False
+
+
+def setpoint_offsets(setpoints: Sequence[Setpoint], offsets_ns: Sequence[int] | None) -> list[int]:
+    """Exact t_i - t0 [ns] of a horizon: ``offsets_ns`` or round(flat.t_s * 1e9);
+    ValueError unless >= 0 and strictly increasing, one per setpoint, at least one."""
+    if len(setpoints) == 0:
+        raise ValueError('setpoints must hold at least one Setpoint')
+    if offsets_ns is None:
+        offsets_ns = [round(sp.flat.t_s * _NS) for sp in setpoints]
+    elif len(offsets_ns) != len(setpoints):
+        raise ValueError(f'offsets_ns must have one entry per setpoint ({len(setpoints)}), '
+                         f'got {len(offsets_ns)}')
+    out = []
+    prev = -1
+    for o in offsets_ns:
+        if int(o) <= prev:
+            raise ValueError('setpoint offsets must be >= 0 and strictly increasing, '
+                             f'got {list(offsets_ns)}')
+        prev = int(o)
+        out.append(prev)
+    return out
+
+
+def setpoints_to_rows(setpoints: Sequence[Setpoint]) -> np.ndarray:
+    """(N, 38) float rows of the horizon points (encoding in the module docstring)."""
+    n = len(setpoints)
+    flats = [sp.flat for sp in setpoints]
+    r = np.zeros((n, SETPOINT_ROW_LEN))
+    r[:, _C_P] = [f.p_ned_m for f in flats]
+    q = np.array([sp.q_ned_frd_des for sp in setpoints], dtype=float).reshape(n, 4)
+    r[:, _C_Q] = q[:, (1, 2, 3, 0)]                  # [w, x, y, z] -> message x, y, z, w
+    r[:, _C_J] = [f.j_ned_mps3 for f in flats]
+    r[:, 13] = 1.0                                   # transforms[1].rotation = identity
+    r[:, _C_V] = [f.v_ned_mps for f in flats]
+    r[:, _C_OMEGA] = [sp.omega_frd_des_radps for sp in setpoints]
+    r[:, _C_SNAP] = [f.s_ned_mps4 for f in flats]
+    r[:, _C_YAW:_C_YAW + 3] = [(f.yaw_rad, f.yaw_rate_radps, f.yaw_acc_radps2) for f in flats]
+    r[:, _C_A] = [f.a_ned_mps2 for f in flats]
+    r[:, _C_ALPHA] = [sp.alpha_frd_des_radps2 for sp in setpoints]
+    r[:, _C_THRUST] = [sp.thrust_n for sp in setpoints]
+    r[:, _C_TORQUE] = [sp.torque_frd_nm for sp in setpoints]
+    return r
+
+
 def setpoints_to_trajectory(setpoints: Sequence[Setpoint], stamp_ns: int,
                             offsets_ns: Sequence[int] | None = None, frame_prefix: str = '',
                             out: MultiDOFJointTrajectory | None = None) -> MultiDOFJointTrajectory:
@@ -422,50 +572,139 @@ def setpoints_to_trajectory(setpoints: Sequence[Setpoint], stamp_ns: int,
     stamp_ns: plan time origin t0 [ns]. offsets_ns: exact t_i - t0 [ns] per point;
     default round(sp.flat.t_s * 1e9). Offsets must be >= 0 and strictly increasing
     (ValueError otherwise)."""
-    if len(setpoints) == 0:
-        raise ValueError('setpoints must hold at least one Setpoint')
-    if offsets_ns is None:
-        offsets_ns = [round(sp.flat.t_s * _NS) for sp in setpoints]
-    elif len(offsets_ns) != len(setpoints):
-        raise ValueError(f'offsets_ns must have one entry per setpoint ({len(setpoints)}), '
-                         f'got {len(offsets_ns)}')
-    prev = -1
-    for o in offsets_ns:
-        if int(o) <= prev:
-            raise ValueError('setpoint offsets must be >= 0 and strictly increasing, '
-                             f'got {list(offsets_ns)}')
-        prev = int(o)
+    offsets = setpoint_offsets(setpoints, offsets_ns)
     msg = MultiDOFJointTrajectory() if out is None else out
     ns_to_time(stamp_ns, msg.header.stamp)
     msg.header.frame_id = frame_id(FRAME_MAP_NED, frame_prefix)
     msg.joint_names = list(SETPOINT_JOINTS)
-    msg.points = [_setpoint_point(sp, int(o)) for sp, o in zip(setpoints, offsets_ns)]
+    msg.points = [_row_point(r, o) for r, o in zip(setpoints_to_rows(setpoints).tolist(), offsets)]
     return msg
 
 
-def _setpoint_point(sp: Setpoint, offset_ns: int) -> MultiDOFJointTrajectoryPoint:
-    f = sp.flat
+def _row_point(r: list, offset_ns: int) -> MultiDOFJointTrajectoryPoint:
     pt = MultiDOFJointTrajectoryPoint()
     ns_to_duration(offset_ns, pt.time_from_start)
-    t0, t1 = Transform(), Transform()
-    _set_xyz(t0.translation, f.p_ned_m)
-    _set_quat(t0.rotation, sp.q_ned_frd_des)
-    _set_xyz(t1.translation, f.j_ned_mps3)
-    t1.rotation.x = t1.rotation.y = t1.rotation.z = 0.0
-    t1.rotation.w = 1.0
-    v0, v1, a0, a1 = Twist(), Twist(), Twist(), Twist()
-    _set_xyz(v0.linear, f.v_ned_mps)
-    _set_xyz(v0.angular, sp.omega_frd_des_radps)
-    _set_xyz(a0.linear, f.a_ned_mps2)
-    _set_xyz(a0.angular, sp.alpha_frd_des_radps2)
-    _set_xyz(v1.linear, f.s_ned_mps4)
-    _set_xyz(v1.angular, (f.yaw_rad, f.yaw_rate_radps, f.yaw_acc_radps2))
-    _set_xyz(a1.linear, (sp.thrust_n, 0.0, 0.0))
-    _set_xyz(a1.angular, sp.torque_frd_nm)
-    pt.transforms = [t0, t1]
-    pt.velocities = [v0, v1]
-    pt.accelerations = [a0, a1]
+    tfs, tws = [], []
+    for k in (0, 7):
+        t = Transform()
+        t.translation.x, t.translation.y, t.translation.z = r[k:k + 3]
+        t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w = r[k + 3:k + 7]
+        tfs.append(t)
+    for k in (14, 20, 26, 32):
+        t = Twist()
+        t.linear.x, t.linear.y, t.linear.z = r[k:k + 3]
+        t.angular.x, t.angular.y, t.angular.z = r[k + 3:k + 6]
+        tws.append(t)
+    pt.transforms = tfs
+    pt.velocities = tws[0:2]
+    pt.accelerations = tws[2:4]
     return pt
+
+
+def _point_row(pt) -> tuple:
+    """The 38 floats of a point with 2 transforms, velocities and accelerations."""
+    (t0, t1), (v0, v1), (a0, a1) = pt.transforms, pt.velocities, pt.accelerations
+    out = ()
+    for t in (t0, t1):
+        p, q = t.translation, t.rotation
+        out += (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+    for t in (v0, v1, a0, a1):
+        lin, ang = t.linear, t.angular
+        out += (lin.x, lin.y, lin.z, ang.x, ang.y, ang.z)
+    return out
+
+
+def reject_point_sizes(i: int, n_transforms: int, n_velocities: int, n_accelerations: int):
+    """MessageRejected('size') for point i with per-joint arrays not of length 2."""
+    _reject('size', f'point {i}: transforms, velocities and accelerations must have 2 '
+            f'entries (joints {list(SETPOINT_JOINTS)}), got {n_transforms}, '
+            f'{n_velocities}, {n_accelerations}')
+
+
+def _check_point(i: int, offset_ns: int, prev_ns: int, r: list) -> None:
+    """The checks of point i (row r: 38 floats) one by one, in the order of the typed
+    decoder (time, then the fields in the order they are taken)."""
+    if offset_ns <= prev_ns:
+        _reject('time', f'point {i}: time_from_start must be >= 0 and strictly increasing')
+    w = f'point {i}'
+    check_xyz(*r[23:26], f'{w} yaw (velocities[1].angular)')
+    check_xyz(*r[32:35], f'{w} thrust (accelerations[1].linear)')
+    if r[32] < 0.0:
+        _reject('range', f'{w}: thrust must be >= 0 N, got {r[32]}')
+    check_xyz(*r[35:38], f'{w} torque (accelerations[1].angular)')
+    for k, what in ((0, 'position'), (14, 'velocity'), (26, 'acceleration'), (7, 'jerk'),
+                    (20, 'snap')):
+        check_xyz(*r[k:k + 3], f'{w} {what}')
+    check_quat_xyzw(*r[3:7], f'{w} attitude')
+    check_xyz(*r[17:20], f'{w} body rates')
+    check_xyz(*r[29:32], f'{w} angular acceleration')
+
+
+def check_setpoint_rows(offsets_ns: Sequence[int], rows: np.ndarray) -> np.ndarray:
+    """Validate a horizon's points (offsets [ns], (N, 38) rows) over all points at once;
+    the first bad point is re-checked one field at a time (:func:`_check_point`), so the
+    rejection is the one the checks in order give. Returns the attitude norms (N,)."""
+    n = len(offsets_ns)
+    if n == 0:
+        return np.zeros(0)
+    offs = np.asarray(offsets_ns, dtype=np.int64)
+    qx, qy, qz, qw = rows[:, 3], rows[:, 4], rows[:, 5], rows[:, 6]
+    with np.errstate(all='ignore'):
+        # the same float operations, in the same order, as check_quat_xyzw
+        norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        ok = (np.isfinite(rows[:, _C_CHECKED]).all(axis=1) & (rows[:, _C_THRUST] >= 0.0)
+              & (np.abs(norm - 1.0) <= QUAT_NORM_TOL))
+    ok[0] &= bool(offs[0] > -1)
+    ok[1:] &= offs[1:] > offs[:-1]
+    if not ok.all():
+        for i in np.flatnonzero(~ok).tolist():
+            _check_point(i, offsets_ns[i], offsets_ns[i - 1] if i else -1, rows[i].tolist())
+    return norm
+
+
+def horizon_from_rows(stamp_ns: int, offsets_ns: Sequence[int], rows: np.ndarray,
+                      vehicle: VehicleParams | None = None) -> SetpointHorizon:
+    """SetpointHorizon from a horizon's stamp, offsets [ns] (ints) and (N, 38) rows,
+    validated (:func:`check_setpoint_rows`); rotor speeds through ``vehicle``'s mixer
+    (NaN without one). The Setpoints' vectors are rows of one array per field."""
+    norm = check_setpoint_rows(offsets_ns, rows)
+    n = len(offsets_ns)
+    q = np.empty((n, 4))
+    q[:, 0] = rows[:, 6] / norm
+    q[:, 1] = rows[:, 3] / norm
+    q[:, 2] = rows[:, 4] / norm
+    q[:, 3] = rows[:, 5] / norm
+    if vehicle is None:
+        speeds = np.full((n, 4), np.nan)
+    else:
+        # [T, tau_x, tau_y, tau_z] per point through the mixer one point at a time: a
+        # batched product rounds differently (BLAS kernels), and these speeds feed the
+        # controller, so they stay what the per-point decoder always gave.
+        rsq = vehicle.rotor_speeds_sq_from_wrench
+        w2 = np.array([rsq(w) for w in rows[:, (32, 35, 36, 37)].tolist()]).reshape(n, 4)
+        speeds = np.sqrt(np.maximum(w2, 0.0))
+    ys = rows[:, 23:26].tolist()
+    thrust = rows[:, _C_THRUST].tolist()
+    sps = tuple(
+        Setpoint(flat=TrajectorySample(o * 1e-9, p, v, a, j, sn, y[0], y[1], y[2]),
+                 q_ned_frd_des=qq, omega_frd_des_radps=om, alpha_frd_des_radps2=al,
+                 thrust_n=th, torque_frd_nm=tq, rotor_speeds_radps=ws)
+        for o, p, v, a, j, sn, y, qq, om, al, th, tq, ws in zip(
+            offsets_ns, rows[:, _C_P], rows[:, _C_V], rows[:, _C_A], rows[:, _C_J],
+            rows[:, _C_SNAP], ys, q, rows[:, _C_OMEGA], rows[:, _C_ALPHA], thrust,
+            rows[:, _C_TORQUE], speeds))
+    return SetpointHorizon(int(stamp_ns), tuple(offsets_ns), sps)
+
+
+def check_trajectory_header(frame: str, joint_names: tuple, n_points: int,
+                            frame_prefix: str | None) -> None:
+    """The message-level checks of a setpoint trajectory, in order: frame, joint
+    names, at least one point."""
+    check_frame(frame, FRAME_MAP_NED, frame_prefix, 'header.frame_id')
+    if joint_names != SETPOINT_JOINTS:
+        _reject('names', f'joint_names must be {list(SETPOINT_JOINTS)}, got {list(joint_names)}')
+    if n_points == 0:
+        _reject('size', 'a setpoint trajectory needs at least one point')
 
 
 def trajectory_to_setpoints(msg: MultiDOFJointTrajectory, vehicle: VehicleParams | None = None,
@@ -473,53 +712,19 @@ def trajectory_to_setpoints(msg: MultiDOFJointTrajectory, vehicle: VehicleParams
     """MultiDOFJointTrajectory -> SetpointHorizon (encoding in the module docstring).
     Rotor speeds are recomputed through ``vehicle``'s mixer (NaN without one).
     Raises MessageRejected."""
-    _check_frame(msg.header.frame_id, FRAME_MAP_NED, frame_prefix, 'header.frame_id')
-    if tuple(msg.joint_names) != SETPOINT_JOINTS:
-        _reject('names', f'joint_names must be {list(SETPOINT_JOINTS)}, '
-                f'got {list(msg.joint_names)}')
-    if len(msg.points) == 0:
-        _reject('size', 'a setpoint trajectory needs at least one point')
-    stamp = time_to_ns(msg.header.stamp)
-    offsets, sps = [], []
-    prev = -1
+    check_trajectory_header(msg.header.frame_id, tuple(msg.joint_names), len(msg.points),
+                            frame_prefix)
+    offsets, rows = [], []
     for i, pt in enumerate(msg.points):
-        if len(pt.transforms) != 2 or len(pt.velocities) != 2 or len(pt.accelerations) != 2:
-            _reject('size', f'point {i}: transforms, velocities and accelerations must have 2 '
-                    f'entries (joints {list(SETPOINT_JOINTS)}), got {len(pt.transforms)}, '
-                    f'{len(pt.velocities)}, {len(pt.accelerations)}')
-        off = duration_to_ns(pt.time_from_start)
-        if off <= prev:
-            _reject('time', f'point {i}: time_from_start must be >= 0 and strictly increasing')
-        prev = off
-        offsets.append(off)
-        sps.append(_point_setpoint(pt, off, vehicle, i))
-    return SetpointHorizon(stamp, tuple(offsets), tuple(sps))
-
-
-def _point_setpoint(pt, offset_ns, vehicle, i) -> Setpoint:
-    t0, t1 = pt.transforms
-    v0, v1 = pt.velocities
-    a0, a1 = pt.accelerations
-    w = f'point {i}'
-    yaw = _xyz(v1.angular, f'{w} yaw (velocities[1].angular)')
-    thrust = _xyz(a1.linear, f'{w} thrust (accelerations[1].linear)')
-    if thrust[0] < 0.0:
-        _reject('range', f'{w}: thrust must be >= 0 N, got {thrust[0]}')
-    torque = _xyz(a1.angular, f'{w} torque (accelerations[1].angular)')
-    flat = TrajectorySample(
-        t_s=offset_ns * 1e-9, p_ned_m=_xyz(t0.translation, f'{w} position'),
-        v_ned_mps=_xyz(v0.linear, f'{w} velocity'), a_ned_mps2=_xyz(a0.linear, f'{w} acceleration'),
-        j_ned_mps3=_xyz(t1.translation, f'{w} jerk'), s_ned_mps4=_xyz(v1.linear, f'{w} snap'),
-        yaw_rad=float(yaw[0]), yaw_rate_radps=float(yaw[1]), yaw_acc_radps2=float(yaw[2]))
-    if vehicle is None:
-        speeds = np.full(4, np.nan)
-    else:
-        w2 = vehicle.rotor_speeds_sq_from_wrench([thrust[0], *torque])
-        speeds = np.sqrt(np.maximum(w2, 0.0))
-    return Setpoint(flat=flat, q_ned_frd_des=_quat(t0.rotation, f'{w} attitude'),
-                    omega_frd_des_radps=_xyz(v0.angular, f'{w} body rates'),
-                    alpha_frd_des_radps2=_xyz(a0.angular, f'{w} angular acceleration'),
-                    thrust_n=float(thrust[0]), torque_frd_nm=torque, rotor_speeds_radps=speeds)
+        sizes = (len(pt.transforms), len(pt.velocities), len(pt.accelerations))
+        if sizes != (2, 2, 2):
+            # the points before it are checked first (their rejections come first)
+            check_setpoint_rows(offsets, np.array(rows, dtype=float).reshape(-1, SETPOINT_ROW_LEN))
+            reject_point_sizes(i, *sizes)
+        offsets.append(duration_to_ns(pt.time_from_start))
+        rows.append(_point_row(pt))
+    return horizon_from_rows(time_to_ns(msg.header.stamp), offsets,
+                             np.array(rows, dtype=float), vehicle)
 
 
 # ---------------------------------------------------------------------------
@@ -558,12 +763,22 @@ def imu_message(stamp_ns: int, omega_frd_radps, specific_force_frd_mps2, frame_p
     return msg
 
 
+def imu_values_to_reading(stamp_ns: int, angular_velocity, linear_acceleration) -> ImuReading:
+    """ImuReading (FRD) from an Imu's stamp and FLU angular_velocity / linear_acceleration
+    floats (3 each). Raises MessageRejected('non_finite')."""
+    wx, wy, wz = angular_velocity
+    ax, ay, az = linear_acceleration
+    check_xyz(wx, wy, wz, 'angular_velocity')
+    check_xyz(ax, ay, az, 'linear_acceleration')
+    return ImuReading(stamp_ns, frames.flu_to_frd((wx, wy, wz)), frames.flu_to_frd((ax, ay, az)))
+
+
 def imu_to_frd(msg: Imu, frame_prefix: str | None = None) -> ImuReading:
     """sensor_msgs/Imu (FLU base_link) -> ImuReading (FRD). Raises MessageRejected."""
-    _check_frame(msg.header.frame_id, FRAME_BASE_LINK, frame_prefix, 'header.frame_id')
-    return ImuReading(time_to_ns(msg.header.stamp),
-                      frames.flu_to_frd(_xyz(msg.angular_velocity, 'angular_velocity')),
-                      frames.flu_to_frd(_xyz(msg.linear_acceleration, 'linear_acceleration')))
+    check_frame(msg.header.frame_id, FRAME_BASE_LINK, frame_prefix, 'header.frame_id')
+    av, la = msg.angular_velocity, msg.linear_acceleration
+    return imu_values_to_reading(time_to_ns(msg.header.stamp), (av.x, av.y, av.z),
+                                 (la.x, la.y, la.z))
 
 
 def navsat_fix_message(stamp_ns: int, point: GeoPoint, frame_prefix: str = '',
