@@ -1,17 +1,26 @@
 """6-DoF dynamics (quad_sim.dynamics): invariants, analytic solutions, an independent
-scipy reference, RotorPy's model, ground contact, the batched stepper. ~10 s."""
+scipy reference, RotorPy's model, ground contact, the batched stepper, compiled and
+interpreted kernels. ~15 s."""
 import dataclasses
+import importlib.util
+import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
 
 from quad_core.constants import GRAVITY_MPS2
 from quad_core.frames import quat_derivative, quat_to_dcm
+from quad_core.jit import JIT_ENABLED
 from quad_core.types import MotorCommand, VehicleState
 from quad_core.vehicle import load_vehicle
 from quad_sim.dynamics import (STATE_SIZE, BatchDynamics, ContactInfo, DynamicsConfig,
@@ -517,7 +526,8 @@ def test_batch_matches_scalar():
         Xb = batch.step(Xb, U, 1e-3)
         xs = [d.step_flat(x, U[i].tolist(), 1e-3) for i, (d, x) in enumerate(zip(singles, xs))]
     Xs = np.array(xs)
-    np.testing.assert_allclose(Xb, Xs, rtol=1e-12, atol=1e-12)
+    # One step kernel for both (quad_sim._kernels): equal bit for bit.
+    np.testing.assert_array_equal(Xb, Xs)
     assert batch.crashed.tolist() == [d.crashed for d in singles]
     assert batch.in_contact.tolist() == [d.last_contact.in_contact for d in singles]
     assert batch.in_contact.any() and not batch.in_contact.all()
@@ -582,3 +592,138 @@ def test_input_validation():
         DynamicsConfig(crash_speed_mps=-1.0)
     with pytest.raises(ValueError):
         DynamicsConfig(ground=1)
+
+
+# ---------------------------------------------------------------------------
+# compiled and interpreted kernels (quad_sim._kernels through quad_core.jit)
+# ---------------------------------------------------------------------------
+
+def _kernel_modules():
+    """(compiled quad_sim._kernels, the same source loaded again with the shim's njit
+    as the identity, i.e. run by CPython as with QUAD_FLIGHT_NO_JIT=1)."""
+    import quad_core.jit as jit
+    import quad_sim._kernels as compiled
+    spec = importlib.util.spec_from_file_location('_kernels_interpreted', compiled.__file__)
+    interpreted = importlib.util.module_from_spec(spec)
+    with mock.patch.object(jit, 'njit', lambda fn=None, **kw: fn if fn is not None else (lambda f: f)):
+        spec.loader.exec_module(interpreted)
+    return compiled, interpreted
+
+
+_KERNEL_CONFIGS = [DynamicsConfig(), NO_AERO, DynamicsConfig(motor_lag=False),
+                   DynamicsConfig(rotor_drag=False, ground=False),
+                   DynamicsConfig(body_drag=False, crash_speed_mps=0.5),
+                   DynamicsConfig(crash_speed_mps=100.0, crash_tilt_rad=math.pi)]  # no crash
+_f = dict(allow_nan=False, allow_infinity=False)
+
+
+def _vec(n, lo, hi):
+    return st.lists(st.floats(lo, hi, **_f), min_size=n, max_size=n)
+
+
+@pytest.mark.skipif(not JIT_ENABLED,
+                    reason='numba missing or QUAD_FLIGHT_NO_JIT set: nothing compiled to compare')
+@settings(max_examples=150, deadline=None)
+@given(st.sampled_from([CF, X500]), st.integers(0, len(_KERNEL_CONFIGS) - 1),
+       st.floats(-1.0, 0.02, **_f), _vec(3, -4, 4), _vec(4, -1, 1), _vec(3, -8, 8),
+       _vec(4, 0.0, 1.4), _vec(4, -0.1, 1.6), _vec(9, -6, 6), st.floats(1e-4, 2e-2, **_f))
+# every contact outcome at least once: rest, crash, gentle (levelling) touchdown
+@example(CF, 0, 0.0, [0.0] * 3, [0.0] * 4, [0.0] * 3, [0.5] * 4, [0.5] * 4, [1.0] * 9, 1e-3)
+@example(CF, 0, -1e-3, [0.0, 0.0, 3.0], [0.0] * 4, [0.0] * 3, [0.0] * 4, [0.0] * 4, [0.0] * 9,
+         1e-3)
+@example(X500, 5, -1e-4, [0.2, 0.0, 0.5], [0.1, 0.1, 0.0, 0.3], [0.5] * 3, [0.5] * 4,
+         [0.5] * 4, [0.0] * 9, 1e-3)
+def test_compiled_and_interpreted_kernels_agree(veh, cfg_i, z, v, qv, omega, w, u, wind, dt):
+    """Random states (airborne, on, above and below the ground), commands, winds and
+    steps: the compiled kernels and the same code run by CPython agree to 1e-12
+    (they are bit-identical here; the tolerance leaves room for another libm), with
+    the same contact outcome; BatchDynamics' loop and QuadDynamics' entry alike."""
+    from quad_sim.dynamics import _model_constants
+    K, I = _kernel_modules()
+    cfg = _KERNEL_CONFIGS[cfg_i]
+    C = _model_constants(veh, cfg)
+    wh = veh.hover_rotor_speed_radps
+    q = np.array(qv) + [1.5, 0.0, 0.0, 0.0]
+    q /= np.linalg.norm(q)
+    s = [0.3, -0.2, z] + v + q.tolist() + omega + [wh * x for x in w]
+    c = [wh * x for x in u]
+    tol = dict(rtol=1e-12, atol=1e-12)
+    for _ in range(3):                       # a few steps: flight, rest, touchdown
+        info_k, info_i = np.zeros(2), [0.0, 0.0]
+        code_k, n_k = K.step_tuple(C, tuple(s), tuple(c), dt, np.array(wind), info_k)
+        n_i = [0.0] * STATE_SIZE
+        code_i = I.step(C.tolist(), s, c, dt, wind, n_i, info_i)
+        assert code_k == code_i
+        np.testing.assert_allclose(n_k, n_i, **tol)
+        if code_k >= K.TOUCHDOWN:
+            np.testing.assert_allclose(info_k, info_i, **tol)
+        X = np.array([s, s])
+        out, codes = np.empty_like(X), np.zeros(2, dtype=np.int64)
+        K.step_batch(C, X, np.array([c, c]), dt, np.array(wind), out, codes, np.zeros((2, 2)))
+        assert codes.tolist() == [code_i, code_i]
+        np.testing.assert_allclose(out, [n_i, n_i], **tol)
+        np.testing.assert_allclose(K.specific_force(C, tuple(s), tuple(c), *wind[:3]),
+                                   I.specific_force(C.tolist(), s, c, *wind[:3]), **tol)
+        d_k, d_i = np.empty(STATE_SIZE), [0.0] * STATE_SIZE
+        K.derivative(C, tuple(s), tuple(c), *wind[:3], d_k)
+        I.derivative(C.tolist(), s, c, *wind[:3], d_i)
+        np.testing.assert_allclose(d_k, d_i, **tol)
+        s = n_i
+
+
+_FLIGHT_SCRIPT = """
+import dataclasses, json, sys
+import numpy as np
+from quad_core.jit import JIT_ENABLED
+from quad_core.vehicle import load_vehicle
+from quad_sim.dynamics import BatchDynamics, DynamicsConfig, QuadDynamics
+from quad_sim.wind import GustConfig
+veh = load_vehicle('crazyflie')
+cfg = DynamicsConfig(wind_ned_mps=(1.0, 2.0, 0.0), gust=GustConfig(seed=7))
+wh = veh.hover_rotor_speed_radps
+rng = np.random.default_rng(5)
+d, b = QuadDynamics(veh, cfg), BatchDynamics(veh, cfg)
+x = [0.0, 0.0, -0.3, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0] + [wh] * 4
+X = np.array([x, x])
+contacts = []
+for k in range(1500):
+    if k % 10 == 0:
+        c = (wh * rng.uniform(0.3, 1.3, 4)).tolist()
+    x = d.step_flat(x, c, 1e-3)
+    X = b.step(X, [c, c], 1e-3)
+    contacts.append(list(dataclasses.astuple(d.last_contact)) + b.in_contact.tolist())
+sf = list(d.specific_force_flat(x, c))
+json.dump({'jit': JIT_ENABLED, 'x': x, 'X': X.tolist(), 'sf': sf, 'contacts': contacts,
+           'crashed': d.crashed}, sys.stdout)
+"""
+
+
+def test_no_jit_switch_gives_the_same_flight():
+    """QUAD_FLIGHT_NO_JIT=1 (the shim's switch, in a fresh process) flies the same
+    1.5 s with gusts, take-offs and touchdowns as this process, to 1e-12."""
+    root = str(Path(__file__).resolve().parents[1])
+    runs = {}
+    for flag in ('0', '1'):
+        env = dict(os.environ, QUAD_FLIGHT_NO_JIT=flag, PYTHONPATH=root)
+        r = subprocess.run([sys.executable, '-c', _FLIGHT_SCRIPT], env=env, cwd=root,
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        runs[flag] = json.loads(r.stdout)
+    a, b = runs['0'], runs['1']
+    assert not b['jit']
+    assert a['contacts'] == b['contacts'] and a['crashed'] == b['crashed']
+    assert any(c[1] for c in a['contacts'])                 # touchdowns
+    assert any(c[0] for c in a['contacts']) and not all(c[0] for c in a['contacts'])
+    for key in ('x', 'X', 'sf'):
+        np.testing.assert_allclose(a[key], b[key], rtol=1e-12, atol=1e-12)
+
+
+def test_importing_dynamics_does_not_import_numba():
+    """The kernels (and numba) load on the first QuadDynamics / BatchDynamics, so
+    processes that only read DynamicsConfig start fast."""
+    root = str(Path(__file__).resolve().parents[1])
+    code = ('import sys, quad_sim.dynamics as d; assert "numba" not in sys.modules; '
+            'd.DynamicsConfig(); print("ok")')
+    r = subprocess.run([sys.executable, '-c', code], cwd=root, capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=root), timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == 'ok', r.stderr
