@@ -91,7 +91,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
@@ -121,7 +121,7 @@ __all__ = [
     'check_odometry_values', 'odometry_ned_values_to_state', 'odometry_enu_values_to_state',
     'rotor_order', 'motor_speeds_from_values', 'imu_values_to_reading', 'SETPOINT_ROW_LEN',
     'setpoint_offsets', 'setpoints_to_rows', 'check_trajectory_header', 'reject_point_sizes',
-    'check_setpoint_rows', 'horizon_from_rows',
+    'check_setpoint_rows', 'horizon_from_rows', 'HorizonSetpoints',
 ]
 
 #: Rejection kinds (MessageRejected.kind).
@@ -543,24 +543,28 @@ def setpoint_offsets(setpoints: Sequence[Setpoint], offsets_ns: Sequence[int] | 
     return out
 
 
+def _stack3(vectors, n: int) -> np.ndarray:
+    return np.array(vectors, dtype=float).reshape(n, 3)
+
+
 def setpoints_to_rows(setpoints: Sequence[Setpoint]) -> np.ndarray:
     """(N, 38) float rows of the horizon points (encoding in the module docstring)."""
     n = len(setpoints)
     flats = [sp.flat for sp in setpoints]
     r = np.zeros((n, SETPOINT_ROW_LEN))
-    r[:, _C_P] = [f.p_ned_m for f in flats]
+    r[:, _C_P] = _stack3([f.p_ned_m for f in flats], n)
     q = np.array([sp.q_ned_frd_des for sp in setpoints], dtype=float).reshape(n, 4)
     r[:, _C_Q] = q[:, (1, 2, 3, 0)]                  # [w, x, y, z] -> message x, y, z, w
-    r[:, _C_J] = [f.j_ned_mps3 for f in flats]
+    r[:, _C_J] = _stack3([f.j_ned_mps3 for f in flats], n)
     r[:, 13] = 1.0                                   # transforms[1].rotation = identity
-    r[:, _C_V] = [f.v_ned_mps for f in flats]
-    r[:, _C_OMEGA] = [sp.omega_frd_des_radps for sp in setpoints]
-    r[:, _C_SNAP] = [f.s_ned_mps4 for f in flats]
+    r[:, _C_V] = _stack3([f.v_ned_mps for f in flats], n)
+    r[:, _C_OMEGA] = _stack3([sp.omega_frd_des_radps for sp in setpoints], n)
+    r[:, _C_SNAP] = _stack3([f.s_ned_mps4 for f in flats], n)
     r[:, _C_YAW:_C_YAW + 3] = [(f.yaw_rad, f.yaw_rate_radps, f.yaw_acc_radps2) for f in flats]
-    r[:, _C_A] = [f.a_ned_mps2 for f in flats]
-    r[:, _C_ALPHA] = [sp.alpha_frd_des_radps2 for sp in setpoints]
+    r[:, _C_A] = _stack3([f.a_ned_mps2 for f in flats], n)
+    r[:, _C_ALPHA] = _stack3([sp.alpha_frd_des_radps2 for sp in setpoints], n)
     r[:, _C_THRUST] = [sp.thrust_n for sp in setpoints]
-    r[:, _C_TORQUE] = [sp.torque_frd_nm for sp in setpoints]
+    r[:, _C_TORQUE] = _stack3([sp.torque_frd_nm for sp in setpoints], n)
     return r
 
 
@@ -662,38 +666,64 @@ def check_setpoint_rows(offsets_ns: Sequence[int], rows: np.ndarray) -> np.ndarr
     return norm
 
 
+class HorizonSetpoints(Sequence):
+    """The Setpoints of a decoded horizon (a read-only sequence), each made from its
+    row when first asked for: a controller reads a 250-point horizon a point per
+    control step, and the half that the next horizon overlaps never. The Setpoints are
+    those the row-by-row decoder gives (the vectors are views of the horizon's arrays)."""
+
+    __slots__ = ('_offsets', '_rows', '_q', '_vehicle', '_items')
+
+    def __init__(self, offsets_ns: Sequence[int], rows: np.ndarray, q_ned_frd: np.ndarray,
+                 vehicle: VehicleParams | None):
+        self._offsets, self._rows, self._q, self._vehicle = offsets_ns, rows, q_ned_frd, vehicle
+        self._items = [None] * len(offsets_ns)
+
+    def __len__(self):
+        return len(self._items)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return tuple(self[k] for k in range(*i.indices(len(self._items))))
+        sp = self._items[i]                 # IndexError, negative indices as a list
+        if sp is None:
+            sp = self._items[i] = self._make(i % len(self._items))
+        return sp
+
+    def __iter__(self):
+        for i in range(len(self._items)):
+            yield self[i]
+
+    def _make(self, i: int) -> Setpoint:
+        r = self._rows
+        y0, y1, y2 = r[i, 23:26].tolist()
+        if self._vehicle is None:
+            speeds = np.full(4, np.nan)
+        else:
+            # [T, tau_x, tau_y, tau_z] through the mixer per point: a batched product
+            # rounds differently (BLAS), and these speeds feed the controller
+            w2 = self._vehicle.rotor_speeds_sq_from_wrench(r[i, (32, 35, 36, 37)].tolist())
+            speeds = np.sqrt(np.maximum(w2, 0.0))
+        flat = TrajectorySample(self._offsets[i] * 1e-9, r[i, _C_P], r[i, _C_V], r[i, _C_A],
+                                r[i, _C_J], r[i, _C_SNAP], y0, y1, y2)
+        return Setpoint(flat=flat, q_ned_frd_des=self._q[i], omega_frd_des_radps=r[i, _C_OMEGA],
+                        alpha_frd_des_radps2=r[i, _C_ALPHA], thrust_n=float(r[i, _C_THRUST]),
+                        torque_frd_nm=r[i, _C_TORQUE], rotor_speeds_radps=speeds)
+
+
 def horizon_from_rows(stamp_ns: int, offsets_ns: Sequence[int], rows: np.ndarray,
                       vehicle: VehicleParams | None = None) -> SetpointHorizon:
     """SetpointHorizon from a horizon's stamp, offsets [ns] (ints) and (N, 38) rows,
     validated (:func:`check_setpoint_rows`); rotor speeds through ``vehicle``'s mixer
-    (NaN without one). The Setpoints' vectors are rows of one array per field."""
+    (NaN without one). Its setpoints are a :class:`HorizonSetpoints`."""
     norm = check_setpoint_rows(offsets_ns, rows)
-    n = len(offsets_ns)
-    q = np.empty((n, 4))
-    q[:, 0] = rows[:, 6] / norm
+    q = np.empty((len(offsets_ns), 4))
+    q[:, 0] = rows[:, 6] / norm         # message x, y, z, w -> [w, x, y, z], normalised
     q[:, 1] = rows[:, 3] / norm
     q[:, 2] = rows[:, 4] / norm
     q[:, 3] = rows[:, 5] / norm
-    if vehicle is None:
-        speeds = np.full((n, 4), np.nan)
-    else:
-        # [T, tau_x, tau_y, tau_z] per point through the mixer one point at a time: a
-        # batched product rounds differently (BLAS kernels), and these speeds feed the
-        # controller, so they stay what the per-point decoder always gave.
-        rsq = vehicle.rotor_speeds_sq_from_wrench
-        w2 = np.array([rsq(w) for w in rows[:, (32, 35, 36, 37)].tolist()]).reshape(n, 4)
-        speeds = np.sqrt(np.maximum(w2, 0.0))
-    ys = rows[:, 23:26].tolist()
-    thrust = rows[:, _C_THRUST].tolist()
-    sps = tuple(
-        Setpoint(flat=TrajectorySample(o * 1e-9, p, v, a, j, sn, y[0], y[1], y[2]),
-                 q_ned_frd_des=qq, omega_frd_des_radps=om, alpha_frd_des_radps2=al,
-                 thrust_n=th, torque_frd_nm=tq, rotor_speeds_radps=ws)
-        for o, p, v, a, j, sn, y, qq, om, al, th, tq, ws in zip(
-            offsets_ns, rows[:, _C_P], rows[:, _C_V], rows[:, _C_A], rows[:, _C_J],
-            rows[:, _C_SNAP], ys, q, rows[:, _C_OMEGA], rows[:, _C_ALPHA], thrust,
-            rows[:, _C_TORQUE], speeds))
-    return SetpointHorizon(int(stamp_ns), tuple(offsets_ns), sps)
+    offsets = tuple(offsets_ns)
+    return SetpointHorizon(int(stamp_ns), offsets, HorizonSetpoints(offsets, rows, q, vehicle))
 
 
 def check_trajectory_header(frame: str, joint_names: tuple, n_points: int,

@@ -684,3 +684,17 @@ def test_big_endian_payloads_decode_like_little_endian():
     t2, s2 = cdr.decode_odometry_ned(be)
     assert t1 == t2 == 5_000_000_123
     _same_state(s1, s2)
+
+
+def test_decoded_horizon_is_a_lazy_read_only_sequence():
+    sps = _setpoints(5, 4)
+    h = cdr.decode_trajectory(cdr.setpoints_to_trajectory_bytes(sps, 0, [0, 1, 2, 3, 4]),
+                              VEHICLE)
+    s = h.setpoints
+    assert len(s) == len(h) == 5 and isinstance(s, conv.HorizonSetpoints)
+    assert s[-1] is s[4] is h[4]                     # made once
+    assert s[1:3] == (s[1], s[2]) and list(s) == [s[i] for i in range(5)]
+    with pytest.raises(IndexError):
+        s[5]
+    with pytest.raises(TypeError):
+        s[0] = sps[0]
