@@ -3,10 +3,17 @@
 Measures, best/median/max of interleaved repeats on this machine:
   * quad_planner.flatness.flat_to_setpoint without and with rotor drag,
     against its batch form flat_to_setpoints over a 250-point horizon;
-  * quad_control.se3.SE3Controller.update;
+  * quad_control.se3.SE3Controller.update (the compiled kernel
+    quad_control._kernels.update behind it), alone, with last_output read
+    (ControlOutput built), and the kernel call alone (what the wrapper adds);
+    quad_control.allocation.allocate;
   * quad_sim.dynamics.QuadDynamics.step (the dataclass boundary) and step_flat.
 Baseline in the same run: one SE3Controller.update, so each row is also a ratio
 to it (what the 500 Hz loop pays per control period).
+
+--baseline-rev REV also times SE3Controller.update of git revision REV (its
+quad_control package, imported under another name) in the same run, e.g. the
+commit before a controller change: before / after on the same inputs and load.
 
 Run: .venv/bin/python bench/bench_cores.py   (writes bench/results/cores.json and
 the 'cores' section of BENCHMARKS.md)
@@ -14,8 +21,12 @@ the 'cores' section of BENCHMARKS.md)
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
+import re
+import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -24,12 +35,36 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import (command_line, machine_info, md_table, section_header,  # noqa: E402
                     summarize, update_section, write_json)
 
+from quad_control import _kernels  # noqa: E402
+from quad_control.allocation import allocate  # noqa: E402
 from quad_control.se3 import SE3Controller  # noqa: E402
 from quad_core.types import MotorCommand, VehicleState  # noqa: E402
 from quad_core.vehicle import load_vehicle  # noqa: E402
 from quad_planner.flatness import flat_to_setpoint, flat_to_setpoints  # noqa: E402
 from quad_planner.trajectories import Figure8  # noqa: E402
 from quad_sim.dynamics import DynamicsConfig, QuadDynamics, state_to_array  # noqa: E402
+
+
+def controller_at(rev: str):
+    """SE3Controller class of git revision ``rev``: its quad_control/*.py (not the ROS
+    node) copied to a temporary package quad_control_rev, imports renamed."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+    def git(*args):
+        return subprocess.run(['git', *args], cwd=root, check=True, capture_output=True,
+                              text=True).stdout
+
+    pkg = os.path.join(tempfile.mkdtemp(prefix='bench_cores_'), 'quad_control_rev')
+    os.makedirs(pkg)
+    for path in git('ls-tree', '--name-only', rev, 'quad_control/').split():
+        name = os.path.basename(path)
+        if not name.endswith('.py') or name == 'node.py':
+            continue
+        src = re.sub(r'\bquad_control\b', 'quad_control_rev', git('show', f'{rev}:{path}'))
+        with open(os.path.join(pkg, name), 'w', encoding='utf-8') as f:
+            f.write(src)
+    sys.path.insert(0, os.path.dirname(pkg))
+    return importlib.import_module('quad_control_rev.se3').SE3Controller
 
 
 def per_call_us(fn, n_calls: int) -> float:
@@ -42,6 +77,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--repeats', type=int, default=7)
     ap.add_argument('--no-md', action='store_true', help='do not update BENCHMARKS.md')
+    ap.add_argument('--baseline-rev', metavar='REV',
+                    help='also time SE3Controller.update of this git revision, in the same run')
     a = ap.parse_args(argv)
 
     cf = load_vehicle('crazyflie')
@@ -57,9 +94,29 @@ def main(argv=None) -> int:
     flat = list(state_to_array(st))
     n = len(samples)
 
-    def ctrl_loop():
-        for k, sp in enumerate(sps):
-            ctrl.update(k * 0.002, st, sp)
+    def ctrl_loop_of(c, read_output=False):
+        def loop():
+            for k, sp in enumerate(sps):
+                c.update(k * 0.002, st, sp)
+                if read_output:
+                    c.last_output
+        return loop
+
+    ctrl_loop = ctrl_loop_of(ctrl)
+    # The kernel alone, on the same inputs (its own memory, so the controller's
+    # integrator and counters are not disturbed).
+    c_k = SE3Controller(cf)
+    k_raw = [(st.p_ned_m, st.v_frd_mps, st.q_ned_frd, st.omega_frd_radps,
+              st.rotor_speeds_radps, sp.flat.p_ned_m, sp.flat.v_ned_mps, sp.flat.a_ned_mps2,
+              sp.q_ned_frd_des, sp.omega_frd_des_radps, sp.alpha_frd_des_radps2,
+              sp.rotor_speeds_radps, sp.thrust_n) for sp in sps]
+    k_out = np.empty(_kernels.N_OUT)
+
+    def kernel_loop():
+        for k, r in enumerate(k_raw):
+            _kernels.update(k * 0.002, r[12], *r[:12], *c_k._kargs, k_out)
+
+    wrenches = [np.array([sp.thrust_n, *sp.torque_frd_nm]) for sp in sps]
 
     def dyn_loop():
         s = st
@@ -74,6 +131,9 @@ def main(argv=None) -> int:
 
     cases = {
         'SE3Controller.update (baseline)': ctrl_loop,
+        'SE3Controller.update + last_output': ctrl_loop_of(SE3Controller(cf), True),
+        'quad_control._kernels.update (the kernel call alone)': kernel_loop,
+        'allocation.allocate': lambda: [allocate(cf, W) for W in wrenches],
         'flat_to_setpoint, no drag': lambda: [flat_to_setpoint(s, cf) for s in samples],
         'flat_to_setpoint, rotor drag': lambda: [flat_to_setpoint(s, cf, True) for s in samples],
         'flat_to_setpoints (250-point batch), rotor drag, per point':
@@ -81,6 +141,11 @@ def main(argv=None) -> int:
         'QuadDynamics.step (1 ms RK4)': dyn_loop,
         'QuadDynamics.step_flat (1 ms RK4)': dyn_flat_loop,
     }
+    if a.baseline_rev:
+        old = controller_at(a.baseline_rev)
+        cases[f'SE3Controller.update at {a.baseline_rev}'] = ctrl_loop_of(old(cf))
+        cases[f'SE3Controller.update + last_output at {a.baseline_rev}'] = \
+            ctrl_loop_of(old(cf), True)
     runs = {k: [] for k in cases}
     for _ in range(a.repeats):          # interleaved, so load hits every case alike
         for k, fn in cases.items():

@@ -22,6 +22,10 @@ wrench is linear in squared speeds, so every step is a 1-D line search on a box)
 The result is always finite and inside the speed limits: negative squared speeds
 (which the unconstrained inverse gives for aggressive torques) never reach sqrt;
 they are clipped and counted in :class:`AllocationCounters`.
+
+The arithmetic is :func:`quad_control._kernels._allocate` (compiled with numba,
+plain Python without it), the same function the controller's update kernel calls,
+so :class:`quad_control.se3.SE3Controller` and :func:`allocate` agree bit for bit.
 """
 from __future__ import annotations
 
