@@ -10,7 +10,10 @@ motor lag, ground, constant wind):
     (3-vectors, np.cross, a rotation matrix per stage) and, if RotorPy is
     installed (pip install rotorpy, the 'bench' extra), RotorPy's
     Multirotor.step (scipy solve_ivp RK45 per step);
-  * BatchDynamics throughput [vehicle-steps/s] at N = 1, 64, 1024.
+  * BatchDynamics throughput [vehicle-steps/s] at N = 1, 64, 1024;
+  * whether the kernels run compiled (numba, quad_core.jit) and what the first step
+    costs in a fresh process (numba import + loading the cached machine code;
+    every case is warmed up before timing, so no compilation is timed).
 Writes bench/results/dynamics.json, prints a table and regenerates the 'dynamics'
 section of BENCHMARKS.md (bench/common.py).
 
@@ -22,6 +25,7 @@ import argparse
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -40,6 +44,34 @@ from quad_sim.dynamics import (BatchDynamics, DynamicsConfig, QuadDynamics,  # n
                                state_to_array)
 
 DT = 1e-3
+
+_FIRST_STEP = """
+import time
+t0 = time.perf_counter()
+from quad_core.vehicle import load_vehicle
+from quad_sim.dynamics import QuadDynamics
+veh = load_vehicle('crazyflie')
+t1 = time.perf_counter()
+d = QuadDynamics(veh)
+wh = veh.hover_rotor_speed_radps
+d.step_flat([0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0] + [wh] * 4,
+            [wh] * 4, 1e-3)
+t2 = time.perf_counter()
+print(t1 - t0, t2 - t1)
+"""
+
+
+def first_step_cost(repeats=3):
+    """Fresh processes: [s] to import quad_sim.dynamics, and from there to the end of
+    the first step (the kernels and numba load on the first QuadDynamics); min of
+    repeats (run after this script has compiled, so the on-disk cache is warm)."""
+    root = str(Path(__file__).resolve().parents[1])
+    runs = []
+    for _ in range(repeats):
+        r = subprocess.run([sys.executable, '-c', _FIRST_STEP], capture_output=True, text=True,
+                           cwd=root, env=dict(os.environ, PYTHONPATH=root), check=True)
+        runs.append([float(v) for v in r.stdout.split()])
+    return {'import_s': min(r[0] for r in runs), 'first_step_s': min(r[1] for r in runs)}
 
 
 def timed(cases, repeats):
@@ -199,6 +231,7 @@ def main(argv=None):
         v['ratio_to_step'] = v['min_us'] / base
 
     rng = np.random.default_rng(0)
+    BatchDynamics(veh, cfg).step(np.tile(state_to_array(s0), (2, 1)), np.full((2, 4), wh), DT)
     for N in (1, 64, 1024):
         b = BatchDynamics(veh, cfg)
         X = np.tile(state_to_array(s0), (N, 1))
@@ -218,6 +251,13 @@ def main(argv=None):
             'step_max_us': t['max_us'],
             'vehicle_steps_per_s_median': N / (t['median_us'] * 1e-6),
             'vehicle_steps_per_s_best': N / (t['min_us'] * 1e-6)}
+    from quad_core.jit import JIT_ENABLED
+    try:
+        import numba
+        numba_version = numba.__version__
+    except ImportError:
+        numba_version = 'not installed'
+    results['jit'] = {'enabled': JIT_ENABLED, 'numba': numba_version, **first_step_cost()}
     flat_us = sc['QuadDynamics.step_flat']['median_us']
     results['scalar_vehicle_steps_per_s_step_flat'] = 1e6 / flat_us
     results['machine']['load_average_1min'] = os.getloadavg()[0]
@@ -241,6 +281,9 @@ def main(argv=None):
     f = sc['QuadDynamics.step_flat']
     print(f"{'scalar step_flat':>16s} {f['min_us']:12.1f} {f['median_us']:9.1f} "
           f"{1e6 / f['min_us']:21.3g} {1e6 / f['median_us']:9.3g}")
+    j = results['jit']
+    print(f"kernels compiled: {j['enabled']} (numba {j['numba']}); fresh process: import "
+          f"{j['import_s']:.2f} s, first step {j['first_step_s']:.2f} s (cached machine code)")
     print(f"machine load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cpus")
     if not a.no_md:
         update_section('dynamics', render_markdown(results))
@@ -265,6 +308,16 @@ def render_markdown(results: dict) -> str:
     lines += ['', 'The naive numpy baseline integrates the same model: it agrees with '
               f"step_flat to {results['naive_vs_ours_max_abs_diff_200_steps']:.1e} after "
               '200 steps.', '']
+    j = results.get('jit')
+    if j:
+        how = (f"compiled (numba {j['numba']}, quad_core.jit; every case warmed up first, "
+               'so no compilation is timed)' if j['enabled'] else
+               'interpreted (numba missing or QUAD_FLIGHT_NO_JIT set)')
+        lines += [f"Kernels (quad_sim._kernels): {how}. A fresh process imports "
+                  f"quad_sim.dynamics in {j['import_s']:.2f} s and needs {j['first_step_s']:.2f} s "
+                  'more for its first step (numba import and loading the cached machine code; '
+                  'the first process after an install or a kernel change also compiles, a '
+                  'few seconds once).', '']
     rows = [[N, f"{v['step_min_us']:.1f}", f"{v['step_median_us']:.1f}",
              f"{v['step_max_us']:.1f}", f"{v['vehicle_steps_per_s_best']:.3g}",
              f"{v['vehicle_steps_per_s_median']:.3g}"] for N, v in results['batch'].items()]
