@@ -366,7 +366,13 @@ def step_batch(C, X, U, dt, wind, out, codes, info):
     """:func:`step` for every row i of the (N, 17) states X with the (N, 4) commands
     U (one shared clock, so one wind); new states in out, codes (N,), info (N, 2)."""
     for i in range(len(X)):
-        codes[i] = step(C, X[i], U[i], dt, wind, out[i], info[i])
+        x = X[i]
+        u = U[i]
+        # As tuples: the specialisation of step that QuadDynamics compiles too (a
+        # second one, for array rows, would double the compile time).
+        s = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11],
+             x[12], x[13], x[14], x[15], x[16])
+        codes[i] = step(C, s, (u[0], u[1], u[2], u[3]), dt, wind, out[i], info[i])
 
 
 @njit
