@@ -37,6 +37,10 @@ The integrator is reset when the setpoint position jumps by more than
 ``integral_reset_jump_m`` between two steps and when the odometry time goes
 backwards (a sim restart). Non-finite odometry or setpoints are rejected (counted,
 throttled warning) and never reach the controller; rejected odometry gets no answer.
+
+odom_ned and setpoint are taken raw and decoded from their CDR bytes, motor_speeds is
+published as bytes (quad_ros.cdr: the typed path's values, validation and bytes). A
+decoded horizon makes its Setpoints when first used (conversions.HorizonSetpoints).
 """
 from __future__ import annotations
 
@@ -59,7 +63,7 @@ from quad_core.vehicle import VehicleParams, load_vehicle
 from quad_control.gains import RANGES, VECTOR_GAINS, SE3Gains, default_gains
 from quad_control.se3 import SE3Controller
 from quad_planner.flatness import flat_to_setpoint
-from quad_ros import common, conversions, qos
+from quad_ros import cdr, common, conversions, qos
 from quad_ros.timeline import Stamp, StampTimeline
 
 __all__ = ['Horizon', 'HorizonStore', 'interpolate_setpoint', 'hold_setpoint',
@@ -205,7 +209,9 @@ class HorizonStore:
                 f'state at t = {now_ns / 1e9:.3f} s (it ends before it or starts more than '
                 f'{self._max_lead_ns / 1e9:g} s after it)')
         self._seq += 1
-        h = Horizon(tuple(int(t) for t in times_ns), tuple(setpoints), self._seq)
+        if not isinstance(setpoints, conversions.HorizonSetpoints):   # kept lazy
+            setpoints = tuple(setpoints)
+        h = Horizon(tuple(int(t) for t in times_ns), setpoints, self._seq)
         self._h.append(h)
         while len(self._h) > self._keep:
             victim = next((x for x in self._h if now_ns is None or not x.covers(now_ns)),
@@ -355,7 +361,7 @@ class ControllerNode(Node):
         self._last_sp: Setpoint | None = None
         self._last_t_ns: int | None = None
         self._timeline = StampTimeline()
-        self._last_answer: tuple[int, JointState] | None = None
+        self._last_answer: tuple[int, bytes] | None = None   # (stamp, motor_speeds CDR)
         self._seq_at_last_odom = 0
         self._pending_values = None
         self.steps = 0
@@ -368,8 +374,8 @@ class ControllerNode(Node):
             self._pub_att = self.create_publisher(QuaternionStamped, 'attitude_setpoint', 10)
             self._pub_wrench = self.create_publisher(WrenchStamped, 'commanded_wrench', 10)
         self.create_subscription(MultiDOFJointTrajectory, 'setpoint', self._on_setpoint,
-                                 qos.SETPOINT_QOS)
-        self.create_subscription(Odometry, 'odom_ned', self._on_odom, qos.STATE_QOS)
+                                 qos.SETPOINT_QOS, raw=True)
+        self.create_subscription(Odometry, 'odom_ned', self._on_odom, qos.STATE_QOS, raw=True)
         # Steady (wall) clock: the only wall-time use, detecting a dead planner.
         self.create_timer(0.01, self._on_wait_timer, clock=self._steady)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -415,9 +421,12 @@ class ControllerNode(Node):
             self.rotor_model = RotorSpeedModel(self.vehicle, values['rotor_speed_model'])
 
     # -- setpoints ------------------------------------------------------------
-    def _on_setpoint(self, msg: MultiDOFJointTrajectory):
+    def _on_setpoint(self, msg: bytes | MultiDOFJointTrajectory):
         try:
-            h = conversions.trajectory_to_setpoints(msg, self.vehicle)
+            if isinstance(msg, bytes):            # the raw subscription
+                h = cdr.decode_trajectory(msg, self.vehicle)
+            else:                                 # a typed message (a caller in-process)
+                h = conversions.trajectory_to_setpoints(msg, self.vehicle)
             self.horizons.add(h.times_ns, h.setpoints, now_ns=self._timeline.last_ns,
                               also_ns=self._timeline.candidate_ns)
         except conversions.MessageRejected as e:
@@ -444,10 +453,13 @@ class ControllerNode(Node):
                                            f'waiting {waited:.2f} s (wall)')
 
     # -- control steps ----------------------------------------------------------
-    def _on_odom(self, msg: Odometry):
+    def _on_odom(self, msg: bytes | Odometry):
         try:
-            t_ns = conversions.odometry_stamp_ns(msg)
-            state = conversions.odometry_ned_to_state(msg)
+            if isinstance(msg, bytes):            # the raw subscription
+                t_ns, state = cdr.decode_odometry_ned(msg)
+            else:
+                t_ns = conversions.odometry_stamp_ns(msg)
+                state = conversions.odometry_ned_to_state(msg)
         except conversions.MessageRejected as e:
             self._odom_rejects.reject(e.kind, str(e))
             return
@@ -534,7 +546,7 @@ class ControllerNode(Node):
             return
         self.rotor_model.commanded(t_ns, w, cmd.rotor_speeds_radps)
         self._last_t_ns = t_ns
-        msg = conversions.motor_command_to_joint_state(cmd, t_ns)
+        msg = cdr.motor_speeds_bytes(t_ns, cmd.rotor_speeds_radps)
         self._pub.publish(msg)
         self._last_answer = (t_ns, msg)
         self.steps += 1

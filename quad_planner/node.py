@@ -55,6 +55,10 @@ Run-time parameter changes are validated the same way; a change that is invalid 
 gives an infeasible plan is refused with the reason (the old plan continues); an
 accepted one replans from the current reference (as a goal does, above; horizon_dt
 and horizon_s apply from the switch on). ``vehicle`` is read-only.
+
+odom_ned is taken raw: every message is validated from its CDR bytes (rejections
+counted as for the typed path), the state decoded only when a plan starts from it;
+horizons are published as CDR bytes (quad_ros.cdr: the bytes of the typed message).
 """
 from __future__ import annotations
 
@@ -82,7 +86,7 @@ from quad_planner.flatness import flat_to_setpoint, flat_to_setpoints
 from quad_planner.minsnap import MinSnapTrajectory, solve_min_derivative
 from quad_planner.trajectories import (Circle, Figure8, Helix, Hover, Line, TakeoffLand,
                                        Trajectory, TrajectorySequence, YawMode)
-from quad_ros import common, conversions, qos
+from quad_ros import cdr, common, conversions, qos
 from quad_ros.timeline import Stamp, StampTimeline
 
 __all__ = ['PlannerSettings', 'PlanError', 'PARAMETERS', 'settings_from_values',
@@ -803,7 +807,7 @@ class PlannerNode(Node):
         self._pub_sp = self.create_publisher(MultiDOFJointTrajectory, 'setpoint',
                                              qos.SETPOINT_QOS)
         self._pub_path = self.create_publisher(Path, 'planned_path', qos.PLAN_QOS)
-        self.create_subscription(Odometry, 'odom_ned', self._on_odom, qos.STATE_QOS)
+        self.create_subscription(Odometry, 'odom_ned', self._on_odom, qos.STATE_QOS, raw=True)
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, 10)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
@@ -917,7 +921,7 @@ class PlannerNode(Node):
         s = self.settings
         times, sps = self.schedule.horizon(t_start_ns, s.horizon_points)
         o = self.schedule.stamp_ns(t_start_ns)
-        self._pub_sp.publish(conversions.setpoints_to_trajectory(
+        self._pub_sp.publish(cdr.setpoints_to_trajectory_bytes(
             sps, o, [t - o for t in times], frame_prefix=self._values['frame_prefix']))
         self._last_horizon = (times[0], times[-1])
         self._sent_end_ns = times[-1] if self._sent_end_ns is None else max(self._sent_end_ns,
@@ -942,10 +946,13 @@ class PlannerNode(Node):
         self._pub_path.publish(msg)
 
     # -- callbacks ------------------------------------------------------------
-    def _on_odom(self, msg: Odometry):
+    def _on_odom(self, msg: bytes | Odometry):
         try:
-            t_ns = conversions.odometry_stamp_ns(msg)
-            state = conversions.odometry_ned_to_state(msg)
+            if isinstance(msg, bytes):      # the raw subscription: validate, state later
+                t_ns, state = cdr.decode_odometry_ned(msg, state=False)
+            else:                           # a typed message (a caller in-process)
+                t_ns = conversions.odometry_stamp_ns(msg)
+                state = conversions.odometry_ned_to_state(msg)
         except conversions.MessageRejected as e:
             self._rejects.reject(e.kind, str(e))
             return
@@ -964,6 +971,8 @@ class PlannerNode(Node):
                 self.get_logger().warning(f'odometry time {went} to {t_ns / 1e9:.3f} s: '
                                           'restarting the plan')
             self._last_t_ns = t_ns
+            if state is None:               # validated above: decodes
+                state = cdr.decode_odometry_ned(msg)[1]
             self._start_plan(t_ns, state)
             return
         if t_ns == self._last_t_ns:

@@ -21,7 +21,10 @@ node: world mode below):
   published at the next control step t_{k+1}.
 
 QoS: quad_ros.qos (state streams reliable keep-last 1000, commands reliable
-keep-last 10, /clock reliable keep-last 1000).
+keep-last 10, /clock reliable keep-last 1000). The per-step messages (odom_ned, odom,
+imu, /clock) are published as CDR bytes (quad_ros.cdr: the bytes of the typed messages
+quad_ros.conversions builds) and motor_speeds is taken raw and decoded from its bytes
+(the same validation); gps is published typed (at most gps_rate_hz).
 
 Modes (``mode``, read-only)
 ---------------------------
@@ -114,11 +117,11 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState, NavSatFix
 from std_srvs.srv import Trigger
 
-from quad_core.frames import (FRAME_BASE_LINK, FRAME_MAP, ned_frd_to_enu_flu_unchecked,
-                              quat_to_xyzw)
+from quad_core.frames import ned_frd_to_enu_flu_unchecked
 from quad_core.geodesy import GeoPoint, ned_to_geodetic
 from quad_core.types import VehicleState
 from quad_core.vehicle import VehicleParams, load_vehicle
+from quad_ros import cdr
 from quad_ros import conversions as conv
 from quad_ros.common import ParamSpec, RejectionCounter, StartupError, declare_parameters, run_node
 from quad_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, STATE_QOS
@@ -364,25 +367,43 @@ def failsafe_speeds(s: SimSettings, vehicle: VehicleParams) -> list:
 
 
 def _attach_io(h, node: Node, s: SimSettings, ns: str, clock_pub) -> None:
-    """Give holder h (the node itself, or a world-mode _Vehicle) its messages (built
-    once and refilled each step: no per-step construction) and publishers: topics
-    ``ns + name`` (ns '' or '<vehicle>/'), frame ids prefixed with s.frame_prefix,
-    /clock through clock_pub."""
+    """Give holder h (the node itself, or a world-mode _Vehicle) its encoders (CDR
+    templates with the fixed frame ids, built once: frame_prefix is read-only) and
+    publishers: topics ``ns + name`` (ns '' or '<vehicle>/'), frame ids prefixed with
+    s.frame_prefix, /clock through clock_pub."""
     fp = s.frame_prefix
-    h._m_odom_ned = Odometry()
-    h._m_odom = Odometry()
-    # Frame ids are fixed (frame_prefix is read-only): set once, see _fill_odom_enu.
-    h._m_odom.header.frame_id = conv.frame_id(FRAME_MAP, fp)
-    h._m_odom.child_frame_id = conv.frame_id(FRAME_BASE_LINK, fp)
-    h._m_imu = conv.imu_message(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), fp,
-                                s.gyro_noise_std_radps ** 2, s.accel_noise_std_mps2 ** 2)
-    h._m_clock = ClockMsg()
+    h._enc_odom_ned = cdr.OdometryNedEncoder(fp)
+    h._enc_odom = cdr.OdometryEnuEncoder(fp)
+    h._enc_imu = _imu_encoder(s)
+    h._b_odom_ned = None                  # the latest odom_ned bytes (re-sent as they are)
     h._m_gps = NavSatFix()
     h._pub_odom_ned = node.create_publisher(Odometry, ns + 'odom_ned', STATE_QOS)
     h._pub_odom = node.create_publisher(Odometry, ns + 'odom', STATE_QOS)
     h._pub_imu = node.create_publisher(Imu, ns + 'imu', STATE_QOS)
     h._pub_gps = node.create_publisher(NavSatFix, ns + 'gps', STATE_QOS)
     h._pub_clock = clock_pub
+
+
+def _imu_encoder(s: SimSettings) -> cdr.ImuEncoder:
+    # the covariances state the configured noise (fixed until a parameter change)
+    return cdr.ImuEncoder(s.frame_prefix, s.gyro_noise_std_radps ** 2,
+                          s.accel_noise_std_mps2 ** 2)
+
+
+def _command(msg) -> tuple[int, list]:
+    """(stamp [ns], validated rotor speeds) of a motor_speeds message: CDR bytes from
+    the raw subscription, or a JointState (a caller in this process). Raises
+    conv.MessageRejected."""
+    if isinstance(msg, bytes):
+        return cdr.decode_motor_speeds(msg)
+    w = conv.motor_speeds_from_joint_state(msg)
+    return conv.odometry_stamp_ns(msg), w
+
+
+def _resend(h) -> None:
+    """Publish h's latest odom_ned again (the same bytes: the same message)."""
+    if h._b_odom_ned is not None:
+        h._pub_odom_ned.publish(h._b_odom_ned)
 
 
 class DynamicsNode(Node):
@@ -425,7 +446,7 @@ class DynamicsNode(Node):
             self.stale_commands = 0
             _attach_io(self, self, s, '', self._pub_clock)
             self._sub = self.create_subscription(JointState, 'motor_speeds', self._on_command,
-                                                 COMMAND_QOS)
+                                                 COMMAND_QOS, raw=True)
             self._cmd_topic = self._sub.topic_name
             self._next_gps_ns = 0
             self._flat = None
@@ -490,60 +511,47 @@ class DynamicsNode(Node):
         """Publish the state at t_k: odom_ned first (the lockstep handshake), then
         the rest while the controller works."""
         s, t, f = self._settings, self._t_ns, self._flat
-        st = VehicleState(np.array(f[0:3]), np.array(f[3:6]), np.array(f[6:10]),
-                          np.array(f[10:13]), np.array(f[13:17]))
-        self._pub_odom_ned.publish(conv.state_to_odometry_ned(
-            st, t, s.frame_prefix, out=self._m_odom_ned))
-        self._pub_clock.publish(conv.clock_message(t, out=self._m_clock))
-        self._pub_odom.publish(self._fill_odom_enu(t, f))
+        # flat state: p_ned (0:3), v_frd (3:6), q_ned_frd [w, x, y, z] (6:10), omega_frd
+        # (10:13), rotor speeds (13:17); encoded straight into the messages' bytes
+        p, v, q, om = f[0:3], f[3:6], f[6:10], f[10:13]
+        self._b_odom_ned = self._enc_odom_ned(t, p, q, v, om)
+        self._pub_odom_ned.publish(self._b_odom_ned)
+        self._pub_clock.publish(cdr.clock_bytes(t))
+        # The sim's own, valid state: the unvalidated exact frame map (what
+        # conv.state_to_odometry_enu gives for it).
+        o = ned_frd_to_enu_flu_unchecked(p, q, v, om)
+        self._pub_odom.publish(self._enc_odom(t, o.p_enu_m, o.q_enu_flu, o.v_flu_mps,
+                                              o.omega_flu_radps))
         self._dyn.time_s = t * 1e-9
         # The sim's own state and command (valid by construction): the unvalidated
         # flat path (specific_force_frd is its validated form).
         sf = self._dyn.specific_force_flat(f, self._cmd)
-        om = st.omega_frd_radps
         if s.gyro_noise_std_radps or s.accel_noise_std_mps2:
-            om = om + self._rng.normal(0.0, s.gyro_noise_std_radps, 3)
+            om = np.array(om) + self._rng.normal(0.0, s.gyro_noise_std_radps, 3)
             sf = np.array(sf) + self._rng.normal(0.0, s.accel_noise_std_mps2, 3)
         if any(s.gyro_bias_frd_radps):
-            om = om + np.array(s.gyro_bias_frd_radps)
+            om = np.asarray(om) + np.array(s.gyro_bias_frd_radps)
         if any(s.accel_bias_frd_mps2):
             sf = np.asarray(sf) + np.array(s.accel_bias_frd_mps2)
-        self._pub_imu.publish(conv.imu_message(t, om, sf, s.frame_prefix, out=self._m_imu))
+        self._pub_imu.publish(self._enc_imu(t, om, sf))
         if s.gps_period_ns and t >= self._next_gps_ns:
             self._next_gps_ns = t - (t % s.gps_period_ns) + s.gps_period_ns
-            p = st.p_ned_m
+            p = np.array(p)
             if s.gps_noise_std_m:
                 p = p + self._rng.normal(0.0, s.gps_noise_std_m, 3)
             self._pub_gps.publish(conv.navsat_fix_message(
                 t, ned_to_geodetic(p, s.home), s.frame_prefix,
                 s.gps_noise_std_m if s.gps_noise_std_m else None, out=self._m_gps))
 
-    def _fill_odom_enu(self, t_ns, f):
-        """The reused map -> base_link (ENU/FLU) Odometry at t_ns for the flat state f:
-        what conv.state_to_odometry_enu gives for it, through the unvalidated exact
-        frames conversion (f is the sim's own, valid state; no covariances; frame ids
-        set once in __init__)."""
-        o = ned_frd_to_enu_flu_unchecked(f[0:3], f[6:10], f[3:6], f[10:13])
-        m = self._m_odom
-        conv.ns_to_time(t_ns, m.header.stamp)
-        pose, tw = m.pose.pose, m.twist.twist
-        pose.position.x, pose.position.y, pose.position.z = o.p_enu_m
-        q = pose.orientation
-        q.x, q.y, q.z, q.w = quat_to_xyzw(o.q_enu_flu)
-        tw.linear.x, tw.linear.y, tw.linear.z = o.v_flu_mps
-        tw.angular.x, tw.angular.y, tw.angular.z = o.omega_flu_radps
-        return m
-
     # -- commands -----------------------------------------------------------
     def _on_command(self, msg):
         if self._halted:                 # paused or finished: motor_speeds ignored
             return
         try:
-            w = conv.motor_speeds_from_joint_state(msg)
+            stamp, w = _command(msg)
         except conv.MessageRejected as e:
             self._rejections.reject(e.kind, str(e))
             return
-        stamp = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
         if self._settings.mode == 'realtime':
             self._latest_cmd = (w, time.monotonic())
             if self._step_timer is None:
@@ -608,7 +616,7 @@ class DynamicsNode(Node):
             return
         if resend or now - self._last_send >= RESEND_PERIOD_S:
             self._last_send = now
-            self._pub_odom_ned.publish(self._m_odom_ned)
+            _resend(self)
 
     def _enter_failsafe(self, reason):
         self._failsafe = True
@@ -659,7 +667,7 @@ class DynamicsNode(Node):
         for i, h in enumerate(self._world or (self,)):
             n = h._pub_odom_ned.get_subscription_count()
             if periodic or n > self._rt_odom_subs[i]:
-                h._pub_odom_ned.publish(h._m_odom_ned)
+                _resend(h)
             self._rt_odom_subs[i] = n
 
     def _on_realtime_tick(self):
@@ -719,7 +727,7 @@ class DynamicsNode(Node):
             self._publish_all()
         else:                                  # t_k was published: the same message again
             for h in self._world or (self,):
-                h._pub_odom_ned.publish(h._m_odom_ned)
+                _resend(h)
         self.get_logger().info(f'running: state at t={self._t_ns * 1e-9:.3f} s published')
         if self._t_ns >= self._t_end_ns:
             self._finish()
@@ -759,7 +767,7 @@ class DynamicsNode(Node):
         if self._halted:
             return
         try:
-            w = conv.motor_speeds_from_joint_state(msg)
+            stamp, w = _command(msg)
         except conv.MessageRejected as e:
             v._rejections.reject(e.kind, str(e))
             return
@@ -768,7 +776,6 @@ class DynamicsNode(Node):
             if self._step_timer is None:
                 self._start_realtime()
             return
-        stamp = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
         if stamp != self._t_ns:
             if stamp > self._t_ns:
                 v._rejections.reject('future_stamp', f'stamp {stamp} ns is ahead of the '
@@ -839,7 +846,7 @@ class DynamicsNode(Node):
             self._last_send = now
         for v in self._world:                 # re-send to the vehicles still owing an answer
             if v.pending is None and not v._failsafe and (periodic or v in fresh):
-                v._pub_odom_ned.publish(v._m_odom_ned)
+                _resend(v)
 
     def _world_enter_failsafe(self, v, reason):
         v._failsafe = True
@@ -926,9 +933,7 @@ class DynamicsNode(Node):
                 h._dyn.crashed = crashed
             if (hs.gyro_noise_std_radps, hs.accel_noise_std_mps2) != (ho.gyro_noise_std_radps,
                                                                        ho.accel_noise_std_mps2):
-                conv.imu_message(self._t_ns, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), hs.frame_prefix,
-                                 hs.gyro_noise_std_radps ** 2, hs.accel_noise_std_mps2 ** 2,
-                                 out=h._m_imu)
+                h._enc_imu = _imu_encoder(hs)
         if s.real_time_factor != old.real_time_factor and self._step_timer is not None:
             world = self._world is not None
             if s.mode == 'realtime':
@@ -976,7 +981,6 @@ class _Vehicle:
     _failsafe_cmd = DynamicsNode._failsafe_cmd
     _advance = DynamicsNode._advance
     _publish_state = DynamicsNode._publish_state
-    _fill_odom_enu = DynamicsNode._fill_odom_enu
 
     def __init__(self, node: DynamicsNode, i: int, s: SimSettings):
         self.name = s.vehicles[i]
@@ -989,7 +993,7 @@ class _Vehicle:
         _attach_io(self, node, s, self.name + '/', node._pub_clock if i == 0 else _NoPublisher)
         self._sub = node.create_subscription(JointState, self.name + '/motor_speeds',
                                              lambda m: node._on_world_command(self, m),
-                                             COMMAND_QOS)
+                                             COMMAND_QOS, raw=True)
         self._cmd_topic = self._sub.topic_name
         self._t_ns = node._t_ns
         self._next_gps_ns = 0

@@ -17,13 +17,12 @@ Hypothesis runs derandomized (conftest), so the examples are the same every run.
 """
 from __future__ import annotations
 
-import array
 import math
 import struct
 
 import numpy as np
 import pytest
-from hypothesis import assume, event, given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from builtin_interfaces.msg import Duration
