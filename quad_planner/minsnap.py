@@ -34,8 +34,9 @@ from math import factorial
 import numpy as np
 
 from quad_core.types import TrajectorySample
-from quad_planner.trajectories import (Trajectory, YawMode, check_time, follow_velocity_yaw,
-                                       make_sample)
+from quad_planner import _kernels as _k
+from quad_planner.trajectories import (_YAW_CODE, Trajectory, YawMode, _buffer, _Packed, _param,
+                                       _sample_of, check_time)
 
 __all__ = ['PiecewisePolynomial', 'solve_min_derivative', 'allocate_segment_times',
            'MinSnapTrajectory', 'segment_cost_matrix']
@@ -89,7 +90,8 @@ class PiecewisePolynomial:
 
     coefs: (N, n, D) coefficients of each segment in normalised time
     tau = (t - t_i) / T_i. ``derivative(t, k)`` is the k-th time derivative; t is
-    clamped to [0, t_N].
+    clamped to [0, t_N]. Evaluated by quad_planner._kernels (pp_eval: Horner per
+    segment in normalised time, then / T_i^k).
     """
 
     def __init__(self, durations_s, coefs):
@@ -103,6 +105,12 @@ class PiecewisePolynomial:
         for k in range(n):
             self._tables.append(c[:, ::-1, :])
             c = c[:, 1:, :] * np.arange(1, c.shape[1])[None, :, None] if c.shape[1] > 1 else c * 0
+        # the kernels' form: tab[k, i] = _tables[k][i] zero-padded at the top to n rows
+        # (Horner over leading zeros leaves the result unchanged)
+        tab = np.zeros((n, N, n, D))
+        for k, t in enumerate(self._tables):
+            tab[k, :, n - t.shape[1]:, :] = t
+        self._kargs = (_param(tab), _param(self.breaks_s), _param(self.durations_s))
 
     @property
     def duration_s(self) -> float:
@@ -115,36 +123,24 @@ class PiecewisePolynomial:
     def derivative(self, t: float, k: int = 0, segment: int | None = None) -> np.ndarray:
         """k-th derivative at time t [s] (D,). ``segment`` forces which polynomial
         is used (to look at one-sided limits at a breakpoint)."""
-        t = min(max(t, 0.0), self.duration_s)
-        i = self.segment_index(t) if segment is None else segment
-        T = self.durations_s[i]
-        tau = (t - self.breaks_s[i]) / T
-        if k >= len(self._tables):
-            return np.zeros(self.coefs.shape[2])
-        tab = self._tables[k][i]               # (n - k, D), highest power first
-        out = np.zeros(tab.shape[1])
-        for row in tab:                        # Horner
-            out = out * tau + row
-        return out / T ** k
+        seg = -1 if segment is None else range(len(self.durations_s))[segment]
+        out = np.empty((1, self.coefs.shape[2]))
+        _k.pp_eval(*self._kargs, float(t), int(k), int(k), seg, out)
+        return out[0]
 
     def derivatives(self, t: float, kmax: int = 4) -> np.ndarray:
         """(kmax + 1, D): derivatives 0..kmax at t."""
-        t = min(max(t, 0.0), self.duration_s)
-        i = self.segment_index(t)
-        return np.array([self.derivative(t, k, i) for k in range(kmax + 1)])
+        out = np.empty((kmax + 1, self.coefs.shape[2]))
+        _k.pp_eval(*self._kargs, float(t), 0, int(kmax), -1, out)
+        return out
 
     def derivative_array(self, times_s, k: int = 0) -> np.ndarray:
-        """Vectorised k-th derivative at many times: (len(times), D)."""
-        t = np.clip(np.asarray(times_s, dtype=float).ravel(), 0.0, self.duration_s)
-        idx = np.clip(np.searchsorted(self.breaks_s, t, side='right') - 1,
-                      0, len(self.durations_s) - 1)
-        T = self.durations_s[idx]
-        tau = (t - self.breaks_s[idx]) / T
-        tab = self._tables[k][idx]             # (M, n - k, D)
-        out = np.zeros((len(t), tab.shape[2]))
-        for j in range(tab.shape[1]):
-            out = out * tau[:, None] + tab[:, j, :]
-        return out / (T ** k)[:, None]
+        """The k-th derivative at many times: (len(times), D); row m equals
+        ``derivative(times_s[m], k)``."""
+        t = np.asarray(times_s, dtype=float).ravel()
+        out = np.empty((len(t), self.coefs.shape[2]))
+        _k.pp_eval_times(*self._kargs, t if _k.JIT_ENABLED else t.tolist(), int(k), out)
+        return out
 
     def cost(self, r: int) -> float:
         """sum over segments and dimensions of int (d^r p / dt^r)^2 dt (exact)."""
@@ -288,7 +284,10 @@ def _opt_vec(v, name):
     return a
 
 
-class MinSnapTrajectory(Trajectory):
+_NO_POLY = (_param(np.zeros((1, 1, 1, 1))), _param(np.zeros(2)), _param(np.ones(1)))
+
+
+class MinSnapTrajectory(_Packed, Trajectory):
     """Minimum-snap trajectory through NED waypoints.
 
     Args:
@@ -406,17 +405,20 @@ class MinSnapTrajectory(Trajectory):
         """int_0^T |snap|^2 dt [m^2/s^7] (sum over the three axes)."""
         return self.poly.cost(4)
 
+    def _pack(self):
+        """Arguments of _kernels.minsnap_sample after t: the position polynomial, the
+        yaw polynomial (or a placeholder), the yaw mode, yaw0, min_speed."""
+        if self.yaw_poly is not None:
+            return (*self.poly._kargs, *self.yaw_poly._kargs, _k.YAW_POLY, 0.0, 1.0)
+        m = self.yaw_mode
+        return (*self.poly._kargs, *_NO_POLY, _YAW_CODE[m.mode], float(m.yaw0_rad),
+                float(m.min_speed_mps))
+
     def sample(self, t_s: float) -> TrajectorySample:
         t = check_time(t_s)
-        d = self.poly.derivatives(t, 4)
-        if self.yaw_poly is not None:
-            y = self.yaw_poly.derivatives(t, 2)[:, 0]
-            yaw = (y[0], y[1], y[2])
-        elif self.yaw_mode.mode == 'follow_velocity':
-            yaw = follow_velocity_yaw(d, self.yaw_mode.yaw0_rad, self.yaw_mode.min_speed_mps)
-        else:
-            yaw = (self.yaw_mode.yaw0_rad, 0.0, 0.0)
-        return make_sample(t, d, yaw)
+        b = _buffer()
+        _k.minsnap_sample(*self._params(), t, b)
+        return _sample_of(t, b)
 
     def time_scaled(self, scale: float) -> 'MinSnapTrajectory':
         """The same waypoints and boundary conditions with all segment times multiplied

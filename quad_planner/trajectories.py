@@ -23,8 +23,10 @@ Minimum-snap waypoint trajectories are in :mod:`quad_planner.minsnap`.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from abc import ABC, abstractmethod
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +34,7 @@ from numpy.polynomial import Polynomial
 
 from quad_core.frames import check_vector, wrap_angle
 from quad_core.types import TrajectorySample
+from quad_planner import _kernels as _k
 
 __all__ = [
     'Trajectory', 'YawMode', 'Hover', 'Line', 'Circle', 'Figure8', 'Helix', 'TakeoffLand',
@@ -49,6 +52,58 @@ def check_time(t_s, name: str = 't_s') -> float:
     if not math.isfinite(t):
         raise ValueError(f'{name} must be a finite scalar time [s], got {t}')
     return t
+
+
+def _plain_dataclass(cls, names) -> bool:
+    """True if ``cls`` is a dataclass whose generated ``__init__`` only stores the
+    fields ``names`` (in this order) in the instance ``__dict__``: no ``__post_init__``,
+    no slots, no ``init=False`` fields. Then an instance can be made by filling its
+    ``__dict__`` directly, which is what the frozen ``__init__`` does one
+    ``object.__setattr__`` at a time (~0.1 us per field). Checked once at import, so a
+    change of quad_core.types falls back to the normal constructor."""
+    if not dataclasses.is_dataclass(cls) or hasattr(cls, '__post_init__') \
+            or hasattr(cls, '__slots__'):
+        return False
+    fields = dataclasses.fields(cls)
+    return tuple(f.name for f in fields) == tuple(names) and all(f.init for f in fields)
+
+
+_new = object.__new__
+_set = object.__setattr__
+_FAST_SAMPLE = _plain_dataclass(TrajectorySample, (
+    't_s', 'p_ned_m', 'v_ned_mps', 'a_ned_mps2', 'j_ned_mps3', 's_ned_mps4', 'yaw_rad',
+    'yaw_rate_radps', 'yaw_acc_radps2'))
+
+
+def _new_sample(t, p, v, a, j, s, yaw, rate, acc) -> TrajectorySample:
+    """TrajectorySample(t, p, v, a, j, s, yaw, rate, acc), filled directly (see
+    :func:`_plain_dataclass`); no checks, no copies."""
+    if not _FAST_SAMPLE:
+        return TrajectorySample(t, p, v, a, j, s, yaw, rate, acc)
+    o = _new(TrajectorySample)
+    _set(o, '__dict__', {'t_s': t, 'p_ned_m': p, 'v_ned_mps': v, 'a_ned_mps2': a,
+                         'j_ned_mps3': j, 's_ned_mps4': s, 'yaw_rad': yaw,
+                         'yaw_rate_radps': rate, 'yaw_acc_radps2': acc})
+    return o
+
+
+def _buffer() -> np.ndarray:
+    """A sample buffer for the kernels: rows p, v, a, j, s, (yaw, rate, acc)."""
+    return np.empty((6, 3))
+
+
+def _sample_of(t: float, b: np.ndarray) -> TrajectorySample:
+    """The TrajectorySample of a kernel's sample buffer (its vectors are rows of b)."""
+    yaw, rate, acc = b[5].tolist()
+    return _new_sample(t, b[0], b[1], b[2], b[3], b[4], yaw, rate, acc)
+
+
+def _param(x):
+    """A kernel parameter array: float64 (compiled; private and never written, but not
+    flagged read-only: numba types read-only arrays through its slow path, ~0.3 us per
+    argument and call) or nested lists (interpreted: Python floats are faster there)."""
+    a = np.array(x, dtype=float)
+    return a if _k.JIT_ENABLED else a.tolist()
 
 
 def make_sample(t_s: float, derivs_ned, yaw3) -> TrajectorySample:
@@ -69,9 +124,25 @@ def make_sample(t_s: float, derivs_ned, yaw3) -> TrajectorySample:
 # 9th-order smoothstep: sigma(0) = 0, sigma(1) = 1, derivatives 1..4 zero at both
 # ends, so anything built from it is continuous up to snap at its junctions.
 _SIGMA = [Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])]
-for _k in range(6):
+for _i in range(6):
     _SIGMA.append(_SIGMA[-1].deriv())
 _SIGMA_INT = _SIGMA[0].integ()          # int_0^u sigma; equals 1/2 at u = 1 (symmetry)
+
+
+def _sigma_table() -> np.ndarray:
+    """The kernels' smoothstep table (_kernels.SIG_INT and _kernels._poly): rows
+    sigma, its derivatives 1..6, int_0^u sigma; coefficients lowest power first,
+    zero-padded."""
+    polys = _SIGMA + [_SIGMA_INT]
+    T = np.zeros((len(polys), max(len(p.coef) for p in polys)))
+    for k, p in enumerate(polys):
+        # the kernels evaluate in the default domain, as Polynomial.__call__ does here
+        assert np.array_equal(p.domain, [-1, 1]) and np.array_equal(p.window, [-1, 1])
+        T[k, :len(p.coef)] = p.coef
+    return T
+
+
+_SIG = _param(_sigma_table())
 
 
 def _peak(poly: Polynomial) -> float:
@@ -138,6 +209,9 @@ class YawMode:
         return YawMode('spin', yaw0_rad=yaw0_rad, rate_radps=rate_radps)
 
 
+_YAW_CODE = {'fixed': _k.YAW_FIXED, 'follow_velocity': _k.YAW_FOLLOW, 'spin': _k.YAW_SPIN}
+
+
 def _as_yaw_mode(yaw) -> YawMode:
     if yaw is None:
         return YawMode()
@@ -150,16 +224,6 @@ def _as_yaw_mode(yaw) -> YawMode:
     raise ValueError(f'yaw must be a YawMode, a mode name or a finite angle [rad], got {yaw!r}')
 
 
-def _heading_derivs(d1, d2, d3):
-    """Heading psi = atan2(d1_y, d1_x) of a curve and its first two derivatives with
-    respect to the curve's parameter, given the curve's 1st, 2nd, 3rd derivatives."""
-    n = d1[0] * d2[1] - d1[1] * d2[0]
-    q = d1[0] ** 2 + d1[1] ** 2
-    dn = d1[0] * d3[1] - d1[1] * d3[0]
-    dq = 2.0 * (d1[0] * d2[0] + d1[1] * d2[1])
-    return math.atan2(d1[1], d1[0]), n / q, (dn * q - n * dq) / (q * q)
-
-
 def follow_velocity_yaw(derivs_ned, offset_rad: float = 0.0, min_speed_mps: float = 0.05):
     """(yaw, yaw rate, yaw acc) pointing along the horizontal velocity.
 
@@ -169,13 +233,10 @@ def follow_velocity_yaw(derivs_ned, offset_rad: float = 0.0, min_speed_mps: floa
     yaw = offset. psi_dot = (v_x a_y - v_y a_x) / (v_x^2 + v_y^2) and its derivative.
     """
     d = np.asarray(derivs_ned, dtype=float)
-    if math.hypot(d[1, 0], d[1, 1]) >= min_speed_mps:
-        psi, r, acc = _heading_derivs(d[1], d[2], d[3])
-        return psi + offset_rad, r, acc
-    for k in range(1, 5):
-        if math.hypot(d[k, 0], d[k, 1]) > 1e-9:
-            return math.atan2(d[k, 1], d[k, 0]) + offset_rad, 0.0, 0.0
-    return offset_rad, 0.0, 0.0
+    if d.ndim != 2 or d.shape[0] < 5 or d.shape[1] < 2:
+        raise ValueError(f'derivs_ned must have shape (5, 3), got shape {d.shape}')
+    return _k.follow_velocity_yaw(d if _k.JIT_ENABLED else d.tolist(), float(offset_rad),
+                                  float(min_speed_mps))
 
 
 # ---------------------------------------------------------------------------
@@ -205,12 +266,32 @@ class Trajectory(ABC):
         return [self.sample(t) for t in np.asarray(times_s, dtype=float).ravel()]
 
 
+class _Packed:
+    """A shape sampled by a kernel from a parameter vector, packed from its public
+    attributes on first use (``_pack``) and packed again after any attribute is
+    reassigned (in-place changes of attribute arrays are not seen)."""
+    _kp = None
+
+    def __setattr__(self, name, value):
+        object.__setattr__(self, name, value)
+        if name != '_kp':
+            object.__setattr__(self, '_kp', None)
+
+    def _params(self):
+        kp = self._kp
+        if kp is None:
+            kp = self._pack()
+            object.__setattr__(self, '_kp', kp)
+        return kp
+
+
 class _Timing:
-    """Unit-rate timing g(t) with smooth ramps (see module docstring).
+    """Unit-rate timing g(t) with smooth ramps (see module docstring), evaluated by
+    quad_planner._kernels._timing.
 
     g rises with g' going 0 -> 1 over ramp_s (smoothstep), stays at slope 1, and
     if duration_s is finite ramps g' back to 0 over the last ramp_s; beyond the
-    ends g is held. Returns g and its derivatives 1..4.
+    ends g is held. The kernel gives g and its derivatives 1..4.
     """
 
     def __init__(self, ramp_s: float, duration_s: float):
@@ -223,31 +304,8 @@ class _Timing:
         self.ramp_s = float(ramp_s)
         self.duration_s = float(duration_s)
 
-    def _up(self, t):
-        r = self.ramp_s
-        u = t / r
-        return np.array([r * _SIGMA_INT(u), _SIGMA[0](u), _SIGMA[1](u) / r,
-                         _SIGMA[2](u) / r ** 2, _SIGMA[3](u) / r ** 3])
 
-    def g(self, t: float) -> np.ndarray:
-        r, T = self.ramp_s, self.duration_s
-        t = max(t, 0.0)
-        if math.isfinite(T) and t >= T:
-            return np.array([self._end_value(), 0.0, 0.0, 0.0, 0.0])
-        if r > 0 and t < r:
-            return self._up(t)
-        if r > 0 and math.isfinite(T) and t > T - r:
-            # mirror of the up-ramp: g(t) = g(T) - G_up(T - t)
-            up = self._up(T - t)
-            return np.array([self._end_value() - up[0], up[1], -up[2], up[3], -up[4]])
-        return np.array([t - r / 2.0, 1.0, 0.0, 0.0, 0.0])
-
-    def _end_value(self) -> float:
-        r, T = self.ramp_s, self.duration_s
-        return T - r if r > 0 else T
-
-
-class _PhaseShape(Trajectory):
+class _PhaseShape(_Packed, Trajectory):
     """A closed-form curve p = f(theta) with theta(t) = phase0 + omega * g(t).
 
     Subclasses give f and its derivatives with respect to theta (``_f``), so
@@ -282,36 +340,30 @@ class _PhaseShape(Trajectory):
             return self.duration_s
         return self.ramp_s + (self.period_s if math.isfinite(self.period_s) else 1.0)
 
-    @abstractmethod
-    def _f(self, theta: float) -> np.ndarray:
-        """(5, 3): f(theta) and its derivatives 1..4 with respect to theta."""
+    #: _kernels.SHAPE_* of the subclass (its f(theta) is written out in
+    #: _kernels.phase_sample)
+    _SHAPE = -1
+
+    def _pack(self):
+        m = self.yaw_mode
+        kp = np.zeros(_k.N_PS)
+        kp[_k.PS_KIND] = self._SHAPE
+        kp[_k.PS_OMEGA] = self.omega_radps
+        kp[_k.PS_PHASE0] = self.phase0_rad
+        kp[_k.PS_RAMP] = self._timing.ramp_s
+        kp[_k.PS_DUR] = self._timing.duration_s
+        kp[_k.PS_YAW] = _YAW_CODE[m.mode]
+        kp[_k.PS_YAW0] = m.yaw0_rad
+        kp[_k.PS_RATE] = m.rate_radps
+        kp[_k.PS_C:_k.PS_C + 3] = self.center_ned_m
+        self._pack_shape(kp)
+        return _param(kp)
 
     def sample(self, t_s: float) -> TrajectorySample:
         t = check_time(t_s)
-        g = self._timing.g(t)
-        w = self.omega_radps
-        th = self.phase0_rad + w * g[0]
-        t1, t2, t3, t4 = w * g[1], w * g[2], w * g[3], w * g[4]
-        f = self._f(th)
-        d = np.empty((5, 3))
-        d[0] = f[0]
-        d[1] = f[1] * t1
-        d[2] = f[2] * t1 ** 2 + f[1] * t2
-        d[3] = f[3] * t1 ** 3 + 3.0 * f[2] * t1 * t2 + f[1] * t3
-        d[4] = (f[4] * t1 ** 4 + 6.0 * f[3] * t1 ** 2 * t2
-                + f[2] * (3.0 * t2 ** 2 + 4.0 * t1 * t3) + f[1] * t4)
-        m = self.yaw_mode
-        if m.mode == 'fixed':
-            yaw = (m.yaw0_rad, 0.0, 0.0)
-        elif m.mode == 'spin':
-            yaw = (m.yaw0_rad + m.rate_radps * g[0], m.rate_radps * g[1], m.rate_radps * g[2])
-        else:
-            # Path tangent df/dtheta: defined even at rest, so the heading is smooth
-            # through the ramp. Flip it when the phase runs backwards.
-            sgn = 1.0 if w >= 0 else -1.0
-            psi, h1, h2 = _heading_derivs(sgn * f[1], sgn * f[2], sgn * f[3])
-            yaw = (psi + m.yaw0_rad, h1 * t1, h2 * t1 ** 2 + h1 * t2)
-        return make_sample(t, d, yaw)
+        b = _buffer()
+        _k.phase_sample(self._params(), _SIG, t, b)
+        return _sample_of(t, b)
 
 
 # ---------------------------------------------------------------------------
@@ -329,7 +381,7 @@ def _positive(v, name) -> float:
     return float(v)
 
 
-class Hover(Trajectory):
+class Hover(_Packed, Trajectory):
     """Hold position p_ned_m [m]; yaw fixed or spinning (spin ramps over ramp_s)."""
 
     def __init__(self, p_ned_m, yaw=0.0, duration_s: float = math.inf, ramp_s: float = 0.0):
@@ -347,20 +399,25 @@ class Hover(Trajectory):
     def check_horizon_s(self) -> float:
         return self.duration_s if math.isfinite(self.duration_s) else self._timing.ramp_s + 1.0
 
+    def _pack(self):
+        m = self.yaw_mode
+        kp = np.zeros(_k.N_HV)
+        kp[_k.HV_YAW] = _YAW_CODE[m.mode]
+        kp[_k.HV_YAW0] = m.yaw0_rad
+        kp[_k.HV_RATE] = m.rate_radps
+        kp[_k.HV_RAMP] = self._timing.ramp_s
+        kp[_k.HV_DUR] = self._timing.duration_s
+        kp[_k.HV_P:_k.HV_P + 3] = self.p_ned_m
+        return _param(kp)
+
     def sample(self, t_s: float) -> TrajectorySample:
         t = check_time(t_s)
-        d = np.zeros((5, 3))
-        d[0] = self.p_ned_m
-        m = self.yaw_mode
-        if m.mode == 'spin':
-            g = self._timing.g(t)
-            yaw = (m.yaw0_rad + m.rate_radps * g[0], m.rate_radps * g[1], m.rate_radps * g[2])
-        else:
-            yaw = (m.yaw0_rad, 0.0, 0.0)
-        return make_sample(t, d, yaw)
+        b = _buffer()
+        _k.hover_sample(self._params(), _SIG, t, b)
+        return _sample_of(t, b)
 
 
-class Line(Trajectory):
+class Line(_Packed, Trajectory):
     """Straight line p0 -> p1 (NED, m), at rest at both ends (9th-order smoothstep
     profile: velocity .. snap zero at both ends).
 
@@ -393,23 +450,22 @@ class Line(Trajectory):
     def duration_s(self) -> float:
         return self._T
 
+    def _pack(self):
+        m = self.yaw_mode
+        kp = np.zeros(_k.N_LN)
+        kp[_k.LN_T] = self._T
+        kp[_k.LN_YAW] = _YAW_CODE[m.mode]
+        kp[_k.LN_YAW0] = m.yaw0_rad
+        kp[_k.LN_RATE] = m.rate_radps
+        kp[_k.LN_P0:_k.LN_P0 + 3] = self.p0_ned_m
+        kp[_k.LN_P1:_k.LN_P1 + 3] = self.p1_ned_m
+        return _param(kp)
+
     def sample(self, t_s: float) -> TrajectorySample:
         t = check_time(t_s)
-        T = self._T
-        u = min(max(t / T, 0.0), 1.0)
-        delta = self.p1_ned_m - self.p0_ned_m
-        d = np.empty((5, 3))
-        d[0] = self.p0_ned_m + delta * _SIGMA[0](u)
-        for k in range(1, 5):
-            d[k] = delta * (_SIGMA[k](u) / T ** k)
-        m = self.yaw_mode
-        if m.mode == 'spin':
-            turn = m.rate_radps * T
-            yaw = (m.yaw0_rad + turn * _SIGMA[0](u), turn * _SIGMA[1](u) / T,
-                   turn * _SIGMA[2](u) / T ** 2)
-        else:
-            yaw = (m.yaw0_rad, 0.0, 0.0)
-        return make_sample(t, d, yaw)
+        b = _buffer()
+        _k.line_sample(self._params(), _SIG, t, b)
+        return _sample_of(t, b)
 
 
 class Circle(_PhaseShape):
@@ -431,11 +487,10 @@ class Circle(_PhaseShape):
             omega_radps = float(speed_mps) / self.radius_m
         super().__init__(omega_radps, phase0_rad, ramp_s, duration_s, yaw)
 
-    def _f(self, th):
-        r, c, s = self.radius_m, math.cos(th), math.sin(th)
-        f = np.array([[c, s, 0.0], [-s, c, 0.0], [-c, -s, 0.0], [s, -c, 0.0], [c, s, 0.0]]) * r
-        f[0] += self.center_ned_m
-        return f
+    _SHAPE = _k.SHAPE_CIRCLE
+
+    def _pack_shape(self, kp):
+        kp[_k.PS_A] = self.radius_m
 
 
 class Figure8(_PhaseShape):
@@ -454,16 +509,11 @@ class Figure8(_PhaseShape):
         self.b_m = _positive(b_m, 'b_m')
         super().__init__(omega_radps, phase0_rad, ramp_s, duration_s, yaw)
 
-    def _f(self, th):
-        a, b = self.a_m, self.b_m
-        s1, c1, s2, c2 = math.sin(th), math.cos(th), math.sin(2 * th), math.cos(2 * th)
-        f = np.array([[a * s1, b * s2, 0.0],
-                      [a * c1, 2 * b * c2, 0.0],
-                      [-a * s1, -4 * b * s2, 0.0],
-                      [-a * c1, -8 * b * c2, 0.0],
-                      [a * s1, 16 * b * s2, 0.0]])
-        f[0] += self.center_ned_m
-        return f
+    _SHAPE = _k.SHAPE_FIGURE8
+
+    def _pack_shape(self, kp):
+        kp[_k.PS_A] = self.a_m
+        kp[_k.PS_B] = self.b_m
 
 
 class Helix(_PhaseShape):
@@ -489,14 +539,11 @@ class Helix(_PhaseShape):
         # Infinite helix: the state repeats up to a vertical shift after one period.
         return super().check_horizon_s
 
-    def _f(self, th):
-        r, c, s = self.radius_m, math.cos(th), math.sin(th)
-        k = -self.climb_rate_mps / self.omega_radps
-        f = np.array([[r * c, r * s, k * (th - self.phase0_rad)],
-                      [-r * s, r * c, k], [-r * c, -r * s, 0.0],
-                      [r * s, -r * c, 0.0], [r * c, r * s, 0.0]])
-        f[0] += self.center_ned_m
-        return f
+    _SHAPE = _k.SHAPE_HELIX
+
+    def _pack_shape(self, kp):
+        kp[_k.PS_A] = self.radius_m
+        kp[_k.PS_CLIMB] = self.climb_rate_mps
 
 
 # ---------------------------------------------------------------------------
@@ -522,6 +569,7 @@ class TrajectorySequence(Trajectory):
                     raise ValueError(f'{name} jumps between parts {i} and {i + 1}: {x} -> {y}')
         self.parts = parts
         self.starts_s = np.concatenate([[0.0], np.cumsum([p.duration_s for p in parts[:-1]])])
+        self._starts = self.starts_s.tolist()
 
     @property
     def duration_s(self) -> float:
@@ -533,11 +581,12 @@ class TrajectorySequence(Trajectory):
 
     def sample(self, t_s: float) -> TrajectorySample:
         t = check_time(t_s)
-        i = int(np.searchsorted(self.starts_s, t, side='right')) - 1
+        starts = self._starts
+        i = bisect_right(starts, t) - 1        # np.searchsorted(..., side='right') - 1
         i = min(max(i, 0), len(self.parts) - 1)
-        s = self.parts[i].sample(t - self.starts_s[i])
-        return TrajectorySample(t, s.p_ned_m, s.v_ned_mps, s.a_ned_mps2, s.j_ned_mps3,
-                                s.s_ned_mps4, s.yaw_rad, s.yaw_rate_radps, s.yaw_acc_radps2)
+        s = self.parts[i].sample(t - starts[i])
+        return _new_sample(t, s.p_ned_m, s.v_ned_mps, s.a_ned_mps2, s.j_ned_mps3,
+                           s.s_ned_mps4, s.yaw_rad, s.yaw_rate_radps, s.yaw_acc_radps2)
 
 
 class TakeoffLand(TrajectorySequence):
@@ -576,6 +625,17 @@ class TimeScaled(Trajectory):
         t = check_time(t_s)
         k = self.scale
         s = self.base.sample(t / k)
-        return TrajectorySample(t, s.p_ned_m, s.v_ned_mps / k, s.a_ned_mps2 / k ** 2,
-                                s.j_ned_mps3 / k ** 3, s.s_ned_mps4 / k ** 4, s.yaw_rad,
-                                s.yaw_rate_radps / k, s.yaw_acc_radps2 / k ** 2)
+        b = _buffer()
+        st = -1
+        if _k.JIT_ENABLED:
+            try:
+                st = _k.time_scaled(s.v_ned_mps, s.a_ned_mps2, s.j_ned_mps3, s.s_ned_mps4,
+                                    s.yaw_rate_radps, s.yaw_acc_radps2, k, b)
+            except TypeError:           # not float64 vectors and floats: numpy decides
+                st = -1
+        if st != _k.OK:
+            return TrajectorySample(t, s.p_ned_m, s.v_ned_mps / k, s.a_ned_mps2 / k ** 2,
+                                    s.j_ned_mps3 / k ** 3, s.s_ned_mps4 / k ** 4, s.yaw_rad,
+                                    s.yaw_rate_radps / k, s.yaw_acc_radps2 / k ** 2)
+        _, rate, acc = b[5].tolist()
+        return _new_sample(t, s.p_ned_m, b[1], b[2], b[3], b[4], s.yaw_rad, rate, acc)

@@ -311,3 +311,86 @@ def test_property_random_waypoints(data, seed):
         rng = np.random.default_rng(seed)
         alt = _segments_with_interior_derivs(W, Ts, rng.normal(0, 0.2, (len(W) - 2, 3, 3)))
         assert alt.cost(4) >= tr.snap_cost() * (1 - 1e-9)
+
+
+# ---------------------------------------------------------------------------
+# the kernels (quad_planner._kernels, issue 8): compiled = interpreted
+# ---------------------------------------------------------------------------
+
+from quad_core.jit import JIT_ENABLED  # noqa: E402
+from quad_planner import _kernels as K  # noqa: E402
+
+needs_jit = pytest.mark.skipif(not JIT_ENABLED, reason='numba off: only the interpreted kernel')
+
+
+def load_interpreted_kernels():
+    """quad_planner._kernels loaded once more with the shim's numba switch off (every
+    function plain Python; .py_func alone would still call compiled helpers)."""
+    import importlib.util
+
+    import quad_core.jit as jit
+    spec = importlib.util.find_spec('quad_planner._kernels')
+    saved = jit._NJIT
+    jit._NJIT = None
+    try:
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    finally:
+        jit._NJIT = saved
+    return mod
+
+
+KI = load_interpreted_kernels()
+
+
+def _lists(args):
+    return [np.asarray(a).tolist() if isinstance(a, np.ndarray) else a for a in args]
+
+
+yaw_specs = st.sampled_from([None, 0.7, 'follow_velocity', YawMode.follow_velocity(0.3),
+                             YawMode.spin(0.4), 'per-waypoint'])
+
+
+@needs_jit
+@settings(max_examples=60)
+@given(waypoint_sets, yaw_specs, st.sampled_from([3, 4]), st.lists(st.floats(-0.5, 12.0),
+                                                                   min_size=1, max_size=8))
+def test_compiled_and_interpreted_minsnap_kernels_agree(data, yaw, yaw_order, times):
+    """minsnap_sample and pp_eval compiled (arrays) and as plain Python (lists): the
+    same buffers bit for bit; sample() is that buffer."""
+    W, Ts = np.array(data[0]), np.array(data[1])
+    if yaw == 'per-waypoint':
+        yaw = np.linspace(-3.0, 3.0, len(W))
+    tr = MinSnapTrajectory(W, Ts, yaw=yaw, yaw_order=yaw_order)
+    times = list(times) + list(tr.breakpoints_s)
+    for t in times:
+        b1, b2 = np.full((6, 3), np.nan), np.full((6, 3), np.nan)
+        K.minsnap_sample(*tr._params(), t, b1)
+        KI.minsnap_sample(*_lists(tr._params()), t, b2)
+        assert np.array_equal(b1, b2)
+        s = tr.sample(t)
+        assert np.array_equal(np.array([s.p_ned_m, s.v_ned_mps, s.a_ned_mps2, s.j_ned_mps3,
+                                        s.s_ned_mps4]), b1[:5])
+        assert [s.yaw_rad, s.yaw_rate_radps, s.yaw_acc_radps2] == b1[5].tolist()
+        o1, o2 = np.zeros((9, 3)), np.zeros((9, 3))
+        K.pp_eval(*tr.poly._kargs, t, 0, 8, -1, o1)
+        KI.pp_eval(*_lists(tr.poly._kargs), t, 0, 8, -1, o2)
+        assert np.array_equal(o1, o2)
+        assert np.array_equal(o1[:5], b1[:5]) and not o1[8:].any()     # degree 7: 8th is 0
+
+
+def test_polynomial_evaluation_forms_agree():
+    """derivative, derivatives and derivative_array are the same kernel: equal rows;
+    ``segment`` is checked like a sequence index."""
+    tr = MinSnapTrajectory(W5, T4, yaw='follow_velocity')
+    p = tr.poly
+    times = np.concatenate([np.linspace(-0.3, p.duration_s + 0.3, 57), p.breaks_s])
+    for k in range(9):
+        arr = p.derivative_array(times, k)
+        for t, row in zip(times, arr):
+            assert np.array_equal(row, p.derivative(t, k))
+    for t in times:
+        assert np.array_equal(p.derivatives(t, 4), np.array([p.derivative(t, k) for k in range(5)]))
+    assert np.array_equal(p.derivative(1.0, 2, segment=-1), p.derivative(1.0, 2, segment=3))
+    with pytest.raises(IndexError):
+        p.derivative(1.0, 2, segment=4)

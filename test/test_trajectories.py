@@ -177,3 +177,137 @@ def test_input_validation():
 def test_property_figure8_derivatives(a, b, w, ramp, phase, yaw):
     tr = Figure8([0, 0, -1], a, b, w, phase0_rad=phase, ramp_s=ramp, yaw=yaw)
     check_derivatives(tr, [0.3, ramp + 0.1, ramp + 1.3], h=1e-4, rtol=2e-5)
+
+
+# ---------------------------------------------------------------------------
+# the kernels (quad_planner._kernels, issue 8): compiled = interpreted, packing
+# ---------------------------------------------------------------------------
+
+import dataclasses  # noqa: E402
+
+import quad_planner.trajectories as trajectories_module  # noqa: E402
+from quad_core.jit import JIT_ENABLED  # noqa: E402
+from quad_core.types import TrajectorySample  # noqa: E402
+from quad_planner import _kernels as K  # noqa: E402
+from quad_planner.trajectories import Trajectory, follow_velocity_yaw  # noqa: E402
+
+needs_jit = pytest.mark.skipif(not JIT_ENABLED, reason='numba off: only the interpreted kernel')
+
+
+def load_interpreted_kernels():
+    """quad_planner._kernels loaded once more with the shim's numba switch off (every
+    function plain Python; .py_func alone would still call compiled helpers)."""
+    import importlib.util
+
+    import quad_core.jit as jit
+    spec = importlib.util.find_spec('quad_planner._kernels')
+    saved = jit._NJIT
+    jit._NJIT = None
+    try:
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    finally:
+        jit._NJIT = saved
+    return mod
+
+
+KI = load_interpreted_kernels()
+yaw_modes = st.sampled_from([YawMode.fixed(0.4), YawMode.follow_velocity(-0.3),
+                             YawMode.spin(1.3, 0.2), YawMode.spin(-0.7)])
+
+
+def shapes():
+    centre = st.tuples(*[st.floats(-5, 5)] * 3)
+    omega = st.floats(-3.0, 3.0).filter(lambda w: abs(w) > 0.05)
+    # ramps of 0 or >= 1 ms (a ramp of ~1e-308 s would underflow ramp^2 to 0)
+    timing = st.tuples(st.one_of(st.just(0.0), st.floats(1e-3, 2.0)),
+                       st.sampled_from([math.inf, 6.0, 11.0]))
+    return st.one_of(
+        st.builds(lambda c, r, w, ph, tm, y: Circle(c, r, w, phase0_rad=ph, ramp_s=tm[0],
+                                                    duration_s=tm[1], yaw=y),
+                  centre, st.floats(0.1, 4.0), omega, st.floats(-4, 4), timing, yaw_modes),
+        st.builds(lambda c, a, b, w, tm, y: Figure8(c, a, b, w, ramp_s=tm[0], duration_s=tm[1],
+                                                    yaw=y),
+                  centre, st.floats(0.1, 4.0), st.floats(0.1, 4.0), omega, timing, yaw_modes),
+        st.builds(lambda c, r, w, v, tm, y: Helix(c, r, w, v, ramp_s=tm[0], duration_s=tm[1],
+                                                  yaw=y),
+                  centre, st.floats(0.1, 4.0), omega, st.floats(-2, 2), timing, yaw_modes),
+        st.builds(lambda a, b, T, y: Line(a, b, T, yaw=y), centre, centre, st.floats(0.1, 9.0),
+                  yaw_modes),
+        st.builds(lambda c, tm, y: Hover(c, y, ramp_s=tm[0], duration_s=tm[1]), centre, timing,
+                  yaw_modes))
+
+
+def kernel_of(tr):
+    return {Line: 'line_sample', Hover: 'hover_sample'}.get(type(tr), 'phase_sample')
+
+
+@needs_jit
+@settings(max_examples=300)
+@given(shapes(), st.floats(-1.0, 12.0))
+def test_compiled_and_interpreted_shape_kernels_agree(tr, t):
+    """Each shape kernel compiled (arrays) and as plain Python (lists): the same
+    sample buffer, bit for bit."""
+    name = kernel_of(tr)
+    b1, b2 = np.full((6, 3), np.nan), np.full((6, 3), np.nan)
+    getattr(K, name)(tr._params(), trajectories_module._SIG, t, b1)
+    getattr(KI, name)(np.asarray(tr._params()).tolist(),
+                      np.asarray(trajectories_module._SIG).tolist(), t, b2)
+    assert np.array_equal(b1, b2)
+    s = tr.sample(t)
+    assert np.array_equal(np.array([s.p_ned_m, s.v_ned_mps, s.a_ned_mps2, s.j_ned_mps3,
+                                    s.s_ned_mps4]), b1[:5])
+    assert [s.yaw_rad, s.yaw_rate_radps, s.yaw_acc_radps2] == b1[5].tolist()
+    assert all(type(x) is float for x in (s.t_s, s.yaw_rad, s.yaw_rate_radps, s.yaw_acc_radps2))
+
+
+@settings(max_examples=100)
+@given(st.lists(st.floats(-50, 50), min_size=15, max_size=15), st.floats(-2, 2),
+       st.floats(-0.2, 0.2), st.floats(0.05, 0.5))
+def test_follow_velocity_yaw_compiled_and_interpreted_agree(d, offset, scale, min_speed):
+    D = np.array(d).reshape(5, 3) * scale
+    got = follow_velocity_yaw(D, offset, min_speed)
+    want = KI.follow_velocity_yaw(D.tolist(), offset, min_speed)
+    # math.hypot (compiled: libm) may differ from CPython's in the last bit; it only
+    # decides the branch, so compare away from the thresholds
+    h = [math.hypot(D[k, 0], D[k, 1]) for k in range(1, 5)]
+    if abs(h[0] - min_speed) > 1e-12 and all(abs(x - 1e-9) > 1e-18 for x in h):
+        assert got == want
+    assert all(type(x) is float for x in got)
+
+
+def test_reassigned_attributes_are_packed_again():
+    tr = Circle([0, 0, -1], 1.0, 1.0)
+    assert tr.sample(0.0).p_ned_m[0] == 1.0
+    tr.radius_m = 2.0
+    assert tr.sample(0.0).p_ned_m[0] == 2.0
+    tr.yaw_mode = YawMode.spin(1.0)
+    assert tr.sample(1.0).yaw_rate_radps == 1.0
+
+
+def test_samples_are_ordinary_frozen_dataclasses_with_own_vectors():
+    for tr in SHAPES + [TimeScaled(SHAPES[2], 1.5)]:
+        s = tr.sample(0.7)
+        ref = TrajectorySample(*[getattr(s, f.name) for f in dataclasses.fields(s)])
+        assert repr(s) == repr(ref) and vars(s).keys() == vars(ref).keys()
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            s.t_s = 1.0
+        before = s.p_ned_m.copy()
+        s.v_ned_mps[:] = 123.0                      # the vectors do not overlap
+        assert np.array_equal(s.p_ned_m, before) and tr.sample(0.7).v_ned_mps[0] != 123.0
+    assert trajectories_module._FAST_SAMPLE
+
+
+def test_time_scaled_of_a_foreign_trajectory_keeps_numpy_semantics():
+    """A user trajectory whose samples hold lists / float32: TimeScaled scales them
+    as numpy does (the kernel takes float64 vectors only)."""
+    class Odd(Trajectory):
+        duration_s = math.inf
+
+        def sample(self, t_s):
+            z = np.zeros(3, dtype=np.float32) + np.float32(t_s)
+            return TrajectorySample(t_s, [0.0, 0.0, -1.0], z, z, z, z, 0.5, 1.0, 2.0)
+    s = TimeScaled(Odd(), 2.0).sample(1.0)
+    assert s.v_ned_mps.dtype == np.float32 and s.v_ned_mps[0] == np.float32(0.25)
+    assert s.s_ned_mps4[0] == np.float32(0.5) / np.float32(16.0)
+    assert (s.yaw_rad, s.yaw_rate_radps, s.yaw_acc_radps2) == (0.5, 0.5, 0.5)
