@@ -503,7 +503,8 @@ def kernel_inputs(v, rng, scale):
     wh = v.hover_rotor_speed_radps
     q = rng.normal(size=4)
     q_d = np.r_[1.0, rng.normal(size=3) * 0.2]
-    return [rng.normal(size=3) * scale + [0, 0, -1], rng.normal(size=3) * scale, q / np.linalg.norm(q),
+    return [rng.normal(size=3) * scale + [0, 0, -1], rng.normal(size=3) * scale,
+            q / np.linalg.norm(q),
             rng.normal(size=3) * scale, np.abs(wh + rng.normal(size=4) * 0.2 * wh * scale),
             rng.normal(size=3) + [0, 0, -1], rng.normal(size=3), rng.normal(size=3) * 2 * scale,
             q_d / np.linalg.norm(q_d), rng.normal(size=3), rng.normal(size=3) * 3 * scale,
@@ -588,8 +589,9 @@ from test_se3 import deterministic_run
 print(json.dumps(deterministic_run()))
 '''.format(root=os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ, QUAD_FLIGHT_NO_JIT='1')
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env,
-                       timeout=120, cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+                       timeout=120, cwd=repo)
     assert r.returncode == 0, r.stderr
     theirs = json.loads(r.stdout.strip().splitlines()[-1])
     ours = deterministic_run()
@@ -613,7 +615,8 @@ def deterministic_run():
                 t += (0.002, 0.002, 0.002, 0.3, -0.01)[k % 5]
                 scale = (0.05, 1.0, 10.0)[k % 3]
                 x = kernel_inputs(v, rng, scale)
-                flat = TrajectorySample(0.0, x[5], x[6], x[7], np.zeros(3), np.zeros(3), 0.0, 0.0, 0.0)
+                z3 = np.zeros(3)
+                flat = TrajectorySample(0.0, x[5], x[6], x[7], z3, z3, 0.0, 0.0, 0.0)
                 sp = Setpoint(flat, x[8], x[9], x[10], v.weight_n, np.zeros(3), x[11])
                 cmd = c.update(t, VehicleState(*x[:5]), sp)
                 o = c.last_output
@@ -648,7 +651,8 @@ def test_inputs_of_any_numeric_kind_give_the_same_command():
                 dataclasses.replace(base, q_ned_frd=np.array([1, 0, 0, 0])),   # int array
                 dataclasses.replace(base, p_ned_m=ro),
                 dataclasses.replace(base, v_frd_mps=strided[::2]),
-                dataclasses.replace(base, rotor_speeds_radps=base.rotor_speeds_radps.astype(np.float32))]
+                dataclasses.replace(base,
+                                    rotor_speeds_radps=base.rotor_speeds_radps.astype(np.float32))]
     for st_ in variants:
         u, out = cmd_of(st_, sp)
         if st_.rotor_speeds_radps.dtype == np.float32:
