@@ -26,9 +26,10 @@ from quad_core.types import MotorCommand, TrajectorySample, VehicleState
 from quad_core.vehicle import load_vehicle
 from quad_planner.feasibility import (FeasibilityError, FeasibilityLimits, check_feasibility,
                                       ensure_feasible)
-from quad_planner.flatness import (FlatnessSingularityError, flat_state, flat_state_batch,
-                                   flat_to_setpoint, flat_to_setpoints, motor_command_with_lag,
-                                   open_loop_commands, thrust_roll_pitch_from_acceleration)
+from quad_planner.flatness import (FlatnessSingularityError, FlatState, flat_state,
+                                   flat_state_batch, flat_to_setpoint, flat_to_setpoints,
+                                   motor_command_with_lag, open_loop_commands,
+                                   thrust_roll_pitch_from_acceleration)
 from quad_planner.minsnap import MinSnapTrajectory
 from quad_planner.trajectories import Figure8, Hover, Line, TimeScaled, Trajectory, YawMode
 
@@ -338,7 +339,8 @@ def test_figure8_reference_case_is_feasible_for_the_crazyflie():
 # batch map (flat_state_batch / flat_to_setpoints) and the float fast path
 # ---------------------------------------------------------------------------
 # Oracle for the batch: the single-sample map, itself checked above against scipy,
-# finite differences and the simulator's equations of motion.
+# finite differences and the simulator's equations of motion. Both run the same
+# compiled kernel (quad_planner._kernels._flat), so rows are equal bit for bit.
 
 X500 = load_vehicle('x500')      # rotors 5.8 cm above the CoM: rho = sum w_i r_i has a z part
 FS_FIELDS = ('R_ned_frd', 'thrust_n', 'thrust_rate_nps', 'thrust_acc_nps2', 'omega_frd_radps',
@@ -356,9 +358,9 @@ def _assert_batch_is_rows(batch, singles):
         want = np.array([np.asarray(getattr(x, f), float) for x in singles])
         got = getattr(batch, f)
         assert got.shape == want.shape, f
-        np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * max(1.0, np.max(np.abs(want))),
-                                   err_msg=f)
+        assert np.array_equal(got, want), f
     assert batch.iterations.tolist() == [x.iterations for x in singles]
+    # tilt_rad: np.arccos on the batch, math.acos on a sample (the same R)
     np.testing.assert_allclose(batch.tilt_rad, [x.tilt_rad for x in singles], atol=1e-13)
 
 
@@ -390,12 +392,11 @@ def test_flat_to_setpoints_equals_flat_to_setpoint_along_trajectories(drag, wind
         for s, sp in zip(ss, got):
             ref = flat_to_setpoint(s, CF, drag, wind_ned_mps=wind)
             assert sp.flat is s
-            assert sp.thrust_n == pytest.approx(ref.thrust_n, rel=1e-14)
+            assert sp.thrust_n == ref.thrust_n and type(sp.thrust_n) is float
             for f in ('q_ned_frd_des', 'omega_frd_des_radps', 'alpha_frd_des_radps2',
                       'torque_frd_nm', 'rotor_speeds_radps'):
                 a, b = getattr(sp, f), getattr(ref, f)
-                assert a.shape == b.shape
-                np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * max(1.0, np.max(np.abs(b))))
+                assert a.shape == b.shape and np.array_equal(a, b), f
     assert len(vectorised) == 2 and all(r is not None for r in vectorised)
     assert flat_to_setpoints([], CF, drag) == []
     assert len(flat_state_batch([], CF, drag)) == 0
@@ -462,3 +463,186 @@ def test_open_loop_commands_match_the_single_sample_formula():
     tau_up, tau_down = CF.motor_time_constants_s
     want = mid + np.where(wdot >= 0, tau_up, tau_down) * wdot
     np.testing.assert_allclose(C, want, rtol=1e-13)
+
+
+# ---------------------------------------------------------------------------
+# the kernel (quad_planner._kernels, issue 8): compiled = interpreted, input paths,
+# cheap construction of the frozen results
+# ---------------------------------------------------------------------------
+
+import dataclasses  # noqa: E402
+import pickle  # noqa: E402
+
+import quad_planner.flatness as flatness_module  # noqa: E402
+from quad_core.jit import JIT_ENABLED  # noqa: E402
+from quad_core.types import Setpoint  # noqa: E402
+from quad_planner import _kernels as K  # noqa: E402
+
+needs_jit = pytest.mark.skipif(not JIT_ENABLED, reason='numba off: only the interpreted kernel')
+
+
+def load_interpreted_kernels():
+    """quad_planner._kernels loaded once more with the shim's numba switch off, so
+    every function in it is plain Python (a compiled function's .py_func alone would
+    still call the compiled helpers)."""
+    import importlib.util
+
+    import quad_core.jit as jit
+    spec = importlib.util.find_spec('quad_planner._kernels')
+    saved = jit._NJIT
+    jit._NJIT = None
+    try:
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    finally:
+        jit._NJIT = saved
+    assert not hasattr(mod.flat_map, 'py_func') and hasattr(K.flat_map, 'py_func') == JIT_ENABLED
+    return mod
+
+
+KI = load_interpreted_kernels()
+VEHICLES = {'crazyflie': CF, 'x500': X500}
+# any sample, singular ones included (free fall, 90 deg roll, non-finite values)
+raw_samples = st.builds(
+    make, st.one_of(vec(8.0), st.just((0.0, 0.0, GRAVITY_MPS2)), st.just((0.0, -5.0, GRAVITY_MPS2)),
+                    st.just((0.0, float('nan'), 0.0))),
+    vec(20.0), vec(100.0), vec(3.0), st.floats(-math.pi, math.pi), st.floats(-3, 3),
+    st.floats(-10, 10))
+
+
+def kernel_args(s, veh, drag, wind, lists):
+    c = flatness_module._Vehicle(veh)
+    vecs = [np.array(getattr(s, k), float) for k in flatness_module._VEC_FIELDS]
+    K_, Minv, w = np.array(c.K, float), np.array(c.M_inv, float), np.array(wind or (0, 0, 0), float)
+    if lists:
+        vecs, K_, Minv, w = [x.tolist() for x in vecs], K_.tolist(), Minv.tolist(), w.tolist()
+    return (*vecs, s.yaw_rad, s.yaw_rate_radps, s.yaw_acc_radps2, K_, Minv, GRAVITY_MPS2, w,
+            drag and c.has_drag, 50, 1e-12)
+
+
+@needs_jit
+@settings(max_examples=300)
+@given(raw_samples, st.booleans(), st.sampled_from([None, (2.0, -1.0, 0.5)]),
+       st.sampled_from(sorted(VEHICLES)))
+def test_compiled_and_interpreted_flatness_kernels_agree(s, drag, wind, name):
+    """flat_map compiled (arrays) and as plain Python (lists): the same status and
+    the same result vector, bit for bit (fastmath off, same operation order)."""
+    veh = VEHICLES[name]
+    o1, o2 = np.full(K.N_OUT, np.nan), np.full(K.N_OUT, np.nan)
+    st1 = K.flat_map(*kernel_args(s, veh, drag, wind, False), o1)
+    st2 = KI.flat_map(*kernel_args(s, veh, drag, wind, True), o2)
+    assert st1 == st2
+    if st1 == K.OK:
+        assert np.array_equal(o1, o2)
+    elif st1 in (K.THRUST, K.HEADING):
+        assert o1[K.O_T] == o2[K.O_T]
+
+
+@needs_jit
+@settings(max_examples=40)
+@given(st.lists(samples, min_size=1, max_size=6), st.booleans(), st.sampled_from(sorted(VEHICLES)))
+def test_compiled_and_interpreted_batch_kernels_agree(ss, drag, name):
+    veh = VEHICLES[name]
+    c = flatness_module._Vehicle(veh)
+    cols = flatness_module._gather(ss)
+    o1, o2 = np.zeros((len(ss), K.N_OUT)), np.zeros((len(ss), K.N_OUT))
+    rest = (GRAVITY_MPS2,)
+    b1 = K.flat_map_batch(*cols, np.array(c.K), np.array(c.M_inv), *rest, np.zeros(3),
+                          drag and c.has_drag, 50, 1e-12, o1)
+    b2 = KI.flat_map_batch(*[x.tolist() for x in cols], np.array(c.K).tolist(),
+                           np.array(c.M_inv).tolist(),
+                           *rest, [0.0] * 3, drag and c.has_drag, 50, 1e-12, o2)
+    assert b1 == b2
+    n = len(ss) if b1 < 0 else b1
+    assert np.array_equal(o1[:n], o2[:n])
+
+
+@pytest.mark.parametrize('drag', [False, True])
+def test_every_input_path_gives_the_fast_path_result(drag):
+    """Samples that are not float64 arrays and Python floats (lists, int arrays,
+    float32 / numpy / int yaw, read-only or strided arrays, a subclass) take the
+    checked path: the same result as the plain sample."""
+    s = AGGRESSIVE.sample(2.1)
+    ref = flat_state(s, CF, drag)
+    vecs = [getattr(s, k) for k in flatness_module._VEC_FIELDS]
+    ro = [x.copy() for x in vecs]
+    for x in ro:
+        x.setflags(write=False)
+    strided = [np.repeat(x, 2)[::2] for x in vecs]
+
+    class Sub(TrajectorySample):
+        pass
+    variants = [
+        TrajectorySample(s.t_s, *[x.tolist() for x in vecs], s.yaw_rad, s.yaw_rate_radps,
+                         s.yaw_acc_radps2),
+        TrajectorySample(s.t_s, *ro, s.yaw_rad, s.yaw_rate_radps, s.yaw_acc_radps2),
+        TrajectorySample(s.t_s, *strided, s.yaw_rad, s.yaw_rate_radps, s.yaw_acc_radps2),
+        TrajectorySample(s.t_s, *vecs, np.float64(s.yaw_rad), s.yaw_rate_radps,
+                         s.yaw_acc_radps2),
+        Sub(s.t_s, *vecs, s.yaw_rad, s.yaw_rate_radps, s.yaw_acc_radps2),
+    ]
+    for v in variants:
+        got = flat_state(v, CF, drag)
+        for f in FS_FIELDS:
+            assert np.array_equal(getattr(got, f), getattr(ref, f)), (f, v)
+    # integer and float32 inputs: the same as their float64 values
+    q = TrajectorySample(0.0, np.array([0, 0, -1]), np.array([1, 0, 0]), np.array([1, 2, 0]),
+                         np.zeros(3, dtype=np.float32), np.zeros(3), 1, True, np.float32(0.5))
+    f = TrajectorySample(0.0, np.array([0.0, 0, -1]), np.array([1.0, 0, 0]),
+                         np.array([1.0, 2, 0]), np.zeros(3), np.zeros(3), 1.0, 1.0, 0.5)
+    for a, b in zip((flat_state(q, CF, drag), flat_to_setpoint(q, CF, drag)),
+                    (flat_state(f, CF, drag), flat_to_setpoint(f, CF, drag))):
+        for fld in dataclasses.fields(a):
+            if fld.name != 'flat':
+                assert np.array_equal(getattr(a, fld.name), getattr(b, fld.name)), fld.name
+    # numpy integer scalars are not accepted as yaw (as before)
+    with pytest.raises(ValueError, match='yaw_rad'):
+        flat_to_setpoint(TrajectorySample(0.0, *[np.zeros(3)] * 5, np.int64(1), 0.0, 0.0), CF, drag)
+
+
+def test_results_are_ordinary_frozen_dataclasses():
+    """The fast construction (filling __dict__) makes the same objects as the
+    dataclass constructors: fields, repr, frozenness, replace, pickling."""
+    s = AGGRESSIVE.sample(1.3)
+    sp = flat_to_setpoint(s, CF, True)
+    ref = Setpoint(*[getattr(sp, f.name) for f in dataclasses.fields(Setpoint)])
+    assert repr(sp) == repr(ref) and vars(sp).keys() == vars(ref).keys()
+    assert type(sp.thrust_n) is float and sp.flat is s
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sp.thrust_n = 1.0
+    assert dataclasses.replace(sp, thrust_n=1.0).thrust_n == 1.0
+    back = pickle.loads(pickle.dumps(sp))
+    assert np.array_equal(back.q_ned_frd_des, sp.q_ned_frd_des) and back.thrust_n == sp.thrust_n
+    fs = flat_state(s, CF, True)
+    assert type(fs.iterations) is int and type(fs.thrust_n) is float and fs.R_ned_frd.shape == (3, 3)
+    assert repr(fs) == repr(FlatState(*[getattr(fs, f.name) for f in dataclasses.fields(FlatState)]))
+    # each vector is its own (non-overlapping) array: writing one leaves the others
+    sp.omega_frd_des_radps[:] = 0.0
+    assert np.array_equal(sp.q_ned_frd_des, ref.q_ned_frd_des) and sp.thrust_n == ref.thrust_n
+
+
+def test_plain_dataclass_check_falls_back_for_other_dataclasses():
+    from quad_planner.trajectories import _plain_dataclass
+
+    @dataclasses.dataclass(frozen=True)
+    class A:
+        x: float
+
+    @dataclasses.dataclass(frozen=True)
+    class B:
+        x: float
+
+        def __post_init__(self):
+            pass
+
+    @dataclasses.dataclass(frozen=True, slots=True)
+    class C:
+        x: float
+
+    @dataclasses.dataclass(frozen=True)
+    class D:
+        x: float
+        y: float = dataclasses.field(init=False, default=0.0)
+    assert _plain_dataclass(A, ('x',)) and not _plain_dataclass(A, ('y',))
+    assert not any(_plain_dataclass(c, ('x',)) for c in (B, C, D, int))
+    assert flatness_module._FAST_SETPOINT and flatness_module._FAST_STATE
