@@ -71,6 +71,7 @@ def main(argv=None) -> int:
         print(f'{prog}: error: expected one JSON argument: [{{"role": ..., "args": [...]}}]',
               file=sys.stderr)
         return 2
+    from quad_ros import common
     from quad_ros.common import StartupError, default_localhost_discovery
     default_localhost_discovery()
     import rclpy
@@ -120,6 +121,7 @@ def main(argv=None) -> int:
             if len(nodes) > len(sims):
                 _spin_until(ex, ctx, lambda: stack_ready(nodes[0], specs), STACK_TIMEOUT_S,
                             stop)
+            common.freeze_startup_objects()      # short GC pauses in flight (see there)
             for n in sims:
                 n.set_parameters([Parameter('paused', value=False)])
         except (StartupError, ParameterException, VehicleConfigError, BagError, ValueError) as e:

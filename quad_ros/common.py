@@ -39,6 +39,7 @@ deliver one); SIGKILL still ends a hung process. Measured: the spin loop ends
 """
 from __future__ import annotations
 
+import gc
 import math
 import os
 import re
@@ -50,7 +51,8 @@ from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 __all__ = ['default_localhost_discovery', 'StartupError', 'ParamSpec', 'declare_parameters',
-           'parameter_help', 'RejectionCounter', 'StopRequest', 'install_early_stop', 'spin_node',
+           'parameter_help', 'RejectionCounter', 'StopRequest', 'install_early_stop', 'freeze_startup_objects',
+           'spin_node',
            'run_node',
            'DISCOVERY_ENV']
 
@@ -477,11 +479,22 @@ def install_early_stop() -> StopRequest:
     return _EARLY_STOP
 
 
+def freeze_startup_objects() -> None:
+    """Move everything alive now (modules, numba/llvmlite, rclpy, messages: ~10^5
+    objects) out of the garbage collector's view (gc.freeze). Otherwise every full
+    collection in flight walks them all: 0.3-0.7 s pauses measured in the controller
+    under load once numba was loaded, enough to miss the simulator's wall-clock
+    failsafe (0.5 s) in lockstep. Objects created later are collected as usual."""
+    gc.collect()
+    gc.freeze()
+
+
 def spin_node(node, executor: str | None = None, stop: StopRequest | None = None) -> None:
     """Spin ``node`` until its context shuts down or ``stop`` is requested (see the
     module docstring for the executor choice: EventsExecutor through a spin_once
     loop; the SingleThreadedExecutor the same way, so both end on ``stop``)."""
     ex = _make_executor(executor)
+    freeze_startup_objects()
     ex.add_node(node)
     # A stop request ends a blocked spin_once by giving it a no-op task: both executors
     # return from spin_once after running one task, and create_task is thread-safe
