@@ -2,7 +2,11 @@
 
 Measures, best/median/max of interleaved repeats on this machine:
   * quad_planner.flatness.flat_to_setpoint without and with rotor drag,
-    against its batch form flat_to_setpoints over a 250-point horizon;
+    against its batch form flat_to_setpoints over a 250-point horizon, and a
+    horizon as the planner node builds one (Plan.setpoints: 250 trajectory samples,
+    then flat_to_setpoints);
+  * trajectory sampling: Circle.sample (the full-loop reference of
+    bench_sim_speed), MinSnapTrajectory.sample;
   * quad_control.se3.SE3Controller.update (the compiled kernel
     quad_control._kernels.update behind it), alone, with last_output read
     (ControlOutput built), and the kernel call alone (what the wrapper adds);
@@ -11,9 +15,11 @@ Measures, best/median/max of interleaved repeats on this machine:
 Baseline in the same run: one SE3Controller.update, so each row is also a ratio
 to it (what the 500 Hz loop pays per control period).
 
---baseline-rev REV also times SE3Controller.update of git revision REV (its
-quad_control package, imported under another name) in the same run, e.g. the
-commit before a controller change: before / after on the same inputs and load.
+--baseline-rev REV also times SE3Controller.update and the planner rows of git
+revision REV (its quad_control and quad_planner packages, imported under other
+names) in the same run, e.g. the commit before a change: before / after on the same
+inputs and load. --only SUBSTRING (repeatable) runs the rows whose name contains one
+of them (and the baseline), and only prints them.
 
 Run: .venv/bin/python bench/bench_cores.py   (writes bench/results/cores.json and
 the 'cores' section of BENCHMARKS.md)
@@ -40,31 +46,72 @@ from quad_control.allocation import allocate  # noqa: E402
 from quad_control.se3 import SE3Controller  # noqa: E402
 from quad_core.types import MotorCommand, VehicleState  # noqa: E402
 from quad_core.vehicle import load_vehicle  # noqa: E402
-from quad_planner.flatness import flat_to_setpoint, flat_to_setpoints  # noqa: E402
+from quad_planner import flatness, minsnap, trajectories  # noqa: E402
+from quad_planner.flatness import flat_to_setpoint  # noqa: E402
 from quad_planner.trajectories import Figure8  # noqa: E402
 from quad_sim.dynamics import DynamicsConfig, QuadDynamics, state_to_array  # noqa: E402
 
 
-def controller_at(rev: str):
-    """SE3Controller class of git revision ``rev``: its quad_control/*.py (not the ROS
-    node) copied to a temporary package quad_control_rev, imports renamed."""
+def package_at(rev: str, package: str):
+    """Package ``package`` of git revision ``rev``: its *.py (not the ROS node) copied
+    to a temporary package <package>_rev, imports renamed; returns its name."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
     def git(*args):
         return subprocess.run(['git', *args], cwd=root, check=True, capture_output=True,
                               text=True).stdout
 
-    pkg = os.path.join(tempfile.mkdtemp(prefix='bench_cores_'), 'quad_control_rev')
+    name_rev = f'{package}_rev'
+    pkg = os.path.join(tempfile.mkdtemp(prefix='bench_cores_'), name_rev)
     os.makedirs(pkg)
-    for path in git('ls-tree', '--name-only', rev, 'quad_control/').split():
+    for path in git('ls-tree', '--name-only', rev, f'{package}/').split():
         name = os.path.basename(path)
         if not name.endswith('.py') or name == 'node.py':
             continue
-        src = re.sub(r'\bquad_control\b', 'quad_control_rev', git('show', f'{rev}:{path}'))
+        src = re.sub(rf'\b{package}\b', name_rev, git('show', f'{rev}:{path}'))
         with open(os.path.join(pkg, name), 'w', encoding='utf-8') as f:
             f.write(src)
     sys.path.insert(0, os.path.dirname(pkg))
-    return importlib.import_module('quad_control_rev.se3').SE3Controller
+    return name_rev
+
+
+def controller_at(rev: str):
+    """SE3Controller class of git revision ``rev`` (quad_control_rev)."""
+    return importlib.import_module(f'{package_at(rev, "quad_control")}.se3').SE3Controller
+
+
+def planner_at(rev: str):
+    """(flatness, trajectories, minsnap) modules of git revision ``rev``
+    (quad_planner_rev)."""
+    name = package_at(rev, 'quad_planner')
+    return tuple(importlib.import_module(f'{name}.{m}')
+                 for m in ('flatness', 'trajectories', 'minsnap'))
+
+
+# Waypoints of the aggressive minimum-snap reference of test_flatness.
+_W_AGGR = np.array([[0, 0, -1], [1.5, 1.0, -1.6], [3.0, 0, -1], [1.5, -1.0, -0.5], [0, 0, -1.0]])
+
+
+def planner_cases(F, T, M, cf, samples, suffix=''):
+    """Rows of the planner's cores: flatness single and batched, trajectory sampling,
+    a planner horizon (modules F = flatness, T = trajectories, M = minsnap of one
+    revision; samples from the current trajectories, equal in every revision)."""
+    circle = T.Circle((0.0, 0.0, -1.0), 1.0, speed_mps=1.0)
+    ms = M.MinSnapTrajectory(_W_AGGR, [1.25] * 4, yaw=[0.0, 1.0, 2.0, 1.0, 0.0])
+    ts = [0.37 + 0.002 * k for k in range(len(samples))]
+    return {
+        f'flat_to_setpoint, no drag{suffix}': lambda: [F.flat_to_setpoint(s, cf) for s in samples],
+        f'flat_to_setpoint, rotor drag{suffix}':
+            lambda: [F.flat_to_setpoint(s, cf, True) for s in samples],
+        f'flat_to_setpoints (250-point batch), no drag, per point{suffix}':
+            lambda: F.flat_to_setpoints(samples, cf),
+        f'flat_to_setpoints (250-point batch), rotor drag, per point{suffix}':
+            lambda: F.flat_to_setpoints(samples, cf, True),
+        f'Circle.sample{suffix}': lambda: [circle.sample(t) for t in ts],
+        f'MinSnapTrajectory.sample{suffix}': lambda: [ms.sample(t) for t in ts],
+        f'horizon as Plan.setpoints: 250 x MinSnapTrajectory.sample + flat_to_setpoints(drag), '
+        f'per point{suffix}': lambda: F.flat_to_setpoints([ms.sample(t) for t in ts], cf, True),
+    }
 
 
 def per_call_us(fn, n_calls: int) -> float:
@@ -78,7 +125,11 @@ def main(argv=None) -> int:
     ap.add_argument('--repeats', type=int, default=7)
     ap.add_argument('--no-md', action='store_true', help='do not update BENCHMARKS.md')
     ap.add_argument('--baseline-rev', metavar='REV',
-                    help='also time SE3Controller.update of this git revision, in the same run')
+                    help='also time SE3Controller.update and the planner rows of this git '
+                         'revision, in the same run')
+    ap.add_argument('--only', metavar='SUBSTRING', action='append',
+                    help='run only the rows whose name contains SUBSTRING (repeatable; the '
+                         'baseline row always runs); print, write nothing')
     a = ap.parse_args(argv)
 
     cf = load_vehicle('crazyflie')
@@ -134,10 +185,7 @@ def main(argv=None) -> int:
         'SE3Controller.update + last_output': ctrl_loop_of(SE3Controller(cf), True),
         'quad_control._kernels.update (the kernel call alone)': kernel_loop,
         'allocation.allocate': lambda: [allocate(cf, W) for W in wrenches],
-        'flat_to_setpoint, no drag': lambda: [flat_to_setpoint(s, cf) for s in samples],
-        'flat_to_setpoint, rotor drag': lambda: [flat_to_setpoint(s, cf, True) for s in samples],
-        'flat_to_setpoints (250-point batch), rotor drag, per point':
-            lambda: flat_to_setpoints(samples, cf, True),
+        **planner_cases(flatness, trajectories, minsnap, cf, samples),
         'QuadDynamics.step (1 ms RK4)': dyn_loop,
         'QuadDynamics.step_flat (1 ms RK4)': dyn_flat_loop,
     }
@@ -146,6 +194,13 @@ def main(argv=None) -> int:
         cases[f'SE3Controller.update at {a.baseline_rev}'] = ctrl_loop_of(old(cf))
         cases[f'SE3Controller.update + last_output at {a.baseline_rev}'] = \
             ctrl_loop_of(old(cf), True)
+        cases.update(planner_cases(*planner_at(a.baseline_rev), cf, samples,
+                                   f' at {a.baseline_rev}'))
+    if a.only:
+        cases = {k: fn for k, fn in cases.items()
+                 if k == 'SE3Controller.update (baseline)' or any(x in k for x in a.only)}
+    for fn in cases.values():           # warm up (first calls, caches)
+        fn()
     runs = {k: [] for k in cases}
     for _ in range(a.repeats):          # interleaved, so load hits every case alike
         for k, fn in cases.items():
@@ -155,12 +210,13 @@ def main(argv=None) -> int:
     rows = [[k, f"{s['min']:.1f}", f"{s['median']:.1f}", f"{s['max']:.1f}", f"{s['min'] / base:.2f}"]
             for k, s in stats.items()]
     info = machine_info()
-    write_json('cores', {'info': info, 'command': command_line(), 'us_per_call': stats})
+    if not a.only:
+        write_json('cores', {'info': info, 'command': command_line(), 'us_per_call': stats})
     body = (section_header('Core per-call cost (no ROS)', info, command_line())
             + md_table(['call', 'min us', 'median us', 'max us', 'ratio to update (min)'], rows,
                        align='lrrrr'))
     print(body)
-    if not a.no_md:
+    if not (a.no_md or a.only):
         update_section('cores', body)
     return 0
 
