@@ -1,4 +1,4 @@
-"""Minimum-snap piecewise polynomials through waypoints (pure numpy).
+"""Minimum-snap piecewise polynomials through waypoints (numpy; evaluated by quad_planner._kernels).
 
 Mellinger & Kumar (2011) pose the trajectory as piecewise polynomials that
 minimise the integral of the squared snap; Richter, Bry & Roy (2013) solve the

@@ -20,6 +20,10 @@ horizontal velocity, i.e. of the path tangent for the closed shapes), ``spin``
 (constant rate, ramped with the shape's timing).
 
 Minimum-snap waypoint trajectories are in :mod:`quad_planner.minsnap`.
+
+Sampling (issue 8) runs in :mod:`quad_planner._kernels` (compiled with numba, plain
+Python without it): a few microseconds per sample, most of it building the
+TrajectorySample, whose vectors are rows of one buffer per sample.
 """
 from __future__ import annotations
 
