@@ -494,7 +494,15 @@ def test_realtime_mode_waits_for_the_first_command_then_steps_on_wall_clock(ros)
 # ---------------------------------------------------------------------------
 
 
-def _assert_quiet_exit(proc, name):
+def _assert_quiet_exit(proc, name, signalled=False):
+    """``signalled``: SIGINT was sent already; wait without a second one (a second
+    SIGINT during the interpreter's finalization, where Python has restored SIG_DFL,
+    kills the process: status -2. A terminal's Ctrl-C is one signal)."""
+    if signalled:
+        try:
+            proc.p.wait(20.0)
+        except subprocess.TimeoutExpired:
+            pass
     rc = proc.stop(timeout=20.0)
     log = proc.log()
     assert rc == 0, f'{name}: exit status {rc} after SIGINT:\n{log[-3000:]}'
@@ -561,7 +569,7 @@ def test_sigint_to_the_whole_stack_in_flight_exits_cleanly(ros_env, tmp_path):
             if p.p.poll() is None:
                 p.p.send_signal(signal.SIGINT)
     for name, p in procs.items():
-        _assert_quiet_exit(p, name)
+        _assert_quiet_exit(p, name, signalled=True)
     assert 'lockstep running' in procs['dynamics_node'].log()
 
 
