@@ -44,8 +44,9 @@ An odometry sample is resolved once a setpoint message stamped at or after t has
 (The controller node instead takes the most recently *received* horizon covering t; in
 lockstep both give the same point. ``replay --controller-in-the-loop`` uses the node's rule.)
 
-Decoding: the stack messages are read straight from their CDR bytes (:class:`FastDecoder`,
-about 10x faster than rclpy deserialization), with the validation of quad_ros.conversions;
+Decoding: the stack messages are read straight from their CDR bytes (:class:`FastDecoder`
+through quad_ros.cdr, about 10x faster than rclpy deserialization), with the validation of
+quad_ros.conversions;
 ``--exact-decoder`` decodes with rclpy + quad_ros.conversions instead (same results).
 Messages either decoder rejects are counted per topic and make the report partial.
 
@@ -202,11 +203,13 @@ class MessageDecoder:
 
 
 class _Cdr:
-    """Minimal reader of XCDR1 (plain CDR, as rmw_fastrtps writes ROS 2 messages): a 4-byte
-    encapsulation header (byte 1 odd = little endian), then fields aligned to their size
-    (max 8) relative to the end of that header. Reads are bounds-checked by struct."""
-    __slots__ = ('b', 'o', 'e', 'u32')
+    """Minimal reader of XCDR1 (plain CDR, as rmw_fastrtps writes ROS 2 messages) for
+    nav_msgs/Path (the stack's other types: quad_ros.cdr): a 4-byte encapsulation header
+    (byte 1 odd = little endian), then fields aligned to their size (max 8) relative to
+    the end of that header. Reads are bounds-checked by struct."""
+    __slots__ = ('b', 'o', 'e', 'u32', 'd7')
     _U32 = {'<': struct.Struct('<I'), '>': struct.Struct('>I')}
+    _D7 = {'<': struct.Struct('<7d'), '>': struct.Struct('>7d')}
 
     def __init__(self, b: bytes, o: int = 4):
         if len(b) < 4 or b[0] != 0:
@@ -215,6 +218,7 @@ class _Cdr:
         self.o = o
         self.e = '<' if b[1] & 1 else '>'
         self.u32 = self._U32[self.e]
+        self.d7 = self._D7[self.e]
 
     def uint32(self) -> int:
         self.o += -(self.o - 4) % 4
@@ -222,197 +226,52 @@ class _Cdr:
         self.o += 4
         return v
 
-    def string(self) -> str:
-        n = self.uint32()
-        if n == 0 or n > len(self.b) - self.o:
-            raise ValueError('bad string length')
-        s = self.b[self.o:self.o + n - 1].decode('utf-8')
-        self.o += n
-        return s
-
-    def double_seq(self) -> tuple:
-        n = self.uint32()
-        if n == 0:
-            return ()
-        self.o += -(self.o - 4) % 8
-        if 8 * n > len(self.b) - self.o:
-            raise ValueError('sequence runs past the end of the message')
-        v = struct.unpack_from(f'{self.e}{n}d', self.b, self.o)
-        self.o += 8 * n
-        return v
-
-
-_S = {le: (struct.Struct(e + 'I'), struct.Struct(e + 'iII'), struct.Struct(e + '7d'),
-           struct.Struct(e + '6d'), struct.Struct(e + 'iI')) for le, e in ((1, '<'), (0, '>'))}
-_FINITE = math.isfinite
-
-
-def _frame_ok(data: bytes, o: int, n: int, base: bytes) -> bool:
-    """The CDR string data[o:o+n] (n includes the NUL) is `base` or ends with '/' + base
-    (quad_ros.conversions' frame check with frame_prefix=None)."""
-    s = data[o:o + n - 1]
-    return s == base or s.endswith(b'/' + base)
-
-
-def _match_strings(data: bytes, o: int, u32, expected: tuple) -> int:
-    """If the sequence<string> at offset o (4-aligned) holds exactly the strings
-    ``expected`` (bytes, each with its NUL), the offset after it, else -1. Padding bytes are
-    skipped, not compared: Fast CDR leaves them uninitialised."""
-    if u32.unpack_from(data, o)[0] != len(expected):
-        return -1
-    o += 4
-    for e in expected:
-        o += -(o - 4) % 4
-        n = u32.unpack_from(data, o)[0]
-        if n != len(e) or data[o + 4:o + 4 + n] != e:
-            return -1
-        o += 4 + n
-    return o
-
 
 class FastDecoder:
-    """Direct CDR -> row decoding of the five stack types with struct, no message objects
-    (about 10x faster than deserialize_message + conversions). It checks what
-    quad_ros.conversions checks (frame base names, joint names, sizes, finiteness,
-    quaternion norm within QUAT_NORM_TOL, thrust >= 0, rotor speeds >= 0, strictly
-    increasing horizon offsets) and raises ValueError otherwise; FlightAnalyzer then
-    lets the exact decoder decide (and count the rejection). Little-endian payloads
-    (what rmw_fastrtps writes on every supported platform) take the inline paths."""
+    """Direct CDR -> row decoding of the stack types, no message objects (about 10x faster
+    than deserialize_message + conversions): odometry, motor speeds, clock and setpoint
+    horizons through quad_ros.cdr (the one definition of their byte layouts, validating
+    exactly as quad_ros.conversions: it raises conversions.MessageRejected, a ValueError,
+    for what the typed path rejects; FlightAnalyzer then lets the exact decoder decide and
+    count the rejection), nav_msgs/Path here."""
 
     def __init__(self):
+        from quad_ros import cdr
         from quad_ros import conversions as c
-        self._qtol = c.QUAT_NORM_TOL
-        self._joints = tuple(n.encode() + b'\x00' for n in c.SETPOINT_JOINTS)
-        self._rotor_set = set(c.ROTOR_NAMES)
-        self._names: tuple = ()          # JointState names of the previous message (bytes)
-        self._perm: tuple | None = None
-
-    def _quat(self, qx, qy, qz, qw) -> tuple:
-        n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-        if not _FINITE(n) or abs(n - 1.0) > self._qtol:
-            raise ValueError(f'quaternion norm {n:.6g}')
-        return qw / n, qx / n, qy / n, qz / n
+        self._cdr = cdr
+        self._scalar_max = c.SCALAR_POINTS_MAX
+        col = c.SETPOINT_COLUMNS
+        rng = lambda k: list(range(col[k].start, col[k].stop))   # noqa: E731
+        q = rng('q_ned_frd_des_xyzw')
+        # REF row columns of a setpoint row; the attitude [w, x, y, z] (divided by its norm)
+        self._ref_cols = (rng('p_ned_m') + rng('v_ned_mps') + rng('a_ned_mps2')
+                          + [q[3], q[0], q[1], q[2]] + [col['yaw_rad']])
 
     def odom_row(self, data: bytes) -> tuple:
-        # header.stamp, frame_id, child_frame_id, pose (7 d), covariance (36 d), twist (6 d),
-        # covariance (36 d)
-        if data[0] != 0:
-            raise ValueError('not a CDR payload (bad encapsulation header)')
-        u32, iiI, d7, d6, _ = _S[data[1] & 1]
-        sec, nsec, n1 = iiI.unpack_from(data, 4)
-        if not _frame_ok(data, 16, n1, b'map_ned'):
-            raise ValueError('Odometry header.frame_id is not map_ned')
-        o = 16 + n1
-        o += -(o - 4) % 4
-        (n2,) = u32.unpack_from(data, o)
-        if not _frame_ok(data, o + 4, n2, b'base_link_frd'):
-            raise ValueError('Odometry child_frame_id is not base_link_frd')
-        o += 4 + n2
-        o += -(o - 4) % 8
-        if o + 56 + 288 + 48 + 288 > len(data):
-            raise ValueError('Odometry message too short')
-        px, py, pz, qx, qy, qz, qw = d7.unpack_from(data, o)
-        tw = d6.unpack_from(data, o + 56 + 288)
-        if not _FINITE(px + py + pz + sum(tw)):
-            raise ValueError('non-finite Odometry')
-        return (sec * 1_000_000_000 + nsec, px, py, pz, *self._quat(qx, qy, qz, qw), *tw)
+        t, pose, twist, n = self._cdr.decode_odometry_ned_values(data)
+        px, py, pz, qx, qy, qz, qw = pose
+        return (t, px, py, pz, qw / n, qx / n, qy / n, qz / n, *twist)
 
     def setpoint_points(self, data: bytes) -> tuple[int, list[RefPoint]]:
-        if data[0] != 0:
-            raise ValueError('not a CDR payload (bad encapsulation header)')
-        u32, iiI, d7, d6, ii = _S[data[1] & 1]
-        sec, nsec, n1 = iiI.unpack_from(data, 4)
-        if not _frame_ok(data, 16, n1, b'map_ned'):
-            raise ValueError('setpoint header.frame_id is not map_ned')
-        base = sec * 1_000_000_000 + nsec
-        o = 16 + n1
-        o += -(o - 4) % 4
-        o = _match_strings(data, o, u32, self._joints)
-        if o < 0:
-            raise ValueError('setpoint joint_names are not base_link_frd, flat_derivatives')
-        o += -(o - 4) % 4
-        (npts,) = u32.unpack_from(data, o)
-        o += 4
-        if npts == 0:
-            raise ValueError('empty setpoint horizon')
-        pts = []
-        prev = -1
-        for _ in range(npts):
-            # transforms[2], velocities[2], accelerations[2] (joint 0, joint 1), time_from_start
-            o += -(o - 4) % 4
-            if u32.unpack_from(data, o)[0] != 2:
-                raise ValueError('setpoint point needs 2 transforms')
-            o += 4
-            o += -(o - 4) % 8
-            px, py, pz, qx, qy, qz, qw = d7.unpack_from(data, o)
-            jerk = d7.unpack_from(data, o + 56)[0:3]
-            o += 112
-            o += -(o - 4) % 4
-            if u32.unpack_from(data, o)[0] != 2:
-                raise ValueError('setpoint point needs 2 velocities')
-            o += 4
-            o += -(o - 4) % 8
-            v0 = d6.unpack_from(data, o)
-            v1 = d6.unpack_from(data, o + 48)
-            o += 96
-            o += -(o - 4) % 4
-            if u32.unpack_from(data, o)[0] != 2:
-                raise ValueError('setpoint point needs 2 accelerations')
-            o += 4
-            o += -(o - 4) % 8
-            a0 = d6.unpack_from(data, o)
-            a1 = d6.unpack_from(data, o + 48)
-            o += 96
-            o += -(o - 4) % 4
-            ts, tns = ii.unpack_from(data, o)
-            o += 8
-            off = ts * 1_000_000_000 + tns
-            if off <= prev:
-                raise ValueError('setpoint time_from_start not strictly increasing')
-            prev = off
-            if not _FINITE(px + py + pz + sum(jerk) + sum(v0) + sum(v1) + sum(a0) + sum(a1)):
-                raise ValueError('non-finite setpoint')
-            if a1[0] < 0.0:
-                raise ValueError('negative setpoint thrust')
-            pts.append(RefPoint(base + off, (px, py, pz, v0[0], v0[1], v0[2], a0[0], a0[1], a0[2],
-                                             *self._quat(qx, qy, qz, qw), v1[3])))
-        return base, pts
+        base, offsets, rows, norm = self._cdr.decode_trajectory_rows(data)
+        cols = self._ref_cols
+        if len(offsets) <= self._scalar_max:     # a few points: numpy's fixed costs dominate
+            pts = []
+            for o, r, n in zip(offsets, rows.tolist(), norm.tolist()):
+                ref = [r[k] for k in cols]
+                ref[9:13] = [x / n for x in ref[9:13]]
+                pts.append(RefPoint(base + o, tuple(ref)))
+            return base, pts
+        ref = rows[:, cols]
+        ref[:, 9:13] /= norm[:, None]
+        return base, [RefPoint(base + o, tuple(r)) for o, r in zip(offsets, ref.tolist())]
 
     def motor_row(self, data: bytes) -> tuple:
-        if data[0] != 0:
-            raise ValueError('not a CDR payload (bad encapsulation header)')
-        u32, iiI, _, _, _ = _S[data[1] & 1]
-        sec, nsec, n1 = iiI.unpack_from(data, 4)
-        o = 16 + n1
-        o += -(o - 4) % 4
-        end = _match_strings(data, o, u32, self._names) if self._names else -1
-        if end >= 0:
-            o = end            # same names as the previous message: same order
-        else:
-            c = _Cdr(data, o)
-            names = tuple(c.string() for _ in range(c.uint32()))
-            if len(names) != 4 or set(names) != self._rotor_set:
-                raise ValueError(f'JointState names {list(names)} are not rotor_0..rotor_3')
-            self._perm = tuple(names.index(n) for n in ROTOR_NAMES)
-            self._names = tuple(n.encode() + b'\x00' for n in names)
-            o = c.o
-        c = _Cdr(data, o)
-        c.double_seq()                  # position
-        vel = c.double_seq()
-        if len(vel) != 4:
-            raise ValueError(f'JointState needs 4 velocities, got {len(vel)}')
-        i0, i1, i2, i3 = self._perm
-        w0, w1, w2, w3 = vel[i0], vel[i1], vel[i2], vel[i3]
-        if not _FINITE(w0 + w1 + w2 + w3) or min(w0, w1, w2, w3) < 0.0:
-            raise ValueError('rotor speeds must be finite and >= 0')
-        return (sec * 1_000_000_000 + nsec, w0, w1, w2, w3)
+        t, w = self._cdr.decode_motor_speeds(data)
+        return (t, *w)
 
-    @staticmethod
-    def clock_ns(data: bytes) -> int:
-        if data[0] != 0:
-            raise ValueError('not a CDR payload (bad encapsulation header)')
-        sec, nsec = _S[data[1] & 1][4].unpack_from(data, 4)
-        return sec * 1_000_000_000 + nsec
+    def clock_ns(self, data: bytes) -> int:
+        return self._cdr.decode_clock(data)
 
     @staticmethod
     def plan_ned(data: bytes, max_points: int = 5000) -> np.ndarray:
@@ -421,7 +280,7 @@ class FastDecoder:
         c.o += k
         n = c.uint32()
         step = max(1, math.ceil(n / max_points))
-        d7 = _S[data[1] & 1][2]
+        d7 = c.d7
         out = []
         for i in range(n):
             c.uint32()

@@ -75,6 +75,7 @@ class _Endian:
         self.d4 = Struct(e + '4d')
         self.d6 = Struct(e + '6d')
         self.d7 = Struct(e + '7d')
+        self.point_arrays = {7: Struct(e + '14d'), 6: Struct(e + '12d')}   # 2 per joint
         self.points = (_point_dtype(e, False), _point_dtype(e, True))
 
 
@@ -150,16 +151,19 @@ def _text(b: bytes) -> str:
 _FRAME_BYTES: dict = {}
 
 
-def _check_frame(got: bytes, name: str, frame_prefix, what: str) -> None:
+def _frame_matches(got: bytes, name: str, frame_prefix) -> bool:
     key = (name, frame_prefix)
     want = _FRAME_BYTES.get(key)
     if want is None:
         want = _FRAME_BYTES[key] = (
             (name.encode(), b'/' + name.encode()) if frame_prefix is None
             else (conv.frame_id(name, frame_prefix).encode(), None))
-    if got == want[0] or (want[1] is not None and got.endswith(want[1])):
-        return
-    conv.check_frame(_text(got), name, frame_prefix, what)
+    return got == want[0] or (want[1] is not None and got.endswith(want[1]))
+
+
+def _check_frame(got: bytes, name: str, frame_prefix, what: str) -> None:
+    if not _frame_matches(got, name, frame_prefix):
+        conv.check_frame(_text(got), name, frame_prefix, what)
 
 
 class _Writer:
@@ -466,6 +470,7 @@ def decode_imu(data, frame_prefix: str | None = None) -> conv.ImuReading:
 # trajectory_msgs/MultiDOFJointTrajectory setpoint horizons
 # ---------------------------------------------------------------------------
 
+_JOINTS_BYTES = [j.encode() for j in SETPOINT_JOINTS]
 _TRAJ_HEAD: dict = {}               # frame_prefix -> (bytes up to the point count, misaligned)
 _TRAJ_STAMP = Struct('<4siI')
 _U32_LE = Struct('<I')
@@ -561,7 +566,7 @@ def _point_at(data, o: int, st: _Endian) -> tuple[list, list, int, int]:
             if k > (len(data) - o) // (8 * item):
                 raise _Short
             if k == 2:
-                vals.extend(struct.unpack_from(f'{st.e}{2 * item}d', data, o))
+                vals.extend(st.point_arrays[item].unpack_from(data, o))
             o += 8 * item * k
         sizes.append(k)
     o += -o & 3
@@ -570,8 +575,9 @@ def _point_at(data, o: int, st: _Endian) -> tuple[list, list, int, int]:
 
 
 def _any_points(data, o: int, n: int, st: _Endian):
-    """Point by point, any array sizes (a hostile or truncated message): (offsets, rows)
-    up to the first point with other sizes, its index and sizes (None, None if none)."""
+    """Point by point, any array sizes (short horizons, hostile or truncated messages):
+    (offsets, rows: lists of 38 floats) up to the first point with other sizes, and that
+    point's (index, sizes) or None."""
     offsets, rows = [], []
     bad = None
     for i in range(n):
@@ -583,14 +589,13 @@ def _any_points(data, o: int, n: int, st: _Endian):
             continue
         offsets.append(off)
         rows.append(vals)
-    rows = np.array(rows, dtype=float).reshape(-1, conv.SETPOINT_ROW_LEN)
     return offsets, rows, bad
 
 
 def _trajectory(data, frame_prefix) -> tuple[int, list, np.ndarray]:
-    """(stamp [ns], offsets, rows) of setpoint trajectory bytes; the message-level checks
-    done, the points' not (but a point with other sizes rejected after the checks of the
-    points before it, as the typed path)."""
+    """(stamp [ns], offsets, rows: an array, or lists for a few points) of setpoint
+    trajectory bytes; the message-level checks done, the points' not (but a point with
+    other sizes rejected after the checks of the points before it, as the typed path)."""
     st = _endian(data)
     try:
         sec, nsec, n1 = st.head.unpack_from(data, 4)
@@ -601,7 +606,8 @@ def _trajectory(data, frame_prefix) -> tuple[int, list, np.ndarray]:
         o += 4
         if n > (len(data) - o) // _MIN_POINT:
             raise _Short
-        fixed = _fixed_points(data, o, n, st) if n else ([], np.zeros((0, conv.SETPOINT_ROW_LEN)))
+        # a few points one by one (numpy's fixed costs would dominate), else all at once
+        fixed = _fixed_points(data, o, n, st) if n > conv.SCALAR_POINTS_MAX else None
         bad = None
         if fixed is None:
             offsets, rows, bad = _any_points(data, o, n, st)
@@ -609,11 +615,18 @@ def _trajectory(data, frame_prefix) -> tuple[int, list, np.ndarray]:
             offsets, rows = fixed
     except (struct.error, _Short):
         raise _malformed('MultiDOFJointTrajectory', data) from None
-    conv.check_trajectory_header(_text(frame), tuple(_text(x) for x in names), n, frame_prefix)
+    if not (names == _JOINTS_BYTES and n and _frame_matches(frame, FRAME_MAP_NED, frame_prefix)):
+        conv.check_trajectory_header(_text(frame), tuple(_text(x) for x in names), n,
+                                     frame_prefix)
     if bad is not None:
         conv.check_setpoint_rows(offsets, rows)
         conv.reject_point_sizes(bad[0], *bad[1])
     return sec * _NS + nsec, offsets, rows
+
+
+def _as_array(rows) -> np.ndarray:
+    return rows if isinstance(rows, np.ndarray) else np.array(rows, dtype=float).reshape(
+        -1, conv.SETPOINT_ROW_LEN)
 
 
 def decode_trajectory_rows(data, frame_prefix: str | None = None
@@ -622,7 +635,8 @@ def decode_trajectory_rows(data, frame_prefix: str | None = None
     (N, 38) rows (conversions.SETPOINT_ROW_LEN, message order), attitude norms (N,)),
     validated as conversions.trajectory_to_setpoints validates. Raises MessageRejected."""
     stamp, offsets, rows = _trajectory(data, frame_prefix)
-    return stamp, offsets, rows, conv.check_setpoint_rows(offsets, rows)
+    norm = conv.check_setpoint_rows(offsets, rows)
+    return stamp, offsets, _as_array(rows), norm
 
 
 def decode_trajectory(data, vehicle: VehicleParams | None = None,
@@ -630,4 +644,5 @@ def decode_trajectory(data, vehicle: VehicleParams | None = None,
     """Setpoint MultiDOFJointTrajectory bytes -> SetpointHorizon, as
     conversions.trajectory_to_setpoints (rotor speeds through ``vehicle``'s mixer, NaN
     without one). Raises MessageRejected."""
-    return conv.horizon_from_rows(*_trajectory(data, frame_prefix), vehicle)
+    stamp, offsets, rows = _trajectory(data, frame_prefix)
+    return conv.horizon_from_rows(stamp, offsets, _as_array(rows), vehicle)

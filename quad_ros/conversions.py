@@ -121,7 +121,8 @@ __all__ = [
     'check_odometry_values', 'odometry_ned_values_to_state', 'odometry_enu_values_to_state',
     'rotor_order', 'motor_speeds_from_values', 'imu_values_to_reading', 'SETPOINT_ROW_LEN',
     'setpoint_offsets', 'setpoints_to_rows', 'check_trajectory_header', 'reject_point_sizes',
-    'check_setpoint_rows', 'horizon_from_rows', 'HorizonSetpoints',
+    'check_setpoint_rows', 'horizon_from_rows', 'HorizonSetpoints', 'SETPOINT_COLUMNS',
+    'SCALAR_POINTS_MAX',
 ]
 
 #: Rejection kinds (MessageRejected.kind).
@@ -514,9 +515,22 @@ class SetpointHorizon:
 # definition of what each column means (the encoding in the module docstring); the
 # typed messages and quad_ros.cdr's bytes only move rows in and out.
 SETPOINT_ROW_LEN = 38
-_C_P, _C_Q, _C_J, _C_ID = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 14)
-_C_V, _C_OMEGA, _C_SNAP, _C_YAW = slice(14, 17), slice(17, 20), slice(20, 23), 23
-_C_A, _C_ALPHA, _C_THRUST, _C_TORQUE = slice(26, 29), slice(29, 32), 32, slice(35, 38)
+#: What each column of a row is (a slice of 3 or 4 columns, or one column).
+SETPOINT_COLUMNS = {
+    'p_ned_m': slice(0, 3), 'q_ned_frd_des_xyzw': slice(3, 7), 'j_ned_mps3': slice(7, 10),
+    'identity_xyzw': slice(10, 14), 'v_ned_mps': slice(14, 17),
+    'omega_frd_des_radps': slice(17, 20), 's_ned_mps4': slice(20, 23), 'yaw_rad': 23,
+    'yaw_rate_radps': 24, 'yaw_acc_radps2': 25, 'a_ned_mps2': slice(26, 29),
+    'alpha_frd_des_radps2': slice(29, 32), 'thrust_n': 32, 'torque_frd_nm': slice(35, 38)}
+_C = SETPOINT_COLUMNS
+_C_P, _C_Q, _C_J, _C_ID = _C['p_ned_m'], _C['q_ned_frd_des_xyzw'], _C['j_ned_mps3'], \
+    _C['identity_xyzw']
+_C_V, _C_OMEGA, _C_SNAP, _C_YAW = _C['v_ned_mps'], _C['omega_frd_des_radps'], \
+    _C['s_ned_mps4'], _C['yaw_rad']
+_C_A, _C_ALPHA, _C_THRUST, _C_TORQUE = _C['a_ned_mps2'], _C['alpha_frd_des_radps2'], \
+    _C['thrust_n'], _C['torque_frd_nm']
+#: Up to this many points the checks one point at a time are cheaper than numpy's.
+SCALAR_POINTS_MAX = 8
 # columns validated on decode: all but transforms[1].rotation (a constant, not carried)
 _C_CHECKED = np.ones(SETPOINT_ROW_LEN, dtype=bool)
 _C_CHECKED[_C_ID] = False
@@ -625,9 +639,15 @@ def reject_point_sizes(i: int, n_transforms: int, n_velocities: int, n_accelerat
             f'{n_velocities}, {n_accelerations}')
 
 
-def _check_point(i: int, offset_ns: int, prev_ns: int, r: list) -> None:
-    """The checks of point i (row r: 38 floats) one by one, in the order of the typed
-    decoder (time, then the fields in the order they are taken)."""
+def _check_point(i: int, offset_ns: int, prev_ns: int, r) -> float:
+    """The checks of point i (row r: 38 floats) in the order of the typed decoder (time,
+    then the fields in the order they are taken); returns the attitude norm."""
+    qx, qy, qz, qw = r[3], r[4], r[5], r[6]
+    n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    # a valid point passes these at once (a non-finite value makes its sum non-finite)
+    if (offset_ns > prev_ns and r[32] >= 0.0 and abs(n - 1.0) <= QUAT_NORM_TOL
+            and math.isfinite(sum(r[0:10]) + sum(r[14:38]))):
+        return n
     if offset_ns <= prev_ns:
         _reject('time', f'point {i}: time_from_start must be >= 0 and strictly increasing')
     w = f'point {i}'
@@ -642,15 +662,24 @@ def _check_point(i: int, offset_ns: int, prev_ns: int, r: list) -> None:
     check_quat_xyzw(*r[3:7], f'{w} attitude')
     check_xyz(*r[17:20], f'{w} body rates')
     check_xyz(*r[29:32], f'{w} angular acceleration')
+    return n
 
 
-def check_setpoint_rows(offsets_ns: Sequence[int], rows: np.ndarray) -> np.ndarray:
-    """Validate a horizon's points (offsets [ns], (N, 38) rows) over all points at once;
-    the first bad point is re-checked one field at a time (:func:`_check_point`), so the
-    rejection is the one the checks in order give. Returns the attitude norms (N,)."""
+def check_setpoint_rows(offsets_ns: Sequence[int], rows) -> np.ndarray:
+    """Validate a horizon's points (offsets [ns], (N, 38) rows: an array, or sequences
+    of floats for up to SCALAR_POINTS_MAX points) over all points at once; the first bad
+    point is re-checked one field at a time (:func:`_check_point`), so the rejection is
+    the one the checks in order give. Returns the attitude norms (N,)."""
     n = len(offsets_ns)
-    if n == 0:
-        return np.zeros(0)
+    if n <= SCALAR_POINTS_MAX:
+        rl = rows.tolist() if isinstance(rows, np.ndarray) else rows
+        norms = []
+        prev = -1
+        for i in range(n):
+            norms.append(_check_point(i, offsets_ns[i], prev, rl[i]))
+            prev = offsets_ns[i]
+        return np.array(norms)
+    rows = np.asarray(rows, dtype=float)
     offs = np.asarray(offsets_ns, dtype=np.int64)
     qx, qy, qz, qw = rows[:, 3], rows[:, 4], rows[:, 5], rows[:, 6]
     with np.errstate(all='ignore'):

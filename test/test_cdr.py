@@ -603,6 +603,11 @@ def _valid_payloads():
                      cdr.decode_trajectory),
         'setpoint_uav': (cdr.setpoints_to_trajectory_bytes(_setpoints(3, 1), 5, [0, 1, 2], 'u'),
                          cdr.decode_trajectory),
+        # more than SCALAR_POINTS_MAX points: the fixed layout read at once, both alignments
+        'setpoint_12': (cdr.setpoints_to_trajectory_bytes(_setpoints(12, 1), 5, list(range(12))),
+                        cdr.decode_trajectory),
+        'setpoint_12u': (cdr.setpoints_to_trajectory_bytes(_setpoints(12, 1), 5, list(range(12)),
+                                                           'u'), cdr.decode_trajectory),
     }
 
 
