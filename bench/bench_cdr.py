@@ -162,14 +162,35 @@ def main(argv=None) -> int:
                 ex.spin_once(0.02)
             batch = a.batch if 'setpoint' not in name else max(10, a.batch // 20)
             row = {'message': name, 'bytes': len(build_raw(1))}
-            for path, build in (('typed', build_typed), ('raw', build_raw)):
-                best = float('inf')
-                for _ in range(a.repeats):
+
+            def drain():
+                for sub in (sub_t, sub_r):
+                    while sub.handle.take_message(sub.msg_type, sub.raw) is not None:
+                        pass
+            best = {}
+            paths = (('typed', build_typed), ('raw', build_raw))
+            for rep in range(a.repeats):     # interleaved, order alternating
+                for path, build in (paths if rep % 2 else paths[::-1]):
+                    drain()
                     t0 = cpu()
                     for i in range(batch):
                         pub.publish(build(1_000_000 + i))
-                    best = min(best, (cpu() - t0) / batch)
-                row[f'{path}_publish_us'] = best * 1e6
+                    t1 = cpu()
+                    for i in range(batch):
+                        build(1_000_000 + i)
+                    t2 = cpu()
+                    drain()
+                    m = build(1_000_000)
+                    t3 = cpu()
+                    for i in range(batch):
+                        pub.publish(m)
+                    t4 = cpu()
+                    for key, v in (('publish', t1 - t0), ('build_only', t2 - t1),
+                                   ('publish_only', t4 - t3)):
+                        k = f'{path}_{key}_us'
+                        best[k] = min(best.get(k, float('inf')), v / batch * 1e6)
+            row.update(best)
+            drain()
             # take + decode: fill both subscriptions' queues, take one by one
             for dec_name, dec_typed, dec_raw in decoders.get(name, [(None, None, None)]):
                 for path, sub, dec in (('typed', sub_t, dec_typed), ('raw', sub_r, dec_raw)):
@@ -208,6 +229,15 @@ def main(argv=None) -> int:
         node.destroy_node()
         ctx.try_shutdown()
 
+    print('CPU us per message (min over repeats); build = conversions / cdr only, publish = '
+          'rclpy publish of a built message')
+    print(f'{"message":32s} {"":6s} | {"build":^15s} | {"publish":^15s} |')
+    print(f'{"":32s} {"bytes":>6s} | {"typed":>7s} {"raw":>7s} | {"typed":>7s} {"raw":>7s} |')
+    for r in results:
+        print(f'{r["message"]:32s} {r["bytes"]:6d} | {r["typed_build_only_us"]:7.1f} '
+              f'{r["raw_build_only_us"]:7.1f} | {r["typed_publish_only_us"]:7.1f} '
+              f'{r["raw_publish_only_us"]:7.1f} |')
+    print()
     print(f'{"message":32s} {"bytes":>6s} | build+publish us: {"typed":>8s} {"raw":>8s} {"x":>6s}'
           f' | take+decode us: {"by":>10s} {"typed":>8s} {"raw":>8s} {"x":>6s}')
     for r in results:

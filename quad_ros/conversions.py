@@ -701,12 +701,13 @@ class HorizonSetpoints(Sequence):
     control step, and the half that the next horizon overlaps never. The Setpoints are
     those the row-by-row decoder gives (the vectors are views of the horizon's arrays)."""
 
-    __slots__ = ('_offsets', '_rows', '_q', '_vehicle', '_items')
+    __slots__ = ('_offsets', '_rows', '_q', '_vehicle', '_items', '_cols')
 
     def __init__(self, offsets_ns: Sequence[int], rows: np.ndarray, q_ned_frd: np.ndarray,
                  vehicle: VehicleParams | None):
         self._offsets, self._rows, self._q, self._vehicle = offsets_ns, rows, q_ned_frd, vehicle
         self._items = [None] * len(offsets_ns)
+        self._cols = None
 
     def __len__(self):
         return len(self._items)
@@ -723,21 +724,30 @@ class HorizonSetpoints(Sequence):
         for i in range(len(self._items)):
             yield self[i]
 
-    def _make(self, i: int) -> Setpoint:
+    def _columns(self) -> tuple:
+        # per-field views and lists, once (indexing a row per field is the cost otherwise)
         r = self._rows
-        y0, y1, y2 = r[i, 23:26].tolist()
+        self._cols = (r[:, _C_P], r[:, _C_V], r[:, _C_A], r[:, _C_J], r[:, _C_SNAP],
+                      r[:, _C_OMEGA], r[:, _C_ALPHA], r[:, _C_TORQUE],
+                      r[:, _C_YAW:_C_YAW + 3].tolist(), r[:, _C_THRUST].tolist(),
+                      np.ascontiguousarray(r[:, (32, 35, 36, 37)]))   # [T, tau] per point
+        return self._cols
+
+    def _make(self, i: int) -> Setpoint:
+        p, v, a, j, sn, om, al, tq, yaw, thrust, wrench = self._cols or self._columns()
         if self._vehicle is None:
             speeds = np.full(4, np.nan)
         else:
-            # [T, tau_x, tau_y, tau_z] through the mixer per point: a batched product
-            # rounds differently (BLAS), and these speeds feed the controller
-            w2 = self._vehicle.rotor_speeds_sq_from_wrench(r[i, (32, 35, 36, 37)].tolist())
+            # through the mixer per point: a batched product rounds differently (BLAS),
+            # and these speeds feed the controller
+            w2 = self._vehicle.rotor_speeds_sq_from_wrench(wrench[i])
             speeds = np.sqrt(np.maximum(w2, 0.0))
-        flat = TrajectorySample(self._offsets[i] * 1e-9, r[i, _C_P], r[i, _C_V], r[i, _C_A],
-                                r[i, _C_J], r[i, _C_SNAP], y0, y1, y2)
-        return Setpoint(flat=flat, q_ned_frd_des=self._q[i], omega_frd_des_radps=r[i, _C_OMEGA],
-                        alpha_frd_des_radps2=r[i, _C_ALPHA], thrust_n=float(r[i, _C_THRUST]),
-                        torque_frd_nm=r[i, _C_TORQUE], rotor_speeds_radps=speeds)
+        y = yaw[i]
+        flat = TrajectorySample(self._offsets[i] * 1e-9, p[i], v[i], a[i], j[i], sn[i],
+                                y[0], y[1], y[2])
+        return Setpoint(flat=flat, q_ned_frd_des=self._q[i], omega_frd_des_radps=om[i],
+                        alpha_frd_des_radps2=al[i], thrust_n=thrust[i], torque_frd_nm=tq[i],
+                        rotor_speeds_radps=speeds)
 
 
 def horizon_from_rows(stamp_ns: int, offsets_ns: Sequence[int], rows: np.ndarray,
