@@ -186,10 +186,6 @@ class _Writer:
         self.u32(len(e) + 1)
         self.b += e + b'\x00'
 
-    def doubles(self, values):
-        self.align(8)
-        self.b += struct.pack(f'<{len(values)}d', *values)
-
     def bytes(self) -> bytes:
         return bytes(self.b)
 
