@@ -46,6 +46,7 @@ DT_NS = 2_000_000
 RSS_GROWTH_KB = 20 * 1024
 LATENCY_GROWTH = 1.5
 QUAT_TOL = 1e-12
+FAILSAFE_S = 30.0      # simulator watchdog [wall s]
 
 
 def _selected(config) -> bool:
@@ -77,7 +78,10 @@ def soak(tmp_path_factory, request):
         probe.wait_graph({'planner', 'controller', 'recorder'}, [('/setpoint', 'controller'),
                                                                   ('/setpoint', 'recorder')],
                          procs=w.alive())
-        w.start('sim', node_argv('dynamics_node', 'circle'))
+        # The wall-clock watchdog is the failsafe tests' business: here a stall of the
+        # machine (other load) must not turn lockstep into real-time stepping.
+        w.start('sim', node_argv('dynamics_node', 'circle',
+                                 {'failsafe_timeout_s': FAILSAFE_S}))
         procs = list(w.procs.values())
         samples = []          # (sim s, wall s, {name: (rss kB, cpu s)})
         t_wall0 = time.monotonic()
