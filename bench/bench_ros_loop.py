@@ -290,34 +290,32 @@ INSTRUMENT = {
             ('quad_sim.node', 'DynamicsNode._on_watchdog', 'sim: _on_watchdog (timer)'),
             ('quad_sim.node', 'DynamicsNode._advance', 'sim: _advance (physics, 2 RK4 steps)'),
             ('quad_sim.node', 'DynamicsNode._publish_state', 'sim: _publish_state'),
-            ('quad_ros.conversions', 'state_to_odometry_ned', 'sim: state_to_odometry_ned'),
-            ('quad_ros.conversions', 'state_to_odometry_enu', 'sim: state_to_odometry_enu'),
-            ('quad_ros.conversions', 'imu_message', 'sim: imu_message'),
-            ('quad_ros.conversions', 'motor_speeds_from_joint_state',
-             'sim: motor_speeds_from_joint_state'),
+            # the nodes' raw CDR paths (quad_ros.cdr): encoders, decoders
+            ('quad_ros.cdr', 'OdometryEncoder.__call__', 'sim: encode odom_ned + odom'),
+            ('quad_sim.node', 'ned_frd_to_enu_flu_unchecked', 'sim: NED/FRD -> ENU/FLU'),
+            ('quad_ros.cdr', 'ImuEncoder.__call__', 'sim: encode imu'),
+            ('quad_ros.cdr', 'decode_motor_speeds', 'sim: decode motor_speeds'),
             ('quad_sim.dynamics', 'QuadDynamics.specific_force_frd', 'sim: specific_force_frd')],
     'controller': [
         ('quad_control.node', 'ControllerNode._on_odom', 'controller: _on_odom (callback)'),
         ('quad_control.node', 'ControllerNode._on_setpoint', 'controller: _on_setpoint (callback)'),
         ('quad_control.node', 'ControllerNode._on_wait_timer', 'controller: _on_wait_timer (timer)'),
-        ('quad_ros.conversions', 'odometry_ned_to_state', 'controller: odometry_ned_to_state'),
-        ('quad_ros.conversions', 'trajectory_to_setpoints', 'controller: trajectory_to_setpoints'),
+        ('quad_ros.cdr', 'decode_odometry_ned', 'controller: decode odom_ned'),
+        ('quad_ros.cdr', 'decode_trajectory', 'controller: decode setpoint horizon'),
         ('quad_control.node', 'HorizonStore.find', 'controller: HorizonStore.find'),
         ('quad_control.node', 'RotorSpeedModel.estimate', 'controller: RotorSpeedModel.estimate'),
         ('quad_control.node', 'RotorSpeedModel.commanded', 'controller: RotorSpeedModel.commanded'),
         ('quad_control.se3', 'SE3Controller.update', 'controller: SE3Controller.update'),
-        ('quad_ros.conversions', 'motor_command_to_joint_state',
-         'controller: motor_command_to_joint_state')],
+        ('quad_ros.cdr', 'motor_speeds_bytes', 'controller: encode motor_speeds')],
     'planner': [('quad_planner.node', 'PlannerNode._on_odom', 'planner: _on_odom (callback)'),
                 ('quad_planner.node', 'PlannerNode._publish_horizon', 'planner: _publish_horizon'),
-                ('quad_planner.node', 'Plan.horizon', 'planner: Plan.horizon (setpoints)'),
-                ('quad_ros.conversions', 'setpoints_to_trajectory',
-                 'planner: setpoints_to_trajectory')],
+                ('quad_planner.node', 'PlanSchedule.horizon', 'planner: PlanSchedule.horizon (setpoints)'),
+                ('quad_ros.cdr', 'setpoints_to_trajectory_bytes',
+                 'planner: encode setpoint horizon')],
     'recorder': [('quad_record.recorder_node', 'RecorderNode._discover', 'recorder: _discover (timer)'),
                  ('quad_record.recorder_node', 'RecorderNode._on_flush', 'recorder: _on_flush (timer)'),
                  ('quad_record.bag', 'BagWriter.write', 'recorder: BagWriter.write')],
 }
-_SHARED_KEYS = ('odometry_ned_to_state', 'odometry_stamp_ns')
 
 
 def _install_instrumentation(roles):
@@ -1182,8 +1180,8 @@ def _findings(instr) -> list:
     def call_ms(key):
         return fn.get(key, {}).get('us_per_call', 0.0) / 1e3
     horizon = u('planner: _publish_horizon') + u('controller: _on_setpoint (callback)')
-    sim_conv = (u('sim: state_to_odometry_ned') + u('sim: state_to_odometry_enu')
-                + u('sim: imu_message') + u('sim: specific_force_frd'))
+    sim_conv = (u('sim: encode odom_ned + odom') + u('sim: NED/FRD -> ENU/FLU')
+                + u('sim: encode imu') + u('sim: specific_force_frd'))
     sim_pub = sum(v['us_per_cycle'] for k, v in fn.items() if k.startswith('dynamics_node: publish'))
     ctrl = u('controller: SE3Controller.update')
     rot = u('controller: RotorSpeedModel.estimate') + u('controller: RotorSpeedModel.commanded')
@@ -1197,16 +1195,16 @@ def _findings(instr) -> list:
         f'deserialised), publish +{b["publish_us"] - a["publish_us"]:.0f}, node code '
         f'+{b["node_code_us"] - a["node_code_us"]:.0f}. Largest items per cycle:',
         f'- setpoint horizons: {horizon:.0f} us (planner `_publish_horizon` {call_ms("planner: _publish_horizon"):.1f} ms '
-        f'per horizon: setpoints {call_ms("planner: Plan.horizon (setpoints)"):.1f} ms, message '
-        f'building {call_ms("planner: setpoints_to_trajectory"):.1f} ms, publish '
+        f'per horizon: setpoints {call_ms("planner: PlanSchedule.horizon (setpoints)"):.1f} ms, message '
+        f'building {call_ms("planner: encode setpoint horizon"):.1f} ms, publish '
         f'{call_ms("planner: publish /setpoint"):.1f} ms; controller decode '
         f'{call_ms("controller: _on_setpoint (callback)"):.1f} ms; every 125 cycles, plus their '
         'deserialisation in the executor), paid in bursts: the p99 cycle above.',
         f'- the sim\'s publishing: {sim_pub:.0f} us for 4 messages per cycle (floor4: '
         f'{a["publish_us"]:.0f} us for its 2 messages), and its message conversions '
-        f'{sim_conv:.0f} us (state_to_odometry_enu alone {u("sim: state_to_odometry_enu"):.0f}).',
+        f'{sim_conv:.0f} us (the ENU frame map alone {u("sim: NED/FRD -> ENU/FLU"):.0f}).',
         f'- the controller: SE3Controller.update {ctrl:.0f} us, RotorSpeedModel (numpy on 4-vectors) '
-        f'{rot:.0f} us, conversions {u("controller: odometry_ned_to_state") + u("controller: motor_command_to_joint_state"):.0f} us.',
+        f'{rot:.0f} us, raw decode and encode {u("controller: decode odom_ned") + u("controller: encode motor_speeds"):.0f} us.',
         f'- physics: `_advance` {u("sim: _advance (physics, 2 RK4 steps)"):.0f} us; the recorder\'s '
         f'callbacks {rec:.0f} us ({fn.get("recorder: on_message (callback)", {}).get("calls_per_cycle", 0):.1f} '
         'messages per cycle).', '']
