@@ -19,6 +19,10 @@ Checks, from the recording (a separate process with deep queues):
 * the recording is complete: its summary counts are the messages it holds, and it holds
   one state per step.
 
+Mode: QUAD_SOAK_MODE=processes (default: a process per node, as quad-flight starts
+them) or composed (the same nodes and arguments in one process on one executor, as
+``quad-flight --composed``; several times faster than real time).
+
 Length: QUAD_SOAK_SIM_S (default 3600 simulated seconds). Measured on 2 cores: 300 s
 in 354 s of wall time (0.85 x real time, machine lightly loaded; 0.45 x with a load
 average of 7) and 83 MB of recording per 300 s: the hour takes about 70 min of wall time
@@ -28,7 +32,9 @@ Deselected unless selected (setup.cfg addopts = -m "not slow"):
 """
 from __future__ import annotations
 
+import json
 import os
+import sys
 import time
 
 import numpy as np
@@ -40,6 +46,8 @@ from helpers_ros import (NS, World, best_effort, cdr_stamp_ns, exe, node_argv,
 pytestmark = pytest.mark.slow
 
 SIM_S = float(os.environ.get('QUAD_SOAK_SIM_S', '3600'))
+#: 'processes' (one per node, as quad-flight starts them) or 'composed' (one process)
+MODE = os.environ.get('QUAD_SOAK_MODE', 'processes')
 WINDOW_S = min(300.0, SIM_S / 4)
 SAMPLE_S = min(30.0, WINDOW_S / 5)       # RSS / CPU sampling period [sim s]
 DT_NS = 2_000_000
@@ -70,18 +78,30 @@ def soak(tmp_path_factory, request):
     def on_clock(m):
         last['ns'] = m.clock.sec * NS + m.clock.nanosec
     probe.node.create_subscription(Clock, '/clock', on_clock, best_effort(1))
+    rec_args = ['--ros-args', '-p', f'output:={mcap}', '-p', 'discovery_period_s:=0.1']
+    # The wall-clock watchdog is the failsafe tests' business: here a stall of the
+    # machine (other load) must not turn lockstep into real-time stepping.
+    sim_argv = node_argv('dynamics_node', 'circle', {'failsafe_timeout_s': FAILSAFE_S})
+    planner_argv = node_argv('planner_node', 'circle', {'duration_s': 0.0})
+    controller_argv = node_argv('controller_node', 'circle')
     try:
-        w.start('recorder', exe('recorder') + ['--ros-args', '-p', f'output:={mcap}',
-                                               '-p', 'discovery_period_s:=0.1'])
-        w.start('planner', node_argv('planner_node', 'circle', {'duration_s': 0.0}))
-        w.start('controller', node_argv('controller_node', 'circle'))
-        probe.wait_graph({'planner', 'controller', 'recorder'}, [('/setpoint', 'controller'),
-                                                                  ('/setpoint', 'recorder')],
-                         procs=w.alive())
-        # The wall-clock watchdog is the failsafe tests' business: here a stall of the
-        # machine (other load) must not turn lockstep into real-time stepping.
-        w.start('sim', node_argv('dynamics_node', 'circle',
-                                 {'failsafe_timeout_s': FAILSAFE_S}))
+        if MODE == 'composed':
+            # the same nodes with the same arguments on one executor (quad-flight
+            # --composed); the simulator starts paused and is released by the process
+            # once the graph is complete
+            roles = [{'role': 'recorder', 'args': rec_args},
+                     {'role': 'planner', 'args': planner_argv[1:]},
+                     {'role': 'controller', 'args': controller_argv[1:]},
+                     {'role': 'sim', 'args': sim_argv[1:]}]
+            w.start('stack', [sys.executable, '-m', 'quad_mission.composed', json.dumps(roles)])
+        else:
+            w.start('recorder', exe('recorder') + rec_args)
+            w.start('planner', planner_argv)
+            w.start('controller', controller_argv)
+            probe.wait_graph({'planner', 'controller', 'recorder'},
+                             [('/setpoint', 'controller'), ('/setpoint', 'recorder')],
+                             procs=w.alive())
+            w.start('sim', sim_argv)
         procs = list(w.procs.values())
         samples = []          # (sim s, wall s, {name: (rss kB, cpu s)})
         t_wall0 = time.monotonic()
@@ -94,11 +114,11 @@ def soak(tmp_path_factory, request):
                 samples.append((t, time.monotonic() - t_wall0,
                                 {p.name: (p.rss_kb(), p.cpu_s()) for p in procs}))
                 next_sample += SAMPLE_S
-            time.sleep(1.0)
+            time.sleep(0.2)
         samples.append((last['ns'] / NS, time.monotonic() - t_wall0,
                         {p.name: (p.rss_kb(), p.cpu_s()) for p in procs}))
         wall = time.monotonic() - t_wall0
-        codes = w.stop(['sim', 'planner', 'controller', 'recorder'])
+        codes = w.stop(list(w.procs))
         yield {'mcap': mcap, 'samples': samples, 'wall_s': wall, 'codes': codes, 'world': w}
     finally:
         w.close()
@@ -132,7 +152,8 @@ def test_soak_ran_and_exited_cleanly(soak):
     print(f'\nsoak: {t_end:.0f} sim s in {s["wall_s"]:.0f} s wall '
           f'({t_end / s["wall_s"]:.2f} x real time)')
     assert t_end >= SIM_S
-    assert s['codes'] == {'sim': 0, 'planner': 0, 'controller': 0, 'recorder': 0}, s['codes']
+    assert s['codes'] == {n: 0 for n in s['codes']} and len(s['codes']) == (
+        1 if MODE == 'composed' else 4), s['codes']
 
 
 def test_no_missed_step(recorded):
@@ -160,7 +181,7 @@ def test_every_command_recorded(recorded):
 
 
 def _cpu_per_sim_s(samples, t0, t1):
-    """CPU seconds (all four processes) per simulated second between the samples
+    """CPU seconds (all processes) per simulated second between the samples
     nearest to sim times t0 and t1."""
     a = min(samples, key=lambda x: abs(x[0] - t0))
     b = min(samples, key=lambda x: abs(x[0] - t1))
