@@ -17,3 +17,5 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     -c constraints.txt -e '.[test]'
   echo "$want" > "$stamp"
 fi
+# Compile the numba kernels now (cached on disk), not in the first node started.
+.venv/bin/python -m quad_mission.warm

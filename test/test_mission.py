@@ -277,3 +277,13 @@ def test_two_vehicles_fly_in_one_world_with_one_clock_and_common_stamps(tmp_path
 
 def conv_stamp(msg) -> int:
     return msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
+
+
+@pytest.mark.parametrize('jit', ['1', '0'])
+def test_warm_compiles_or_loads_every_kernel(jit):
+    """quad_mission.warm (run by scripts/setup.sh) exits 0 with and without numba."""
+    env = dict(os.environ, QUAD_FLIGHT_NO_JIT='0' if jit == '1' else '1')
+    r = subprocess.run([sys.executable, '-m', 'quad_mission.warm'], env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert ('compiled or loaded' if jit == '1' else 'numba off') in r.stderr
