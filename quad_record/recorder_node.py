@@ -75,7 +75,6 @@ refuses out-of-range values and read-only changes, with a reason):
 from __future__ import annotations
 
 import importlib
-import struct
 import sys
 import time
 from collections import deque
@@ -90,6 +89,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSPro
                        ReliabilityPolicy)
 
 from quad_record import msgdefs
+from quad_ros import cdr
 from quad_ros.common import ParamSpec, StartupError, declare_parameters, run_node
 from quad_record.bag import (BagError, BagWriter, BagWriterOptions,
                              CompressionType, QosDuration, QosProfile, TopicInfo)
@@ -184,15 +184,11 @@ def qos_from_rclpy(profile: QoSProfile) -> QosProfile:
 
 
 def decode_clock_ns(raw: bytes) -> int:
-    """Time [ns] in a serialized rosgraph_msgs/msg/Clock (CDR: 4-byte encapsulation header,
-    then int32 sec, uint32 nanosec). Raises ValueError on a short or negative message."""
-    if len(raw) < 12:
-        raise ValueError(f'Clock message must be >= 12 bytes, got {len(raw)}')
-    little = raw[1] & 1  # encapsulation ids: even = big endian, odd = little endian
-    sec, nsec = struct.unpack_from('<iI' if little else '>iI', raw, 4)
-    ns = sec * 1_000_000_000 + nsec
+    """Time [ns] in a serialized rosgraph_msgs/msg/Clock (the layout lives in
+    quad_ros.cdr). Raises ValueError on a short, malformed or negative message."""
+    ns = cdr.decode_clock(raw)
     if ns < 0:
-        raise ValueError(f'negative clock time {sec} s {nsec} ns')
+        raise ValueError(f'negative clock time {ns} ns')
     return ns
 
 
