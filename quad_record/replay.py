@@ -345,9 +345,17 @@ def replay(path, topics=None, remaps=None, rate: float = 1.0, start_s: float = 0
                 break
         prog.close(rec.bytes_read)
         wall_s = time.monotonic() - t_wall0
-        # Let reliable subscribers receive everything before the publishers go away.
+        # Let reliable subscribers receive everything before the publishers go away
+        # (unless a signal shut the context down meanwhile: then there is no waiting).
         for pub, _ in pubs.values():
-            pub.wait_for_all_acked(Duration(seconds=5.0))
+            if not rclpy.ok():
+                break
+            try:
+                pub.wait_for_all_acked(Duration(seconds=5.0))
+            except Exception:  # noqa: BLE001 - RCLError: context shut down by a signal
+                if rclpy.ok():
+                    raise
+                break
     except (KeyboardInterrupt, ExternalShutdownException):
         wall_s = time.monotonic() - t_wall0
     finally:
