@@ -467,10 +467,7 @@ class ControllerNode(Node):
         if kind is Stamp.STRAY:
             # Out of line with the simulator's timeline: a restart only once the next
             # stamp confirms it (quad_ros.timeline); a one-off never resets the flight.
-            self._odom_rejects.reject(
-                'time', f'stamp {t_ns / 1e9:.3f} s is out of line with the timeline '
-                        f'(last {self._timeline.last_ns / 1e9:.3f} s): ignored unless the '
-                        'next state confirms a restart')
+            self._odom_rejects.reject('time', self._timeline.stray_text(t_ns))
             return
         if self._last_answer is not None and t_ns == self._last_answer[0]:
             self._pub.publish(self._last_answer[1])   # repeated odometry: same answer

@@ -960,10 +960,7 @@ class PlannerNode(Node):
         if kind is Stamp.STRAY:
             # Out of line with the simulator's timeline: a restart only once the next
             # stamp confirms it (quad_ros.timeline); a one-off never restarts the plan.
-            self._rejects.reject(
-                'time', f'stamp {t_ns / 1e9:.3f} s is out of line with the timeline '
-                        f'(last {self._timeline.last_ns / 1e9:.3f} s): ignored unless the '
-                        'next state confirms a restart')
+            self._rejects.reject('time', self._timeline.stray_text(t_ns))
             return
         if self.schedule is None or kind is Stamp.RESTART:
             if self.schedule is not None:

@@ -74,3 +74,9 @@ class StampTimeline:
             return Stamp.RESTART
         self.candidate_ns = t_ns
         return Stamp.STRAY
+
+    def stray_text(self, t_ns: int) -> str:
+        """The rejection detail of a STRAY stamp (for a RejectionCounter line)."""
+        return (f'stamp {t_ns / 1e9:.3f} s is out of line with the timeline (last '
+                f'{self.last_ns / 1e9:.3f} s): ignored unless the next state confirms a '
+                'restart')

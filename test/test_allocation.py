@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
+from helpers_jit import load_interpreted
 from quad_control.allocation import AllocationCounters, Allocator, allocate
 from quad_core.vehicle import load_vehicle
 
@@ -192,24 +193,7 @@ from quad_control import _kernels as K   # noqa: E402
 from quad_core.jit import JIT_ENABLED   # noqa: E402
 
 
-def load_interpreted_kernels():
-    """quad_control._kernels loaded once more with the shim's numba switch off (every
-    function plain Python; .py_func alone would still call compiled helpers)."""
-    import importlib.util
-
-    import quad_core.jit as jit
-    spec = importlib.util.find_spec('quad_control._kernels')
-    saved = jit._NJIT
-    jit._NJIT = None
-    try:
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-    finally:
-        jit._NJIT = saved
-    return mod
-
-
-KI = load_interpreted_kernels()
+KI = load_interpreted('quad_control._kernels')
 
 
 @pytest.mark.skipif(not JIT_ENABLED, reason='numba off: only the interpreted kernel')

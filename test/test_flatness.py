@@ -20,6 +20,7 @@ import pytest
 from hypothesis import assume, given, settings, strategies as st
 from scipy.spatial.transform import Rotation
 
+from helpers_jit import load_interpreted
 from quad_core.constants import GRAVITY_MPS2
 from quad_core.frames import quat_to_dcm, vee
 from quad_core.types import MotorCommand, TrajectorySample, VehicleState
@@ -481,26 +482,7 @@ from quad_planner import _kernels as K  # noqa: E402
 needs_jit = pytest.mark.skipif(not JIT_ENABLED, reason='numba off: only the interpreted kernel')
 
 
-def load_interpreted_kernels():
-    """quad_planner._kernels loaded once more with the shim's numba switch off, so
-    every function in it is plain Python (a compiled function's .py_func alone would
-    still call the compiled helpers)."""
-    import importlib.util
-
-    import quad_core.jit as jit
-    spec = importlib.util.find_spec('quad_planner._kernels')
-    saved = jit._NJIT
-    jit._NJIT = None
-    try:
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-    finally:
-        jit._NJIT = saved
-    assert not hasattr(mod.flat_map, 'py_func') and hasattr(K.flat_map, 'py_func') == JIT_ENABLED
-    return mod
-
-
-KI = load_interpreted_kernels()
+KI = load_interpreted('quad_planner._kernels')
 VEHICLES = {'crazyflie': CF, 'x500': X500}
 # any sample, singular ones included (free fall, 90 deg roll, non-finite values)
 raw_samples = st.builds(

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from helpers_jit import load_interpreted
 from quad_planner.minsnap import (MinSnapTrajectory, allocate_segment_times,
                                   solve_min_derivative)
 from quad_planner.trajectories import TimeScaled, YawMode
@@ -323,24 +324,7 @@ from quad_planner import _kernels as K  # noqa: E402
 needs_jit = pytest.mark.skipif(not JIT_ENABLED, reason='numba off: only the interpreted kernel')
 
 
-def load_interpreted_kernels():
-    """quad_planner._kernels loaded once more with the shim's numba switch off (every
-    function plain Python; .py_func alone would still call compiled helpers)."""
-    import importlib.util
-
-    import quad_core.jit as jit
-    spec = importlib.util.find_spec('quad_planner._kernels')
-    saved = jit._NJIT
-    jit._NJIT = None
-    try:
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-    finally:
-        jit._NJIT = saved
-    return mod
-
-
-KI = load_interpreted_kernels()
+KI = load_interpreted('quad_planner._kernels')
 
 
 def _lists(args):

@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from helpers_jit import load_interpreted
 from quad_control.gains import DEFAULT_GAINS, RANGES, SE3Gains, default_gains
 from quad_control.se3 import SE3Controller
 from quad_core.constants import GRAVITY_MPS2
@@ -476,26 +477,8 @@ from quad_core.jit import JIT_ENABLED   # noqa: E402
 needs_jit = pytest.mark.skipif(not JIT_ENABLED, reason='numba off: only the interpreted kernel')
 
 
-def load_interpreted_kernels():
-    """quad_control._kernels loaded once more with the shim's numba switch off, so
-    every function in it is plain Python (a compiled function's .py_func alone would
-    still call the compiled helpers)."""
-    import importlib.util
-
-    import quad_core.jit as jit
-    spec = importlib.util.find_spec('quad_control._kernels')
-    saved = jit._NJIT
-    jit._NJIT = None
-    try:
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-    finally:
-        jit._NJIT = saved
-    assert not hasattr(mod.update, 'py_func') and hasattr(K.update, 'py_func') == JIT_ENABLED
-    return mod
-
-
-KI = load_interpreted_kernels()
+KI = load_interpreted('quad_control._kernels')
+assert not hasattr(KI.update, 'py_func') and hasattr(K.update, 'py_func') == JIT_ENABLED
 
 
 def kernel_inputs(v, rng, scale):

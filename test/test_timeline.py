@@ -87,3 +87,11 @@ def test_isolated_strays_never_move_the_timeline(steps, strays):
             assert tl.classify(stream[k] + inject[k]) is Stamp.STRAY
         assert tl.classify(t) is Stamp.NEXT
     assert tl.last_ns == stream[-1]
+
+
+def test_stray_text_names_both_stamps():
+    tl = StampTimeline()
+    tl.classify(5 * S)
+    assert tl.classify(2 * S) is Stamp.STRAY
+    assert tl.stray_text(2 * S).startswith('stamp 2.000 s is out of line with the timeline '
+                                           '(last 5.000 s)')

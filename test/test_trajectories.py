@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from helpers_jit import load_interpreted
 from quad_planner.trajectories import (Circle, Figure8, Helix, Hover, Line, TakeoffLand,
                                        TimeScaled, TrajectorySequence, YawMode)
 
@@ -194,24 +195,7 @@ from quad_planner.trajectories import Trajectory, follow_velocity_yaw  # noqa: E
 needs_jit = pytest.mark.skipif(not JIT_ENABLED, reason='numba off: only the interpreted kernel')
 
 
-def load_interpreted_kernels():
-    """quad_planner._kernels loaded once more with the shim's numba switch off (every
-    function plain Python; .py_func alone would still call compiled helpers)."""
-    import importlib.util
-
-    import quad_core.jit as jit
-    spec = importlib.util.find_spec('quad_planner._kernels')
-    saved = jit._NJIT
-    jit._NJIT = None
-    try:
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-    finally:
-        jit._NJIT = saved
-    return mod
-
-
-KI = load_interpreted_kernels()
+KI = load_interpreted('quad_planner._kernels')
 yaw_modes = st.sampled_from([YawMode.fixed(0.4), YawMode.follow_velocity(-0.3),
                              YawMode.spin(1.3, 0.2), YawMode.spin(-0.7)])
 
