@@ -34,8 +34,9 @@ and yaw if there never was one), logged once; following resumes (logged) as soon
 horizon covers the odometry time again. Wall time is used only for these waits.
 
 The integrator is reset when the setpoint position jumps by more than
-``integral_reset_jump_m`` between two steps and when the odometry time goes
-backwards (a sim restart). Non-finite odometry or setpoints are rejected (counted,
+``integral_reset_jump_m`` between two steps and when the odometry timeline restarts
+(a simulator restart: an out-of-line stamp confirmed by the next one,
+quad_ros.timeline; a single stale or far-future stamp is rejected as 'time'). Non-finite odometry or setpoints are rejected (counted,
 throttled warning) and never reach the controller; rejected odometry gets no answer.
 
 odom_ned and setpoint are taken raw and decoded from their CDR bytes, motor_speeds is
