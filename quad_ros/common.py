@@ -51,10 +51,8 @@ from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 __all__ = ['default_localhost_discovery', 'StartupError', 'ParamSpec', 'declare_parameters',
-           'parameter_help', 'RejectionCounter', 'StopRequest', 'install_early_stop', 'freeze_startup_objects',
-           'spin_node',
-           'run_node',
-           'DISCOVERY_ENV']
+           'parameter_help', 'RejectionCounter', 'StopRequest', 'install_early_stop',
+           'freeze_startup_objects', 'spin_node', 'run_node', 'DISCOVERY_ENV']
 
 DISCOVERY_ENV = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
 
