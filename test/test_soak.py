@@ -118,7 +118,9 @@ def soak(tmp_path_factory, request):
         samples.append((last['ns'] / NS, time.monotonic() - t_wall0,
                         {p.name: (p.rss_kb(), p.cpu_s()) for p in procs}))
         wall = time.monotonic() - t_wall0
-        codes = w.stop(list(w.procs))
+        # the simulator first: the others see its last state, the recorder records all
+        codes = w.stop(['stack'] if MODE == 'composed'
+                       else ['sim', 'planner', 'controller', 'recorder'])
         yield {'mcap': mcap, 'samples': samples, 'wall_s': wall, 'codes': codes, 'world': w}
     finally:
         w.close()
