@@ -30,19 +30,11 @@ import numpy as np  # noqa: E402
 
 
 def _free_domain() -> int:
-    busy = set()
-    for pid in os.listdir('/proc'):
-        try:
-            with open(f'/proc/{pid}/environ', 'rb') as f:
-                env = f.read()
-        except OSError:
-            continue
-        i = env.find(b'ROS_DOMAIN_ID=')
-        if i >= 0:
-            v = env[i + 14:].split(b'\0', 1)[0]
-            if v.isdigit():
-                busy.add(int(v))
-    return next(d for d in range(101, 0, -1) if d not in busy)
+    """A ROS domain no other run on this host uses (bench_ros_loop's choice)."""
+    from bench.bench_ros_loop import open_monitor
+    domain, mon = open_monitor()
+    mon.close()
+    return domain
 
 
 def main(argv=None) -> int:

@@ -307,28 +307,31 @@ def quat_to_dcm(q) -> np.ndarray:
     return np.array(quat_to_dcm_rows(*_f(q)))
 
 
-def dcm_to_quat(R) -> np.ndarray:
-    """Rotation matrix R_a_b -> unit quaternion q_a_b [w, x, y, z] with w >= 0.
-
-    Shepperd's method: pick the largest of (w, x, y, z) to divide by, so it is
-    accurate for every rotation, including 180 deg.
-    """
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _f(np.asarray(R, dtype=float))
+def dcm_rows_to_quat_unnormalized(r00, r01, r02, r10, r11, r12, r20, r21, r22) -> tuple:
+    """Shepperd's method on the nine entries of R_a_b: (w, x, y, z) of q_a_b before
+    normalisation and sign choice. Divides by the largest of (w, x, y, z), so it is
+    accurate for every rotation, including 180 deg. Hot path: floats, no validation;
+    :func:`dcm_to_quat` and the compiled flatness kernel (quad_planner._kernels) use it."""
     tr = r00 + r11 + r22
     m = max(tr, r00, r11, r22)
     if m == tr:
         s = 2.0 * math.sqrt(1.0 + tr)
-        q = (0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
-    elif m == r00:
+        return 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
+    if m == r00:
         s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
-        q = ((r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s)
-    elif m == r11:
+        return (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
+    if m == r11:
         s = 2.0 * math.sqrt(1.0 - r00 + r11 - r22)
-        q = ((r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 - r00 - r11 + r22)
-        q = ((r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s)
-    q = np.array(q)
+        return (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
+    s = 2.0 * math.sqrt(1.0 - r00 - r11 + r22)
+    return (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
+
+
+def dcm_to_quat(R) -> np.ndarray:
+    """Rotation matrix R_a_b -> unit quaternion q_a_b [w, x, y, z] with w >= 0
+    (Shepperd's method: :func:`dcm_rows_to_quat_unnormalized`)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = _f(np.asarray(R, dtype=float))
+    q = np.array(dcm_rows_to_quat_unnormalized(r00, r01, r02, r10, r11, r12, r20, r21, r22))
     q /= math.sqrt(float(q @ q))
     return q if q[0] >= 0.0 else -q
 

@@ -26,7 +26,7 @@ and convert (raising the error the pure-Python code raised) and call again.
 Read-only input arrays are accepted (readonly 'A' layout accepts writable ones too).
 
 Numba's cache is keyed on this file only: after editing a function this module
-calls from elsewhere (quad_core.frames.wrap_angle) delete
+calls from elsewhere (quad_core.frames.wrap_angle, dcm_rows_to_quat_unnormalized) delete
 quad_planner/__pycache__/_kernels.*.nb[ic].
 
 Layouts (indices below): K the flatness vehicle constants (packed once per vehicle by
@@ -38,6 +38,7 @@ from __future__ import annotations
 
 from math import atan2, cos, hypot, isfinite, pow, sin, sqrt
 
+from quad_core.frames import dcm_rows_to_quat_unnormalized as _shepperd_py
 from quad_core.frames import wrap_angle as _wrap
 from quad_core.jit import JIT_ENABLED, njit
 
@@ -244,30 +245,14 @@ def _speed_sum_derivs(Minv, s0, s1, s2, s3, Td, Tdd):
     return Sd, Sdd
 
 
+_shepperd = njit(getattr(_shepperd_py, 'py_func', _shepperd_py))
+
+
 @njit
 def _dcm_to_quat(r00, r01, r02, r10, r11, r12, r20, r21, r22):
     """quad_core.frames.dcm_to_quat (Shepperd's method, w >= 0) on the nine entries,
     operation for operation except the norm's sum (see the module docstring)."""
-    tr = r00 + r11 + r22
-    m = tr                                   # max(tr, r00, r11, r22), first maximum
-    if r00 > m:
-        m = r00
-    if r11 > m:
-        m = r11
-    if r22 > m:
-        m = r22
-    if m == tr:
-        s = 2.0 * sqrt(1.0 + tr)
-        q0, q1, q2, q3 = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
-    elif m == r00:
-        s = 2.0 * sqrt(1.0 + r00 - r11 - r22)
-        q0, q1, q2, q3 = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
-    elif m == r11:
-        s = 2.0 * sqrt(1.0 - r00 + r11 - r22)
-        q0, q1, q2, q3 = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
-    else:
-        s = 2.0 * sqrt(1.0 - r00 - r11 + r22)
-        q0, q1, q2, q3 = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
+    q0, q1, q2, q3 = _shepperd(r00, r01, r02, r10, r11, r12, r20, r21, r22)
     n = sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
     q0, q1, q2, q3 = q0 / n, q1 / n, q2 / n, q3 / n
     if q0 >= 0.0:

@@ -17,10 +17,7 @@ from quad_ros.common import install_early_stop
 
 def _run(module: str) -> int:
     stop = install_early_stop()
-    try:
-        main = importlib.import_module(module).main
-    except KeyboardInterrupt:     # a signal the handler could not see (not main thread)
-        return 0
+    main = importlib.import_module(module).main
     if stop.requested:
         return 0
     return main()
