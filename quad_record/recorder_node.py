@@ -36,6 +36,15 @@ tuple. The callbacks here accept both forms, and the subscription is marked as w
 message info, so both executors work. The EventsExecutor is the default (``executor``
 parameter: 'events' or 'single').
 
+Back-pressure (``report_progress``, default on): the recorder publishes on
+``/quad_flight/recorder_progress`` (std_msgs/Header: stamp = the latest /clock it has taken,
+frame_id = its node name) at its first /clock and every 20th after, and a last report
+(stamp.sec = 2^31 - 1) when it finishes or fails. A lockstep simulator then stays within
+``recorder_max_lead_steps`` of it, so a recorder starved of CPU delays the flight instead of
+losing messages (quad_ros.recorder_gate). It takes /clock for this even when /clock is not
+recorded (with an explicit ``topics`` list: if /clock shows before discovery ends). The
+progress topic itself is never recorded.
+
 Flushing: the mcap writer closes a chunk when it exceeds ``chunk_size_bytes``; in addition a
 steady-clock timer calls BagWriter.flush() every ``flush_period_s`` (default 0.5 s), which
 closes the open chunk (mcap Writer.flush()) and hands the bytes to the OS.
@@ -70,6 +79,7 @@ refuses out-of-range values and read-only changes, with a reason):
 * ``executor`` (read-only): events (rclpy EventsExecutor, default) or single
   (SingleThreadedExecutor).
 * ``fsync`` (bool, read-only, false): fsync the file at every flush.
+* ``report_progress`` (bool, read-only, true): the progress reports above.
 * ``use_sim_time`` (rclpy's own): stamp log times with /clock (see above).
 """
 from __future__ import annotations
@@ -83,14 +93,18 @@ from pathlib import Path
 from typing import Any, Callable, Dict, Optional, Tuple
 
 import rclpy
+from builtin_interfaces.msg import Time
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from std_msgs.msg import Header
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
 
 from quad_record import msgdefs
 from quad_ros import cdr
 from quad_ros.common import ParamSpec, StartupError, declare_parameters, run_node
+from quad_ros.qos import PROGRESS_QOS
+from quad_ros.recorder_gate import FINISHED_SEC, PROGRESS_EVERY, PROGRESS_TOPIC
 from quad_record.bag import (BagError, BagWriter, BagWriterOptions,
                              CompressionType, QosDuration, QosProfile, TopicInfo)
 
@@ -154,6 +168,10 @@ PARAMETERS = (
               'SingleThreadedExecutor', choices=('events', 'single'), read_only=True),
     ParamSpec('fsync', False, 'fsync the file at every flush (survives a power loss; '
               'slower)', read_only=True),
+    ParamSpec('report_progress', True, f'publish the latest /clock stamp taken on '
+              f'{PROGRESS_TOPIC} (every {PROGRESS_EVERY} /clock messages), so a lockstep '
+              'simulator waits for this recorder instead of overrunning its queues '
+              '(quad_ros.recorder_gate)', read_only=True),
 )
 
 
@@ -241,6 +259,10 @@ class RecorderNode(Node):
         self._writer = BagWriter(path, options)  # BagExistsError / BagWriteError propagate
         self._topics: Dict[str, _Topic] = {}
         self._sim_now_ns: Optional[int] = None
+        self._progress_pub = (self.create_publisher(Header, PROGRESS_TOPIC, PROGRESS_QOS)
+                              if p['report_progress'] else None)
+        self._progress_count = 0          # /clock messages taken since the last report
+        self._progress_msg = Header(frame_id=self.get_fully_qualified_name())
         self._prestart: deque = deque()
         self._prestart_dropped = 0
         self._type_warned: set = set()
@@ -280,7 +302,7 @@ class RecorderNode(Node):
 
     # ----------------------------------------------------------------- discovery
     def _selected(self, name: str) -> bool:
-        if name in self._excluded:
+        if name in self._excluded or name == PROGRESS_TOPIC:   # the recorders' own feedback
             return False
         if self._wanted:
             return name in self._wanted
@@ -298,7 +320,7 @@ class RecorderNode(Node):
             if name in self._topics:
                 continue
             record = self._selected(name)
-            timing = self._sim and name == _CLOCK_TOPIC
+            timing = (self._sim or self._progress_pub is not None) and name == _CLOCK_TOPIC
             if not (record or timing):
                 continue
             if len(types) != 1:
@@ -315,6 +337,7 @@ class RecorderNode(Node):
                 if name not in self._type_warned:
                     self._type_warned.add(name)
                     self.get_logger().warning(f'cannot record {name} ({types[0]}): {exc}')
+        # (a topic list without /clock does not keep discovering only to report progress)
         needed = set(self._wanted) | ({_CLOCK_TOPIC} if self._sim else set())
         if self._wanted and needed <= set(self._topics):
             # Like rosbag2: an explicit topic list that is complete ends discovery.
@@ -342,13 +365,13 @@ class RecorderNode(Node):
         if record:
             # Topic first, as rosbag2 does: the first callback may run before create returns.
             self._writer.add_topic(info)
-        callback = self._make_callback(name, record, self._sim and name == _CLOCK_TOPIC)
+        callback = self._make_callback(name, record, name == _CLOCK_TOPIC)
         subscription = self.create_subscription(msg_class, name, callback, qos, raw=True)
         if hasattr(subscription, '_callback_type'):
             subscription._callback_type = type(subscription).CallbackType.WithMessageInfo
         self._topics[name] = _Topic(info, subscription, record)
         self.get_logger().info(f'subscribed to {name} ({type_name})'
-                               + ('' if record else ' for the clock only'))
+                               + ('' if record else ' for the clock and progress only'))
 
     # ----------------------------------------------------------------- callbacks
     def _make_callback(self, name: str, record: bool, is_clock: bool) -> Callable:
@@ -361,13 +384,13 @@ class RecorderNode(Node):
             if self.failed is not None:
                 return
             publish_ns = info.get('source_timestamp') if info else None
+            if is_clock:
+                try:
+                    self._on_clock(decode_clock_ns(raw))
+                except ValueError as exc:
+                    self.get_logger().warning(f'bad /clock message ignored: {exc}',
+                                              throttle_duration_sec=5.0)
             if sim:
-                if is_clock:
-                    try:
-                        self._on_clock(decode_clock_ns(raw))
-                    except ValueError as exc:
-                        self.get_logger().warning(f'bad /clock message ignored: {exc}',
-                                                  throttle_duration_sec=5.0)
                 log_ns = self._sim_now_ns
                 if log_ns is None:
                     if record:
@@ -385,6 +408,14 @@ class RecorderNode(Node):
         return on_message
 
     def _on_clock(self, now_ns: int) -> None:
+        """A /clock message taken: the sim time (use_sim_time) and the progress report."""
+        if self._progress_pub is not None:
+            self._progress_count -= 1
+            if self._progress_count <= 0:
+                self._progress_count = PROGRESS_EVERY
+                self._report(now_ns // 1_000_000_000, now_ns % 1_000_000_000)
+        if not self._sim:
+            return
         first = self._sim_now_ns is None
         self._sim_now_ns = now_ns
         if first and (self._prestart or self._prestart_dropped):
@@ -417,10 +448,22 @@ class RecorderNode(Node):
         self._stop_timer.cancel()
         self._request_stop()
 
+    def _report(self, sec: int, nanosec: int) -> None:
+        """Publish a progress report (quad_ros.recorder_gate); sec = FINISHED_SEC: the
+        last one."""
+        if self._progress_pub is None or not self.context.ok():
+            return
+        self._progress_msg.stamp = Time(sec=sec, nanosec=nanosec)
+        try:
+            self._progress_pub.publish(self._progress_msg)
+        except Exception:  # noqa: BLE001 - shutting down: nobody to tell
+            pass
+
     def _fail(self, exc: BaseException) -> None:
         if self.failed is None:
             self.failed = exc
             self.get_logger().error(f'recording stopped: {exc}')
+            self._report(FINISHED_SEC, 0)    # the simulator must not wait for a dead file
             self._request_stop()
 
     def _request_stop(self) -> None:
@@ -437,6 +480,7 @@ class RecorderNode(Node):
         if self._finished:
             return None
         self._finished = True
+        self._report(FINISHED_SEC, 0)
         # Not the node logger: the context may be shut down already (no /rosout then).
         logger = rclpy.logging.get_logger('quad_record.recorder')
         for timer in (self._flush_timer, self._discovery_timer, self._stop_timer):

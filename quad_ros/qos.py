@@ -24,11 +24,13 @@
   stalls still gets every /clock (rclpy's TimeSource only wants the newest one and
   asks for depth 1 on its side).
 * CLOCK_SUB_QOS: what TimeSource uses, for nodes subscribing /clock themselves.
+* PROGRESS_QOS (recorder progress reports, quad_ros.recorder_gate): RELIABLE,
+  KEEP_LAST 10, VOLATILE: only the newest report of each recorder matters.
 """
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = ['STATE_QOS', 'COMMAND_QOS', 'SETPOINT_QOS', 'PLAN_QOS', 'CLOCK_PUB_QOS',
-           'CLOCK_SUB_QOS', 'STATE_DEPTH']
+           'CLOCK_SUB_QOS', 'PROGRESS_QOS', 'STATE_DEPTH']
 
 STATE_DEPTH = 1000
 
@@ -50,3 +52,6 @@ CLOCK_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_DEPTH,
 CLOCK_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.BEST_EFFORT,
                            durability=DurabilityPolicy.VOLATILE)
+PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)

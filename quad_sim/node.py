@@ -13,6 +13,7 @@ node: world mode below):
   and specific force, optional seeded white noise and constant bias), every
   control step; ``gps`` (sensor_msgs/NavSatFix from the geodetic home, at
   ``gps_rate_hz`` of sim time).
+* sub ``/quad_flight/recorder_progress`` (std_msgs/Header, lockstep): recorders' progress.
 * sub ``motor_speeds`` (sensor_msgs/JointState rotor_0..rotor_3 [rad/s],
   header.stamp = the state stamp the command was computed from). NaN/inf, wrong
   sizes or names and negative speeds are rejected (counted, throttled warning).
@@ -39,6 +40,14 @@ Modes (``mode``, read-only)
   - The state is re-sent (same message, same stamp) when a new odom_ned subscriber
     or motor_speeds publisher appears while waiting, and every 0.2 s of waiting, so
     a late-joining controller cannot miss it.
+  - Recorders (``wait_for_recorders``, default on): a recorder reports the latest
+    /clock it has taken on ``/quad_flight/recorder_progress``; the sim does not publish
+    a state more than ``recorder_max_lead_steps`` steps ahead of the slowest recorder,
+    so a recorder starved of CPU delays the flight (the command is held) instead of
+    overrunning its queues and losing messages. A recorder that holds the sim for
+    ``recorder_timeout_s`` of wall time without reporting (killed, hung) is forgotten,
+    with a warning, until it reports again (quad_ros.recorder_gate). Failsafe stepping
+    waits for recorders too; realtime mode cannot.
   - Failsafe (logged once per episode): the expected command did not arrive within
     ``failsafe_timeout_s`` of wall time (``startup_timeout_s`` until the first
     command was accepted, so a stack still starting up is not cut off), or the
@@ -115,6 +124,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState, NavSatFix
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from quad_core.frames import ned_frd_to_enu_flu_unchecked
@@ -124,7 +134,8 @@ from quad_core.vehicle import VehicleParams, load_vehicle
 from quad_ros import cdr
 from quad_ros import conversions as conv
 from quad_ros.common import ParamSpec, RejectionCounter, StartupError, declare_parameters, run_node
-from quad_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, STATE_QOS
+from quad_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, PROGRESS_QOS, STATE_DEPTH, STATE_QOS
+from quad_ros.recorder_gate import FINISHED_SEC, PROGRESS_EVERY, PROGRESS_TOPIC, RecorderGate
 from quad_sim.dynamics import DynamicsConfig, GustConfig, QuadDynamics, state_to_array
 
 __all__ = ['PARAMETERS', 'SimSettings', 'settings_from_values', 'vehicle_settings',
@@ -222,6 +233,17 @@ PARAMETERS = (
               'failsafe_idle_speed_radps', choices=('zero', 'idle')),
     ParamSpec('failsafe_idle_speed_radps', 0.0, 'idle rotor speed [rad/s] (0 = the '
               "vehicle's rotor_speed_min)", min=0.0, max=1e5),
+    ParamSpec('wait_for_recorders', True, 'lockstep: never publish a state more than '
+              'recorder_max_lead_steps ahead of the slowest recorder reporting on '
+              f'{PROGRESS_TOPIC} (quad_ros.recorder_gate), so a starved recorder loses '
+              'nothing', read_only=True),
+    ParamSpec('recorder_max_lead_steps', 200, 'lockstep: how many control steps a '
+              'published state may be ahead of the slowest recorder (below the 1000-sample '
+              f'queues, above its report period of {PROGRESS_EVERY})',
+              min=PROGRESS_EVERY + 1, max=STATE_DEPTH - 100, read_only=True),
+    ParamSpec('recorder_timeout_s', 5.0, 'wall time a recorder may hold the lockstep '
+              'without reporting before it is forgotten (killed or hung) [s]',
+              min=0.1, max=3600.0, read_only=True),
     ParamSpec('frame_prefix', '', "per-vehicle frame id prefix, e.g. 'uav1/' (REP-105)",
               read_only=True),
     ParamSpec('paused', False, 'start gate: true = publish nothing, ignore motor_speeds, '
@@ -262,6 +284,9 @@ class SimSettings:
     failsafe_mode: str
     failsafe_idle_speed_radps: float
     frame_prefix: str
+    wait_for_recorders: bool = True
+    recorder_max_lead_steps: int = 200
+    recorder_timeout_s: float = 5.0
     paused: bool = False
     max_sim_time_ns: int = 0        # 0 = no end
     vehicles: tuple = ()            # world mode: vehicle names; () = single vehicle
@@ -312,6 +337,9 @@ def settings_from_values(v: dict) -> SimSettings:
         startup_timeout_s=float(v['startup_timeout_s']), failsafe_mode=v['failsafe_mode'],
         failsafe_idle_speed_radps=float(v['failsafe_idle_speed_radps']),
         frame_prefix=v['frame_prefix'], paused=bool(v['paused']),
+        wait_for_recorders=bool(v['wait_for_recorders']),
+        recorder_max_lead_steps=int(v['recorder_max_lead_steps']),
+        recorder_timeout_s=float(v['recorder_timeout_s']),
         # > 0 s is at least 1 ns (a tiny limit must not read as 'no end')
         max_sim_time_ns=(max(1, round(float(v['max_sim_time_s']) * _NS))
                          if v['max_sim_time_s'] > 0.0 else 0),
@@ -452,6 +480,14 @@ class DynamicsNode(Node):
             self._flat = None
             self._set_initial()
         self.create_service(Trigger, 'reset', self._on_reset)
+        # Recorder back-pressure (lockstep only: real time cannot wait).
+        self._recorders = None
+        self._held = None                # lockstep: a command for t_k held for a recorder
+        self._world_held = False         # world lockstep: the step waits for a recorder
+        if s.mode == 'lockstep' and s.wait_for_recorders:
+            self._recorders = RecorderGate(s.recorder_max_lead_steps * s.control_period_ns,
+                                           s.recorder_timeout_s)
+            self.create_subscription(Header, PROGRESS_TOPIC, self._on_progress, PROGRESS_QOS)
         now = time.monotonic()
         self._wait_since = now
         self._last_send = now
@@ -573,18 +609,70 @@ class DynamicsNode(Node):
             return
         if self._failsafe:
             self._leave_failsafe()
+        if self._held is not None:
+            return                       # a repeated answer (to a re-sent state)
         self._commands_accepted += 1
+        self._held = w
+        self._step_held()
+
+    def _step_held(self):
+        """Lockstep: step with the held command for t_k unless a recorder is too far
+        behind (then _on_progress or the watchdog steps later)."""
+        now = time.monotonic()
+        if self._recorders is not None and self._recorders.holds(self._t_ns, now):
+            self._wait_since = now       # the command is in: the failsafe clock is idle
+            return
+        w, self._held = self._held, None
         self._advance(w)
         self._publish_state()
         self._wait_since = self._last_send = time.monotonic()
         if self._t_ns >= self._t_end_ns:
             self._finish()
 
+    # -- recorder back-pressure (quad_ros.recorder_gate) -------------------------
+    def _on_progress(self, msg):
+        name, sec = msg.frame_id, msg.stamp.sec
+        if not name:
+            return
+        now = time.monotonic()
+        if sec == FINISHED_SEC:
+            self._recorders.report(name, None, now)
+            self.get_logger().info(f'recorder {name} finished: not waiting for it')
+        elif self._recorders.report(name, sec * _NS + msg.stamp.nanosec, now):
+            self.get_logger().info(
+                f'recorder {name} reports progress: lockstep stays within '
+                f'{self._settings.recorder_max_lead_steps} steps of it')
+        self._release_held()
+
+    def _release_held(self):
+        """Step whatever waits for the recorders (a held command, a world step)."""
+        if self._halted:
+            return
+        if self._world is None:
+            if self._held is not None:
+                self._step_held()
+        elif self._world_held:
+            self._world_try_step()
+
+    def _expire_recorders(self, now):
+        """Forget recorders that hold the lockstep without reporting (killed, hung)."""
+        if self._recorders is None:
+            return
+        for name, stamp in self._recorders.expire(self._t_ns, now):
+            self.get_logger().warning(
+                f'recorder {name} has not reported for {self._recorders.timeout_s:g} s '
+                f'(last at t={stamp * 1e-9:.3f} s, state t={self._t_ns * 1e-9:.3f} s held): '
+                'not waiting for it until it reports again')
+        self._release_held()
+
     # -- lockstep watchdog and failsafe ------------------------------------
     def _on_watchdog(self):
         if self._halted:
             return
         now = time.monotonic()
+        self._expire_recorders(now)
+        if self._held is not None:       # the command is in; a recorder is behind
+            return
         n_pubs = self.count_publishers(self._cmd_topic)
         n_subs = self._pub_odom_ned.get_subscription_count()
         resend = False
@@ -637,6 +725,8 @@ class DynamicsNode(Node):
                                f't={self._t_ns * 1e-9:.3f} s: lockstep resumed')
 
     def _on_failsafe_tick(self):
+        if self._recorders is not None and self._recorders.holds(self._t_ns, time.monotonic()):
+            return
         self._advance(self._failsafe_cmd())
         self._publish_state()
         if self._t_ns >= self._t_end_ns:
@@ -735,6 +825,7 @@ class DynamicsNode(Node):
     # -- world mode ---------------------------------------------------------------
     def _world_publish(self):
         """Publish state t_k of every vehicle (the first one also publishes /clock)."""
+        self._world_held = False
         for v in self._world:
             v.pending = None
             v._publish_state()
@@ -761,7 +852,13 @@ class DynamicsNode(Node):
             elif not v._failsafe:
                 return
         if ready:
-            self._world_step()
+            now = time.monotonic()
+            self._world_held = (self._recorders is not None
+                                and self._recorders.holds(self._t_ns, now))
+            if self._world_held:
+                self._wait_since = now
+            else:
+                self._world_step()
 
     def _on_world_command(self, v, msg):
         if self._halted:
@@ -801,6 +898,9 @@ class DynamicsNode(Node):
         if self._halted:
             return
         now = time.monotonic()
+        self._expire_recorders(now)
+        if self._world_held:             # every command is in; a recorder is behind
+            return
         lost, fresh = [], []
         for v in self._world:
             n_pubs = self.count_publishers(v._cmd_topic)
@@ -871,6 +971,8 @@ class DynamicsNode(Node):
                                f'lockstep resumed for {v.name}')
 
     def _on_world_failsafe_tick(self):
+        if self._recorders is not None and self._recorders.holds(self._t_ns, time.monotonic()):
+            return
         self._world_step()
 
     def _on_world_realtime_tick(self):
@@ -894,6 +996,7 @@ class DynamicsNode(Node):
 
     # -- reset and parameters ---------------------------------------------
     def _on_reset(self, request, response):
+        self._held = None                     # a held command answers the old state
         if self._settings.mode == 'lockstep':
             # Never publish two different states with one stamp: the reset state
             # is the state at t_{k+1}.

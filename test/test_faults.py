@@ -167,8 +167,13 @@ def graph_a(tmp_path_factory):
         w.procs['rec_kill'].kill9()
         fa.sim_advance('after_rec_kill', 1.0)
         w.start('rec_late', recorder_argv(tmp / 'rec_late.mcap'))
-        fa.soft('rec_late_flushed', lambda: (tmp / 'rec_late.mcap').exists() and len(
-            _safe_stamps(tmp / 'rec_late.mcap')) > 50, 60)
+        # Wait for the latched plan in its file before the planner is killed: discovery
+        # between two participants can take one SPDP period (~3 s) when the first
+        # announcements are lost on a loaded machine, and a recorder that first sees the
+        # planner after its kill -9 subscribes to a ghost.
+        late = tmp / 'rec_late.mcap'
+        fa.soft('rec_late_flushed', lambda: late.exists() and len(_safe_stamps(late)) > 50
+                and len(_safe_stamps(late, '/planned_path')) > 0, 60)
         fa.mark('rec_late_ok')
 
         # 3. kill -9 the planner, fly on, restart it
@@ -226,9 +231,9 @@ def graph_a(tmp_path_factory):
         subprocess.run(['umount', '-l', str(full_dir)], capture_output=True)
 
 
-def _safe_stamps(path):
+def _safe_stamps(path, topic='/odom_ned'):
     try:
-        return _recording_stamps(path)[1]
+        return _recording_stamps(path, topic)[1]
     except Exception:  # noqa: BLE001 - a file being written
         return []
 
@@ -251,6 +256,7 @@ def test_start_order_controller_first_then_planner_then_sim(graph_a):
 def test_late_subscribers_get_the_latched_plan(graph_a):
     fa = graph_a
     assert fa.ok['late_probe_plan'], 'a late probe did not get /planned_path'
+    assert fa.ok['rec_late_flushed'], 'the recorder started mid-flight wrote no plan in 60 s'
     rec, stamps = _recording_stamps(fa.tmp / 'rec_late.mcap', '/planned_path')
     assert stamps, 'the recorder started mid-flight has no /planned_path'
 
