@@ -306,6 +306,12 @@ def test_rest_of_the_graph_keeps_going_after_recorder_kill(graph_a):
     fa = graph_a
     assert fa.ok['after_rec_kill'] and fa.ok['rec_late_flushed']
     worst, episodes = _kept_going(fa, fa.marks['rec_kill'], fa.marks['planner_kill'])
+    # the simulator waited recorder_timeout_s (5 s wall) for the killed recorder, then
+    # went on without it (quad_ros.recorder_gate)
+    forgot = fa.logs('dynamics_node', 'recorder /rec_kill has not reported', fa.marks['rec_kill'])
+    assert len(forgot) == 1, forgot
+    print(f'\nkilled recorder forgotten {forgot[0][0] - fa.marks["rec_kill"]:.2f} s after '
+          'the kill')
     print(f'\nrecorder killed and restarted: {worst * 1e3:.3f} mm from the hover point, '
           f'{len(episodes)} failsafe episodes {[m[2][:60] for m in episodes]}')
 
@@ -378,6 +384,8 @@ def test_disk_full_recorder_stops_cleanly_and_the_flight_goes_on(graph_a):
     assert any('no space left' in ln or 'disk full' in ln for ln in errors), text[-1500:]
     assert 'Traceback' not in text
     assert fa.ok['after_rec_full'], 'the flight stopped with the recorder'
+    # its last progress report tells the simulator not to wait for it
+    assert fa.logs('dynamics_node', 'recorder /full finished', fa.marks['rec_kill'])
     _kept_going(fa, fa.marks['rec_full_exited'] - 1.0, fa.marks['after_rec_full'])
     rec, stamps = _recording_stamps(fa.tmp / 'full' / 'full.mcap')
     assert stamps, 'what was flushed before the disk filled up must be readable'
