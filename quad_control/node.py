@@ -45,9 +45,7 @@ decoded horizon makes its Setpoints when first used (conversions.HorizonSetpoint
 """
 from __future__ import annotations
 
-import bisect
 import sys
-from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import QuaternionStamped, WrenchStamped
@@ -58,18 +56,18 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from quad_core.frames import FRAME_BASE_LINK_FRD, FRAME_MAP_NED, quat_to_yaw, wrap_angle
-from quad_core.types import Setpoint, TrajectorySample, VehicleState
-from quad_core.vehicle import VehicleParams, load_vehicle
+from quad_core.frames import FRAME_BASE_LINK_FRD, FRAME_MAP_NED, quat_to_yaw
+from quad_core.types import Setpoint, VehicleState
+from quad_core.vehicle import load_vehicle
 from quad_control.gains import RANGES, VECTOR_GAINS, SE3Gains, default_gains
+from quad_control.horizon import HorizonStore, hold_setpoint
+from quad_control.rotor_estimate import RotorSpeedModel
 from quad_control.se3 import SE3Controller
-from quad_planner.flatness import flat_to_setpoint
 from quad_ros import cdr, common, conversions, qos
 from quad_ros.timeline import Stamp, StampTimeline
 
-__all__ = ['Horizon', 'HorizonStore', 'interpolate_setpoint', 'hold_setpoint',
-           'RotorSpeedModel', 'gains_from_values', 'parameter_specs', 'ControllerNode', 'main',
-           'GAIN_NAMES', 'CONTROLLER_PARAMETERS']
+__all__ = ['gains_from_values', 'parameter_specs', 'ControllerNode', 'main', 'GAIN_NAMES',
+           'CONTROLLER_PARAMETERS']
 
 GAIN_NAMES = tuple(RANGES)
 _VECTOR_GAINS = VECTOR_GAINS
@@ -99,193 +97,6 @@ CONTROLLER_PARAMETERS: dict[str, tuple] = {
                               'position jumps by more than this between two steps [m] '
                               '(0 = never)'),
 }
-
-
-# ---------------------------------------------------------------------------
-# horizon store and setpoint lookup (pure)
-# ---------------------------------------------------------------------------
-
-
-def _lerp(a, b, w):
-    return np.asarray(a, dtype=float) * (1.0 - w) + np.asarray(b, dtype=float) * w
-
-
-def interpolate_setpoint(a: Setpoint, b: Setpoint, w: float) -> Setpoint:
-    """Setpoint a fraction w in [0, 1] of the way from a to b: vectors and scalars
-    linearly, q_ned_frd_des by normalised linear interpolation (b's sign aligned to
-    a's), yaw along the shorter arc."""
-    fa, fb = a.flat, b.flat
-    q_b = np.asarray(b.q_ned_frd_des, dtype=float)
-    if float(np.dot(a.q_ned_frd_des, q_b)) < 0.0:
-        q_b = -q_b
-    q = _lerp(a.q_ned_frd_des, q_b, w)
-    q = q / np.linalg.norm(q)
-    flat = TrajectorySample(
-        t_s=fa.t_s + (fb.t_s - fa.t_s) * w, p_ned_m=_lerp(fa.p_ned_m, fb.p_ned_m, w),
-        v_ned_mps=_lerp(fa.v_ned_mps, fb.v_ned_mps, w),
-        a_ned_mps2=_lerp(fa.a_ned_mps2, fb.a_ned_mps2, w),
-        j_ned_mps3=_lerp(fa.j_ned_mps3, fb.j_ned_mps3, w),
-        s_ned_mps4=_lerp(fa.s_ned_mps4, fb.s_ned_mps4, w),
-        yaw_rad=wrap_angle(fa.yaw_rad + wrap_angle(fb.yaw_rad - fa.yaw_rad) * w),
-        yaw_rate_radps=fa.yaw_rate_radps + (fb.yaw_rate_radps - fa.yaw_rate_radps) * w,
-        yaw_acc_radps2=fa.yaw_acc_radps2 + (fb.yaw_acc_radps2 - fa.yaw_acc_radps2) * w)
-    return Setpoint(flat=flat, q_ned_frd_des=q,
-                    omega_frd_des_radps=_lerp(a.omega_frd_des_radps, b.omega_frd_des_radps, w),
-                    alpha_frd_des_radps2=_lerp(a.alpha_frd_des_radps2, b.alpha_frd_des_radps2, w),
-                    thrust_n=float(a.thrust_n + (b.thrust_n - a.thrust_n) * w),
-                    torque_frd_nm=_lerp(a.torque_frd_nm, b.torque_frd_nm, w),
-                    rotor_speeds_radps=_lerp(a.rotor_speeds_radps, b.rotor_speeds_radps, w))
-
-
-@dataclass(frozen=True)
-class Horizon:
-    """Setpoints at increasing integer-ns times (one received horizon)."""
-    times_ns: tuple
-    setpoints: tuple
-    seq: int = 0
-
-    @property
-    def start_ns(self) -> int:
-        return self.times_ns[0]
-
-    @property
-    def end_ns(self) -> int:
-        return self.times_ns[-1]
-
-    def covers(self, t_ns: int) -> bool:
-        return self.times_ns[0] <= t_ns <= self.times_ns[-1]
-
-    def at(self, t_ns: int) -> Setpoint:
-        """Setpoint at t_ns (must be covered): exact grid point or interpolated."""
-        i = bisect.bisect_left(self.times_ns, t_ns)
-        if self.times_ns[i] == t_ns:
-            return self.setpoints[i]
-        t0, t1 = self.times_ns[i - 1], self.times_ns[i]
-        return interpolate_setpoint(self.setpoints[i - 1], self.setpoints[i],
-                                    (t_ns - t0) / (t1 - t0))
-
-
-class HorizonStore:
-    """The latest few horizons; lookup takes the most recently received one that
-    covers the time.
-
-    A horizon is only stored when it is near the current state (``now_ns``, or a
-    restart candidate ``also_ns``): it must not end before it, nor start more than
-    ``max_lead_ns`` after it. Well-formed horizons stamped in the past or the far
-    future (a replay, another planner on the domain) would otherwise push the
-    planner's covering horizon out of the store (issue 9). When full, the oldest
-    horizon that does not cover ``now_ns`` goes first.
-    """
-
-    def __init__(self, keep: int = 8, max_lead_ns: int = 5_000_000_000):
-        self._h: list[Horizon] = []
-        self._keep = int(keep)
-        self._max_lead_ns = int(max_lead_ns)
-        self._seq = 0
-
-    def __len__(self):
-        return len(self._h)
-
-    @property
-    def seq(self) -> int:
-        """Sequence number of the latest horizon (0 = none yet)."""
-        return self._seq
-
-    def _near(self, start: int, end: int, t_ns: int | None) -> bool:
-        return t_ns is not None and start - self._max_lead_ns <= t_ns <= end
-
-    def add(self, times_ns, setpoints, now_ns: int | None = None,
-            also_ns: int | None = None) -> Horizon:
-        """Store a horizon; ValueError when malformed or (with ``now_ns``) not near
-        the current state."""
-        if len(times_ns) == 0 or len(times_ns) != len(setpoints):
-            raise ValueError('a horizon needs as many setpoints as times, at least one')
-        if any(b <= a for a, b in zip(times_ns, times_ns[1:])):
-            raise ValueError('horizon times must increase strictly')
-        start, end = int(times_ns[0]), int(times_ns[-1])
-        if now_ns is not None and not (self._near(start, end, now_ns)
-                                       or self._near(start, end, also_ns)):
-            raise ValueError(
-                f'horizon {start / 1e9:.3f} .. {end / 1e9:.3f} s is not near the current '
-                f'state at t = {now_ns / 1e9:.3f} s (it ends before it or starts more than '
-                f'{self._max_lead_ns / 1e9:g} s after it)')
-        self._seq += 1
-        if not isinstance(setpoints, conversions.HorizonSetpoints):   # kept lazy
-            setpoints = tuple(setpoints)
-        h = Horizon(tuple(int(t) for t in times_ns), setpoints, self._seq)
-        self._h.append(h)
-        while len(self._h) > self._keep:
-            victim = next((x for x in self._h if now_ns is None or not x.covers(now_ns)),
-                          self._h[0])
-            self._h.remove(victim)
-        return h
-
-    def find(self, t_ns: int) -> Horizon | None:
-        for h in reversed(self._h):
-            if h.covers(t_ns):
-                return h
-        return None
-
-    def latest_end_ns(self) -> int | None:
-        return max((h.end_ns for h in self._h), default=None)
-
-    def drop_through(self, seq: int):
-        """Forget horizons received up to sequence number ``seq``."""
-        self._h = [h for h in self._h if h.seq > seq]
-
-
-class RotorSpeedModel:
-    """Rotor speeds [rad/s] assumed at each control step, from the commands sent.
-
-    nav_msgs/Odometry has no rotor speeds, but the controller's drag prediction and
-    motor-lag compensation use them. Mode 'lag' runs the vehicle's first-order motor
-    model on the commands (clamped to the speed limits, held between steps: the
-    closed form w(t + dt) = u + (w - u) exp(-dt / tau), tau = spin-up or spin-down
-    constant by the sign of u - w), which is what quad_sim does, so in the loop with
-    the sim the estimate is exact once it has converged; the first step assumes the
-    setpoint's feed-forward speeds. 'command': the last command; 'zero': zeros.
-    """
-
-    def __init__(self, vehicle: VehicleParams, mode: str = 'lag'):
-        if mode not in ('lag', 'command', 'zero'):
-            raise ValueError(f"rotor_speed_model must be lag, command or zero, got {mode!r}")
-        self.mode = mode
-        taus = vehicle.motor_time_constants_s
-        self._tau_up, self._tau_down = float(taus[0]), float(taus[1])
-        self._lo, self._hi = vehicle.rotor_speed_min_radps, vehicle.rotor_speed_max_radps
-        self.reset()
-
-    def reset(self):
-        self._w = None
-        self._u = None
-        self._t_ns = None
-
-    def estimate(self, t_ns: int, fallback) -> np.ndarray:
-        """Speeds at t_ns; ``fallback`` before the first command."""
-        if self.mode == 'zero':
-            return np.zeros(4)
-        if self._w is None:
-            return np.array(fallback, dtype=float)
-        if self.mode == 'command':
-            return self._u.copy()
-        dt = max(0.0, (t_ns - self._t_ns) / 1e9)
-        u, w = self._u, self._w
-        tau = np.where(u > w, self._tau_up, self._tau_down)
-        return u + (w - u) * np.exp(-dt / tau)
-
-    def commanded(self, t_ns: int, w_radps, u_radps):
-        """Record the command u sent at t_ns when the speeds were w."""
-        self._w = np.array(w_radps, dtype=float)
-        self._u = np.clip(np.array(u_radps, dtype=float), self._lo, self._hi)
-        self._t_ns = int(t_ns)
-
-
-def hold_setpoint(p_ned_m, yaw_ned_rad: float, vehicle: VehicleParams) -> Setpoint:
-    """Hover at p_ned_m with heading yaw_ned_rad (flatness map of a point at rest)."""
-    z = np.zeros(3)
-    s = TrajectorySample(0.0, np.array(p_ned_m, dtype=float), z, z, z, z, float(yaw_ned_rad),
-                         0.0, 0.0)
-    return flat_to_setpoint(s, vehicle)
 
 
 def gains_from_values(values: dict) -> SE3Gains:

@@ -437,12 +437,12 @@ def run_controller_in_the_loop(steps: Iterable[LoopStep], controller: Controller
 
 
 class _NodeReference:
-    """The controller node's setpoint rule (quad_control.node.HorizonStore: the most
+    """The controller node's setpoint rule (quad_control.horizon.HorizonStore: the most
     recently received horizon covering t; its grid point, or interpolate_setpoint between
     two), reused so the harness picks exactly what the node picked."""
 
     def __init__(self):
-        from quad_control.node import HorizonStore
+        from quad_control.horizon import HorizonStore
         self.store = HorizonStore()
 
     def add(self, pts):
@@ -481,7 +481,7 @@ class RecordedLoop:
     horizon, as the node keeps it pending); the step is compared with the recorded
     ``motor_speeds`` command stamped t.
 
-    reference: 'node' (quad_control.node's HorizonStore rule, default), 'exact' (a point at
+    reference: 'node' (the controller node's HorizonStore rule, default), 'exact' (a point at
     exactly t) or 'hold' (the latest point at or before t). Steps the node would have
     answered with its hold-position fallback (no covering horizon) are skipped and counted.
     rotor_speeds: the state's rotor_speeds_radps (Odometry has none): 'zeros' (what

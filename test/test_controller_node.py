@@ -350,7 +350,7 @@ def test_waits_for_a_covering_horizon(ros_env, tester, procs):
     want = c.update(0.0, conversions.odometry_ned_to_state(od), decoded(msg)[0]).rotor_speeds_radps
     np.testing.assert_allclose(got, want, rtol=1e-12)
     # between grid points: linear interpolation (same core function the node uses)
-    from quad_control.node import interpolate_setpoint
+    from quad_control.horizon import interpolate_setpoint
     t = t0 + DT_NS + DT_NS // 4
     od = odom_msg(perturbed_state(1, CIRCLE, t / 1e9), t)
     tester.odom_pub.publish(od)

@@ -1,10 +1,10 @@
-"""quad_control.node.HorizonStore: lookup, capacity, and horizons not near the current
+"""quad_control.horizon.HorizonStore: lookup, capacity, and horizons not near the current
 state refused (issue 9: stale / far-future horizons must not evict the covering one)."""
 from __future__ import annotations
 
 import pytest
 
-from quad_control.node import HorizonStore
+from quad_control.horizon import HorizonStore
 
 MS = 1_000_000
 S = 1_000_000_000
