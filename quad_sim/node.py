@@ -619,7 +619,7 @@ class DynamicsNode(Node):
         """Lockstep: step with the held command for t_k unless a recorder is too far
         behind (then _on_progress or the watchdog steps later)."""
         now = time.monotonic()
-        if self._recorders is not None and self._recorders.holds(self._t_ns, now):
+        if self._recorders_hold(now):
             self._wait_since = now       # the command is in: the failsafe clock is idle
             return
         w, self._held = self._held, None
@@ -643,6 +643,22 @@ class DynamicsNode(Node):
                 f'recorder {name} reports progress: lockstep stays within '
                 f'{self._settings.recorder_max_lead_steps} steps of it')
         self._release_held()
+
+    def _recorders_hold(self, now):
+        """Whether the state after t_k must wait for a recorder (says so, throttled)."""
+        g = self._recorders
+        if g is None:
+            return False
+        waits = g.waits
+        if not g.holds(self._t_ns, now):
+            return False
+        if g.waits != waits:
+            slowest = min(g.recorders.items(), key=lambda kv: kv[1])
+            self.get_logger().info(
+                f'waiting for recorder {slowest[0]} (at t={slowest[1] * 1e-9:.3f} s, state '
+                f't={self._t_ns * 1e-9:.3f} s; {g.waits} waits so far)',
+                throttle_duration_sec=10.0)
+        return True
 
     def _release_held(self):
         """Step whatever waits for the recorders (a held command, a world step)."""
@@ -725,7 +741,7 @@ class DynamicsNode(Node):
                                f't={self._t_ns * 1e-9:.3f} s: lockstep resumed')
 
     def _on_failsafe_tick(self):
-        if self._recorders is not None and self._recorders.holds(self._t_ns, time.monotonic()):
+        if self._recorders_hold(time.monotonic()):
             return
         self._advance(self._failsafe_cmd())
         self._publish_state()
@@ -853,8 +869,7 @@ class DynamicsNode(Node):
                 return
         if ready:
             now = time.monotonic()
-            self._world_held = (self._recorders is not None
-                                and self._recorders.holds(self._t_ns, now))
+            self._world_held = self._recorders_hold(now)
             if self._world_held:
                 self._wait_since = now
             else:
@@ -971,7 +986,7 @@ class DynamicsNode(Node):
                                f'lockstep resumed for {v.name}')
 
     def _on_world_failsafe_tick(self):
-        if self._recorders is not None and self._recorders.holds(self._t_ns, time.monotonic()):
+        if self._recorders_hold(time.monotonic()):
             return
         self._world_step()
 

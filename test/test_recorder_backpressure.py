@@ -114,6 +114,7 @@ def test_stalled_recorder_delays_the_lockstep_and_loses_nothing(tmp_path, wait, 
             # the simulator steps from t_k only while t_k is within the lead of the report
             assert 0 < past_report <= LEAD_STEPS + 1, past_report
             assert gaps == {t: [] for t in TOPICS}, {t: g[:3] for t, g in gaps.items()}
+            assert probe.said('dynamics_node', 'waiting for recorder /recorder')
             assert not probe.said('dynamics_node', 'not waiting for it')
         else:
             if ahead <= QUEUE + 100:
