@@ -19,7 +19,11 @@ A recorder that keeps the simulator waiting for ``timeout_s`` of wall time witho
 reporting (killed with SIGKILL, hung, stopped with SIGSTOP) is forgotten, and said
 so, until it reports again: a dead recorder must not stop the flight, only delay it.
 A recorder that finishes its file reports ``FINISHED_SEC`` as its stamp's seconds
-and is forgotten at once.
+and is forgotten at once. A report further behind the current state than
+``max_behind_ns`` (the queue depth) is not waited for: that recorder has lost messages
+already, or the report is not about this flight (another simulator's clock, a
+hand-made message); a live recorder's next reports come from the newest samples in its
+queue and are waited for again.
 
 Real-time stepping cannot wait for anybody; there the queue depth is all there is.
 """
@@ -39,15 +43,20 @@ class RecorderGate:
 
     ``max_lead_ns``: how far [ns of sim time] a published state may be ahead of the
     slowest recorder's report; ``timeout_s``: wall time a recorder may hold the
-    simulator without reporting before it is forgotten. Wall times are arguments
-    (``now_s``, any monotonic clock) so the logic is testable without a clock.
+    simulator without reporting before it is forgotten; ``max_behind_ns``: reports
+    further behind the state than this are not waited for (None: no limit). Wall
+    times are arguments (``now_s``, any monotonic clock) so the logic is testable
+    without a clock.
     """
 
-    def __init__(self, max_lead_ns: int, timeout_s: float):
+    def __init__(self, max_lead_ns: int, timeout_s: float, max_behind_ns: Optional[int] = None):
         if max_lead_ns <= 0 or not timeout_s > 0:
             raise ValueError('max_lead_ns and timeout_s must be positive')
+        if max_behind_ns is not None and max_behind_ns <= max_lead_ns:
+            raise ValueError('max_behind_ns must exceed max_lead_ns')
         self.max_lead_ns = int(max_lead_ns)
         self.timeout_s = float(timeout_s)
+        self.max_behind_ns = max_behind_ns
         self._latest: Dict[str, Tuple[int, float]] = {}   # name -> (stamp ns, wall s)
         self._wait_since: Optional[float] = None
         self.waits = 0           # how often a state was held back
@@ -58,15 +67,21 @@ class RecorderGate:
         """{name: latest reported stamp [ns]} of the recorders waited for."""
         return {n: s for n, (s, _) in self._latest.items()}
 
-    def report(self, name: str, stamp_ns: Optional[int], now_s: float) -> bool:
-        """A progress report: stamp_ns None = that recorder finished. Returns True if
-        the recorder was not known before (a new or returning recorder)."""
-        new = name not in self._latest
+    def report(self, name: str, stamp_ns: Optional[int], now_s: float,
+               t_ns: Optional[int] = None) -> str:
+        """A progress report (stamp_ns None = that recorder finished) while the latest
+        state is t_ns. Returns 'new' (a new or returning recorder: waited for from now
+        on), 'known', 'finished' or 'behind' (not waited for, see max_behind_ns)."""
         if stamp_ns is None:
             self._latest.pop(name, None)
-            return False
+            return 'finished'
+        if (self.max_behind_ns is not None and t_ns is not None
+                and t_ns - stamp_ns > self.max_behind_ns):
+            self._latest.pop(name, None)
+            return 'behind'
+        new = name not in self._latest
         self._latest[name] = (int(stamp_ns), now_s)
-        return new
+        return 'new' if new else 'known'
 
     def holds(self, t_ns: int, now_s: float) -> bool:
         """Whether publishing the state at t_ns must wait for a recorder."""

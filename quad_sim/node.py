@@ -486,7 +486,9 @@ class DynamicsNode(Node):
         self._world_held = False         # world lockstep: the step waits for a recorder
         if s.mode == 'lockstep' and s.wait_for_recorders:
             self._recorders = RecorderGate(s.recorder_max_lead_steps * s.control_period_ns,
-                                           s.recorder_timeout_s)
+                                           s.recorder_timeout_s,
+                                           STATE_DEPTH * s.control_period_ns)
+            self._progress_rejections = RejectionCounter(self.get_logger(), PROGRESS_TOPIC)
             self.create_subscription(Header, PROGRESS_TOPIC, self._on_progress, PROGRESS_QOS)
         now = time.monotonic()
         self._wait_since = now
@@ -633,15 +635,22 @@ class DynamicsNode(Node):
     def _on_progress(self, msg):
         name, sec = msg.frame_id, msg.stamp.sec
         if not name:
+            self._progress_rejections.reject('name', 'a progress report without a recorder '
+                                             'name (header.frame_id)')
             return
-        now = time.monotonic()
-        if sec == FINISHED_SEC:
-            self._recorders.report(name, None, now)
+        stamp = None if sec == FINISHED_SEC else sec * _NS + msg.stamp.nanosec
+        what = self._recorders.report(name, stamp, time.monotonic(), self._t_ns)
+        if what == 'finished':
             self.get_logger().info(f'recorder {name} finished: not waiting for it')
-        elif self._recorders.report(name, sec * _NS + msg.stamp.nanosec, now):
+        elif what == 'new':
             self.get_logger().info(
                 f'recorder {name} reports progress: lockstep stays within '
                 f'{self._settings.recorder_max_lead_steps} steps of it')
+        elif what == 'behind':
+            self._progress_rejections.reject(
+                'behind', f'recorder {name} reports t={stamp * 1e-9:.3f} s, more than '
+                f'{STATE_DEPTH} steps behind the state t={self._t_ns * 1e-9:.3f} s (its '
+                'queues overflowed, or not this flight): not waiting for it')
         self._release_held()
 
     def _recorders_hold(self, now):

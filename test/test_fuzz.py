@@ -19,6 +19,9 @@ messages with exactly one defect each:
   increasing, NaN / inf in a carried field, zero or non-unit attitude, negative thrust;
 * goal_pose -> planner: NaN / inf, zero / non-unit quaternions, unknown frames, goals
   150 m, 1e6 m or 1e300 m away (outside the geofence); and a good goal half-way.
+* /quad_flight/recorder_progress -> dynamics_node: reports without a recorder name, and
+  reports (also under the real recorder's name) far behind the flight or at negative
+  times, which must not stall the lockstep ('behind').
 
 So the kind each node must count is known (quad_ros.conversions.REJECT_KINDS, plus the
 simulator's 'future_stamp'). The fuzzer's messages are told apart from the stack's by
@@ -54,13 +57,15 @@ from collections import Counter, defaultdict
 import numpy as np
 import pytest
 
+from quad_ros.recorder_gate import PROGRESS_TOPIC
+
 from helpers_ros import (NS, REJECT_LOG_RE, World, cdr_stamp_ns, exe, imu_floats,
                          joint_state_floats, navsat_floats, node_argv, odometry_floats,
                          reliable)
 
 SEED = 20240909
 N_HOSTILE = int(os.environ.get('QUAD_FUZZ_N', '4000'))
-SHARE = (('motor', 0.35), ('odom', 0.30), ('setpoint', 0.20), ('goal', 0.15))
+SHARE = (('motor', 0.33), ('odom', 0.29), ('setpoint', 0.20), ('goal', 0.14), ('progress', 0.04))
 PER_STEP = 2                     # hostile messages per simulator step (on average)
 DT_NS = 2_000_000
 THROTTLE_S = 5.0                 # quad_ros.common.RejectionCounter period
@@ -201,6 +206,22 @@ def goal_message(rng, p_enu=None):
     return m, [('planner', 'goal_pose', kind)]
 
 
+def progress_message(rng, t_ns):
+    """A recorder progress report the simulator must not wait for (quad_ros.recorder_gate)."""
+    from std_msgs.msg import Header
+    from quad_ros.qos import STATE_DEPTH
+    m = Header()
+    kind = rng.choice(['name', 'behind'])
+    if kind == 'name':
+        stamp = t_ns
+    else:
+        m.frame_id = rng.choice(['/recorder', '/ghost', '/a/b'])
+        stamp = rng.choice([t_ns - STATE_DEPTH * DT_NS - rng.randint(1, 10 ** 10),
+                            -rng.randint(1, 2 ** 31 - 1) * NS])
+    m.stamp.sec, m.stamp.nanosec = stamp // NS, stamp % NS
+    return m, [('dynamics_node', PROGRESS_TOPIC, kind)]
+
+
 def enu(p_ned):
     return np.array([p_ned[1], p_ned[0], -p_ned[2]])
 
@@ -252,6 +273,8 @@ class Fuzz:
             'odom': node.create_publisher(_cls(TYPES['/odom_ned']), '/odom_ned', reliable()),
             'setpoint': node.create_publisher(_cls(TYPES['/setpoint']), '/setpoint', reliable()),
             'goal': node.create_publisher(_cls(TYPES['/goal_pose']), '/goal_pose', reliable(10)),
+            'progress': node.create_publisher(_cls('std_msgs.msg.Header'), PROGRESS_TOPIC,
+                                              reliable(100)),
         }
         self.sent = Counter()             # (node, input, kind) -> messages sent
         self.sent_by_topic = Counter()
@@ -326,6 +349,8 @@ class Fuzz:
                 m, e = odom_message(rng, decode('/odom_ned', self.latest_real('odom_ned')))
             elif which == 'setpoint':
                 m, e = setpoint_message(rng, decode('/setpoint', self.small_setpoint()))
+            elif which == 'progress':
+                m, e = progress_message(rng, max(self.latest_sim_ns(), 0))
             else:
                 m, e = goal_message(rng)
             if kind_filter is None or (e and e[0][2] == kind_filter):
@@ -533,7 +558,8 @@ def fuzzed(tmp_path_factory):
             if node == 'planner' and inp == 'odom_ned':
                 continue                   # the controller's odom_ned messages reach it too
             fz.hostile(rng, {'motor_speeds': 'motor', 'odom_ned': 'odom',
-                             'setpoint': 'setpoint', 'goal_pose': 'goal'}[inp], kind)
+                             'setpoint': 'setpoint', 'goal_pose': 'goal',
+                             PROGRESS_TOPIC: 'progress'}[inp], kind)
         keys = {k for k in fz.sent if k[1] != 'goal_pose'}
         fz.ok['final_logs'] = _soft_wait(fz, lambda: all(
             any(t >= fz.marks['final'] for t, _ in fz.rejection_logs().get(k, []))
@@ -578,7 +604,7 @@ def test_thousands_of_hostile_messages_were_sent(fuzzed):
           + ', '.join(f'{k[0]}/{k[1]}/{k[2]}={v}' for k, v in sorted(fz.sent.items()))
           + f'; stale motor commands {fz.stale_sent}; good goal sent {fz.goal_sends - 1}x')
     assert total >= N_HOSTILE
-    assert all(v > 0 for v in fz.sent_by_topic.values()) and len(fz.sent_by_topic) == 4
+    assert all(v > 0 for v in fz.sent_by_topic.values()) and len(fz.sent_by_topic) == len(SHARE)
     assert sim > 0.5, 'the simulator must have kept stepping during the fuzz'
 
 
@@ -727,12 +753,13 @@ def _counted(fz):
 
 
 @pytest.mark.parametrize('node,inp', [('dynamics_node', 'motor_speeds'),
+                                      ('dynamics_node', PROGRESS_TOPIC),
                                       ('controller', 'odom_ned'), ('controller', 'setpoint'),
                                       ('planner', 'odom_ned')])
 def test_each_rejection_kind_is_logged_throttled_and_counted(fuzzed, node, inp):
     fz = fuzzed
     keys = sorted(k for k in _counted(fz) if k[0] == node and k[1] == inp)
-    assert len(keys) >= 3, keys
+    assert len(keys) >= (2 if inp == PROGRESS_TOPIC else 3), keys
     assert fz.ok['final_logs'], 'not every kind logged its final count'
     logs = fz.rejection_logs()
     span = fz.marks['final'] - fz.marks['fuzz'] + 2.0

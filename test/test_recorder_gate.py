@@ -18,9 +18,9 @@ def test_no_recorder_never_holds():
 
 def test_holds_beyond_the_lead_of_the_slowest():
     g = RecorderGate(LEAD, 5.0)
-    assert g.report('/rec_a', 1000 * MS, 0.0) is True
-    assert g.report('/rec_b', 900 * MS, 0.0) is True
-    assert g.report('/rec_a', 1010 * MS, 0.1) is False       # known already
+    assert g.report('/rec_a', 1000 * MS, 0.0) == 'new'
+    assert g.report('/rec_b', 900 * MS, 0.0) == 'new'
+    assert g.report('/rec_a', 1010 * MS, 0.1) == 'known'
     assert not g.holds(900 * MS + LEAD, 0.1)                   # exactly at the lead: fine
     assert g.holds(900 * MS + LEAD + 1, 0.1)
     assert g.waits == 1
@@ -34,7 +34,7 @@ def test_finished_recorder_is_forgotten_at_once():
     g = RecorderGate(LEAD, 5.0)
     g.report('/rec', 0, 0.0)
     assert g.holds(LEAD + 1, 0.0)
-    g.report('/rec', None, 0.1)
+    assert g.report('/rec', None, 0.1) == 'finished'
     assert not g.holds(LEAD + 1, 0.1)
     assert g.recorders == {}
 
@@ -48,7 +48,7 @@ def test_silent_recorder_is_forgotten_after_the_timeout_and_comes_back():
     assert g.expire(t, 5.9) == []                   # waited 4.9 s only
     assert g.expire(t, 6.0) == [('/dead', 0)]       # waited 5 s, silent 6 s
     assert g.forgotten == 1 and not g.holds(t, 6.0)
-    assert g.report('/dead', t, 7.0) is True        # it reports again: waited for again
+    assert g.report('/dead', t, 7.0) == 'new'       # it reports again: waited for again
     assert g.holds(t + LEAD + 2 * MS, 7.0) and g.recorders['/dead'] == t
 
 
@@ -64,6 +64,24 @@ def test_a_slow_but_reporting_recorder_is_never_forgotten():
         stamp += MS
         g.report('/slow', stamp, now)
     assert g.forgotten == 0
+
+
+def test_reports_too_far_behind_are_not_waited_for():
+    """A report more than max_behind_ns behind the state (a recorder whose queue has
+    overflowed, another flight's clock, a hand-made message) cannot stall the lockstep."""
+    behind = 1000 * 2 * MS
+    g = RecorderGate(LEAD, 5.0, max_behind_ns=behind)
+    t = 10_000 * MS
+    assert g.report('/x', t - behind - 1, 0.0, t) == 'behind'
+    assert g.report('/x', -5 * 10 ** 9, 0.0, t) == 'behind'
+    assert not g.holds(t, 0.0) and g.recorders == {}
+    assert g.report('/rec', t - LEAD - 2 * MS, 0.0, t) == 'new'
+    assert g.holds(t, 0.0)
+    assert g.report('/rec', t - behind - 2 * MS, 0.1, t) == 'behind'   # forgotten
+    assert not g.holds(t, 0.1)
+    assert g.report('/rec', t - behind, 0.2, t) == 'new'               # at the limit: kept
+    with pytest.raises(ValueError):
+        RecorderGate(LEAD, 5.0, max_behind_ns=LEAD)
 
 
 def test_bad_arguments():
