@@ -32,9 +32,18 @@ TOPICS = ('/odom_ned', '/clock', '/motor_speeds')
 
 
 def _graph(tmp, sim_params):
+    w = World(tmp)
+    try:
+        _start(w, tmp, sim_params)
+    except BaseException:
+        w.close()                     # the caller's finally is not reached
+        raise
+    return w
+
+
+def _start(w, tmp, sim_params):
     from nav_msgs.msg import Odometry
     from std_msgs.msg import Header
-    w = World(tmp)
     w.probe.subscribe('/odom_ned', Odometry, reliable(20000), raw=True, key='odom_ned')
     w.probe.subscribe(PROGRESS_TOPIC, Header, reliable(1000), key='progress')
     w.start('controller', node_argv('controller_node', 'hover'))
@@ -48,7 +57,6 @@ def _graph(tmp, sim_params):
         'recorder_max_lead_steps': LEAD_STEPS, **sim_params}))
     # the recorder subscribes to the simulator's topics once it sees their publisher
     w.probe.wait_graph({'dynamics_node'}, [(t, 'recorder') for t in TOPICS], procs=w.alive())
-    return w
 
 
 def _latest(w):
