@@ -1,7 +1,8 @@
 """dynamics_node's start gate (``paused``), exact end (``max_sim_time_s``) and multi-vehicle
 world mode (``vehicles``), as a real process driven by this test process acting as the
 controller(s); plus an in-process check that vehicle 0 of a world is exactly the
-single-vehicle simulator.
+single-vehicle simulator, and the lockstep's back-pressure from recorders driven by
+hand-made progress reports (single and world).
 
 Harness (SimProc, Graph, Recorder, Answerer) from test_dynamics_node. Waits are conditions
 with timeouts; the fixed-length spins only check that nothing happens meanwhile.
@@ -355,3 +356,56 @@ def test_world_vehicle_matches_the_single_vehicle_simulator_exactly():
         world.destroy_node()
     finally:
         ctx.try_shutdown()
+
+
+@pytest.mark.parametrize('world', [False, True], ids=['single', 'world'])
+def test_lockstep_waits_for_the_slowest_recorder_report(ros, world):
+    """Recorder back-pressure (quad_ros.recorder_gate), driven by hand-made progress
+    reports: the simulator stops exactly recorder_max_lead_steps + 1 steps past the
+    slowest report, goes on when it moves, waits for a second recorder too, and lets a
+    finished recorder go."""
+    from std_msgs.msg import Header
+    from quad_ros.qos import PROGRESS_QOS
+    from quad_ros.recorder_gate import FINISHED_SEC, PROGRESS_TOPIC
+    lead = 50
+    args = ['-p', f'recorder_max_lead_steps:={lead}', '-p', 'failsafe_timeout_s:=1.0',
+            '-p', 'recorder_timeout_s:=60.0']
+    if world:
+        args += ['-p', 'vehicles:=[uav1, uav2]', '-p', f'initial_positions_ned_m:={POSITIONS}']
+    sim, g = ros(*args)
+    answer = [VehicleAnswerer(g, v) for v in VEHICLES] if world else [Answerer(g)]
+    pub = g.node.create_publisher(Header, PROGRESS_TOPIC, PROGRESS_QOS)
+
+    def report(name, t_ns):
+        pub.publish(Header(frame_id=name, stamp=conv.ns_to_time(t_ns)))
+
+    def last():
+        return min((a.last if a.last is not None else -1) for a in answer)
+
+    def settles_at(t_ns, what):
+        assert g.spin_until(lambda: last() >= t_ns, 10), (what, last(), sim.log())
+        g.spin_for(0.3)                 # < failsafe_timeout_s; nothing further may come
+        assert last() == t_ns, (what, last(), t_ns)
+
+    assert g.spin_until(lambda: last() >= 20 * PERIOD_NS and pub.get_subscription_count(),
+                        15), sim.log()
+    r = last()
+    report('/rec_a', r)
+    assert g.spin_until(lambda: sim.has('recorder /rec_a reports progress'), 10), sim.log()
+    settles_at(r + (lead + 1) * PERIOD_NS, 'held past the report')
+    assert sim.has('waiting for recorder /rec_a')
+    report('/rec_a', r + 30 * PERIOD_NS)
+    settles_at(r + (30 + lead + 1) * PERIOD_NS, 'the report moved')
+    report('/rec_b', r + 10 * PERIOD_NS)          # a slower second recorder joins late
+    report('/rec_a', r + 100 * PERIOD_NS)
+    g.spin_for(0.3)
+    assert last() == r + (30 + lead + 1) * PERIOD_NS, 'ran past the slower recorder'
+    report('/rec_b', r + 90 * PERIOD_NS)
+    settles_at(r + (90 + lead + 1) * PERIOD_NS, 'the slowest is rec_b')
+    from builtin_interfaces.msg import Time
+    pub.publish(Header(frame_id='/rec_b', stamp=Time(sec=FINISHED_SEC)))
+    settles_at(r + (100 + lead + 1) * PERIOD_NS, 'rec_b finished: rec_a is the slowest')
+    pub.publish(Header(frame_id='/rec_a', stamp=Time(sec=FINISHED_SEC)))
+    assert g.spin_until(lambda: last() >= r + 500 * PERIOD_NS, 20), 'not free after both finished'
+    assert sim.has('recorder /rec_b finished') and sim.has('recorder /rec_a finished')
+    assert 'failsafe' not in sim.log() and 'Traceback' not in sim.log()
