@@ -25,7 +25,9 @@ Times written for each message (both in nanoseconds):
     subscription, so a recorded /clock message gets exactly its own time). Messages that
     arrive before the first /clock are buffered (up to ``max_prestart_messages``, further ones
     are counted and dropped) and written, in arrival order, stamped with the first /clock
-    value — never 0. If no /clock ever arrives they are dropped with an error message.
+    value — never 0. If no /clock ever arrives they are still written when the file is
+    finished, with their system receive times as log times, and an error says so (a
+    recording is never thrown away for want of a clock).
 * publish time = send time: the middleware's source timestamp (rmw ``source_timestamp``, the
   publisher's system clock), as rosbag2 does even with sim time; the log time if the
   middleware gives none.
@@ -394,7 +396,9 @@ class RecorderNode(Node):
                 log_ns = self._sim_now_ns
                 if log_ns is None:
                     if record:
-                        self._buffer_prestart(name, raw, publish_ns)
+                        self._buffer_prestart(name, raw, publish_ns,
+                                              (info.get('received_timestamp') if info else None)
+                                              or time.time_ns())
                     return
             else:
                 log_ns = (info.get('received_timestamp') if info else None) or time.time_ns()
@@ -424,14 +428,15 @@ class RecorderNode(Node):
                 f'messages stamped with it ({self._prestart_dropped} dropped: buffer full)')
             try:
                 while self._prestart:
-                    name, raw, publish_ns = self._prestart.popleft()
+                    name, raw, publish_ns, _ = self._prestart.popleft()
                     self._writer.write(name, raw, now_ns, publish_ns if publish_ns else now_ns)
             except BagError as exc:
                 self._fail(exc)
 
-    def _buffer_prestart(self, name: str, raw: bytes, publish_ns: Optional[int]) -> None:
+    def _buffer_prestart(self, name: str, raw: bytes, publish_ns: Optional[int],
+                         received_ns: int) -> None:
         if len(self._prestart) < self._max_prestart:
-            self._prestart.append((name, raw, publish_ns))
+            self._prestart.append((name, raw, publish_ns, received_ns))
         else:
             self._prestart_dropped += 1
 
@@ -486,11 +491,19 @@ class RecorderNode(Node):
         for timer in (self._flush_timer, self._discovery_timer, self._stop_timer):
             if timer is not None:
                 timer.cancel()
-        if self._prestart:
+        if self._prestart and self.failed is None:
             logger.error(
                 f'use_sim_time is set but no /clock arrived: {len(self._prestart)} messages '
-                'received before it are not recorded')
-            self._prestart.clear()
+                'written with their system receive times as log times '
+                f'({self._prestart_dropped} dropped: buffer full)')
+            try:
+                while self._prestart:
+                    name, raw, publish_ns, received_ns = self._prestart.popleft()
+                    self._writer.write(name, raw, received_ns, publish_ns or received_ns)
+            except BagError as exc:
+                self.failed = exc
+                logger.error(f'could not write to {self._writer.path}: {exc}')
+        self._prestart.clear()
         if self.failed is not None:
             self._writer.abort()
             return None

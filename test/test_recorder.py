@@ -270,6 +270,34 @@ def test_sim_time_stamps_and_sigterm(ros_env, ros_node, tmp_path):
         assert_msg_equal(make_odom(i), decoded)
 
 
+def test_sim_time_without_any_clock_still_writes_everything(ros_env, ros_node, tmp_path):
+    """use_sim_time but /clock never arrives (no clock source, or its discovery is late for
+    the whole run): the messages are written at the finish, with their system receive
+    times as log times, never thrown away."""
+    out = tmp_path / 'noclock.mcap'
+    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    odom_pub = ros_node.create_publisher(Odometry, 'odom', reliable)
+    rec = start_recorder(ros_env, tmp_path, f'output:={out}', 'use_sim_time:=true',
+                         'topics:=[odom]', 'discovery_period_s:=0.2')
+    try:
+        wait_for(lambda: odom_pub.get_subscription_count() > 0, 30, 'odom subscription', rec)
+        t0 = time.time_ns()
+        n = 20
+        for i in range(n):
+            odom_pub.publish(make_odom(i))
+        assert odom_pub.wait_for_all_acked(Duration(seconds=10))
+    finally:
+        code = stop(rec, signal.SIGINT)
+    log = rec.log_path.read_text()
+    assert code == 0, log
+    assert f'no /clock arrived: {n} messages written with their system receive times' in log
+    data, _ = read_all(out)
+    assert len(data['/odom']) == n
+    assert all(t0 - 1e9 < log_ns < time.time_ns() for log_ns, _, _ in data['/odom'])
+    for i, (_, _, decoded) in enumerate(data['/odom']):
+        assert_msg_equal(make_odom(i), decoded)
+
+
 def test_sigkill_keeps_flushed_messages(ros_env, ros_node, tmp_path):
     out = tmp_path / 'killed.mcap'
     pub = ros_node.create_publisher(Odometry, 'odom',
