@@ -536,6 +536,9 @@ class Monitor:
     def _on_clock(self, msg):
         self.sim_ns = msg.clock.sec * NS + msg.clock.nanosec
 
+    def spin_once(self, timeout_s: float):
+        self.ex.spin_once(timeout_sec=timeout_s)
+
     def poll(self, wait_s: float = 0.05):
         """Sleep wait_s, then take what is queued; returns (perf_counter, latest sim ns)."""
         time.sleep(wait_s)
@@ -759,7 +762,22 @@ def run_graph(composed: bool, warmup: int, cycles: int, log_dir: Path, work: Pat
                 launch(role, role, [str(VENV_BIN / exe)], node_args(role, out))
             _wait(lambda: _stack_ready(mon.node), 60.0, 'the stack', children,
                   step=lambda: mon.ex.spin_once(timeout_sec=0.05))
-            launch('sim', 'sim', [str(VENV_BIN / 'dynamics_node')], node_args('sim'))
+            # As quad-flight does: the simulator starts paused and is unpaused once it is on
+            # the graph. Unpaused at launch, a new simulator participant was seen to miss the
+            # recorder for seconds (discovery is per participant pair; a lost first reply is
+            # repeated only at the next announcement period), so the recorder lost the start
+            # and, in 25-50 % of runs here, never got /clock.
+            launch('sim', 'sim', [str(VENV_BIN / 'dynamics_node')],
+                   node_args('sim') + ['-p', 'paused:=true'])
+            _wait(lambda: 'dynamics_node' in {n for n, _ in mon.node.get_node_names_and_namespaces()},
+                  60.0, 'the simulator', children, step=lambda: mon.ex.spin_once(timeout_sec=0.05))
+            from quad_mission.cli import GRAPH_SETTLE_S, Monitor as MissionMonitor
+            end = time.monotonic() + GRAPH_SETTLE_S
+            while time.monotonic() < end:
+                mon.spin_once(0.05)
+            why = MissionMonitor.set_parameters(mon, '/dynamics_node', {'paused': False}, 60.0)
+            if why:
+                raise RuntimeError(why)
         _wait(lambda: mon.poll()[1] is not None, 60.0, 'the first /clock', children,
               step=lambda: None)
         t_first_clock = time.monotonic()
@@ -797,6 +815,10 @@ def run_graph(composed: bool, warmup: int, cycles: int, log_dir: Path, work: Pat
         if profile == 'instrument':
             res['instrument'] = _instrument_result(instr_files, n)
         rec = _odom_timing(out, s_a, s_b) if out.exists() else {}
+        if not rec:
+            print(f'warning: no recorded odom_ned in the window of {tag}:\n'
+                  + '\n'.join(c.tail(6) for c in children if c.name in ('recorder', 'composed')),
+                  file=sys.stderr)
         res['recording'] = rec
         res['cycle_s'] = rec.get('cycle_s', res['clock_window']['cycle_s'])
         for k in ('cycle_median_s', 'cycle_p99_s', 'cycle_max_s'):
