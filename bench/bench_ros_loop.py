@@ -762,11 +762,12 @@ def run_graph(composed: bool, warmup: int, cycles: int, log_dir: Path, work: Pat
                 launch(role, role, [str(VENV_BIN / exe)], node_args(role, out))
             _wait(lambda: _stack_ready(mon.node), 60.0, 'the stack', children,
                   step=lambda: mon.ex.spin_once(timeout_sec=0.05))
-            # As quad-flight does: the simulator starts paused and is unpaused once it is on
-            # the graph. Unpaused at launch, a new simulator participant was seen to miss the
-            # recorder for seconds (discovery is per participant pair; a lost first reply is
-            # repeated only at the next announcement period), so the recorder lost the start
-            # and, in 25-50 % of runs here, never got /clock.
+            # As quad-flight does (quad_mission.cli.open_gate): the simulator starts paused
+            # and is unpaused once it is on the graph, holding its first state until it sees
+            # the subscriptions this process sees. Unpaused at launch, a new simulator was
+            # seen to miss the recorder for seconds (discovery is per participant pair; a
+            # lost first reply is repeated only at the next announcement), so the recorder
+            # lost the start and, in 25-50 % of runs here, never got /clock.
             launch('sim', 'sim', [str(VENV_BIN / 'dynamics_node')],
                    node_args('sim') + ['-p', 'paused:=true'])
             _wait(lambda: 'dynamics_node' in {n for n, _ in mon.node.get_node_names_and_namespaces()},
@@ -775,7 +776,10 @@ def run_graph(composed: bool, warmup: int, cycles: int, log_dir: Path, work: Pat
             end = time.monotonic() + GRAPH_SETTLE_S
             while time.monotonic() < end:
                 mon.spin_once(0.05)
-            why = MissionMonitor.set_parameters(mon, '/dynamics_node', {'paused': False}, 60.0)
+            expected = [f'{t}={n}' for t, *_ in SIM_TOPICS
+                        if (n := mon.node.count_subscribers(t)) > 0]
+            why = MissionMonitor.set_parameters(
+                mon, '/dynamics_node', {'start_subscribers': expected, 'paused': False}, 60.0)
             if why:
                 raise RuntimeError(why)
         _wait(lambda: mon.poll()[1] is not None, 60.0, 'the first /clock', children,

@@ -893,11 +893,15 @@ def open_gate(monitor: Monitor, specs: list[NodeSpec], abort=lambda: False) -> s
     GRAPH_SETTLE_S, then unpause the simulator (set_parameters paused=false), so every node
     (the recorder above all) gets everything from its first state at t=0.
 
-    Why the settle time: this process seeing the recorder's subscriptions does not prove
-    the simulator's writers have matched them yet (each participant learns of the others
-    by its own discovery traffic); on localhost that follows within milliseconds. After
-    STARTUP_TIMEOUT_S with an incomplete graph the simulation starts anyway (warning).
-    Returns None, or why the simulator could not be unpaused ('aborted' on abort())."""
+    This process seeing the recorder's subscriptions does not prove the simulator sees
+    them: each pair of processes discovers each other on its own, and a lost first reply
+    is only repeated at the next announcement, seconds later (measured: with the
+    simulator unpaused at once, 25-50 % of runs recorded no /clock). So the unpause also
+    sets the simulator's ``start_subscribers`` to the subscription counts this process
+    sees on the simulator's topics, and the simulator holds its first state until its own
+    graph shows and has matched them. After STARTUP_TIMEOUT_S with an incomplete graph the
+    simulation starts anyway (warning). Returns None, or why the simulator could not be
+    unpaused ('aborted' on abort())."""
     sim = next(s for s in specs if s.role == 'sim')
     end = time.monotonic() + STARTUP_TIMEOUT_S
     since = None
@@ -916,7 +920,11 @@ def open_gate(monitor: Monitor, specs: list[NodeSpec], abort=lambda: False) -> s
             print(f'{_prog()}: warning: the node graph is still incomplete after '
                   f'{STARTUP_TIMEOUT_S:.0f} s; starting the simulation anyway', file=sys.stderr)
             break
-    return monitor.set_parameters(sim.fqn, {'paused': False}, STARTUP_TIMEOUT_S, abort)
+    expected = [f'{t}={n}' for t, *_ in sim_topics(specs)
+                if (n := monitor.node.count_subscribers(t)) > 0]
+    # start_subscribers first: rclpy applies the parameters of one request in order
+    values = ({'start_subscribers': expected} if expected else {}) | {'paused': False}
+    return monitor.set_parameters(sim.fqn, values, STARTUP_TIMEOUT_S, abort)
 
 
 def _failed_block(c: Child) -> str:

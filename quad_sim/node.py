@@ -73,7 +73,10 @@ Start gate and end (both modes)
   t_k was already published: a re-sent state is the same message) and restarts its
   wait timers (a realtime command held counts as received then). A launcher starts
   the sim paused and unpauses it (set_parameters) once the graph is complete, so
-  observers such as a recorder get everything from t=0.
+  observers such as a recorder get everything from t=0. With ``start_subscribers``
+  ('<topic>=<count>', set with the unpause) the first state also waits, at most
+  ``startup_timeout_s``, until this node itself sees and has matched that many
+  subscriptions of each topic: the launcher's view of the graph is not the sim's.
 * ``max_sim_time_s`` (0 = none, run-time): after publishing the first state with
   t_k >= it, the sim stops stepping (idle as when paused; logged once) but stays
   alive, so a run ends at an exact sim time while slow subscribers drain their
@@ -168,6 +171,15 @@ def _vehicle_names(v):
     return None
 
 
+def _start_subscribers(v):
+    for e in v:
+        topic, sep, n = e.rpartition('=')
+        if not sep or not topic.startswith('/') or not n.isdigit():
+            return (f"start_subscribers: {e!r} must be '<absolute topic>=<count>', e.g. "
+                    "'/clock=2'")
+    return None
+
+
 def _nonneg_vec3(name):
     def check(v):
         if len(v) != 3:
@@ -248,6 +260,10 @@ PARAMETERS = (
               read_only=True),
     ParamSpec('paused', False, 'start gate: true = publish nothing, ignore motor_speeds, '
               'watchdog idle; the change to false publishes the state at once'),
+    ParamSpec('start_subscribers', [], "start gate: '<topic>=<count>' entries; on the change "
+              'of paused to false the first state waits (at most startup_timeout_s) until '
+              'this node sees and has matched that many subscriptions of each topic',
+              type='string_array', validator=_start_subscribers),
     ParamSpec('max_sim_time_s', 0.0, 'stop stepping (stay alive, idle) after publishing the '
               'first state with t >= this [s] (0 = no end)', min=0.0, max=1e7),
     ParamSpec('vehicles', [], 'world mode: names of the vehicles simulated together (topics '
@@ -288,6 +304,7 @@ class SimSettings:
     recorder_max_lead_steps: int = 200
     recorder_timeout_s: float = 5.0
     paused: bool = False
+    start_subscribers: tuple = ()   # ((absolute topic, count), ...)
     max_sim_time_ns: int = 0        # 0 = no end
     vehicles: tuple = ()            # world mode: vehicle names; () = single vehicle
     initial_positions_ned_m: tuple = ()   # world mode: one (x, y, z) per vehicle [m]
@@ -337,6 +354,8 @@ def settings_from_values(v: dict) -> SimSettings:
         startup_timeout_s=float(v['startup_timeout_s']), failsafe_mode=v['failsafe_mode'],
         failsafe_idle_speed_radps=float(v['failsafe_idle_speed_radps']),
         frame_prefix=v['frame_prefix'], paused=bool(v['paused']),
+        start_subscribers=tuple((e.rpartition('=')[0], int(e.rpartition('=')[2]))
+                                for e in v['start_subscribers']),
         wait_for_recorders=bool(v['wait_for_recorders']),
         recorder_max_lead_steps=int(v['recorder_max_lead_steps']),
         recorder_timeout_s=float(v['recorder_timeout_s']),
@@ -483,6 +502,8 @@ class DynamicsNode(Node):
         # Recorder back-pressure (lockstep only: real time cannot wait).
         self._recorders = None
         self._held = None                # lockstep: a command for t_k held for a recorder
+        self._subscribers_checked = False    # start_subscribers seen and matched
+        self._subscriber_timer = None
         self._world_held = False         # world lockstep: the step waits for a recorder
         if s.mode == 'lockstep' and s.wait_for_recorders:
             self._recorders = RecorderGate(s.recorder_max_lead_steps * s.control_period_ns,
@@ -830,6 +851,10 @@ class DynamicsNode(Node):
             if self._step_timer is not None:
                 self._step_timer.cancel()
             return
+        if self._settings.start_subscribers and not self._subscribers_checked:
+            self._halted = True          # until this node sees its subscribers
+            self._await_subscribers()
+            return
         now = time.monotonic()
         self._wait_since = self._last_send = now
         for h in self._world or (self,):
@@ -846,6 +871,44 @@ class DynamicsNode(Node):
         self.get_logger().info(f'running: state at t={self._t_ns * 1e-9:.3f} s published')
         if self._t_ns >= self._t_end_ns:
             self._finish()
+
+    def _missing_subscribers(self) -> list:
+        """start_subscribers entries this node does not see (graph) or has not matched."""
+        pubs = {p.topic_name: p for h in (self._world or (self,))
+                for p in (h._pub_odom_ned, h._pub_odom, h._pub_imu, h._pub_gps)}
+        pubs['/clock'] = self._pub_clock
+        out = []
+        for topic, n in self._settings.start_subscribers:
+            seen = self.count_subscribers(topic)
+            matched = pubs[topic].get_subscription_count() if topic in pubs else seen
+            if min(seen, matched) < n:
+                out.append(f'{topic} {min(seen, matched)}/{n}')
+        return out
+
+    def _await_subscribers(self):
+        """Unpaused with start_subscribers: hold the first state until this node's own
+        graph shows and has matched them. A launcher seeing a subscription does not prove
+        the simulator does: discovery runs per pair of processes, and a lost first reply is
+        only repeated at the next announcement, seconds later (measured: a recorder that
+        missed the start, or never got /clock)."""
+        end = time.monotonic() + self._settings.startup_timeout_s
+
+        def check():
+            missing = self._missing_subscribers()
+            if missing and time.monotonic() < end:
+                return
+            self.destroy_timer(self._subscriber_timer)
+            self._subscriber_timer = None
+            if missing:
+                self.get_logger().warning(
+                    f'start gate: still not matched after {self._settings.startup_timeout_s:g} '
+                    f's: {", ".join(missing)}; starting anyway')
+            else:
+                self.get_logger().info('start gate: every expected subscription matched')
+            self._subscribers_checked = True
+            self._update_gate()              # halted -> running (unless paused again)
+        if self._subscriber_timer is None:
+            self._subscriber_timer = self.create_timer(0.02, check, clock=self._steady)
 
     # -- world mode ---------------------------------------------------------------
     def _world_publish(self):

@@ -10,6 +10,7 @@ Runtime ~25 s (about 8 s of CPU; up to ~55 s of wall time on a heavily loaded 2-
 """
 import math
 import random
+import time
 
 import numpy as np
 import pytest
@@ -106,6 +107,47 @@ def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
     stamps = [t for t, _ in ans.states]
     assert np.all(np.diff(stamps) == PERIOD_NS)
     assert 'failsafe' not in sim.log(), sim.log()
+
+
+def test_unpause_waits_for_the_expected_subscribers(ros):
+    """start_subscribers (set with the unpause, as quad-flight does): the first state waits
+    until the simulator itself sees and has matched that many subscriptions of each
+    topic, then goes out at once; an expectation never met holds it startup_timeout_s,
+    then the flight starts anyway with a warning naming it."""
+    sim, g = ros('-p', 'paused:=true', '-p', 'initial_z_ned_m:=-1.0',
+                 '-p', 'startup_timeout_s:=2.0')
+    ans = Answerer(g)
+    assert g.spin_until(lambda: sim.has('paused: nothing published'), 15), sim.log()
+    assert g.spin_until(lambda: ans.pub.get_subscription_count() == 1, 10)
+    # a second odom_ned subscriber is expected but not there yet
+    results = set_params(g, start_subscribers=['/odom_ned=2', '/clock=1'], paused=False)
+    assert all(r.successful for r in results), [r.reason for r in results]
+    clock = Recorder(g, '/clock', Clock, STATE_QOS)
+    g.spin_for(0.5)
+    assert not ans.states, 'published before the second subscriber was there'
+    late = Recorder(g, 'odom_ned', Odometry)
+    assert g.spin_until(lambda: len(late.msgs) > 0 and len(ans.states) > 20, 10), sim.log()
+    assert late.stamps()[0] == 0 and ans.states[0][0] == 0, 'the late subscriber missed t=0'
+    assert conv.time_to_ns(clock.msgs[0].clock) == 0
+    assert sim.has('start gate: every expected subscription matched')
+    # bad entries are refused with a reason
+    bad = set_params(g, start_subscribers=['odom_ned=2'])
+    assert not bad[0].successful and 'absolute topic' in bad[0].reason
+
+
+def test_unpause_with_an_unmet_expectation_starts_after_the_timeout(ros):
+    sim, g = ros('-p', 'paused:=true', '-p', 'initial_z_ned_m:=-1.0',
+                 '-p', 'startup_timeout_s:=1.0')
+    ans = Answerer(g)
+    assert g.spin_until(lambda: sim.has('paused: nothing published'), 15), sim.log()
+    assert g.spin_until(lambda: ans.pub.get_subscription_count() == 1, 10)
+    t0 = time.monotonic()
+    assert all(r.successful for r in set_params(g, start_subscribers=['/imu=3'], paused=False))
+    assert g.spin_until(lambda: len(ans.states) > 0, 10), sim.log()
+    waited = time.monotonic() - t0
+    assert 0.9 < waited < 6.0, waited
+    assert sim.has('start gate: still not matched after 1 s: /imu 0/3; starting anyway'), sim.log()
+    assert ans.states[0][0] == 0
 
 
 def test_max_sim_time_stops_exactly_stays_alive_and_can_be_raised(ros):
