@@ -891,24 +891,29 @@ class DynamicsNode(Node):
         the simulator does: discovery runs per pair of processes, and a lost first reply is
         only repeated at the next announcement, seconds later (measured: a recorder that
         missed the start, or never got /clock)."""
-        end = time.monotonic() + self._settings.startup_timeout_s
+        start = time.monotonic()
+        end = start + self._settings.startup_timeout_s
 
         def check():
             missing = self._missing_subscribers()
             if missing and time.monotonic() < end:
                 return
-            self.destroy_timer(self._subscriber_timer)
-            self._subscriber_timer = None
+            if self._subscriber_timer is not None:
+                self.destroy_timer(self._subscriber_timer)
+                self._subscriber_timer = None
             if missing:
                 self.get_logger().warning(
                     f'start gate: still not matched after {self._settings.startup_timeout_s:g} '
                     f's: {", ".join(missing)}; starting anyway')
             else:
-                self.get_logger().info('start gate: every expected subscription matched')
+                self.get_logger().info('start gate: every expected subscription matched '
+                                       f'after {time.monotonic() - start:.2f} s')
             self._subscribers_checked = True
             self._update_gate()              # halted -> running (unless paused again)
-        if self._subscriber_timer is None:
+        if self._subscriber_timer is None and self._missing_subscribers():
             self._subscriber_timer = self.create_timer(0.02, check, clock=self._steady)
+        elif self._subscriber_timer is None:
+            check()                          # all there already: no timer needed
 
     # -- world mode ---------------------------------------------------------------
     def _world_publish(self):
