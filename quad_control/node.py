@@ -17,7 +17,7 @@ t_k; on a grid point exactly that Setpoint, between two points a linear interpol
 (vectors and scalars linearly, the attitude quaternion by normalised linear
 interpolation, yaw along the shorter arc). Horizons published by the planner are
 pure functions of (plan, t), so in lockstep the grid matches and no interpolation
-happens.
+happens (quad_control.horizon; the rotor speeds assumed: quad_control.rotor_estimate).
 
 No horizon covers t_k:
 
