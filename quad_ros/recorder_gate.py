@@ -25,6 +25,9 @@ already, or the report is not about this flight (another simulator's clock, a
 hand-made message); a live recorder's next reports come from the newest samples in its
 queue and are waited for again.
 
+Trust: the topic belongs to the closed graph. A well-formed report under a name that
+never reports again delays the flight once, by ``timeout_s``; it cannot stall it.
+
 Real-time stepping cannot wait for anybody; there the queue depth is all there is.
 """
 from __future__ import annotations
