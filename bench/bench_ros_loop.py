@@ -772,14 +772,12 @@ def run_graph(composed: bool, warmup: int, cycles: int, log_dir: Path, work: Pat
                    node_args('sim') + ['-p', 'paused:=true'])
             _wait(lambda: 'dynamics_node' in {n for n, _ in mon.node.get_node_names_and_namespaces()},
                   60.0, 'the simulator', children, step=lambda: mon.ex.spin_once(timeout_sec=0.05))
-            from quad_mission.cli import GRAPH_SETTLE_S, Monitor as MissionMonitor
+            from quad_mission.cli import GRAPH_SETTLE_S, set_parameters, unpause_values
             end = time.monotonic() + GRAPH_SETTLE_S
             while time.monotonic() < end:
                 mon.spin_once(0.05)
-            expected = [f'{t}={n}' for t, *_ in SIM_TOPICS
-                        if (n := mon.node.count_subscribers(t)) > 0]
-            why = MissionMonitor.set_parameters(
-                mon, '/dynamics_node', {'start_subscribers': expected, 'paused': False}, 60.0)
+            why = set_parameters(mon.node, mon.spin_once, '/dynamics_node',
+                                 unpause_values(mon.node, [t for t, *_ in SIM_TOPICS]), 60.0)
             if why:
                 raise RuntimeError(why)
         _wait(lambda: mon.poll()[1] is not None, 60.0, 'the first /clock', children,

@@ -72,7 +72,7 @@ import yaml
 
 __all__ = ['main', 'Scenario', 'ScenarioError', 'UserError', 'load_scenario', 'list_scenarios',
            'SCENARIO_DIR', 'DEFAULT_SCENARIO', 'ROLES', 'CLI_NODE', 'NodeSpec', 'plan_nodes',
-           'ros_value', 'parse_args']
+           'ros_value', 'parse_args', 'set_parameters', 'unpause_values', 'open_gate']
 
 SCENARIO_DIR = Path(__file__).resolve().parent / 'scenarios'
 DEFAULT_SCENARIO = 'takeoff_land'
@@ -608,31 +608,8 @@ class Monitor:
 
     def set_parameters(self, node_fqn: str, values: dict, timeout_s: float,
                        abort=lambda: False) -> str | None:
-        """Set parameters of the node ``node_fqn`` through its set_parameters service
-        (waiting up to timeout_s of wall time for it). None when done, else why not."""
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
-        cli = self.node.create_client(SetParameters, f'{node_fqn}/set_parameters')
-        try:
-            end = time.monotonic() + timeout_s
-            while not cli.service_is_ready():
-                if abort():
-                    return 'aborted'
-                if time.monotonic() > end:
-                    return f'{node_fqn}/set_parameters not available after {timeout_s:.0f} s'
-                self.spin_once(0.05)
-            fut = cli.call_async(SetParameters.Request(parameters=[
-                Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
-            while not fut.done():
-                if abort():
-                    return 'aborted'
-                if time.monotonic() > end:
-                    return f'{node_fqn}/set_parameters did not answer within {timeout_s:.0f} s'
-                self.spin_once(0.05)
-            bad = [r.reason for r in fut.result().results if not r.successful]
-            return f'{node_fqn} refused {sorted(values)}: {bad[0]}' if bad else None
-        finally:
-            self.node.destroy_client(cli)
+        """Set parameters of the node ``node_fqn`` (see :func:`set_parameters`)."""
+        return set_parameters(self.node, self.spin_once, node_fqn, values, timeout_s, abort)
 
     def goal_publisher(self, namespace: str):
         """The (cached) goal_pose publisher of a vehicle; create it early, so it is matched
@@ -888,6 +865,44 @@ def stack_ready(node, specs: list[NodeSpec]) -> bool:
     return True
 
 
+def set_parameters(node, spin_once, node_fqn: str, values: dict, timeout_s: float,
+                   abort=lambda: False) -> str | None:
+    """Set parameters of the node ``node_fqn`` through its set_parameters service, from
+    ``node`` (spun by ``spin_once(timeout_s)``), waiting up to timeout_s of wall time for
+    it. The values are applied in the order given. None when done, else why not."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    cli = node.create_client(SetParameters, f'{node_fqn}/set_parameters')
+    try:
+        end = time.monotonic() + timeout_s
+        while not cli.service_is_ready():
+            if abort():
+                return 'aborted'
+            if time.monotonic() > end:
+                return f'{node_fqn}/set_parameters not available after {timeout_s:.0f} s'
+            spin_once(0.05)
+        fut = cli.call_async(SetParameters.Request(parameters=[
+            Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
+        while not fut.done():
+            if abort():
+                return 'aborted'
+            if time.monotonic() > end:
+                return f'{node_fqn}/set_parameters did not answer within {timeout_s:.0f} s'
+            spin_once(0.05)
+        bad = [r.reason for r in fut.result().results if not r.successful]
+        return f'{node_fqn} refused {sorted(values)}: {bad[0]}' if bad else None
+    finally:
+        node.destroy_client(cli)
+
+
+def unpause_values(node, topics) -> dict:
+    """The simulator's unpause request: ``start_subscribers`` = the subscription counts
+    ``node`` sees on ``topics`` (the simulator's), then ``paused`` = false."""
+    expected = [f'{t}={n}' for t in topics if (n := node.count_subscribers(t)) > 0]
+    # start_subscribers first: rclpy applies the parameters of one request in order
+    return ({'start_subscribers': expected} if expected else {}) | {'paused': False}
+
+
 def open_gate(monitor: Monitor, specs: list[NodeSpec], abort=lambda: False) -> str | None:
     """The start gate: wait (up to STARTUP_TIMEOUT_S) until :func:`stack_ready` has held for
     GRAPH_SETTLE_S, then unpause the simulator (set_parameters paused=false), so every node
@@ -920,10 +935,7 @@ def open_gate(monitor: Monitor, specs: list[NodeSpec], abort=lambda: False) -> s
             print(f'{_prog()}: warning: the node graph is still incomplete after '
                   f'{STARTUP_TIMEOUT_S:.0f} s; starting the simulation anyway', file=sys.stderr)
             break
-    expected = [f'{t}={n}' for t, *_ in sim_topics(specs)
-                if (n := monitor.node.count_subscribers(t)) > 0]
-    # start_subscribers first: rclpy applies the parameters of one request in order
-    values = ({'start_subscribers': expected} if expected else {}) | {'paused': False}
+    values = unpause_values(monitor.node, [t for t, *_ in sim_topics(specs)])
     return monitor.set_parameters(sim.fqn, values, STARTUP_TIMEOUT_S, abort)
 
 

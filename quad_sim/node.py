@@ -171,12 +171,24 @@ def _vehicle_names(v):
     return None
 
 
-def _start_subscribers(v):
+def parse_start_subscribers(v) -> tuple:
+    """start_subscribers entries '<absolute topic>=<count>' -> ((topic, count), ...);
+    ValueError naming a bad entry."""
+    out = []
     for e in v:
         topic, sep, n = e.rpartition('=')
         if not sep or not topic.startswith('/') or not n.isdigit():
-            return (f"start_subscribers: {e!r} must be '<absolute topic>=<count>', e.g. "
-                    "'/clock=2'")
+            raise ValueError(f"start_subscribers: {e!r} must be '<absolute topic>=<count>', "
+                             "e.g. '/clock=2'")
+        out.append((topic, int(n)))
+    return tuple(out)
+
+
+def _start_subscribers(v):
+    try:
+        parse_start_subscribers(v)
+    except ValueError as e:
+        return str(e)
     return None
 
 
@@ -354,8 +366,7 @@ def settings_from_values(v: dict) -> SimSettings:
         startup_timeout_s=float(v['startup_timeout_s']), failsafe_mode=v['failsafe_mode'],
         failsafe_idle_speed_radps=float(v['failsafe_idle_speed_radps']),
         frame_prefix=v['frame_prefix'], paused=bool(v['paused']),
-        start_subscribers=tuple((e.rpartition('=')[0], int(e.rpartition('=')[2]))
-                                for e in v['start_subscribers']),
+        start_subscribers=parse_start_subscribers(v['start_subscribers']),
         wait_for_recorders=bool(v['wait_for_recorders']),
         recorder_max_lead_steps=int(v['recorder_max_lead_steps']),
         recorder_timeout_s=float(v['recorder_timeout_s']),

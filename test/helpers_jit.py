@@ -17,4 +17,6 @@ def load_interpreted(module: str):
         spec.loader.exec_module(mod)
     finally:
         jit._NJIT = saved
+    compiled = [n for n in dir(mod) if hasattr(getattr(mod, n), 'py_func')]
+    assert not compiled, f'{module} loaded interpreted still has compiled {compiled}'
     return mod

@@ -483,6 +483,7 @@ needs_jit = pytest.mark.skipif(not JIT_ENABLED, reason='numba off: only the inte
 
 
 KI = load_interpreted('quad_planner._kernels')
+assert not hasattr(KI.flat_map, 'py_func') and hasattr(K.flat_map, 'py_func') == JIT_ENABLED
 VEHICLES = {'crazyflie': CF, 'x500': X500}
 # any sample, singular ones included (free fall, 90 deg roll, non-finite values)
 raw_samples = st.builds(
