@@ -36,7 +36,6 @@ EXTRAS = {
     # Test-only oracles and tools (never imported by the package itself).
     'test': [
         'pytest',
-        'pytest-rerunfailures',  # CI re-runs a failed test up to twice (see .ci/run)
         'hypothesis',
         'scipy',           # Rotation, solve_ivp: independent oracles
         'transforms3d',    # second rotation oracle
@@ -46,8 +45,11 @@ EXTRAS = {
         'colcon-core',     # layout test: colcon build of this package
         'colcon-python-setup-py',
         'colcon-ros',
+        # RotorPy: the dynamics and vehicle cross-checks (test_dynamics, test_vehicle)
+        # compare against it, and the benchmarks use it as their baseline.
+        'rotorpy==3.0.0',
     ],
-    'bench': ['rotorpy==3.0.0', 'py-spy'],
+    'bench': ['py-spy'],
 }
 
 setup(

@@ -317,8 +317,9 @@ def test_against_rotorpy_multirotor_derivative():
     """RotorPy's own Multirotor._s_dot_fn (ENU / FLU, inertial velocity, [x, y, z, w]
     quaternions) with its Crazyflie parameters, aero on, wind: same accelerations,
     angular accelerations and motor accelerations."""
-    mr = pytest.importorskip('rotorpy.vehicles.multirotor')
-    params = pytest.importorskip('rotorpy.vehicles.crazyflie_params').quad_params
+    # RotorPy is in the test extra: a missing one fails here, it never skips.
+    import rotorpy.vehicles.multirotor as mr
+    from rotorpy.vehicles.crazyflie_params import quad_params as params
     rp = mr.Multirotor(params, aero=True)
     rp.g = G          # RotorPy uses 9.81
     rp.weight = np.array([0.0, 0.0, -rp.mass * G])

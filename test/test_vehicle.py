@@ -134,7 +134,7 @@ def test_crazyflie_geometry_matches_rotorpy_wrench():
 
 
 def test_crazyflie_matches_installed_rotorpy():
-    rp = pytest.importorskip('rotorpy.vehicles.crazyflie_params').quad_params
+    from rotorpy.vehicles.crazyflie_params import quad_params as rp   # test extra: never skipped
     v = load_vehicle('crazyflie')
     assert (v.mass_kg, v.k_f, v.k_m, v.k_d, v.k_z, v.motor_tau_s) == (
         rp['mass'], rp['k_eta'], rp['k_m'], rp['k_d'], rp['k_z'], rp['tau_m'])
