@@ -511,7 +511,7 @@ def test_truncated_in_summary_reads_all_messages(flight, tmp_path):
 
 @pytest.mark.parametrize('case', ['empty', 'not_mcap', 'directory', 'missing', 'tiny_cut',
                                   'corrupt_chunk', 'unknown_types', 'bad_vehicle', 'ambiguous_ns'])
-def test_bad_inputs_one_line_error(case, flight, rec_dir, tmp_path):
+def test_bad_inputs_one_line_error(case, flight, tmp_path):
     path, _ = flight
     args = []
     code, want = 1, ''
@@ -543,34 +543,36 @@ def test_bad_inputs_one_line_error(case, flight, rec_dir, tmp_path):
         p.write_bytes(bytes(b))
         want = 'decompress'
     elif case == 'unknown_types':
-        p = rec_dir / 'unknown.mcap'
-        if not p.exists():
-            write_synthetic_flight(p, SyntheticFlight(
-                duration_s=0.2, type_overrides={'odom_ned': 'foo_msgs/msg/Odometry',
-                                                'setpoint': 'bar_msgs/msg/Setpoint'},
-                extra_topics=(('/quad1/weird', 'weird_msgs/msg/Thing'),)))
+        p = _unknown_types_recording(tmp_path)
         code, want = 3, 'foo_msgs'
     elif case == 'bad_vehicle':
         p = path
         args = ['--vehicle', 'no_such_vehicle']
         want = 'no such vehicle'
     elif case == 'ambiguous_ns':
-        p = rec_dir / 'two_ns.mcap'
-        if not p.exists():
-            with BagWriter(p, BagWriterOptions(compression=CompressionType.NONE)) as bag:
-                for ns in ('/a', '/b'):
-                    bag.add_topic(TopicInfo(f'{ns}/odom_ned', 'nav_msgs/msg/Odometry'))
-                    bag.write(f'{ns}/odom_ned', bytes(4), 1)
+        p = tmp_path / 'two_ns.mcap'
+        with BagWriter(p, BagWriterOptions(compression=CompressionType.NONE)) as bag:
+            for ns in ('/a', '/b'):
+                bag.add_topic(TopicInfo(f'{ns}/odom_ned', 'nav_msgs/msg/Odometry'))
+                bag.write(f'{ns}/odom_ned', bytes(4), 1)
         want = '--namespace'
     r = run_cli(p, *args)
     assert_one_line_error(r, code, want)
 
 
-def test_unknown_types_partial_report(rec_dir):
-    p = rec_dir / 'unknown.mcap'
-    if not p.exists():
-        pytest.skip('written by test_bad_inputs_one_line_error[unknown_types]')
-    r = analyze_recording(p)
+def _unknown_types_recording(d: Path) -> Path:
+    """A short recording whose odom_ned and setpoint have types nobody knows, plus an
+    extra topic of an unknown type."""
+    p = d / 'unknown.mcap'
+    write_synthetic_flight(p, SyntheticFlight(
+        duration_s=0.2, type_overrides={'odom_ned': 'foo_msgs/msg/Odometry',
+                                        'setpoint': 'bar_msgs/msg/Setpoint'},
+        extra_topics=(('/quad1/weird', 'weird_msgs/msg/Thing'),)))
+    return p
+
+
+def test_unknown_types_partial_report(tmp_path):
+    r = analyze_recording(_unknown_types_recording(tmp_path))
     assert not r.complete
     assert r.topics['/quad1/odom_ned'].count == 100       # still counted
     assert r.topics['/quad1/weird'].count == 1            # unknown extra topic: counted, no problem

@@ -808,8 +808,12 @@ def _disturbances(fz, a, b):
 
 def test_valid_horizons_with_stale_or_future_stamps_do_not_disturb(fuzzed):
     fz = fuzzed
-    if not (fz.ok['tracking_again'] and fz.ok['moving']):
-        pytest.skip(f'precondition: tracking again and flying to the second goal {fz.ok}')
+    # Preconditions of this phase, asserted (a fuzz run that broke tracking must fail,
+    # not skip): the flight was back on its reference after the stale-odometry phase,
+    # and flying to the second goal when the stale horizons were sent.
+    assert fz.ok['tracking_again'], \
+        f'not tracking within 2 mm again after the stale odometry {fz.ok}'
+    assert fz.ok['moving'], f'not flying to the second goal {fz.ok}'
     e, _, missing = _tracking(fz, *_window(fz, 'stale_horizons', 'stale_horizons_end'))
     dist = _disturbances(fz, 'stale_horizons', 'stale_horizons_end')
     wall = fz.marks['stale_horizons_end'] - fz.marks['stale_horizons']
@@ -825,8 +829,7 @@ def test_valid_horizons_with_stale_or_future_stamps_do_not_disturb(fuzzed):
 
 def test_valid_odometry_with_stale_or_future_stamps_does_not_disturb(fuzzed):
     fz = fuzzed
-    if not fz.ok['goal']:
-        pytest.skip('precondition: hovering at the goal')
+    assert fz.ok['goal'], 'precondition: hovering at the goal (1 cm) before the stale odometry'
     t0, t1 = _window(fz, 'stale_odom', 'stale_odom_end')
     dev = max(float(np.linalg.norm(odometry_floats(b)[1][0:3] - GOAL_NED))
               for b in fz.recorded()['/odom_ned'] if t0 <= cdr_stamp_ns(b) <= t1)
