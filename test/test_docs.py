@@ -1,4 +1,5 @@
-"""The documentation generated from code is current, and the README's commands exist."""
+"""The documentation generated from code is current, the README's commands exist and its
+topic table agrees with the nodes."""
 import importlib.util
 import re
 from pathlib import Path
@@ -32,3 +33,168 @@ def test_readme_commands_and_ci_agree():
     assert re.search(r'^bash scripts/test\.sh\b', ci, re.M), '.ci/run must run the README test command'
     for f in ('scripts/fly.sh', 'scripts/test.sh', 'scripts/setup.sh'):
         assert (ROOT / f).is_file()
+
+
+# ---------------------------------------------------------------------------
+# README's topic table against the nodes' code
+# ---------------------------------------------------------------------------
+# The table is hand-written (it explains frames and roles), so this test reads the
+# nodes' create_publisher / create_subscription / create_service calls with ast and
+# resolves their QoS arguments through quad_ros.qos (imports rclpy): a QoS, type,
+# publisher or subscriber that changes in the code and not in the README fails here.
+
+NODE_SOURCES = {'dynamics_node': 'quad_sim/node.py', 'planner': 'quad_planner/node.py',
+                'controller': 'quad_control/node.py',
+                'recorder': 'quad_record/recorder_node.py'}
+
+
+def _section(text: str, heading: str) -> str:
+    i = text.index(f'\n{heading}\n')
+    j = text.find('\n## ', i + 1)
+    return text[i:j if j >= 0 else len(text)]
+
+
+def _table_rows(section: str) -> list[list[str]]:
+    """Cells of the data rows of the first markdown table in section."""
+    rows = []
+    for line in section.splitlines():
+        if line.startswith('|'):
+            cells = [c.strip() for c in line.strip().strip('|').split('|')]
+            if not all(set(c) <= set('-: ') for c in cells):
+                rows.append(cells)
+        elif rows:
+            break
+    return rows[1:]          # without the header
+
+
+def qos_text(profile) -> str:
+    """How the README names a QoS profile: 'reliable, transient-local, keep-last 1'."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
+    parts = [{ReliabilityPolicy.RELIABLE: 'reliable',
+              ReliabilityPolicy.BEST_EFFORT: 'best-effort'}[profile.reliability]]
+    if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL:
+        parts.append('transient-local')
+    parts.append(f'keep-last {profile.depth}' if profile.history == HistoryPolicy.KEEP_LAST
+                 else 'keep-all')
+    return ', '.join(parts)
+
+
+def node_endpoints(path: Path) -> list[tuple[str, str, str, str]]:
+    """(kind, topic, type, QoS text) of every create_publisher / create_subscription /
+    create_service call in path whose topic is a literal or an imported constant
+    (``ns + 'odom_ned'`` gives the relative name 'odom_ned'); kind is 'pub', 'sub'
+    or 'srv' (QoS text '')."""
+    import ast
+    from rclpy.qos import QoSProfile
+    tree = ast.parse(path.read_text(encoding='utf-8'))
+    imported = {}
+    for n in ast.walk(tree):
+        if isinstance(n, ast.ImportFrom) and n.module and not n.level:
+            for a in n.names:
+                imported[a.asname or a.name] = (n.module, a.name)
+
+    def value(e):
+        if isinstance(e, ast.Constant):
+            return e.value
+        if isinstance(e, ast.Name) and e.id in imported:
+            mod, name = imported[e.id]
+            m = importlib.import_module(mod)
+            return getattr(m, name) if hasattr(m, name) \
+                else importlib.import_module(f'{mod}.{name}')
+        if isinstance(e, ast.Attribute):
+            return getattr(value(e.value), e.attr)
+        raise LookupError(ast.dump(e))
+
+    def topic(e):
+        if isinstance(e, ast.BinOp) and isinstance(e.op, ast.Add) \
+                and isinstance(e.right, ast.Constant):
+            return e.right.value.lstrip('/')          # a prefix + a relative name
+        try:
+            return value(e)
+        except LookupError:
+            return None                               # computed at run time (recorder)
+
+    out = []
+    kinds = {'create_publisher': ('pub', 2), 'create_subscription': ('sub', 3),
+             'create_service': ('srv', None)}
+    for n in ast.walk(tree):
+        if not (isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)
+                and n.func.attr in kinds):
+            continue
+        kind, qos_pos = kinds[n.func.attr]
+        name = topic(n.args[1])
+        if name is None:
+            continue
+        mod, cls = imported[n.args[0].id]
+        type_name = f"{mod.split('.')[0]}/{cls}"
+        q = ''
+        if qos_pos is not None:
+            arg = n.args[qos_pos] if len(n.args) > qos_pos else \
+                next(k.value for k in n.keywords if k.arg == 'qos_profile')
+            prof = value(arg)
+            q = qos_text(QoSProfile(depth=prof) if isinstance(prof, int) else prof)
+        out.append((kind, name, type_name, q))
+    return out
+
+
+def _graph():
+    """{kind: {topic: {node: {(type, qos)}}}} over NODE_SOURCES."""
+    graph = {'pub': {}, 'sub': {}, 'srv': {}}
+    for node, f in NODE_SOURCES.items():
+        for kind, name, type_name, q in node_endpoints(ROOT / f):
+            graph[kind].setdefault(name, {}).setdefault(node, set()).add((type_name, q))
+    return graph
+
+
+def check_topic_table(readme: str, graph) -> list[str]:
+    """Disagreements between README's topic table and graph (empty: none)."""
+    errors, documented = [], set()
+    rows = _table_rows(_section(readme, '## Topics'))
+    if len(rows) < 10:
+        return [f'README topic table: only {len(rows)} rows found']
+    for cells in rows:
+        name_cell, type_name, pubsub, _frame, q = cells
+        name = name_cell.split('`')[1]
+        publisher, _, subscribers = pubsub.partition('→')
+        publisher = publisher.split()[0]
+        kind = 'srv' if '(service)' in name_cell else 'pub'
+        documented.add((kind, name))
+        if publisher in NODE_SOURCES:
+            have = graph[kind].get(name, {}).get(publisher)
+            if not have:
+                errors.append(f'{name}: README says {publisher} offers it; its code does not')
+                continue
+        elif name in graph[kind]:
+            errors.append(f'{name}: README says "{publisher}" publishes it, but '
+                          f'{sorted(graph[kind][name])} do')
+            continue
+        else:           # published from outside the graph: what the subscribers ask for
+            have = set().union(*graph['sub'].get(name, {}).values())
+        if have != {(type_name, q)}:
+            errors.append(f'{name}: README says {type_name}, QoS "{q}"; the code has '
+                          f'{sorted(have)}')
+        for s in re.findall(r'[a-z_]+', subscribers):
+            if s in NODE_SOURCES and s not in graph['sub'].get(name, {}):
+                errors.append(f'{name}: README says {s} subscribes; its code does not')
+    for kind in ('pub', 'srv'):
+        for name in graph[kind]:
+            if (kind, name) not in documented:
+                errors.append(f'{name}: offered by {sorted(graph[kind][name])}, '
+                              'missing from the README topic table')
+    return errors
+
+
+def test_readme_topic_table_matches_the_nodes():
+    graph = _graph()
+    # the scan itself finds what it must (else the table check would be vacuous)
+    assert graph['pub']['motor_speeds']['controller'] == {
+        ('sensor_msgs/JointState', 'reliable, keep-last 1000')}
+    assert graph['pub']['/clock']['dynamics_node'] == {
+        ('rosgraph_msgs/Clock', 'reliable, keep-last 1000')}
+    assert 'dynamics_node' in graph['sub']['motor_speeds']
+    readme = (ROOT / 'README.md').read_text(encoding='utf-8')
+    assert check_topic_table(readme, graph) == []
+    # and the check can fail: the old "keep-last 10" of motor_speeds
+    row = next(line for line in readme.splitlines() if line.startswith('| `motor_speeds`'))
+    stale = readme.replace(row, row.replace('keep-last 1000', 'keep-last 10'))
+    assert any(e.startswith('motor_speeds:') for e in check_topic_table(stale, graph))
