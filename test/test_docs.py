@@ -1,6 +1,7 @@
 """The documentation generated from code is current, the README's commands exist and its
 topic table agrees with the nodes."""
 import importlib.util
+import subprocess
 import re
 from pathlib import Path
 
@@ -198,3 +199,24 @@ def test_readme_topic_table_matches_the_nodes():
     row = next(line for line in readme.splitlines() if line.startswith('| `motor_speeds`'))
     stale = readme.replace(row, row.replace('keep-last 1000', 'keep-last 10'))
     assert any(e.startswith('motor_speeds:') for e in check_topic_table(stale, graph))
+
+
+def _tracked_text_files():
+    r = subprocess.run(['git', 'ls-files', '-z'], cwd=ROOT, capture_output=True, check=True)
+    for name in r.stdout.decode().split('\0'):
+        p = ROOT / name
+        if name and p.is_file() and p.suffix in ('.py', '.md', '.sh', '.yaml', '.yml', '.cfg',
+                                                  '.txt', '.xml', ''):
+            yield name, p.read_text(encoding='utf-8', errors='replace')
+
+
+def test_no_paths_of_a_development_machine():
+    """Sources and docs cite the seed documents by title (docs/conventions.md section 6)
+    and name no directory of the machine they were written on."""
+    bad = re.compile('/' + 'work/|shared/' + 'seeds|/home/[a-z]')
+    found = [f'{name}:{i}' for name, text in _tracked_text_files()
+             for i, line in enumerate(text.splitlines(), 1) if bad.search(line)]
+    assert found == []
+    conv = (ROOT / 'docs' / 'conventions.md').read_text(encoding='utf-8')
+    for doc in ('doc 000', 'doc 001', 'doc 002', 'doc 003', 'doc 004'):
+        assert f'**{doc}**' in conv, f'{doc} (cited in the code) has no title in conventions.md'
