@@ -44,7 +44,9 @@ repeats its measurement, reports min / median / max of the repeats, writes
 
 Performance claims are ratios measured in one run on the machine named in each
 section; absolute times depend on that machine and on its load during the run.
-RotorPy (`pip install rotorpy==3.0.0`, the `bench` extra) is needed only here.
+RotorPy 3.0.0, the baseline, comes with the `test` extra (`scripts/setup.sh` installs
+it; the tests cross-check the dynamics against it too); the `bench` extra adds py-spy
+for `bench_ros_loop.py --pyspy`.
 """
 
 

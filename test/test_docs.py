@@ -31,9 +31,25 @@ def test_readme_commands_and_ci_agree():
     readme = (ROOT / 'README.md').read_text(encoding='utf-8')
     assert 'bash scripts/fly.sh' in readme and 'bash scripts/test.sh' in readme
     ci = (ROOT / '.ci' / 'run').read_text(encoding='utf-8')
-    assert re.search(r'^bash scripts/test\.sh\b', ci, re.M), '.ci/run must run the README test command'
+    commands = [line.strip() for line in ci.splitlines()
+                if line.strip() and not line.lstrip().startswith('#')
+                and not re.match(r'(set|cd) ', line.strip())]
+    assert len(commands) == 1 and commands[0].startswith('bash scripts/test.sh'), \
+        f'.ci/run must run the README test command and nothing else: {commands}'
+    # the README states .ci/run's command as it is, and that nothing is re-run
+    assert f'`{commands[0]}`' in readme, f'README does not name .ci/run\'s `{commands[0]}`'
+    assert 'never retried' in readme
     for f in ('scripts/fly.sh', 'scripts/test.sh', 'scripts/setup.sh'):
         assert (ROOT / f).is_file()
+
+
+def test_no_test_is_rerun():
+    """README: a failing test fails CI the first time. No re-run option or plugin."""
+    for f in ('.ci/run', 'scripts/test.sh', 'setup.cfg', 'setup.py', 'constraints.txt',
+              'test/conftest.py'):
+        text = (ROOT / f).read_text(encoding='utf-8')
+        for word in ('--reruns', 'rerunfailures', 'reruns ='):
+            assert word not in text, f'{f} mentions {word}'
 
 
 # ---------------------------------------------------------------------------
