@@ -1,9 +1,10 @@
 """Small shared helpers for the reliability tests (issue 9): node subprocesses, a probe
 node in this process, waiting on conditions with timeouts, and /proc readings.
 
-(test_integration.py has its own Proc / Probe; these are the same idea, generic over
-topics and with reception times, raw payloads and process introspection, so the fault,
-fuzz, soak and closed-graph tests can share one harness.)
+The one copy of the process wrapper (Proc), ``exe``, ``ros_value`` and ``node_argv``:
+test_integration, test_planner_node and test_controller_node use them too.
+(test_integration.py keeps its own Probe: raw payloads of every stack topic on an
+EventsExecutor, deserialized lazily, for five 500 Hz streams.)
 
 Rules kept here: every subprocess gets the WHOLE environment of the test (the ROS wheels
 re-exec Python), its own ROS_DOMAIN_ID and localhost discovery; waits are on conditions
@@ -63,6 +64,10 @@ def exe(name: str) -> list[str]:
 
 
 def ros_value(v) -> str:
+    """A parameter value as ``-p name:=<value>`` text (YAML: bools lower case, lists in
+    brackets, numbers by repr; numpy scalars and arrays as their Python values)."""
+    if hasattr(v, 'tolist'):            # numpy scalar or array: repr would say np.float64(..)
+        v = v.tolist()
     if isinstance(v, bool):
         return 'true' if v else 'false'
     if isinstance(v, (list, tuple)):
@@ -73,13 +78,16 @@ def ros_value(v) -> str:
 
 
 def node_argv(executable: str, scenario: str | None = None, params: dict | None = None,
-              namespace: str | None = None) -> list[str]:
-    """``<executable> --ros-args [-r __ns:=...] [--params-file <scenario>.yaml] -p k:=v ...``"""
+              namespace: str | None = None, params_file: str | Path | None = None) -> list[str]:
+    """``<executable> --ros-args [-r __ns:=...] [--params-file <scenario>.yaml]
+    [--params-file <params_file>] -p k:=v ...``"""
     a = exe(executable) + ['--ros-args']
     if namespace:
         a += ['-r', f'__ns:={namespace}']
     if scenario:
         a += ['--params-file', str(SCENARIOS / f'{scenario}.yaml')]
+    if params_file is not None:
+        a += ['--params-file', str(params_file)]
     for k, v in (params or {}).items():
         a += ['-p', f'{k}:={ros_value(v)}']
     return a
@@ -90,9 +98,10 @@ def node_argv(executable: str, scenario: str | None = None, params: dict | None 
 # ---------------------------------------------------------------------------
 
 class Proc:
-    """One node process in its own session; stdout+stderr to a log file."""
+    """One node process in its own session; stdout+stderr to a log file (``text``,
+    ``tail``, ``lines``, ``count``)."""
 
-    def __init__(self, name: str, argv: list, env: dict, log_dir: Path):
+    def __init__(self, name: str, argv: list, env: dict, log_dir: Path, cwd=None):
         self.name = name
         self.argv = list(argv)
         self.log = Path(log_dir) / f'{name}.log'
@@ -102,8 +111,9 @@ class Proc:
             self.log = Path(log_dir) / f'{name}.{n}.log'
         self._f = open(self.log, 'wb')
         self.started = time.monotonic()
-        self.p = subprocess.Popen(self.argv, env=env, stdin=subprocess.DEVNULL, stdout=self._f,
-                                  stderr=subprocess.STDOUT, start_new_session=True)
+        self.p = subprocess.Popen(self.argv, env=env, cwd=cwd, stdin=subprocess.DEVNULL,
+                                  stdout=self._f, stderr=subprocess.STDOUT,
+                                  start_new_session=True)
 
     @property
     def pid(self) -> int:
@@ -117,6 +127,16 @@ class Proc:
 
     def tail(self, n: int = 2000) -> str:
         return self.text()[-n:]
+
+    @property
+    def lines(self) -> list[str]:
+        """The output so far, line by line."""
+        return self.text().splitlines()
+
+    def count(self, pattern: str) -> int:
+        """Lines of the output so far matching the regular expression ``pattern``."""
+        r = re.compile(pattern)
+        return sum(1 for x in self.lines if r.search(x))
 
     def stop(self, sig=signal.SIGINT, timeout_s: float = 20.0) -> int:
         """Send ``sig``, wait; returns the exit status (SIGKILL and test failure on a hang)."""

@@ -11,17 +11,13 @@ from __future__ import annotations
 
 import copy
 import math
-import re
-import shutil
-import signal
 import subprocess
-import sys
-import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+
+from helpers_ros import ROOT, Proc, node_argv
 
 rclpy = pytest.importorskip('rclpy')
 from geometry_msgs.msg import QuaternionStamped  # noqa: E402
@@ -43,74 +39,26 @@ from quad_planner.flatness import flat_to_setpoint  # noqa: E402
 from quad_planner.trajectories import Circle  # noqa: E402
 from quad_ros import conversions, qos  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent
 DT_NS = 2_000_000
 VEHICLE = load_vehicle('crazyflie')
 
 
 # ---------------------------------------------------------------------------
-# harness: a node in this process + node processes with captured output
+# harness: a node in this process + node processes (helpers_ros.Proc, logs in tmp_path)
 # ---------------------------------------------------------------------------
 
 
-def _exe(name: str) -> list[str]:
-    p = BIN / name
-    if p.exists():
-        return [str(p)]
-    found = shutil.which(name)
-    if found:
-        return [found]
-    mod = {'controller_node': 'quad_control.node', 'planner_node': 'quad_planner.node',
-           'dynamics_node': 'quad_sim.node'}[name]
-    return [sys.executable, '-m', mod]
+class Nodes(list):
+    """Node processes of one test; all stopped at the end of the test."""
 
+    def __init__(self, env: dict, log_dir):
+        super().__init__()
+        self.env, self.log_dir = env, log_dir
 
-class Proc:
-    """A node process; stdout+stderr collected line by line in a thread."""
-
-    @staticmethod
-    def args(name: str, params: dict) -> list[str]:
-        args = _exe(name) + ['--ros-args']
-        for k, v in params.items():
-            args += ['-p', f'{k}:={_ros_value(v)}']
-        return args
-
-    def __init__(self, name: str, params: dict, env: dict):
-        self.p = subprocess.Popen(self.args(name, params), env=env, stdout=subprocess.PIPE,
-                                  stderr=subprocess.STDOUT, text=True, cwd=ROOT)
-        self.lines: list[str] = []
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self):
-        for line in self.p.stdout:
-            self.lines.append(line.rstrip('\n'))
-
-    def count(self, pattern: str) -> int:
-        r = re.compile(pattern)
-        return sum(1 for x in list(self.lines) if r.search(x))
-
-    def stop(self):
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGINT)
-            try:
-                self.p.wait(10)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait(5)
-        self._t.join(5)
-
-    def output(self) -> str:
-        return '\n'.join(self.lines)
-
-
-def _ros_value(v) -> str:
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    if isinstance(v, (list, tuple)):
-        return '[' + ','.join(_ros_value(x) for x in v) + ']'
-    return str(v)
+    def start(self, name: str, params: dict, env: dict | None = None) -> Proc:
+        p = Proc(name, node_argv(name, params=params), env or self.env, self.log_dir, cwd=ROOT)
+        self.append(p)
+        return p
 
 
 class Peer:
@@ -184,8 +132,8 @@ def tester(ros_env):
 
 
 @pytest.fixture
-def procs():
-    started: list[Proc] = []
+def procs(ros_env, tmp_path):
+    started = Nodes(ros_env, tmp_path)
     yield started
     for p in started:
         p.stop()
@@ -264,7 +212,7 @@ def decoded(msg: MultiDOFJointTrajectory):
 
 
 def test_follows_horizon_like_the_core_rejects_nan_and_changes_gains(ros_env, tester, procs):
-    procs.append(Proc('controller_node', {'publish_debug': True}, ros_env))
+    procs.start('controller_node', {'publish_debug': True})
     _connected(tester)
     t0 = 3_000_000_000                      # plan origin (not 0: offsets and stamps differ)
     tester.sp_pub.publish(horizon_msg(CIRCLE, t0, 0, 120))
@@ -331,8 +279,7 @@ def test_follows_horizon_like_the_core_rejects_nan_and_changes_gains(ros_env, te
 
 
 def test_waits_for_a_covering_horizon(ros_env, tester, procs):
-    procs.append(Proc('controller_node', {'rotor_speed_model': 'zero', 'drag_aware': False},
-                      ros_env))
+    procs.start('controller_node', {'rotor_speed_model': 'zero', 'drag_aware': False})
     _connected(tester)
     t0 = 0
     od = odom_msg(perturbed_state(0, CIRCLE, 0.0), t0)
@@ -367,11 +314,10 @@ def _hold_sp(p_ned, yaw):
 
 def test_holds_after_wall_timeout_and_resumes(ros_env, tester, procs):
     wait_s = 0.6
-    procs.append(Proc('controller_node', {'rotor_speed_model': 'zero', 'drag_aware': False,
-                                          'startup_wait_timeout': wait_s,
-                                          'setpoint_wait_timeout': wait_s,
-                                          'setpoint_timeout': 0.05}, ros_env))
-    proc = procs[0]
+    proc = procs.start('controller_node', {'rotor_speed_model': 'zero', 'drag_aware': False,
+                                           'startup_wait_timeout': wait_s,
+                                           'setpoint_wait_timeout': wait_s,
+                                           'setpoint_timeout': 0.05})
     _connected(tester)
     c = SE3Controller(VEHICLE, default_gains(VEHICLE.name), drag_aware=False)
 
@@ -451,9 +397,9 @@ def _fly(env, procs, sim_params, planner_params, T_ns):
                                   time.monotonic())), LOG_QOS)
         # The sim starts paused (its start gate) and is released once the whole graph
         # is connected, so this logger sees every state from t = 0.
-        run = [Proc('dynamics_node', {**sim_params, 'paused': True}, env),
-               Proc('controller_node', {}, env), Proc('planner_node', planner_params, env)]
-        procs.extend(run)
+        run = [procs.start('dynamics_node', {**sim_params, 'paused': True}, env),
+               procs.start('controller_node', {}, env),
+               procs.start('planner_node', planner_params, env)]
         n = t.node
         assert t.spin_until(lambda: sub.get_publisher_count() >= 1
                             and n.count_subscribers('odom_ned') >= 3
@@ -462,7 +408,7 @@ def _fly(env, procs, sim_params, planner_params, T_ns):
         assert all(r.successful for r in t.set_parameters('dynamics_node', paused=False))
         ok = t.spin_until(lambda: bool(log) and log[-1][0] >= T_ns, 90.0)
         assert ok, f'lockstep did not reach {T_ns / 1e9} s of sim time:\n' + '\n'.join(
-            p.output()[-2000:] for p in run)
+            p.tail() for p in run)
     finally:
         t.close()
     for p in run:
@@ -487,7 +433,7 @@ def test_lockstep_hover_with_sim_and_planner(ros_env, procs):
     late = stamps > 500_000_000
     rate = (late.sum() - 1) / (wall[late][-1] - wall[late][0])
     print(f'lockstep rate {rate:.0f} control steps per wall second, max deviation {dev:.2e} m')
-    assert run[0].count(r'failsafe \(') == 0, run[0].output()[-2000:]
+    assert run[0].count(r'failsafe \(') == 0, run[0].tail()
 
 
 @pytest.mark.skipif(not _have_sim(), reason='quad_sim.node not available')
@@ -514,7 +460,7 @@ def test_bad_parameters_exit_with_one_line(ros_env):
              ({'ki_pos': [2.0 * g0.kp_pos[0] * g0.kv_pos[0]]}, 'ki_pos'),
              ({'vehicle': 'no_such_vehicle'}, 'no_such_vehicle'),
              ({'rotor_speed_model': 'magic'}, 'rotor_speed_model')]
-    ps = [subprocess.Popen(Proc.args('controller_node', kw), env=ros_env, cwd=ROOT,
+    ps = [subprocess.Popen(node_argv('controller_node', params=kw), env=ros_env, cwd=ROOT,
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
           for kw, _ in cases]
     for p, (kw, word) in zip(ps, cases):

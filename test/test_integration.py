@@ -24,12 +24,6 @@ Worlds (module-scoped, shared by the tests that inspect them):
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import signal
-import struct
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -38,98 +32,17 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from conftest import next_domain_id
+from helpers_ros import NS, WAIT_S, Proc, cdr_stamp_ns, make_env, node_argv, stamp_ns
 from quad_mission.cli import GRAPH_SETTLE_S   # the CLI's start-gate settle time
 
-SCENARIOS = Path(__file__).resolve().parents[1] / 'quad_mission' / 'scenarios'
-BIN = Path(sys.executable).parent
-NS = 1_000_000_000
 DT_NS = 2_000_000                   # control period of the scenarios (500 Hz)
 FIGURE8_RMS_BOUND_M = 0.0046        # controller issue / test_closed_loop.py figure-8 bound
 FIG8_FLIGHT_S = 8.0                 # planner duration_s of the figure-8 world (2 s ramps)
-WAIT_S = 90.0                       # generous wall-time limit of any single wait
-
-
-# ---------------------------------------------------------------------------
-# processes
-# ---------------------------------------------------------------------------
-
-def exe(name: str) -> list[str]:
-    p = BIN / name
-    if p.is_file():
-        return [str(p)]
-    found = shutil.which(name)
-    assert found, f'console script {name} not installed (pip install -e .)'
-    return [found]
-
-
-class Proc:
-    """One node process; output to a log file (shown when a check fails)."""
-
-    def __init__(self, name: str, argv: list, env: dict, log_dir: Path):
-        self.name = name
-        self.log = log_dir / f'{name}.log'
-        self._f = open(self.log, 'wb')
-        self.p = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=self._f,
-                                  stderr=subprocess.STDOUT, start_new_session=True)
-
-    def alive(self) -> bool:
-        return self.p.poll() is None
-
-    def text(self) -> str:
-        return self.log.read_text(errors='replace')
-
-    def stop(self, timeout_s: float = 20.0) -> int:
-        """SIGINT, wait; returns the exit status (kills and fails on a hang)."""
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGINT)
-            try:
-                self.p.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait()
-                pytest.fail(f'{self.name} did not exit within {timeout_s} s of SIGINT:\n'
-                            + self.text()[-2000:])
-        self._f.close()
-        return self.p.returncode
-
-    def kill9(self):
-        self.p.send_signal(signal.SIGKILL)
-        self.p.wait(10)
-        self._f.close()
-
-
-def node_argv(executable: str, scenario: str, **params) -> list[str]:
-    a = exe(executable) + ['--ros-args', '--params-file', str(SCENARIOS / f'{scenario}.yaml')]
-    for k, v in params.items():
-        if isinstance(v, bool):
-            v = 'true' if v else 'false'
-        a += ['-p', f'{k}:={v}']
-    return a
-
-
-def make_env() -> dict:
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(next_domain_id())
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['PYTHONUNBUFFERED'] = '1'
-    return env
 
 
 # ---------------------------------------------------------------------------
 # the probe node (this process)
 # ---------------------------------------------------------------------------
-
-def stamp_ns(stamp) -> int:
-    return stamp.sec * NS + stamp.nanosec
-
-
-def cdr_stamp_ns(data: bytes) -> int:
-    """header.stamp of a serialized message that starts with a std_msgs/Header (CDR: 4-byte
-    encapsulation header, then int32 sec, uint32 nanosec; byte order from its flag)."""
-    sec, nsec = struct.unpack_from('<iI' if data[1] & 1 else '>iI', data, 4)
-    return sec * NS + nsec
-
 
 class Probe:
     """rclpy node in its own context (the world's domain), spun in a thread; records the
@@ -338,11 +251,11 @@ class World:
         connected (held for GRAPH_SETTLE_S, as quad-flight's start gate does), unpause
         it, so the probe and the recorder see every state from t = 0."""
         if mcap is not None:
-            self.start('recorder', node_argv('recorder', scenario, output=str(mcap),
-                                             discovery_period_s=0.1))
-        self.start('planner', node_argv('planner_node', scenario, **(planner or {})))
-        self.start('controller', node_argv('controller_node', scenario, **(controller or {})))
-        self.start('sim', node_argv('dynamics_node', scenario, **{**(sim or {}), 'paused': True}))
+            self.start('recorder', node_argv('recorder', scenario, {
+                'output': str(mcap), 'discovery_period_s': 0.1}))
+        self.start('planner', node_argv('planner_node', scenario, planner))
+        self.start('controller', node_argv('controller_node', scenario, controller))
+        self.start('sim', node_argv('dynamics_node', scenario, {**(sim or {}), 'paused': True}))
         sim_topics = ['/odom_ned', '/odom', '/imu', '/gps', '/clock']
         subs = [('/setpoint', 'controller'), ('/odom_ned', 'controller'),
                 ('/odom_ned', 'planner')] + [(t, 'probe') for t in sim_topics]

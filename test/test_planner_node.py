@@ -13,17 +13,13 @@ Waits are conditions with timeouts. Runtime: about 15 s.
 from __future__ import annotations
 
 import math
-import re
-import shutil
-import signal
 import subprocess
-import sys
-import threading
 import time
-from pathlib import Path as FsPath
 
 import numpy as np
 import pytest
+
+from helpers_ros import ROOT, Proc, node_argv
 
 rclpy = pytest.importorskip('rclpy')
 from geometry_msgs.msg import PoseStamped  # noqa: E402
@@ -42,64 +38,24 @@ from quad_planner.flatness import flat_to_setpoint  # noqa: E402
 from quad_planner.trajectories import Circle  # noqa: E402
 from quad_ros import conversions, qos  # noqa: E402
 
-ROOT = FsPath(__file__).resolve().parents[1]
-BIN = FsPath(sys.executable).parent
 DT_NS = 2_000_000
 VEHICLE = load_vehicle('crazyflie')
 
 
-def _exe() -> list[str]:
-    p = BIN / 'planner_node'
-    if p.exists():
-        return [str(p)]
-    return [shutil.which('planner_node')] if shutil.which('planner_node') else \
-        [sys.executable, '-m', 'quad_planner.node']
+class Planners(list):
+    """planner_node processes of one test (helpers_ros.Proc, output in log_dir); all
+    stopped at the end of the test."""
 
+    def __init__(self, env: dict, log_dir):
+        super().__init__()
+        self.env, self.log_dir = env, log_dir
 
-def _ros_value(v) -> str:
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    if isinstance(v, (list, tuple)):
-        return '[' + ','.join(_ros_value(x) for x in v) + ']'
-    return str(v)
-
-
-def _args(params: dict, params_file=None) -> list[str]:
-    a = _exe() + ['--ros-args']
-    if params_file is not None:
-        a += ['--params-file', str(params_file)]
-    for k, v in params.items():
-        a += ['-p', f'{k}:={_ros_value(v)}']
-    return a
-
-
-class Proc:
-    """planner_node process, output collected line by line."""
-
-    def __init__(self, env, params=None, params_file=None):
-        self.p = subprocess.Popen(_args(params or {}, params_file), env=env, cwd=ROOT,
-                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.lines: list[str] = []
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self):
-        for line in self.p.stdout:
-            self.lines.append(line.rstrip('\n'))
-
-    def count(self, pattern: str) -> int:
-        r = re.compile(pattern)
-        return sum(1 for x in list(self.lines) if r.search(x))
-
-    def stop(self):
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGINT)
-            try:
-                self.p.wait(10)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait(5)
-        self._t.join(5)
+    def start(self, params: dict | None = None, params_file=None) -> Proc:
+        p = Proc('planner_node', node_argv('planner_node', params=params,
+                                           params_file=params_file),
+                 self.env, self.log_dir, cwd=ROOT)
+        self.append(p)
+        return p
 
 
 class Peer:
@@ -177,8 +133,8 @@ def peer(ros_env):
 
 
 @pytest.fixture
-def procs():
-    started: list[Proc] = []
+def procs(ros_env, tmp_path):
+    started = Planners(ros_env, tmp_path)
     yield started
     for p in started:
         p.stop()
@@ -220,7 +176,7 @@ def test_params_file_horizons_on_the_grid_latched_path_and_set_parameters(ros_en
                   f'    center: [{center[0]}, {center[1]}, {center[2]}]\n'
                   f'    radius_m: {r}\n    speed_mps: {v}\n    ramp_s: {ramp}\n'
                   '    horizon_s: 0.1\n    horizon_dt: 0.002\n')
-    procs.append(Proc(ros_env, params_file=pf))
+    procs.start(params_file=pf)
     peer.connected()
     circle = Circle(center, r, speed_mps=v, ramp_s=ramp)
     start = circle.sample(0.0).p_ned_m
@@ -299,8 +255,7 @@ def _goal(frame, p, q_wxyz=(1.0, 0.0, 0.0, 0.0)) -> PoseStamped:
 
 
 def test_goal_pose_replans_and_bad_goals_are_rejected(ros_env, peer, procs):
-    procs.append(Proc(ros_env, {'trajectory': 'hover', 'v_max_mps': 1.0, 'a_max_mps2': 2.0}))
-    proc = procs[0]
+    proc = procs.start({'trajectory': 'hover', 'v_max_mps': 1.0, 'a_max_mps2': 2.0})
     paths = peer.subscribe_path()
     peer.connected()
     peer.odom([0.0, 0.0, -1.0], 0)
@@ -446,7 +401,7 @@ def test_repeated_odometry_serves_a_subscriber_that_starts_late(ros_env, peer, p
     """A controller starting after the planner sent the horizon covering t = 0 gets one
     when the simulator re-sends that state (it does for a new subscriber and every
     0.2 s while waiting) -- not only after its startup_wait_timeout (10 s)."""
-    procs.append(Proc(ros_env, {'trajectory': 'hover'}))
+    procs.start({'trajectory': 'hover'})
     peer.connected()
     peer.odom([0.0, 0.0, -1.0], 0)
     first = conversions.trajectory_to_setpoints(peer.wait_horizon(lambda h: _stamp(h) == 0),
@@ -483,8 +438,8 @@ def test_goals_mid_flight_take_over_continuously(ros_env, peer, procs):
     :func:`_step_defects`) through both switches, and each new plan starts at the end
     of the horizons sent before it from the reference state there."""
     center, r = [0.0, 0.0, -1.0], 1.0
-    procs.append(Proc(ros_env, {'trajectory': 'circle', 'center': center, 'radius_m': r,
-                                'speed_mps': 1.0, 'ramp_s': 1.0}))
+    procs.start({'trajectory': 'circle', 'center': center, 'radius_m': r, 'speed_mps': 1.0,
+                 'ramp_s': 1.0})
     paths = peer.subscribe_path()
     peer.connected()
     assert peer.spin_until(lambda: peer.goal_pub.get_subscription_count() >= 1, 10.0)
@@ -561,8 +516,9 @@ def test_bad_parameters_exit_with_one_line(ros_env, tmp_path):
              ({'trajectory': 'waypoints', 'waypoints': [1.0, 2.0]}, 'waypoints'),
              ({'trajectory': 'circle', 'radius_m': 0.5, 'speed_mps': 20.0}, 'limit'),
              ({'trajectory': 'line', 'line_end': [0.0, 0.0, -300.0]}, 'geofence')]
-    ps = [subprocess.Popen(_args(kw), env=ros_env, cwd=ROOT, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True) for kw, _ in cases]
+    ps = [subprocess.Popen(node_argv('planner_node', params=kw), env=ros_env, cwd=ROOT,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+          for kw, _ in cases]
     for p, (kw, word) in zip(ps, cases):
         out, err = p.communicate(timeout=60)
         lines = [x for x in err.splitlines() if x.strip()]
