@@ -8,7 +8,10 @@ Every benchmark script
   * regenerates its own section of ``BENCHMARKS.md`` between the markers
     ``<!-- bench:<name> -->`` and ``<!-- /bench:<name> -->``
     (:func:`update_section`); sections of other scripts are left untouched, and a
-    missing section is appended at the end.
+    missing section is appended at the end. Updating a section also regenerates
+    the summary table of ``README.md`` (between ``<!-- bench:summary -->`` and
+    ``<!-- /bench:summary -->``) from bench/results/*.json (:func:`update_readme`;
+    ``bench/update_readme.py`` does it by hand).
 
 Performance claims in BENCHMARKS.md are ratios measured in one run on one
 machine; :func:`section_header` states machine, versions, command and date.
@@ -33,6 +36,8 @@ BENCH_DIR = Path(__file__).resolve().parent
 REPO_DIR = BENCH_DIR.parent
 RESULTS_DIR = BENCH_DIR / 'results'
 BENCHMARKS_MD = REPO_DIR / 'BENCHMARKS.md'
+README_MD = REPO_DIR / 'README.md'
+README_SECTION = 'summary'      # README.md's <!-- bench:summary --> section
 
 _MD_INTRO = """# Benchmarks
 
@@ -40,7 +45,8 @@ Benchmarks are scripts in `bench/`, not timed tests. Each one is run with one
 command from the repository root (e.g. `.venv/bin/python bench/bench_rotorpy.py`),
 repeats its measurement, reports min / median / max of the repeats, writes
 `bench/results/<name>.json` and regenerates its own section below (between the
-`<!-- bench:<name> -->` markers; do not edit inside them by hand).
+`<!-- bench:<name> -->` markers; do not edit inside them by hand). The summary table
+of README.md is regenerated from the same results files at the same time.
 
 Performance claims are ratios measured in one run on the machine named in each
 section; absolute times depend on that machine and on its load during the run.
@@ -234,4 +240,149 @@ def update_section(name: str, body_md: str, md_path: str | Path | None = None) -
         tmp = path.with_name(path.name + '.tmp')
         tmp.write_text(text, encoding='utf-8')
         os.replace(tmp, path)
+    if md_path is None:
+        # The README's summary follows BENCHMARKS.md: both change in the same step,
+        # from the results this script has just written. A summary that cannot be
+        # made must not cost the measurement: warn (test_docs fails on a stale one).
+        try:
+            update_readme()
+        except Exception as e:       # noqa: BLE001 -- report and go on
+            print(f'warning: README.md benchmark summary not updated: {e!r} '
+                  '(run .venv/bin/python bench/update_readme.py)', file=sys.stderr)
+    return path
+
+
+# ---------------------------------------------------------------------------
+# README.md summary table (generated from bench/results/*.json)
+# ---------------------------------------------------------------------------
+# Generated rather than checked: the README's figures were copied by hand and
+# drifted from BENCHMARKS.md; made from the same JSON files as BENCHMARKS.md and
+# rewritten whenever a bench script updates its section, they cannot drift, and
+# test/test_docs.py fails when README.md is not what render_readme_summary() gives.
+# The goals are issue 8's (the same numbers the bench scripts judge against).
+
+def result_info(data: dict) -> dict:
+    """The machine_info() dict of a results file ('machine', or 'info' in older ones)."""
+    return data.get('machine') or data.get('info') or {}
+
+
+def load_results(name: str, results_dir: str | Path | None = None) -> dict | None:
+    """bench/results/<name>.json, or None when that benchmark has not been run."""
+    path = Path(results_dir or RESULTS_DIR) / f'{name}.json'
+    if not path.exists():
+        return None
+    return json.loads(path.read_text(encoding='utf-8'))
+
+
+def _sci(x: float) -> str:
+    """1.3e-07 -> '1.3e-7'."""
+    return re.sub(r'e([+-])0*(\d)', lambda m: 'e' + m.group(1).replace('+', '') + m.group(2),
+                  f'{x:.1e}')
+
+
+def _hz(dt_s: float) -> str:
+    f = 1.0 / dt_s
+    return f'{f / 1000:g} kHz' if f >= 1000 else f'{f:g} Hz'
+
+
+def _row_tracking(d):
+    cases = d['cases']
+    ratios = [cases[c][k]['ratio_to_A'] for c in cases for k in ('B', 'C')]
+    trajs = list(dict.fromkeys(c.split('/')[0] for c in cases))
+    met = all(r <= 0.1 for r in ratios)
+    return (f'tracking RMS vs RotorPy ({", ".join(trajs)}; rotor drag on/off)',
+            f'{_sci(min(ratios))} .. {_sci(max(ratios))} of RotorPy\'s',
+            '<= 0.1: ' + ('met' if met else 'NOT met'))
+
+
+def _row_sim_speed(d):
+    full = d['timing']['ours_full']['speedup_vs_rotorpy']
+    pre = d['timing']['ours_no_planner']['speedup_vs_rotorpy']
+    return (f'closed-loop sim speed ({_hz(d["ours_dt_phys_s"])} RK4 / '
+            f'{_hz(d["ours_dt_ctrl_s"])} control) vs RotorPy\'s {_hz(d["rotorpy_dt_s"])} loop',
+            f'{full:.1f}x (setpoints precomputed: {pre:.1f}x)',
+            '>= 10x: ' + ('met' if full >= 10 else 'NOT met'))
+
+
+def _row_ros_loop(label, case):
+    def row(d):
+        r = d['ratios'][case]
+        pr = r['per_repeat']
+        return (label, f'{r["median_ratio"]:.2f}x (repeats {min(pr):.2f}-{max(pr):.2f}x)',
+                '<= 1.5x: ' + ('met' if r['median_ratio'] <= 1.5 else 'NOT met'))
+    return row
+
+
+def _row_recorder(d):
+    r, ceiling = d['ratio_saturated_over_raw'], d['ratio_ceiling_over_raw']
+    goal = '>= 0.5x: ' + ('met' if r >= 0.5 else 'NOT met')
+    if r < 0.5 and ceiling < 0.5:
+        goal += f'; the goal is above rclpy\'s ceiling here, the recorder reaches ' \
+                f'{d["ratio_saturated_over_ceiling"]:.2f} of that ceiling'
+    return ('recorder through ROS (saturated) vs the raw MCAP writer',
+            f'{r:.2f}x (a do-nothing rclpy subscriber: {ceiling:.2f}x)', goal)
+
+
+def _row_analyze(d):
+    rss = d['peak_rss_mb']
+    return ('analysis vs a raw MCAP read',
+            f'{d["analyze_over_raw_mcap"]:.2f}x, {rss["big"]:.0f} MB peak on a '
+            f'{rss["big_file_mb"]:.0f} MB file', 'reported')
+
+
+#: (results file, row function) of each row of the README summary, in order.
+README_ROWS = (
+    ('rotorpy', _row_tracking),
+    ('sim_speed', _row_sim_speed),
+    ('ros_loop', _row_ros_loop('ROS lockstep cycle, one process per node, vs a 4-process '
+                               'ping-pong', 'graph processes')),
+    ('ros_loop', _row_ros_loop('the same, all nodes composed in one process',
+                               'graph composed')),
+    ('recorder', _row_recorder),
+    ('analyze', _row_analyze),
+)
+
+
+def render_readme_summary(results_dir: str | Path | None = None) -> str:
+    """The README's benchmark summary (markdown, without the markers) from the
+    results files: one row per :data:`README_ROWS` entry, with the date of its run."""
+    rows, infos = [], []
+    for name, fn in README_ROWS:
+        d = load_results(name, results_dir)
+        if d is None:
+            rows.append([f'`bench/results/{name}.json`', 'not run', '', ''])
+            continue
+        info = result_info(d)
+        infos.append(info)
+        bench, result, goal = fn(d)
+        rows.append([bench, result, goal, info.get('date_utc', '?')[:10]])
+    machines = sorted({f'{i.get("cpu_count")}-core {i.get("cpu")}, {i.get("os")}'
+                       for i in infos})
+    dates = sorted({i.get('date_utc', '?')[:10] for i in infos})
+    when = dates[0] if len(dates) == 1 else f'{dates[0]} .. {dates[-1]}'
+    intro = (f'Where things stand (runs of {when} on {"; ".join(machines) or "no machine"}; '
+             'details and commands in BENCHMARKS.md). This table is generated from '
+             '`bench/results/*.json` whenever a bench script updates BENCHMARKS.md; do not '
+             'edit it by hand (`bench/update_readme.py` regenerates it):')
+    table = md_table(['benchmark', 'result', 'goal', 'run (UTC)'], rows, align='llll')
+    return intro + '\n\n' + table + '\n'
+
+
+def update_readme(readme_path: str | Path | None = None,
+                  results_dir: str | Path | None = None) -> Path:
+    """Replace README.md's summary section with :func:`render_readme_summary`.
+    Raises ValueError when the README has no summary markers (nothing is appended)."""
+    path = Path(readme_path) if readme_path is not None else README_MD
+    begin, end = markers(README_SECTION)
+    body = render_readme_summary(results_dir)
+    with _locked(path):
+        text = path.read_text(encoding='utf-8')
+        i, j = text.find(begin), text.find(end)
+        if i < 0 or j < i:
+            raise ValueError(f'{path} has no {begin} ... {end} section')
+        new = text[:i] + f'{begin}\n{body.strip()}\n{end}' + text[j + len(end):]
+        if new != text:
+            tmp = path.with_name(path.name + '.tmp')
+            tmp.write_text(new, encoding='utf-8')
+            os.replace(tmp, path)
     return path

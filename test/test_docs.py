@@ -236,3 +236,84 @@ def test_no_paths_of_a_development_machine():
     conv = (ROOT / 'docs' / 'conventions.md').read_text(encoding='utf-8')
     for doc in ('doc 000', 'doc 001', 'doc 002', 'doc 003', 'doc 004'):
         assert f'**{doc}**' in conv, f'{doc} (cited in the code) has no title in conventions.md'
+
+
+# ---------------------------------------------------------------------------
+# Benchmark figures: README.md and BENCHMARKS.md against bench/results/*.json
+# ---------------------------------------------------------------------------
+# README's summary table is generated (bench/common.py: render_readme_summary, run by
+# every bench script that updates BENCHMARKS.md, and by bench/update_readme.py), so
+# it cannot drift unless someone edits it by hand or a results file changes without
+# its section: both fail here.
+
+def _bench_common():
+    spec = importlib.util.spec_from_file_location('quad_flight_bench_common',
+                                                  ROOT / 'bench' / 'common.py')
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _between(text: str, begin: str, end: str) -> str:
+    i, j = text.find(begin), text.find(end)
+    assert 0 <= i < j, f'missing {begin} ... {end}'
+    return text[i + len(begin):j].strip()
+
+
+def test_readme_benchmark_summary_is_generated_from_the_results():
+    bc = _bench_common()
+    readme = (ROOT / 'README.md').read_text(encoding='utf-8')
+    have = _between(readme, *bc.markers(bc.README_SECTION))
+    want = bc.render_readme_summary().strip()
+    assert 'not run' not in want, want
+    assert have == want, 'README.md benchmark summary is stale or edited by hand: ' \
+                         'run .venv/bin/python bench/update_readme.py'
+
+
+def test_benchmarks_md_sections_are_from_the_results_files():
+    """Each section of BENCHMARKS.md comes from the same run as its results file
+    (date and commit), so README's figures (from the files) are BENCHMARKS.md's."""
+    bc = _bench_common()
+    md = (ROOT / 'BENCHMARKS.md').read_text(encoding='utf-8')
+    names = re.findall(r'<!-- bench:([A-Za-z0-9_.-]+) -->', md)
+    for name in {n for n, _ in bc.README_ROWS}:
+        assert name in names, f'README summary uses {name}.json, BENCHMARKS.md has no section'
+    for name in names:
+        data = bc.load_results(name)
+        if data is None:
+            continue
+        info = bc.result_info(data)
+        section = _between(md, *bc.markers(name))
+        line = f'- Date: {info["date_utc"]}, git {info.get("git_commit") or "unknown"}'
+        assert line in section, (
+            f'bench/results/{name}.json ({line[2:]}) is from another run than '
+            f'BENCHMARKS.md section {name}: re-run its script (without --no-md), or '
+            'restore the results file')
+
+
+def test_summary_follows_the_results(tmp_path):
+    """The generator reads the files: a changed figure changes the table, and
+    update_section refreshes only the README it was asked about."""
+    import json
+    import shutil
+    bc = _bench_common()
+    results = tmp_path / 'results'
+    shutil.copytree(bc.RESULTS_DIR, results)
+    data = json.loads((results / 'ros_loop.json').read_text(encoding='utf-8'))
+    data['ratios']['graph processes']['median_ratio'] = 1.61
+    (results / 'ros_loop.json').write_text(json.dumps(data), encoding='utf-8')
+    table = bc.render_readme_summary(results)
+    assert '| 1.61x (repeats 1.07-1.43x) | <= 1.5x: NOT met |' in table
+    assert table != bc.render_readme_summary()
+
+    readme = tmp_path / 'README.md'
+    begin, end = bc.markers(bc.README_SECTION)
+    readme.write_text(f'# x\n\n{begin}\nold\n{end}\n\ntail\n', encoding='utf-8')
+    before = (ROOT / 'README.md').read_text(encoding='utf-8')
+    bc.update_section('x', 'body', md_path=tmp_path / 'BENCHMARKS.md')
+    assert (ROOT / 'README.md').read_text(encoding='utf-8') == before
+    bc.update_readme(readme, results)
+    text = readme.read_text(encoding='utf-8')
+    assert text.startswith(f'# x\n\n{begin}\nWhere things stand')
+    assert text.endswith(f'{end}\n\ntail\n')
+    assert '| 1.61x (repeats ' in text
