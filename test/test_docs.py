@@ -1,8 +1,10 @@
-"""The documentation generated from code is current, the README's commands exist and its
-topic table agrees with the nodes."""
+"""The docs agree with what they describe: docs/parameters.md is generated from the specs,
+README's commands and CI agree (no re-runs), its topic table matches the nodes, its
+benchmark summary and BENCHMARKS.md match bench/results/*.json, and no tracked file
+names a path of a development machine."""
 import importlib.util
-import subprocess
 import re
+import subprocess
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
