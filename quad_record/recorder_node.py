@@ -49,7 +49,8 @@ progress topic itself is never recorded.
 
 Flushing: the mcap writer closes a chunk when it exceeds ``chunk_size_bytes``; in addition a
 steady-clock timer calls BagWriter.flush() every ``flush_period_s`` (default 0.5 s), which
-closes the open chunk (mcap Writer.flush()) and hands the bytes to the OS.
+closes the open chunk (mcap Writer.flush()) and hands the bytes to the OS. The recorder logs
+``first message on <topic>`` when it takes the first message of each recorded topic.
 
 Errors: an existing output file is never replaced unless ``overwrite`` is true; a file that
 cannot be created or written (disk full, permissions) is reported as an error naming the
@@ -379,12 +380,19 @@ class RecorderNode(Node):
     def _make_callback(self, name: str, record: bool, is_clock: bool) -> Callable:
         write = self._writer.write
         sim = self._sim
+        # One log line at the first message taken on each recorded topic: from then on
+        # the file holds that topic up to the last flush (the SIGKILL promise), and a user
+        # (or a test) can tell a topic that never delivered from one that did.
+        unseen = [record]
 
         def on_message(raw, info=None):
             if info is None and type(raw) is tuple:  # EventsExecutor form: one (msg, info) tuple
                 raw, info = raw
             if self.failed is not None:
                 return
+            if unseen[0]:
+                unseen[0] = False
+                self.get_logger().info(f'first message on {name}')
             publish_ns = info.get('source_timestamp') if info else None
             if is_clock:
                 try:

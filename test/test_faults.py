@@ -5,8 +5,9 @@ Graph A (lockstep hover, one module-scoped run shared by most checks; the fixtur
 and injects the faults, recording what happened, the tests judge):
 
 1. start order controller -> planner -> three recorders -> simulator;
-2. kill -9 a recorder; the rest flies on; a new recorder started mid-flight gets the
-   latched plan (/planned_path, transient local) it never saw published;
+2. kill -9 a recorder early (EARLY_KILL_S after it took its first state); the rest flies
+   on; a new recorder started mid-flight gets the latched plan (/planned_path, transient
+   local) it never saw published;
 3. kill -9 the planner: the controller holds, lockstep goes on without a failsafe; a
    restarted planner takes over;
 4. kill -9 the controller: the simulator's failsafe within failsafe_timeout_s (wall time,
@@ -14,11 +15,13 @@ and injects the faults, recording what happened, the tests judge):
    the lockstep and the vehicle is back at the hover point;
 5. a recorder writing (uncompressed) to a 1 MB tmpfs fills it: it says so, stops with status 1, and
    the flight goes on;
-6. stop: simulator first, then one recorder by SIGINT and one by SIGTERM: both files
+6. kill -9 a second recorder late (after about a minute of recording);
+7. stop: simulator first, then one recorder by SIGINT and one by SIGTERM: both files
    complete (summary present) with every state and command the probe saw in their span.
 
-The killed recorder's file must still open (non-seeking reader), with everything the
-probe saw up to one second (wall) before the kill.
+A killed recorder's file must still open (non-seeking reader), with every state the probe
+saw after the recorder took its first one and up to one second (wall) before the kill:
+the recorder's promise (flushes every 0.5 s), tested early and late in a recording.
 
 Graph B (realtime mode): kill -9 the controller, failsafe within the timeout, restart,
 'failsafe ended' and back at the hover point. Graph C (lockstep, simulator first,
@@ -48,6 +51,16 @@ DT_NS = 2_000_000
 HOVER_NED = np.array([0.0, 0.0, -1.0])
 FAILSAFE_S = 0.5
 RECORDED = ['/odom_ned', '/motor_speeds', '/setpoint', '/planned_path', '/clock']
+#: The recorders killed with SIGKILL, early and late in their recording.
+KILLED = {'early': 'rec_kill', 'late': 'rec_kill_late'}
+#: The early kill comes this long (wall) after the recorder said it took its first state:
+#: 0.5 s of states must then be in its file (it flushes every 0.5 s, and the promise is
+#: to lose at most the last second).
+EARLY_KILL_S = 1.5
+#: ... and once the probe has seen this many states between then and 1 s before now (a
+#: loaded machine may fly only some tens of steps in 0.5 s of wall time).
+EARLY_MIN_STATES = 50
+FIRST_STATE = 'first message on /odom_ned'      # the recorder's log line
 
 
 def recorder_argv(out: Path, *extra, name: str | None = None) -> list:
@@ -146,25 +159,32 @@ def graph_a(tmp_path_factory):
         probe.wait_graph({'controller'}, procs=w.alive())
         w.start('planner', node_argv('planner_node', 'hover'))
         probe.wait_graph({'planner'}, procs=w.alive())
-        for name in ('rec_int', 'rec_term', 'rec_kill'):
+        recorders = ('rec_int', 'rec_term') + tuple(KILLED.values())
+        for name in recorders:
             w.start(name, recorder_argv(tmp / f'{name}.mcap'))
-        subs = [('/setpoint', 'controller')] + [(t, r) for r in ('rec_int', 'rec_term', 'rec_kill')
+        subs = [('/setpoint', 'controller')] + [(t, r) for r in recorders
                                                 for t in ('/setpoint', '/motor_speeds')]
-        probe.wait_graph({'rec_int', 'rec_term', 'rec_kill'}, subs, procs=w.alive())
+        probe.wait_graph(set(recorders), subs, procs=w.alive())
         fa.mark('sim_start')
         w.start('sim', node_argv('dynamics_node', 'hover', {
             'real_time_factor': 0.05, 'failsafe_timeout_s': FAILSAFE_S}))
+
+        # 2. kill -9 a recorder early: EARLY_KILL_S after it took its first state. (The
+        # kill used to come 2 s of wall time after the probe saw 1 s of flight, whatever
+        # the recorder had seen: on a loaded machine its discovery of the simulator can
+        # take seconds, and then it was killed before it had taken, let alone flushed,
+        # any state.) A new recorder joins late.
+        fa.soft('rec_kill_first', lambda: probe.said('rec_kill', FIRST_STATE), 60)
+        took = probe.said_at('rec_kill', FIRST_STATE) or time.monotonic()
+        fa.soft('rec_kill_due', lambda: time.monotonic() > took + EARLY_KILL_S and len(
+            fa.stamps('odom_ned', took, time.monotonic() - 1.0)) >= EARLY_MIN_STATES, 60)
+        fa.mark('rec_kill')
+        w.procs['rec_kill'].kill9()
         fa.soft('flying', lambda: fa.latest_ns() >= 1 * NS)
         fa.mark('flying')
         # a late probe subscription still gets the plan (transient local)
         probe.subscribe('/planned_path', fa._path_cls, latched(), key='planned_path')
         fa.soft('late_probe_plan', lambda: len(probe.msgs['planned_path']) > 0, 30)
-
-        # 2. kill -9 a recorder (after 2 s of wall time: what it flushed more than 1 s
-        # before the kill is checked); a new one joins late
-        fa.soft('recorded_a_while', lambda: time.monotonic() > fa.marks['flying'] + 2.0, 30)
-        fa.mark('rec_kill')
-        w.procs['rec_kill'].kill9()
         fa.sim_advance('after_rec_kill', 1.0)
         w.start('rec_late', recorder_argv(tmp / 'rec_late.mcap'))
         # Wait for the latched plan in its file before the planner is killed: discovery
@@ -217,7 +237,13 @@ def graph_a(tmp_path_factory):
             fa.sim_advance('after_rec_full', 1.0)
             fa.mark('after_rec_full')
 
-        # 6. stop: simulator first, then the recorders (SIGINT / SIGTERM), then the rest
+        # 6. kill -9 a recorder late in its recording; the simulator waits for it
+        # recorder_timeout_s, then flies on
+        fa.mark('rec_kill_late')
+        w.procs['rec_kill_late'].kill9()
+        fa.sim_advance('after_rec_kill_late', 1.0)
+
+        # 7. stop: simulator first, then the recorders (SIGINT / SIGTERM), then the rest
         fa.mark('stop')
         fa.alive_at_stop = sorted(n for n, p in w.procs.items() if p.alive())
         fa.codes = {'sim': w.procs['sim'].stop()}
@@ -241,7 +267,7 @@ def _safe_stamps(path, topic='/odom_ned'):
 def test_start_order_controller_first_then_planner_then_sim(graph_a):
     fa = graph_a
     assert fa.ok['flying'], 'the lockstep flight did not start'
-    a, b = fa.marks['sim_start'], fa.marks['rec_kill']
+    a, b = fa.marks['sim_start'], fa.marks['planner_kill']
     assert not _contiguous(fa.stamps('odom_ned', a, b))
     dev = [(np.linalg.norm(odometry_floats(x)[1][0:3] - HOVER_NED), cdr_stamp_ns(x))
            for t, x in fa.probe.msgs['odom_ned'] if a <= t <= b]
@@ -261,22 +287,33 @@ def test_late_subscribers_get_the_latched_plan(graph_a):
     assert stamps, 'the recorder started mid-flight has no /planned_path'
 
 
-def test_killed_recorder_file_has_everything_but_the_last_second(graph_a, capsys):
+@pytest.mark.parametrize('when', sorted(KILLED))
+def test_killed_recorder_file_has_everything_but_the_last_second(graph_a, capsys, when):
+    """Every state the probe received after the recorder said it took its first one
+    (its /rosout line, which comes after that state) and more than 1 s before the kill
+    is in the file."""
     fa = graph_a
-    path = fa.tmp / 'rec_kill.mcap'
+    name = KILLED[when]
+    kill = fa.marks[name]
+    took = fa.probe.said_at(name, FIRST_STATE)
+    assert took is not None and took < kill, f'{name} never said it took a state before the kill'
+    path = fa.tmp / f'{name}.mcap'
     rec, stamps = _recording_stamps(path)
     assert rec.truncation is not None, 'a SIGKILLed recording has no summary'
-    assert stamps, 'nothing flushed before the kill'
-    kill = fa.marks['rec_kill']
+    window = fa.stamps('odom_ned', since=took, until=kill - 1.0)
+    # early: at least 0.5 s of wall time and EARLY_MIN_STATES; late: tens of seconds
+    assert len(window) >= (EARLY_MIN_STATES if when == 'early' else 1000), \
+        f'the check needs states seen more than 1 s before the kill ({len(window)})'
+    assert stamps, f'nothing flushed in the {kill - took:.2f} s before the kill'
     first = min(stamps)
-    seen = {t for t in fa.stamps('odom_ned', until=kill - 1.0) if t >= first}
-    lost = sorted(seen - set(stamps))
-    assert len(seen) > 100, 'the check needs states seen more than 1 s before the kill'
+    assert first <= max(window), 'the file starts after every state it had to hold'
+    lost = sorted(t for t in window - set(stamps) if t >= first)
     behind_s = (max(fa.stamps('odom_ned', until=kill)) - max(stamps)) / 1e9
     with capsys.disabled():
-        print(f'\nkilled recorder: {len(stamps)} odom_ned states in the file, {len(seen)} '
-              f'seen live up to 1 s before the kill, {len(lost)} of those missing; the file '
-              f'ends {behind_s:.3f} sim s before the last state seen before the kill')
+        print(f'\nrecorder killed {when}, {kill - took:.2f} s after its first state: '
+              f'{len(stamps)} odom_ned states in the file, {len(window)} seen live from its '
+              f'first state up to 1 s before the kill, {len(lost)} of those missing; the '
+              f'file ends {behind_s:.3f} sim s before the last state seen before the kill')
     assert not lost, f'{len(lost)} states older than 1 s lost, first {lost[:3]}'
     # and the CLIs use it as a truncated recording
     from quad_record.analyze import main
@@ -310,6 +347,9 @@ def test_rest_of_the_graph_keeps_going_after_recorder_kill(graph_a):
     # went on without it (quad_ros.recorder_gate)
     forgot = fa.logs('dynamics_node', 'recorder /rec_kill has not reported', fa.marks['rec_kill'])
     assert len(forgot) == 1, forgot
+    late = fa.logs('dynamics_node', 'recorder /rec_kill_late has not reported',
+                   fa.marks['rec_kill_late'])
+    assert len(late) == 1 and fa.ok['after_rec_kill_late'], late
     print(f'\nkilled recorder forgotten {forgot[0][0] - fa.marks["rec_kill"]:.2f} s after '
           'the kill')
     print(f'\nrecorder killed and restarted: {worst * 1e3:.3f} mm from the hover point, '
@@ -406,11 +446,9 @@ def test_sigint_and_sigterm_lose_nothing(graph_a, name):
         seen = {t for t in fa.stamps(key, until=fa.marks['stop'] - 0.2) if t >= first}
         lost = sorted(seen - set(stamps))
         report[topic] = (len(stamps), len(seen), len(lost))
-        # /motor_speeds is only reported: its writer keeps 10 samples (COMMAND_QOS), so a
-        # recorder stalled > 20 ms of sim time on a loaded machine loses commands anywhere
-        # in the flight, not at shutdown (test_soak.test_every_command_recorded)
-        if topic == '/odom_ned':
-            assert not lost, f'{topic}: {len(lost)} messages seen live are not in {path.name}'
+        # Commands too: their writer keeps STATE_DEPTH (1000) samples (COMMAND_QOS), and a
+        # recorder that falls behind makes the lockstep simulator wait for it.
+        assert not lost, f'{topic}: {len(lost)} messages seen live are not in {path.name}'
     from quad_record.reader import Recording
     counts = {}
     for m in Recording(path).messages():
@@ -555,12 +593,22 @@ def test_simulator_killed_and_restarted_starts_a_new_flight(tmp_path):
         probe.wait_until(lambda: fc.latest_ns() >= NS, WAIT_S, '1 s of flight', w.alive())
         w.procs['sim'].kill9()
         t_kill = time.monotonic()
-        w.start('sim2', node_argv('dynamics_node', 'hover'))
+        # The new simulator starts paused and is unpaused with the start gate counting the
+        # controller, the planner and the probe (as quad-flight does), so the probe sees
+        # the new flight from t = 0. (Started running, its first states were gone before
+        # the probe had discovered it, in 2 of 5 runs on a loaded machine.)
+        w.start('sim2', node_argv('dynamics_node', 'hover', {'paused': True}))
+        probe.wait_until(lambda: probe.said('dynamics_node', 'paused', t_kill), WAIT_S,
+                         'the new simulator to say it is paused', w.alive())
+        from quad_mission.cli import set_parameters
+        why = set_parameters(probe.node, time.sleep, '/dynamics_node', {
+            'start_subscribers': ['/odom_ned=3'], 'paused': False}, WAIT_S)
+        assert why is None, why
         probe.wait_until(lambda: probe.said('planner', 'restarting the plan', t_kill)
                          and probe.said('controller', 'controller reset', t_kill),
                          WAIT_S, 'the planner and the controller to take the restart', w.alive())
-        probe.wait_until(lambda: fc.latest_ns() >= NS, WAIT_S, '1 s of the new flight',
-                         w.alive())
+        probe.wait_until(lambda: probe.said('dynamics_node', 'start gate', t_kill)
+                         and fc.latest_ns() >= NS, WAIT_S, '1 s of the new flight', w.alive())
         err = float(np.linalg.norm(fc.position() - HOVER_NED))
         print(f'\nsimulator restarted: new flight at t = {fc.latest_ns() / NS:.3f} s, '
               f'{err * 1e3:.3f} mm from the hover point')
@@ -568,6 +616,7 @@ def test_simulator_killed_and_restarted_starts_a_new_flight(tmp_path):
         assert not probe.said('dynamics_node', 'failsafe', t_kill)
         new = sorted(fc.stamps('odom_ned', since=t_kill))
         assert new and new[0] == 0, new[:3]
+        assert not _contiguous(new), _contiguous(new)[:3]      # and every step of it
         codes = w.stop(['sim2', 'planner', 'controller'])
         assert codes == {'sim2': 0, 'planner': 0, 'controller': 0}, codes
     finally:
