@@ -2,21 +2,23 @@
 controller_node, recorder) as subprocesses, talked to over topics from this process.
 
 Each world (a set of node processes on its own ROS_DOMAIN_ID, localhost discovery) is
-started the way quad-flight starts it: recorder, planner and controller first, then (once
-they and this test's probe node are in the graph) the simulator, whose lockstep starts as
-soon as it sees a controller. A probe node in this process, spun in a background thread,
+started the way quad-flight starts it: recorder, planner, controller and a paused
+simulator; once they and this test's probe node are in the graph, the simulator is
+unpaused through its start gate (start_subscribers), so every subscriber of its topics
+gets every state from t = 0. A probe node in this process, spun in a background thread,
 subscribes to every stack topic. Conditions are waited for with timeouts (no fixed sleeps);
 at the end every process gets SIGINT and must exit with status 0.
 
 Independent oracles: the tracking error is computed here from the raw message fields
 (p_odom - translation of the covering setpoint point), the ENU/NED equivalence with
 scipy's Rotation and hand-written axis permutations, determinism by comparing serialized
-bytes. The tracking bound is the controller issue's: RMS < 4.6 mm on the figure-8 (a tenth
-of RotorPy's SE3 result, the bound test_closed_loop.py holds the controller core to).
+bytes, lossless recording against every step of the lockstep (mcap's own reader). The
+tracking bounds are ~10x of what is achieved (measured values beside them): RMS < 4.6 mm
+(the controller issue's, a tenth of RotorPy's SE3 result), max < 7.5 mm on the figure-8.
 
 Worlds (module-scoped, shared by the tests that inspect them):
 * figure8: 8 s of the figure-8 scenario, recorded (topics, frames, rates, odom vs odom_ned,
-  tracking, recording analysis);
+  tracking, lossless recording, recording analysis);
 * a second, shorter figure-8 run for determinism (byte-identical odom_ned payloads);
 * hover: hover, a goal on goal_pose, kill -9 of the controller (sim failsafe) and a
   restarted controller that recovers.
@@ -36,8 +38,20 @@ from helpers_ros import NS, WAIT_S, Proc, cdr_stamp_ns, make_env, node_argv, sta
 from quad_mission.cli import GRAPH_SETTLE_S   # the CLI's start-gate settle time
 
 DT_NS = 2_000_000                   # control period of the scenarios (500 Hz)
-FIGURE8_RMS_BOUND_M = 0.0046        # controller issue / test_closed_loop.py figure-8 bound
+GPS_NS = NS // 10                   # 10 Hz GPS
+# Live figure-8 tracking error, measured (issue 14): RMS 0.461 mm, max 0.742 mm over 4001
+# steps, the same on every run (lockstep is deterministic). Bounds ~10x of that: RMS the
+# controller issue's 4.6 mm (a tenth of RotorPy's SE3 result), max 7.5 mm (was 9.2 mm).
+FIGURE8_RMS_BOUND_M = 0.0046
+FIGURE8_MAX_BOUND_M = 0.0075
 FIG8_FLIGHT_S = 8.0                 # planner duration_s of the figure-8 world (2 s ramps)
+FIG8_STOP_S = FIG8_FLIGHT_S + 0.2   # the figure-8 world is stopped at this sim time
+# dynamics_node recorder_max_lead_steps (default): the simulator never publishes a state
+# more than this many steps past the slowest recorder's report, so when it is stopped the
+# recording reaches at least FIG8_STOP_S minus that (10 steps more for the order of the
+# topics within a step)
+RECORDER_LEAD_STEPS = 200
+REC_END_MIN_NS = int(FIG8_STOP_S * NS) - (RECORDER_LEAD_STEPS + 10) * DT_NS
 
 
 # ---------------------------------------------------------------------------
@@ -146,15 +160,21 @@ class Probe:
             with self.cv:
                 self.cv.wait(0.1)
 
-    def unpause_sim(self, procs=(), timeout_s: float = WAIT_S) -> None:
-        """Open the simulator's start gate (set_parameters paused=false)."""
-        from rcl_interfaces.msg import Parameter as ParamMsg, ParameterType, ParameterValue
+    def unpause_sim(self, sim_topics, procs=(), timeout_s: float = WAIT_S) -> None:
+        """Open the simulator's start gate as quad-flight does (quad_mission.cli.open_gate,
+        unpause_values): ``start_subscribers`` = the subscription counts this process sees
+        on the simulator's topics, so the simulator holds its first state until it has
+        itself matched as many (this process seeing a subscription does not prove the
+        simulator's writer matched it), then ``paused`` = false."""
+        from rclpy.parameter import Parameter
         from rcl_interfaces.srv import SetParameters
+
+        from quad_mission.cli import unpause_values
         self.wait_until(self.set_params_cli.service_is_ready, timeout_s,
                         'the simulator\'s set_parameters service', procs)
-        fut = self.set_params_cli.call_async(SetParameters.Request(parameters=[ParamMsg(
-            name='paused', value=ParameterValue(type=ParameterType.PARAMETER_BOOL,
-                                                bool_value=False))]))
+        values = unpause_values(self.node, sim_topics)
+        fut = self.set_params_cli.call_async(SetParameters.Request(parameters=[
+            Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
         self.wait_until(fut.done, timeout_s, 'the simulator to unpause', procs)
         assert all(r.successful for r in fut.result().results), fut.result().results
 
@@ -248,8 +268,8 @@ class World:
     def start_stack(self, scenario: str, mcap: Path | None, planner=None, sim=None,
                     controller=None):
         """recorder + planner + controller + a paused simulator; once the whole graph is
-        connected (held for GRAPH_SETTLE_S, as quad-flight's start gate does), unpause
-        it, so the probe and the recorder see every state from t = 0."""
+        connected (held for GRAPH_SETTLE_S), unpause it as quad-flight's start gate does
+        (Probe.unpause_sim), so the probe and the recorder see every state from t = 0."""
         if mcap is not None:
             self.start('recorder', node_argv('recorder', scenario, {
                 'output': str(mcap), 'discovery_period_s': 0.1}))
@@ -266,8 +286,9 @@ class World:
             {'recorder'} if mcap is not None else set())
         procs = list(self.procs.values())
         self.probe.wait_graph(names, subs, procs)
-        # this process seeing the subscriptions does not prove the simulator's writers
-        # matched them yet: require the complete graph to hold for a moment
+        # require the complete graph to hold for a moment (as quad-flight does), then
+        # unpause with start_subscribers: this process seeing the subscriptions does not
+        # prove the simulator's writers matched them
         held_since = [None]
 
         def settled():
@@ -277,7 +298,7 @@ class World:
             held_since[0] = held_since[0] or time.monotonic()
             return time.monotonic() - held_since[0] >= GRAPH_SETTLE_S
         self.probe.wait_until(settled, WAIT_S, 'a settled graph', procs)
-        self.probe.unpause_sim(procs)
+        self.probe.unpause_sim(sim_topics, procs)
 
     def wait_sim_time(self, t_s: float, timeout_s: float = WAIT_S):
         t_ns = int(round(t_s * NS))
@@ -308,7 +329,7 @@ def figure8(tmp_path_factory):
     mcap = tmp / 'figure8.mcap'
     try:
         w.start_stack('figure8', mcap, planner={'duration_s': FIG8_FLIGHT_S})
-        w.wait_sim_time(FIG8_FLIGHT_S + 0.2)
+        w.wait_sim_time(FIG8_STOP_S)
         codes = w.stop_all()
         yield w, mcap, codes
     finally:
@@ -354,27 +375,29 @@ def test_rates_in_sim_time(figure8):
     m = figure8[0].probe.msgs
     odom = sorted(set(stamp_ns(x.header.stamp) for x in m['odom_ned']))
     n = int(FIG8_FLIGHT_S * NS / DT_NS)
-    # The first states may be published before the probe is matched (DDS discovery can
-    # take seconds on a loaded machine and the lockstep does not wait for observers).
-    assert odom[0] <= 3 * NS and odom[-1] >= n * DT_NS
+    # The start gate holds the first state until the simulator has matched every
+    # subscription this process saw (the probe's too): every stream of the simulator
+    # from t = 0, every step (the wait was for odom_ned at FIG8_STOP_S).
+    assert odom[0] == 0 and odom[-1] >= int(FIG8_STOP_S * NS)
     assert np.all(np.diff(odom) == DT_NS), 'odom_ned stamps must be every 2 ms, none missing'
     for t in ('odom', 'imu'):
         s = sorted(set(stamp_ns(x.header.stamp) for x in m[t]))
-        # every step from the first one received on (each stream is matched on its own at
-        # start-up, so they may start at different steps)
         assert np.all(np.diff(s) == DT_NS) and all(x % DT_NS == 0 for x in s), t
-        assert s[0] <= 3 * NS and s[-1] >= n * DT_NS, t
+        assert s[0] == 0 and s[-1] >= n * DT_NS, t
     cmd = [stamp_ns(x.header.stamp) for x in m['motor_speeds']]
     # one command per state: where both streams were received, every state but the last
-    # (stopped before its answer) was answered, and only states were answered
+    # (stopped before its answer) was answered, and only states were answered. The
+    # controller's writer is not behind the simulator's start gate, so its first commands
+    # may be published before it matched the probe.
     lo = max(odom[0], min(cmd))
     assert set(t for t in odom[:-1] if t >= lo) <= set(cmd)
     assert set(c for c in cmd if c >= lo) <= set(odom) and min(cmd) <= 3 * NS
     gps = [stamp_ns(x.header.stamp) for x in m['gps']]
-    assert np.all(np.diff(gps) == NS // 10) and all(g % (NS // 10) == 0 for g in gps)
-    assert gps[0] <= 3 * NS and gps[-1] >= int(FIG8_FLIGHT_S * NS) - NS // 10
+    assert np.all(np.diff(gps) == GPS_NS) and all(g % GPS_NS == 0 for g in gps)
+    assert gps[0] == 0 and gps[-1] >= int(FIG8_FLIGHT_S * NS) - GPS_NS
     clock = [x.clock.sec * NS + x.clock.nanosec for x in m['clock']]
-    assert all(c % DT_NS == 0 for c in clock) and clock == sorted(clock)
+    assert clock == list(range(0, clock[-1] + 1, DT_NS)), '/clock: every step once, from 0'
+    assert clock[-1] >= n * DT_NS
     ref = reference_positions(m['setpoint'])
     assert set(odom) <= set(ref), 'some control step had no setpoint'
 
@@ -387,7 +410,8 @@ def test_odom_and_odom_ned_are_the_same_state(figure8):
     ned = {stamp_ns(x.header.stamp): x for x in m['odom_ned']}
     enu = {stamp_ns(x.header.stamp): x for x in m['odom']}
     common = sorted(set(ned) & set(enu))
-    assert len(common) > 1000
+    assert set(range(0, int(FIG8_FLIGHT_S * NS) + 1, DT_NS)) <= set(common), \
+        'every step of the flight in both'
     P = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
     F = np.diag([1.0, -1.0, -1.0])
     moved = 0.0
@@ -423,14 +447,79 @@ def test_figure8_is_tracked_within_the_controller_bound(figure8):
     print(f'\nfigure-8 live: RMS {rms * 1e3:.3f} mm, max {e.max() * 1e3:.3f} mm over '
           f'{len(stamps)} steps (bound {FIGURE8_RMS_BOUND_M * 1e3:.1f} mm); path span {span}')
     assert span[0] > 1.9 and span[1] > 0.9, 'the reference must be the 2 m x 1 m figure-8'
+    assert len(stamps) == int(FIG8_FLIGHT_S * NS / DT_NS) + 1, 'every step 0 .. 8 s'
     assert rms < FIGURE8_RMS_BOUND_M
-    assert e.max() < 2 * FIGURE8_RMS_BOUND_M
+    assert e.max() < FIGURE8_MAX_BOUND_M
+
+
+def _recorded(mcap) -> dict:
+    """{topic: [serialized message, ...]} in file order, read with mcap's own reader (not
+    quad_record's)."""
+    from mcap.reader import make_reader
+    out: dict = {}
+    with open(mcap, 'rb') as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            out.setdefault(channel.topic, []).append(message.data)
+    return out
+
+
+def _assert_every_step(stamps, period_ns: int, end_min_ns: int, what: str) -> list:
+    """The distinct stamps are every multiple of period_ns from 0 to the last one, which is
+    >= end_min_ns; returns them sorted."""
+    s = sorted(set(stamps))
+    assert s, f'{what}: nothing recorded'
+    missing = sorted(set(range(0, s[-1] + 1, period_ns)) - set(s))
+    assert not missing and s[0] == 0, (
+        f'{what}: {len(missing)} of {s[-1] // period_ns + 1} steps missing from 0 to '
+        f'{s[-1] / NS:.3f} s (first {[m / NS for m in missing[:5]]}); first recorded '
+        f'{s[0] / NS:.3f} s')
+    assert all(t % period_ns == 0 for t in s), f'{what}: stamps off the {period_ns} ns grid'
+    assert s[-1] >= end_min_ns, f'{what}: recording ends at {s[-1] / NS:.3f} s'
+    return s
+
+
+def test_recording_is_lossless(figure8):
+    """Lockstep recording loses nothing (the simulator waits for the recorder, the start
+    gate holds the first state until every subscription is matched): every step from
+    t = 0 to the end of the recording, on every stream that has one message per step
+    (/odom_ned, /odom, /imu, /clock, /motor_speeds), every GPS fix (10 Hz), horizons
+    covering every recorded state, the latched plan once. A state the simulator re-sent
+    while waiting is in the file twice, as the same bytes; nothing else is duplicated."""
+    w, mcap, codes = figure8
+    assert codes.get('recorder') == 0, w.procs['recorder'].tail()
+    rec = _recorded(mcap)
+    by_stamp: dict = {}
+    for data in rec['/odom_ned']:
+        t = cdr_stamp_ns(data)
+        assert by_stamp.setdefault(t, data) == data, f'two different states stamped {t} ns'
+    odom = _assert_every_step(by_stamp, DT_NS, REC_END_MIN_NS, '/odom_ned')
+    resent = len(rec['/odom_ned']) - len(odom)
+    for topic in ('/odom', '/imu', '/clock'):
+        st = [cdr_stamp_ns(d) for d in rec[topic]]
+        _assert_every_step(st, DT_NS, REC_END_MIN_NS, topic)
+        assert len(st) == len(set(st)), f'{topic}: duplicated steps'
+    cmd = [cdr_stamp_ns(d) for d in rec['/motor_speeds']]
+    _assert_every_step(cmd, DT_NS, REC_END_MIN_NS, '/motor_speeds')
+    assert set(cmd) <= set(odom), 'a command answering no recorded state'
+    assert len(cmd) - len(set(cmd)) <= resent, 'more repeated commands than re-sent states'
+    _assert_every_step([cdr_stamp_ns(d) for d in rec['/gps']], GPS_NS,
+                       REC_END_MIN_NS - GPS_NS, '/gps')
+    from rclpy.serialization import deserialize_message
+    from trajectory_msgs.msg import MultiDOFJointTrajectory
+    ref = reference_positions([deserialize_message(d, MultiDOFJointTrajectory)
+                               for d in rec['/setpoint']])
+    assert not [t for t in odom if t not in ref], 'recorded states without a recorded setpoint'
+    assert [cdr_stamp_ns(d) for d in rec['/planned_path']] == [0]
+    print(f'\nrecorded {len(odom)} steps 0 .. {odom[-1] / NS:.3f} s ({resent} re-sent), '
+          f'{len(cmd)} commands, {len(rec["/gps"])} GPS fixes, {len(rec["/setpoint"])} '
+          f'horizons')
 
 
 def test_recording_analyses_to_the_live_errors(figure8):
     """analyze (quad_record.analyze) of the recording gives the errors this test computes
-    itself from the recorded messages, and those are the messages measured live: every
-    recorded state and setpoint point the probe also received is identical to it."""
+    itself from the recorded messages, and those are the messages measured live: the
+    recording and the probe have the same states and setpoint points, every step from 0
+    to the end of the shorter of the two."""
     w, mcap, _ = figure8
     from nav_msgs.msg import Odometry
     from rclpy.serialization import deserialize_message
@@ -445,12 +534,15 @@ def test_recording_analyses_to_the_live_errors(figure8):
         else:
             sp_msgs.append(deserialize_message(mm.data, MultiDOFJointTrajectory))
     rec_odom, rec_ref = odom_positions(odom_msgs), reference_positions(sp_msgs)
-    assert len(rec_odom) >= int(FIG8_FLIGHT_S * NS / DT_NS) * 0.5
     live_odom, live_ref = _fig8_live(w)
-    common = set(rec_odom) & set(live_odom)
-    assert len(common) >= 0.5 * len(rec_odom)
-    assert all(np.array_equal(rec_odom[t], live_odom[t]) for t in common)
-    assert all(np.array_equal(rec_ref[t], live_ref[t]) for t in set(rec_ref) & set(live_ref))
+    end = min(max(rec_odom), max(live_odom))
+    assert end >= REC_END_MIN_NS
+    both = set(range(0, end + 1, DT_NS))
+    assert both <= set(rec_odom) and both <= set(live_odom)
+    assert all(np.array_equal(rec_odom[t], live_odom[t]) for t in both)
+    common_ref = set(rec_ref) & set(live_ref)
+    assert both <= common_ref
+    assert all(np.array_equal(rec_ref[t], live_ref[t]) for t in common_ref)
     # every recorded message counts (a state re-sent while waiting is there twice, and
     # the analysis counts it twice too)
     stamps = [stamp_ns(m.header.stamp) for m in odom_msgs]
@@ -462,6 +554,7 @@ def test_recording_analyses_to_the_live_errors(figure8):
     assert pe.rms_norm == pytest.approx(float(np.sqrt(np.mean(e ** 2))), rel=1e-9, abs=1e-15)
     assert pe.max_norm == pytest.approx(float(e.max()), rel=1e-9, abs=1e-15)
     assert pe.rms_norm < FIGURE8_RMS_BOUND_M
+    assert pe.max_norm < FIGURE8_MAX_BOUND_M
 
 
 @pytest.fixture(scope='module')
@@ -495,8 +588,12 @@ def test_two_lockstep_runs_give_byte_identical_odometry(figure8, figure8_again):
     assert set(codes.values()) == {0}
     a, b = _odom_payloads(figure8[1]), _odom_payloads(mcap_b)
     common = sorted(set(a) & set(b))
-    # both runs start through the simulator's start gate: recorded from t = 0
-    assert len(common) >= 1000 and common[0] == 0, (len(common), common[:3])
+    # both runs start through the simulator's start gate and record losslessly: every
+    # step from t = 0 to the end of the shorter recording (the second run was stopped at
+    # 3 s of sim time, its recorder at most RECORDER_LEAD_STEPS (+10) behind)
+    end = min(max(a), max(b))
+    assert common == list(range(0, end + 1, DT_NS)), (len(common), common[:3], end)
+    assert end >= 3 * NS - (RECORDER_LEAD_STEPS + 10) * DT_NS
     diff = [t for t in common if a[t] != b[t]]
     assert not diff, f'{len(diff)} of {len(common)} odom_ned payloads differ, first at {diff[0]} ns'
     # and the vehicle really moved in that window (identical hovering proves less)
@@ -521,15 +618,18 @@ def hover(tmp_path_factory):
         w.close()
 
 
-def test_hover_holds_within_1mm(hover):
+def test_hover_holds_within_1nm(hover):
+    """Started at rest on the hover point with the rotors at hover speed: an equilibrium.
+    Measured: 0 m (exactly) over the first 2 s; the bound, 1 nm, only allows round-off
+    (was 1 mm)."""
     w = hover
     w.wait_sim_time(2.0)
     odom = odom_positions(w.probe.msgs['odom_ned'])
     ts = [t for t in sorted(odom) if t <= 2 * NS]
     assert len(ts) >= 500
     err = max(np.linalg.norm(odom[t] - np.array([0.0, 0.0, -1.0])) for t in ts)
-    print(f'\nhover: max position error {err * 1e3:.6f} mm over 2 s')
-    assert err < 1e-3
+    print(f'\nhover: max position error {err:.3g} m over 2 s')
+    assert err < 1e-9
 
 
 def test_goal_pose_is_reached(hover):
@@ -549,6 +649,7 @@ def test_goal_pose_is_reached(hover):
                 and np.linalg.norm([v.x, v.y, v.z]) < 0.02)
     w.probe.wait_until(reached, WAIT_S, 'the goal', list(w.procs.values()))
     t_reached = w.probe.latest_odom_ns()
+    print(f'\ngoal reached {(t_reached - t_sent) / NS:.3f} s (sim) after it was sent')
     assert (t_reached - t_sent) / NS < 10.0
     assert any(r.name == 'planner' and 'new goal' in r.msg for r in w.probe.msgs['rosout'])
 
@@ -571,6 +672,8 @@ def test_killed_controller_triggers_failsafe_and_restart_recovers(hover):
     odom = w.probe.msgs['odom_ned']
     z_fs = odom[-1].pose.pose.position.z
     z_kill = p_before[t_kill][2]
+    print(f'\nfailsafe: sank {(z_fs - z_kill) * 1e3:.3f} mm in '
+          f'{(w.probe.latest_odom_ns() - t_kill) / NS:.3f} s (sim)')
     assert z_fs > z_kill + 1e-4, 'motors off in failsafe: the vehicle must sink'
     n_rosout = len(w.probe.raw['rosout'])
     w.start('controller', node_argv('controller_node', 'hover'))
