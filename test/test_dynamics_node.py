@@ -2,17 +2,35 @@
 driven by this test process acting as the controller; plus the ROS-side helpers
 of quad_ros.common and quad_ros.qos.
 
-Every ROS participant runs with the ``ros_env`` domain and localhost discovery;
-waits are conditions with timeouts (spin_once / polling the log), never sleeps
-that a result depends on.
+Every ROS participant runs with the ``ros_env`` domain and localhost discovery. Waits
+are conditions with generous wall-time limits (spin_once / polling the log), never
+fixed windows. Where a test asserts that something does NOT happen, it waits for a
+positive marker that the moment it would have shown has passed:
+
+* a later message of the same writer (DDS delivers a reliable writer's samples to a
+  reader in order): the simulator re-sends a held state every RESEND_PERIOD_S, and
+  re-sends it when it resumes (unpause, a raised max_sim_time_s);
+* the simulator's own log, which is written in order and stamped with its wall clock;
+* publication info (``Tap``): a writer's sequence number counts every publication, also
+  those before the reader matched, and the source timestamp orders a publication
+  against a moment of the test or a line of the log (one system clock);
+* ``Graph.handled``: a parameter get answered after the messages the test sent before
+  it (the simulator's executor takes its events in the order they arrive).
+
+Behaviour defined in wall time (failsafe and start-up timeouts, the watchdog) is tested
+against the configured timeout: lower bounds tight (it cannot fire early), upper bounds
+generous. Performance in wall time (CPU of a waiting simulator, the real-time factor)
+is measured by bench/bench_sim_node.py, not here.
 """
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -21,12 +39,14 @@ import pytest
 import rclpy
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from scipy.spatial.transform import Rotation
 
 from nav_msgs.msg import Odometry
+from rcl_interfaces.srv import GetParameters
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState, NavSatFix
 from std_srvs.srv import Trigger
@@ -37,6 +57,7 @@ from quad_core.vehicle import load_vehicle
 from quad_ros import conversions as conv
 from quad_ros.common import ParamSpec, RejectionCounter, StartupError, declare_parameters
 from quad_ros.qos import CLOCK_SUB_QOS, COMMAND_QOS, STATE_QOS
+from quad_sim.node import RESEND_PERIOD_S, WATCHDOG_PERIOD_S
 
 NodeNameNonExistentError = _rclpy_impl.NodeNameNonExistentError
 BIN = Path(sys.executable).parent
@@ -44,6 +65,8 @@ SIM = str(BIN / 'dynamics_node')
 CF = load_vehicle('crazyflie')
 HOVER = CF.hover_rotor_speed_radps
 PERIOD_NS = 2_000_000          # default control period (500 Hz)
+NS = 1_000_000_000
+WAIT_S = 60.0                  # wall-time limit of one wait (a loaded 2-core CI machine)
 M_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 M_FLU_FRD = np.diag([1.0, -1.0, -1.0])
 
@@ -51,6 +74,8 @@ M_FLU_FRD = np.diag([1.0, -1.0, -1.0])
 # ---------------------------------------------------------------------------
 # harness
 # ---------------------------------------------------------------------------
+
+_LOG_LINE = re.compile(r'^\[[A-Z]+\] \[(\d+)\.(\d{9})\] \[[^\]]*\]: (.*)$')
 
 
 class SimProc:
@@ -68,10 +93,25 @@ class SimProc:
     def has(self, text) -> bool:
         return text in self.log()
 
-    def cpu_s(self) -> float:
-        """User + system CPU time of the process [s] (all its threads)."""
-        f = Path(f'/proc/{self.p.pid}/stat').read_text().rsplit(')', 1)[1].split()
-        return (int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK')
+    def said_at(self, text, nth=1):
+        """Wall time [ns, system clock] of the node's nth log line containing text (the
+        stamp rcutils logging puts on it), or None."""
+        k = 0
+        for line in self.log().splitlines():
+            m = _LOG_LINE.match(line)
+            if m and text in m.group(3):
+                k += 1
+                if k == nth:
+                    return int(m.group(1)) * NS + int(m.group(2))
+        return None
+
+    def log_before(self, text) -> str:
+        """The log up to the first line containing text (the log is written in order: what
+        is not in it happened after that line, if at all)."""
+        log = self.log()
+        i = log.find(text)
+        assert i >= 0, f'{text!r} not in the log:\n{log[-2000:]}'
+        return log[:i]
 
     def stop(self, timeout=10.0) -> int:
         if self.p.poll() is None:
@@ -85,18 +125,69 @@ class SimProc:
         return self.p.returncode
 
 
+class Tap:
+    """Every message of some topics with its publication info, as (stamp [ns], the
+    writer's sequence number, source timestamp [ns, the publisher's system clock]) in
+    ``rx[topic]``. Its own context, spun by a SingleThreadedExecutor in a thread: this
+    rclpy's EventsExecutor (Graph) cannot hand a subscription its MessageInfo."""
+
+    def __init__(self, domain_id, topics):
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('tap', context=self.ctx, enable_rosout=False,
+                                      start_parameter_services=False)
+        self.rx, self.subs = {}, {}
+        for topic, cls, qos in topics:
+            self.rx[topic] = []
+            stamp = ((lambda m: conv.time_to_ns(m.clock)) if cls is Clock
+                     else conv.odometry_stamp_ns)
+            self.subs[topic] = self.node.create_subscription(
+                cls, topic, lambda m, info, rx=self.rx[topic], stamp=stamp: rx.append(
+                    (stamp(m), info['publication_sequence_number'], info['source_timestamp'])),
+                qos)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        try:
+            while not self._stop.is_set():
+                self.ex.spin_once(timeout_sec=0.1)
+        except Exception:  # noqa: BLE001 - the context shut down under us
+            pass
+
+    def matched(self) -> bool:
+        return all(s.get_publisher_count() > 0 for s in self.subs.values())
+
+    def after(self, topic, t_ns):
+        """The receptions of topic published after wall time t_ns [ns]."""
+        return [r for r in self.rx[topic] if r[2] > t_ns]
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(5)
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+
+
 class Graph:
     """This test process's ROS side: its own context in the test's domain."""
 
     def __init__(self, env, namespace=''):
+        self.domain_id = int(env['ROS_DOMAIN_ID'])
         self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=int(env['ROS_DOMAIN_ID']),
+        rclpy.init(context=self.ctx, domain_id=self.domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node('tester', namespace=namespace or None, context=self.ctx)
         self.ex = EventsExecutor(context=self.ctx)
         self.ex.add_node(self.node)
+        self._taps = []
 
-    def spin_until(self, cond, timeout=10.0) -> bool:
+    def spin_until(self, cond, timeout=WAIT_S) -> bool:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             if cond():
@@ -104,11 +195,41 @@ class Graph:
             self.ex.spin_once(0.02)
         return cond()
 
-    def spin_for(self, seconds):
-        """Keep processing callbacks for a while (used to check that nothing arrives)."""
-        self.spin_until(lambda: False, seconds)
+    def spin_until_wall(self, t_ns):
+        """Process callbacks until the wall clock reaches t_ns [ns, system clock]: for
+        behaviour defined in wall time, the moment a configured timeout would fire."""
+        while time.time_ns() < t_ns:
+            self.ex.spin_once(max(0.0, min(0.05, (t_ns - time.time_ns()) / NS)))
+
+    def tap(self, *topics):
+        """A Tap on this domain (closed with the graph), its subscriptions matched."""
+        t = Tap(self.domain_id, topics)
+        self._taps.append(t)
+        assert self.spin_until(t.matched), 'tap not matched'
+        return t
+
+    def handled(self, node='/dynamics_node') -> int:
+        """Positive marker that the simulator has handled what this process sent it before:
+        a parameter get of the node, answered. Its EventsExecutor takes its events in the
+        order they arrive, and on this host one participant's samples to another go
+        through one shared-memory queue, in the order they were sent (a sample lost and
+        re-sent could come later: that could hide a failure of a check built on this,
+        never cause one). Returns the wall time [ns] of the answer: the simulator
+        handled them before it.
+        (Publisher.wait_for_all_acked would prove the arrival, but waits for the writer's
+        next heartbeat: 3 s.)"""
+        cli = self.node.create_client(GetParameters, f'{node}/get_parameters')
+        try:
+            assert cli.wait_for_service(WAIT_S)
+            f = cli.call_async(GetParameters.Request(names=['mode']))
+            assert self.spin_until(f.done), 'no answer to a parameter get'
+            return time.time_ns()
+        finally:
+            self.node.destroy_client(cli)
 
     def close(self):
+        for t in self._taps:
+            t.close()
         self.ex.remove_node(self.node)
         self.node.destroy_node()
         rclpy.shutdown(context=self.ctx)
@@ -126,17 +247,22 @@ class Recorder:
 class Answerer:
     """The controller role: answers each new odom_ned stamp with constant speeds."""
 
+    period_ns = PERIOD_NS      # the control period of the simulator it answers
+
     def __init__(self, g, speed=HOVER):
         self.g = g
         self.speed = speed
         self.answer = True
         self.states = []           # (stamp, Odometry) of each new stamp
+        self.rx = []               # the stamp of every message received (re-sends too)
         self.answered = set()
+        self.sent_at = {}          # stamp -> wall time [ns] its answer was sent
         self.pub = g.node.create_publisher(JointState, 'motor_speeds', COMMAND_QOS)
         self.sub = g.node.create_subscription(Odometry, 'odom_ned', self._cb, STATE_QOS)
 
     def _cb(self, m):
         t = conv.odometry_stamp_ns(m)
+        self.rx.append(t)
         if not self.states or t != self.states[-1][0]:
             self.states.append((t, m))
         if self.answer and t not in self.answered:
@@ -145,6 +271,7 @@ class Answerer:
     def send(self, t, speeds=None):
         self.answered.add(t)
         w = np.full(4, self.speed) if speeds is None else np.asarray(speeds, float)
+        self.sent_at[t] = time.time_ns()
         self.pub.publish(conv.motor_command_to_joint_state(MotorCommand(w), t))
 
     def send_raw(self, t, names, velocity):
@@ -155,6 +282,17 @@ class Answerer:
     @property
     def last(self):
         return self.states[-1][0] if self.states else None
+
+    def drained(self):
+        """The state answering the last answer sent is in: in lockstep nothing else is
+        on its way (the condition to wait for after ``answer = False``)."""
+        return bool(self.answered) and self.last == max(self.answered) + self.period_ns
+
+    def resent(self, t):
+        """The state t came a second time: the simulator re-sent it (every RESEND_PERIOD_S
+        while it waits for an answer, only ever its latest state), so it held t without
+        stepping; and whatever it published before on this writer has arrived."""
+        return self.rx.count(t) >= 2
 
 
 @pytest.fixture
@@ -183,7 +321,7 @@ def ros(ros_env, tmp_path):
 # ---------------------------------------------------------------------------
 
 
-def test_lockstep_topics_frames_rejections_and_rate(ros):
+def test_lockstep_topics_frames_rejections_and_stamps(ros):
     sim, g = ros('-p', 'initial_z_ned_m:=-1.0', '-p', 'failsafe_timeout_s:=5.0')
     rec = {name: Recorder(g, name, t) for name, t in
            (('odom', Odometry), ('imu', Imu), ('gps', NavSatFix))}
@@ -203,10 +341,10 @@ def test_lockstep_topics_frames_rejections_and_rate(ros):
             return False
         have = {n: t[0] for n, t in pubs}
         return all(have.get(k) == v for k, v in want.items())
-    assert g.spin_until(topics_ok, 15), g.node.get_topic_names_and_types()
-    assert g.spin_until(lambda: g.node.count_subscribers('/motor_speeds') == 1, 10)
+    assert g.spin_until(topics_ok), g.node.get_topic_names_and_types()
+    assert g.spin_until(lambda: g.node.count_subscribers('/motor_speeds') == 1)
     # The state at t=0 arrives (re-sent once our publisher / subscriber is seen).
-    assert g.spin_until(lambda: ans.last == 0, 10), sim.log()
+    assert g.spin_until(lambda: ans.last == 0), sim.log()
 
     # Bad commands for the current stamp: rejected, counted, the sim does not move.
     ok = conv.ROTOR_NAMES
@@ -217,41 +355,45 @@ def test_lockstep_topics_frames_rejections_and_rate(ros):
     ans.send_raw(0, ['a', 'b', 'c', 'd'], [HOVER] * 4)
     ans.send_raw(10 * PERIOD_NS, ok, [HOVER] * 4)  # a stamp from the future
     for kind in ('non_finite', 'negative_speed', 'size', 'names', 'future_stamp'):
-        assert g.spin_until(lambda: sim.has(f'rejected motor_speeds ({kind})'), 5), sim.log()
-    g.spin_for(0.1)
+        assert g.spin_until(lambda: sim.has(f'rejected motor_speeds ({kind})')), sim.log()
+    # Marker: a subscriber made now gets only what is published from now on, i.e. after
+    # the simulator handled those commands (logged); it waits at t=0 and re-sends it
+    # (to the new subscriber, and every RESEND_PERIOD_S). Had a rejected command stepped
+    # it, this would be a later state.
+    fresh = Recorder(g, 'odom_ned', Odometry)
+    assert g.spin_until(lambda: fresh.msgs), sim.log()
+    assert fresh.stamps()[0] == 0, 'a rejected command advanced the sim'
     assert [t for t, _ in ans.states] == [0], 'a rejected command advanced the sim'
 
     # Lockstep: answer with the hover speed, N cycles.
     ans.answer = True
     ans.send(0)
     n = 600
-    t_start = time.perf_counter()
-    assert g.spin_until(lambda: len(ans.states) >= n + 1, 60), sim.log()
-    rate = (len(ans.states) - 1) / (time.perf_counter() - t_start)
-    print(f'\nlockstep: {rate:.0f} control cycles/s against the test-process controller '
-          f'({rate * PERIOD_NS * 1e-9:.2f}x real time)')
+    assert g.spin_until(lambda: len(ans.states) >= n + 1), sim.log()
     stamps = [t for t, _ in ans.states]
     assert np.all(np.diff(stamps) == PERIOD_NS), 'stamps must advance by exactly one period'
     assert stamps[0] == 0
 
-    # Nothing is published ahead of the answer.
+    # Nothing is published ahead of the answer: the state answering our last answer
+    # arrives, then (marker) the simulator re-sends that state, having waited
+    # RESEND_PERIOD_S for an answer without stepping.
     ans.answer = False
-    g.spin_for(0.3)               # drain in-flight messages
+    assert g.spin_until(ans.drained), sim.log()
     t_last = ans.last
-    g.spin_for(0.15)
+    assert g.spin_until(lambda: ans.resent(t_last)), sim.log()
     assert ans.last == t_last
     assert all(t <= t_last for r in rec.values() for t in r.stamps())
     assert all(conv.time_to_ns(c.clock) <= t_last for c in clock.msgs)
     ans.answer = True
     ans.send(t_last)
-    assert g.spin_until(lambda: ans.last == t_last + PERIOD_NS, 5)
+    assert g.spin_until(lambda: ans.last == t_last + PERIOD_NS)
     # (/clock is best-effort depth 1 here, like rclpy's TimeSource: only the newest
     # time is sure to arrive.)
     assert g.spin_until(lambda: any(conv.time_to_ns(c.clock) >= t_last + PERIOD_NS
-                                    for c in clock.msgs), 5)
+                                    for c in clock.msgs))
     ans.answer = False
     assert g.spin_until(lambda: t_last + PERIOD_NS in rec['odom'].stamps()
-                        and t_last + PERIOD_NS in rec['imu'].stamps(), 5)
+                        and t_last + PERIOD_NS in rec['imu'].stamps())
 
     # Frames, hover physics, ENU consistency (scipy), IMU, GPS.
     m = dict(ans.states)[t_last + PERIOD_NS]
@@ -304,7 +446,7 @@ def _lockstep_run(ros, name, n):
                  '-p', 'noise_seed:=3', name=name)
     imu = Recorder(g, 'imu', Imu)
     ans = AltitudeHold(g)
-    assert g.spin_until(lambda: len(ans.states) >= n and len(imu.msgs) >= n, 30), sim.log()
+    assert g.spin_until(lambda: len(ans.states) >= n and len(imu.msgs) >= n), sim.log()
     rows = [(t, conv.odometry_ned_to_state(m)) for t, m in ans.states[:n]]
     gyro = [(conv.odometry_stamp_ns(m), m.angular_velocity.x) for m in imu.msgs[:n]]
     g.close()
@@ -333,30 +475,48 @@ def test_lockstep_is_deterministic(ros):
 # ---------------------------------------------------------------------------
 
 
-def test_standalone_waits_without_cpu_and_says_so_once(ros):
-    sim, g = ros()
-    odom = Recorder(g, 'odom_ned', Odometry)
-    assert g.spin_until(lambda: sim.has('waiting for a /motor_speeds publisher'), 15), sim.log()
-    assert g.spin_until(lambda: g.node.count_publishers('/odom_ned') == 1, 10)
-    c0, w0 = sim.cpu_s(), time.monotonic()
-    g.spin_for(2.0)
-    cpu = sim.cpu_s() - c0
-    wall = time.monotonic() - w0
-    print(f'\nstandalone wait: {cpu:.3f} s CPU over {wall:.2f} s')
-    assert cpu < 0.1 * wall, f'waiting sim used {cpu:.3f} s CPU in {wall:.2f} s'
-    assert all(t == 0 for t in odom.stamps()), 'the sim advanced without a commander'
-    assert sim.log().count('waiting for a /motor_speeds publisher') == 1
+def test_standalone_waits_for_a_commander_publishing_nothing_and_says_so_once(ros):
+    """Nobody commanding: the simulator holds the state at t=0, publishes nothing more (no
+    re-send, no failsafe: that needs a commander) and says so once. The wait outlasts
+    startup_timeout_s, after which a failsafe would fire, as the simulator's own log
+    stamps show; then a commander appears and the state re-sent to it is the second
+    publication of odom_ned ever. (Its CPU while waiting: bench/bench_sim_node.py.)"""
+    timeout = 0.3
+    sim, g = ros('-p', f'startup_timeout_s:={timeout}', '-p', f'failsafe_timeout_s:={timeout}')
+    tap = g.tap(('/odom_ned', Odometry, STATE_QOS))
+    assert g.spin_until(lambda: sim.has('waiting for a /motor_speeds publisher')), sim.log()
+    t_wait = sim.said_at('waiting for a /motor_speeds publisher')
+    g.spin_until_wall(t_wait + round((timeout + 2 * WATCHDOG_PERIOD_S) * NS))
+    t_cmd = time.time_ns()
+    ans = Answerer(g)
+    ans.answer = False
+    assert g.spin_until(lambda: sim.has('publisher found: lockstep running')), sim.log()
+    assert g.spin_until(lambda: tap.after('/odom_ned', t_cmd)), sim.log()
+    # the quiet period, on the simulator's clock
+    assert sim.said_at('publisher found: lockstep running') - t_wait >= timeout * NS
+    first = tap.after('/odom_ned', t_cmd)[0]
+    # sequence number 1: the state at t=0 at start-up (published before the tap matched)
+    assert first[:2] == (0, 2), f'published while waiting for a commander: {first}'
+    before = sim.log_before('publisher found: lockstep running')
+    assert before.count('waiting for a /motor_speeds publisher') == 1
+    assert 'failsafe' not in before
 
 
 def test_failsafe_when_answers_stop_then_resync_then_publisher_gone(ros):
-    sim, g = ros('-p', 'initial_z_ned_m:=-5.0', '-p', 'failsafe_timeout_s:=0.6')
+    timeout = 1.0
+    sim, g = ros('-p', 'initial_z_ned_m:=-5.0', '-p', f'failsafe_timeout_s:={timeout}')
     ans = Answerer(g)
-    assert g.spin_until(lambda: len(ans.states) >= 50, 20), sim.log()
+    assert g.spin_until(lambda: len(ans.states) >= 50), sim.log()
     # The controller stops answering (its publisher stays).
     ans.answer = False
-    assert g.spin_until(lambda: sim.has('failsafe (zero): no /motor_speeds answer'), 5), sim.log()
+    assert g.spin_until(lambda: sim.has('failsafe (zero): no /motor_speeds answer')), sim.log()
     t_stop = max(ans.answered)
-    assert g.spin_until(lambda: ans.last >= t_stop + 150 * PERIOD_NS, 10), 'no failsafe stepping'
+    # Defined in wall time: the timeout runs from the publication of the unanswered state,
+    # which follows our last answer, so the failsafe cannot come sooner than this after
+    # it (tight); how much later depends on the load (generous).
+    waited = (sim.said_at('failsafe (zero)') - ans.sent_at[t_stop]) / NS
+    assert timeout - 0.001 <= waited < timeout + 30.0, waited
+    assert g.spin_until(lambda: ans.last >= t_stop + 150 * PERIOD_NS), 'no failsafe stepping'
     stamps = [t for t, _ in ans.states]
     assert np.all(np.diff(stamps) == PERIOD_NS)
     # Motors off: the vehicle falls (NED down speed grows).
@@ -364,23 +524,24 @@ def test_failsafe_when_answers_stop_then_resync_then_publisher_gone(ros):
     assert v_down[-1] > 0.5 and v_down[-1] > v_down[len(v_down) // 2] > 0.0
     # Answers come back: lockstep resumes (logged), nothing runs ahead of the answers.
     ans.answer = True
-    ans.send(ans.last)
-    assert g.spin_until(lambda: sim.has('lockstep resumed'), 5), sim.log()
-    g.spin_for(0.2)
+    t_back = ans.last
+    ans.send(t_back)
+    assert g.spin_until(lambda: sim.has('lockstep resumed')), sim.log()
+    assert g.spin_until(lambda: ans.last >= t_back + 20 * PERIOD_NS), sim.log()
     ans.answer = False
-    g.spin_for(0.1)             # drain in-flight states (well below the 0.6 s timeout)
+    assert g.spin_until(ans.drained), sim.log()
     t_hold = ans.last
-    g.spin_for(0.15)
+    assert g.spin_until(lambda: ans.resent(t_hold)), sim.log()     # held RESEND_PERIOD_S
     assert ans.last == t_hold, 'the sim ran ahead of the answers after resynchronising'
     assert sim.log().count('failsafe (zero)') == 1
-    # The command publisher disappears: failsafe at once (before the 0.6 s timeout
-    # would matter; the reason names the publisher).
+    # The command publisher disappears: failsafe at once (before the timeout would
+    # matter; the reason names the publisher).
     ans.answer = True
     ans.send(t_hold)
-    assert g.spin_until(lambda: ans.last > t_hold, 5)
+    assert g.spin_until(lambda: ans.last > t_hold)
     ans.answer = False
     g.node.destroy_publisher(ans.pub)
-    assert g.spin_until(lambda: sim.has('the /motor_speeds publisher disappeared'), 5), sim.log()
+    assert g.spin_until(lambda: sim.has('the /motor_speeds publisher disappeared')), sim.log()
 
 
 # ---------------------------------------------------------------------------
@@ -400,7 +561,8 @@ def test_params_file_namespace_and_reset(ros, tmp_path):
         '''))
     sim, g = ros('-r', '__ns:=/uav7', '--params-file', str(pf), namespace='/uav7')
     ans = Answerer(g, speed=1.1 * HOVER)           # climbs
-    assert g.spin_until(lambda: len(ans.states) >= 100, 20), sim.log()
+    ans.period_ns = 4_000_000                      # 250 Hz
+    assert g.spin_until(lambda: len(ans.states) >= 100), sim.log()
     t0, m0 = ans.states[0]
     assert (m0.header.frame_id, m0.child_frame_id) == ('uav7/map_ned', 'uav7/base_link_frd')
     s0 = conv.odometry_ned_to_state(m0)
@@ -413,33 +575,33 @@ def test_params_file_namespace_and_reset(ros, tmp_path):
     assert conv.odometry_ned_to_state(ans.states[-1][1]).p_ned_m[2] < -2.0     # climbed
 
     cli = g.node.create_client(Trigger, 'reset')
-    assert cli.wait_for_service(10)
+    assert cli.wait_for_service(WAIT_S)
     ans.answer = False
-    g.spin_for(0.3)
+    assert g.spin_until(ans.drained), sim.log()      # the last state: nothing in flight
     t_before = ans.last
     fut = cli.call_async(Trigger.Request())
-    assert g.spin_until(fut.done, 10)
+    assert g.spin_until(fut.done)
     assert fut.result().success, fut.result().message
-    assert g.spin_until(lambda: ans.last == t_before + 4_000_000, 5)           # time monotonic
+    assert g.spin_until(lambda: ans.last == t_before + 4_000_000)           # time monotonic
     s = conv.odometry_ned_to_state(ans.states[-1][1])
     np.testing.assert_array_equal(s.p_ned_m, [0.0, 0.0, -2.0])
     np.testing.assert_array_equal(s.v_frd_mps, np.zeros(3))
     ans.answer = True
     ans.send(ans.last)
-    assert g.spin_until(lambda: ans.last >= t_before + 10 * 4_000_000, 5)
+    assert g.spin_until(lambda: ans.last >= t_before + 10 * 4_000_000)
 
 
 def test_runtime_parameter_changes(ros):
     sim, g = ros()
-    assert g.spin_until(lambda: sim.has('waiting for a'), 15)
+    assert g.spin_until(lambda: sim.has('waiting for a'))
     from rcl_interfaces.srv import SetParameters
     cli = g.node.create_client(SetParameters, '/dynamics_node/set_parameters')
-    assert cli.wait_for_service(10)
+    assert cli.wait_for_service(WAIT_S)
 
     def set_(name, value):
         f = cli.call_async(SetParameters.Request(
             parameters=[Parameter(name, value=value).to_parameter_msg()]))
-        assert g.spin_until(f.done, 10)
+        assert g.spin_until(f.done)
         return f.result().results[0]
 
     assert set_('wind_ned_mps', [1.0, 0.0, 0.0]).successful
@@ -455,38 +617,52 @@ def test_runtime_parameter_changes(ros):
 
 
 def test_realtime_mode_waits_for_the_first_command_then_steps_on_wall_clock(ros):
-    sim, g = ros('-p', 'mode:=realtime', '-p', 'real_time_factor:=2.0', '-p',
-                 'initial_z_ned_m:=-1.0')
+    """realtime: the state at t=0 (re-sent), no stepping and no failsafe before the first
+    command however long that takes (here longer than failsafe_timeout_s, on the
+    simulator's own clock); from the first command on it steps on the wall clock:
+    gap-free stamps, never faster than real_time_factor x the wall time since that
+    command (a bound that holds under any load: its timer fires at most once per
+    period boundary), and the failsafe once that command is older than
+    failsafe_timeout_s. How closely it keeps up with the factor depends on the machine:
+    bench/bench_sim_node.py."""
+    rtf, timeout = 2.0, 0.5
+    sim, g = ros('-p', 'mode:=realtime', '-p', f'real_time_factor:={rtf}', '-p',
+                 'initial_z_ned_m:=-1.0', '-p', f'failsafe_timeout_s:={timeout}')
+    tap = g.tap(('/odom_ned', Odometry, STATE_QOS), ('/clock', Clock, STATE_QOS))
     odom = Recorder(g, 'odom_ned', Odometry)
-    # /clock with a depth-1 reader: always the newest time, no queue to lag behind.
-    clock = Recorder(g, '/clock', Clock, CLOCK_SUB_QOS)
     ans = Answerer(g)
     ans.answer = False
-
-    def now_ns():
-        return conv.time_to_ns(clock.msgs[-1].clock)
     # No command yet: the state at t=0 (re-sent to late subscribers), no stepping.
-    assert g.spin_until(lambda: sim.has('waiting for the first motor_speeds command'), 15), \
-        sim.log()
-    assert g.spin_until(lambda: odom.msgs, 10), sim.log()
-    g.spin_for(0.6)                         # > failsafe_timeout_s (0.5 s): still waiting
-    assert set(odom.stamps()) == {0}, 'realtime stepped before the first command'
-    assert all(conv.time_to_ns(c.clock) == 0 for c in clock.msgs)
-    assert 'failsafe' not in sim.log()
-    # One command: stepping starts, at 2x real time.
+    waiting = 'waiting for the first motor_speeds command'
+    assert g.spin_until(lambda: sim.has(waiting)), sim.log()
+    assert g.spin_until(lambda: odom.msgs), sim.log()
+    t_wait = sim.said_at(waiting)
+    g.spin_until_wall(t_wait + round((timeout + 2 * WATCHDOG_PERIOD_S) * NS))
+    # One command: stepping starts.
     ans.send(0)
-    assert g.spin_until(lambda: sim.has('first command at t=0.000 s'), 5), sim.log()
-    assert g.spin_until(lambda: len(set(odom.stamps())) >= 5 and clock.msgs, 5), sim.log()
-    t0, w0 = now_ns(), time.monotonic()
-    g.spin_for(1.0)
-    sim_dt = (now_ns() - t0) * 1e-9
-    wall = time.monotonic() - w0
-    s = sorted(set(odom.stamps()))
-    assert np.all(np.diff(s) == PERIOD_NS)
-    # Never faster than asked (2x); not absurdly slower on a loaded machine.
-    assert 0.3 * 2.0 * wall < sim_dt < 2.0 * wall * 1.05 + 0.02, (sim_dt, wall)
+    first = 'first command at t=0.000 s'
+    assert g.spin_until(lambda: sim.has(first)), sim.log()
+    t_first = sim.said_at(first)
+    assert t_first - t_wait >= timeout * NS          # the quiet period, on its own clock
+    assert 'failsafe' not in sim.log_before(first)
     # That one command is older than failsafe_timeout_s by now: failsafe, stepping on.
-    assert g.spin_until(lambda: sim.has('failsafe (zero): no command for 0.5 s'), 5), sim.log()
+    fs = 'failsafe (zero): no command for 0.5 s'
+    assert g.spin_until(lambda: sim.has(fs)), sim.log()
+    waited = (sim.said_at(fs) - ans.sent_at[0]) / NS  # from the command, in wall time
+    assert timeout - 0.001 <= waited < timeout + 30.0, waited
+    t_fs = sim.said_at(fs)
+    assert g.spin_until(lambda: tap.after('/clock', t_fs + 100_000_000)), sim.log()
+    for topic in ('/odom_ned', '/clock'):
+        rx = list(tap.rx[topic])
+        k = next(i for i, r in enumerate(rx) if r[0] > 0)
+        # everything before the first step (in order: all of it is in) is the state t=0,
+        # and the first step came after the first command
+        assert all(r[0] == 0 for r in rx[:k]), (topic, rx[:k])
+        assert rx[k][2] > t_first, f'{topic}: stepped before the first command'
+        stamps = [r[0] for r in rx[k:]]
+        assert stamps[0] == PERIOD_NS and np.all(np.diff(stamps) == PERIOD_NS), topic
+        late = [(t, src) for t, _, src in rx[k:] if t > rtf * (src - t_first) + PERIOD_NS]
+        assert not late, f'{topic}: faster than {rtf}x real time: {late[:3]}'
 
 
 # ---------------------------------------------------------------------------
