@@ -4,9 +4,14 @@ controller(s); plus an in-process check that vehicle 0 of a world is exactly the
 single-vehicle simulator, and the lockstep's back-pressure from recorders driven by
 hand-made progress reports (single and world).
 
-Harness (SimProc, Graph, Recorder, Answerer) from test_dynamics_node. Waits are conditions
-with timeouts; the fixed-length spins only check that nothing happens meanwhile.
-Runtime ~25 s (about 8 s of CPU; up to ~55 s of wall time on a heavily loaded 2-core machine).
+Harness (SimProc, Graph, Tap, Recorder, Answerer) from test_dynamics_node, and its rules:
+waits are conditions with generous timeouts, never fixed windows; "nothing happens" is
+shown by a positive marker (a later message of the same writer, the simulator's log
+stamps, publication info, Graph.handled); wall-time behaviour against the configured
+timeout, lower bounds tight. Where a test reads publication info from the very first
+state, the simulator starts paused and is unpaused with start_subscribers naming the
+tap (as quad-flight does), so the state waits until the simulator has matched it.
+Runtime ~35 s (up to ~70 s of wall time on a heavily loaded 2-core machine).
 """
 import math
 import random
@@ -24,7 +29,8 @@ from sensor_msgs.msg import Imu, JointState, NavSatFix
 from quad_core.types import MotorCommand
 from quad_ros import conversions as conv
 from quad_ros.qos import CLOCK_SUB_QOS, COMMAND_QOS, STATE_QOS
-from test_dynamics_node import HOVER, PERIOD_NS, Answerer, Graph, Recorder, SimProc
+from test_dynamics_node import (HOVER, NS, PERIOD_NS, RESEND_PERIOD_S, WAIT_S, WATCHDOG_PERIOD_S,
+                                Answerer, Graph, Recorder, SimProc)
 
 
 @pytest.fixture
@@ -50,10 +56,10 @@ def set_params(g, **values):
     from rcl_interfaces.srv import SetParameters
     cli = g.node.create_client(SetParameters, '/dynamics_node/set_parameters')
     try:
-        assert cli.wait_for_service(10)
+        assert cli.wait_for_service(WAIT_S)
         f = cli.call_async(SetParameters.Request(parameters=[
             Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
-        assert g.spin_until(f.done, 10)
+        assert g.spin_until(f.done)
         return f.result().results
     finally:
         g.node.destroy_client(cli)
@@ -64,24 +70,48 @@ def set_params(g, **values):
 # ---------------------------------------------------------------------------
 
 
+def before_resend(rx, t):
+    """The receptions of rx before the second one of stamp t (the re-send on resuming:
+    what a writer published earlier has all arrived by then)."""
+    i = [k for k, x in enumerate(rx) if x == t]
+    assert len(i) >= 2, (t, rx[-5:])
+    return rx[:i[1]]
+
+
 def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
+    timeout = 1.0
     sim, g = ros('-p', 'paused:=true', '-p', 'initial_z_ned_m:=-1.0',
-                 '-p', 'failsafe_timeout_s:=0.5', '-p', 'startup_timeout_s:=0.5')
+                 '-p', f'failsafe_timeout_s:={timeout}', '-p', f'startup_timeout_s:={timeout}')
     clock = Recorder(g, '/clock', Clock, STATE_QOS)
     imu = Recorder(g, 'imu', Imu)
     ans = Answerer(g)
-    assert g.spin_until(lambda: sim.has('paused: nothing published'), 15), sim.log()
+    tap = g.tap(('/odom_ned', Odometry, STATE_QOS), ('/imu', Imu, STATE_QOS),
+                ('/clock', Clock, STATE_QOS))
+    assert g.spin_until(lambda: sim.has('paused: nothing published')), sim.log()
     assert g.spin_until(lambda: ans.pub.get_subscription_count() == 1
-                        and ans.sub.get_publisher_count() == 1, 10)
-    # Paused: > startup_timeout_s and > the re-send period, and a command for t=0: nothing.
+                        and ans.sub.get_publisher_count() == 1)
+    # Paused, and a command for t=0, handled while paused (marker): ignored.
     ans.send(0)
-    g.spin_for(0.9)
+    t_quiet = g.handled()
+    # Paused for longer than startup_timeout_s and the re-send period: past the wall-clock
+    # moments a failsafe or a re-send would come (shown below on the simulator's clock).
+    g.spin_until_wall(t_quiet + round((max(timeout, RESEND_PERIOD_S) + 2 * WATCHDOG_PERIOD_S)
+                                      * NS))
     assert not ans.states and not clock.msgs and not imu.msgs, 'published while paused'
-    assert 'failsafe' not in sim.log() and 'waiting for' not in sim.log(), sim.log()
 
     ans.answered.clear()                     # that command was ignored: answer t=0 again
-    assert all(r.successful for r in set_params(g, paused=False))
-    assert g.spin_until(lambda: len(ans.states) >= 50, 15), sim.log()
+    # (unpaused as quad-flight does: the first state waits until the tap is matched)
+    assert all(r.successful for r in set_params(
+        g, start_subscribers=['/odom_ned=2', '/imu=2', '/clock=2'], paused=False))
+    assert g.spin_until(lambda: len(ans.states) >= 50), sim.log()
+    running = 'running: state at t=0.000 s published'
+    assert sim.said_at(running) - t_quiet >= timeout * NS      # paused that long
+    before = sim.log_before(running)
+    assert 'failsafe' not in before and 'waiting for' not in before, sim.log()
+    # Nothing published while paused, not even before anyone matched: the state at t=0
+    # is the first publication of each writer (sequence number 1).
+    for topic, rx in tap.rx.items():
+        assert rx and rx[0][:2] == (0, 1), (topic, 'published while paused', rx[:3])
     stamps = [t for t, _ in ans.states]
     assert stamps[0] == 0 and np.all(np.diff(stamps) == PERIOD_NS)
     # the complete state at t=0: clock and imu too (reliable /clock reader here)
@@ -89,19 +119,25 @@ def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
 
     # Paused mid-run: stops at once, no re-sends and no failsafe for > failsafe_timeout_s.
     assert all(r.successful for r in set_params(g, paused=True))
-    g.spin_for(0.2)                          # in-flight messages
-    n, t_hold = len(ans.states), ans.last
-    n_imu = len(imu.msgs)
-    g.spin_for(0.8)
-    assert len(ans.states) == n and len(imu.msgs) == n_imu, 'published while paused'
-    assert 'failsafe' not in sim.log()
+    t_paused = time.time_ns()                # the simulator paused before it answered
+    g.spin_until_wall(t_paused + round((timeout + 2 * WATCHDOG_PERIOD_S) * NS))
     # Unpaused: the same state t_k again (odom_ned only: the rest was out), then on.
-    n_odom = len(ans.states)
-    raw = Recorder(g, 'odom_ned', Odometry)
+    t_unpause = time.time_ns()
     assert all(r.successful for r in set_params(g, paused=False))
-    assert g.spin_until(lambda: raw.stamps()[:1] == [t_hold], 5), (raw.stamps()[:3], t_hold)
+    assert g.spin_until(lambda: tap.after('/odom_ned', t_unpause)), sim.log()
+    odom = list(tap.rx['/odom_ned'])
+    k = odom.index(tap.after('/odom_ned', t_unpause)[0])
+    t_hold = odom[k - 1][0]
     ans.send(t_hold)                         # a controller answers a repeated state again
-    assert g.spin_until(lambda: len(ans.states) >= n_odom + 20, 10), sim.log()
+    # (in order: whatever was published before the re-send on resuming has arrived)
+    assert not [r for r in odom[:k] if r[2] > t_paused], 'odom_ned published while paused'
+    assert odom[k][0] == t_hold, 'the state held over the pause was not re-sent'
+    assert sim.said_at('running: state at t=', 2) - t_paused >= timeout * NS
+    assert 'failsafe' not in sim.log()
+    assert g.spin_until(lambda: ans.last >= t_hold + 20 * PERIOD_NS), sim.log()
+    assert g.spin_until(lambda: tap.after('/imu', t_unpause)), sim.log()
+    assert not [r for r in tap.rx['/imu'] if t_paused < r[2] < t_unpause], \
+        'imu published while paused'
     imu_stamps = [conv.odometry_stamp_ns(m) for m in imu.msgs]
     assert len(set(imu_stamps)) == len(imu_stamps), 'a state other than odom_ned was re-sent'
     stamps = [t for t, _ in ans.states]
@@ -115,19 +151,23 @@ def test_unpause_waits_for_the_expected_subscribers(ros):
     topic, then goes out at once; an expectation never met holds it startup_timeout_s,
     then the flight starts anyway with a warning naming it."""
     sim, g = ros('-p', 'paused:=true', '-p', 'initial_z_ned_m:=-1.0',
-                 '-p', 'startup_timeout_s:=2.0')
+                 '-p', 'startup_timeout_s:=20.0')
     ans = Answerer(g)
-    assert g.spin_until(lambda: sim.has('paused: nothing published'), 15), sim.log()
-    assert g.spin_until(lambda: ans.pub.get_subscription_count() == 1, 10)
-    # a second odom_ned subscriber is expected but not there yet
-    results = set_params(g, start_subscribers=['/odom_ned=2', '/clock=1'], paused=False)
+    tap = g.tap(('/odom_ned', Odometry, STATE_QOS))
+    assert g.spin_until(lambda: sim.has('paused: nothing published')), sim.log()
+    assert g.spin_until(lambda: ans.pub.get_subscription_count() == 1)
+    # a third odom_ned subscriber (after ours and the tap's) is expected but not there yet
+    results = set_params(g, start_subscribers=['/odom_ned=3', '/clock=1'], paused=False)
     assert all(r.successful for r in results), [r.reason for r in results]
     clock = Recorder(g, '/clock', Clock, STATE_QOS)
-    g.spin_for(0.5)
-    assert not ans.states, 'published before the second subscriber was there'
+    t_late = time.time_ns()
     late = Recorder(g, 'odom_ned', Odometry)
-    assert g.spin_until(lambda: len(late.msgs) > 0 and len(ans.states) > 20, 10), sim.log()
+    assert g.spin_until(lambda: len(late.msgs) > 0 and len(ans.states) > 20), sim.log()
     assert late.stamps()[0] == 0 and ans.states[0][0] == 0, 'the late subscriber missed t=0'
+    # the first publication of odom_ned, and only after the third subscriber was made
+    first = tap.rx['/odom_ned'][0]
+    assert first[:2] == (0, 1) and first[2] > t_late, \
+        f'published before the third subscriber was there: {first}, {t_late}'
     assert conv.time_to_ns(clock.msgs[0].clock) == 0
     assert sim.has('start gate: every expected subscription matched')
     # bad entries are refused with a reason
@@ -139,36 +179,59 @@ def test_unpause_with_an_unmet_expectation_starts_after_the_timeout(ros):
     sim, g = ros('-p', 'paused:=true', '-p', 'initial_z_ned_m:=-1.0',
                  '-p', 'startup_timeout_s:=1.0')
     ans = Answerer(g)
-    assert g.spin_until(lambda: sim.has('paused: nothing published'), 15), sim.log()
-    assert g.spin_until(lambda: ans.pub.get_subscription_count() == 1, 10)
+    assert g.spin_until(lambda: sim.has('paused: nothing published')), sim.log()
+    assert g.spin_until(lambda: ans.pub.get_subscription_count() == 1)
     t0 = time.monotonic()
     assert all(r.successful for r in set_params(g, start_subscribers=['/imu=3'], paused=False))
-    assert g.spin_until(lambda: len(ans.states) > 0, 10), sim.log()
+    assert g.spin_until(lambda: len(ans.states) > 0), sim.log()
     waited = time.monotonic() - t0
-    assert 0.9 < waited < 6.0, waited
+    # Defined in wall time: the simulator starts the 1 s after it got the unpause (sent at
+    # t0; one monotonic clock for both processes), so the first state cannot come sooner
+    # (tight); how much later depends on the load (generous).
+    assert 1.0 <= waited < 1.0 + 30.0, waited
     assert sim.has('start gate: still not matched after 1 s: /imu 0/3; starting anyway'), sim.log()
     assert ans.states[0][0] == 0
 
 
 def test_max_sim_time_stops_exactly_stays_alive_and_can_be_raised(ros):
-    # 0.0999 s: the first t_k >= it is 0.1 s (control period 2 ms).
+    # 0.0999 s: the first t_k >= it is 0.1 s (control period 2 ms). Started paused and
+    # unpaused with the tap expected (it sees every publication from t=0 on).
+    timeout = 0.5
     sim, g = ros('-p', 'max_sim_time_s:=0.0999', '-p', 'initial_z_ned_m:=-1.0',
-                 '-p', 'failsafe_timeout_s:=0.5')
+                 '-p', f'failsafe_timeout_s:={timeout}', '-p', 'paused:=true')
     ans = Answerer(g)
-    assert g.spin_until(lambda: sim.has('max_sim_time_s = 0.0999 s reached'), 20), sim.log()
-    g.spin_for(0.8)                          # > failsafe_timeout_s: idle, no failsafe
+    tap = g.tap(('/odom_ned', Odometry, STATE_QOS))
+    assert g.spin_until(lambda: sim.has('paused: nothing published')), sim.log()
+    assert all(r.successful for r in set_params(g, start_subscribers=['/odom_ned=2'],
+                                                paused=False))
+    reached = 'max_sim_time_s = 0.0999 s reached'
+    assert g.spin_until(lambda: sim.has(reached)), sim.log()
+    # Idle for longer than failsafe_timeout_s (wall time): no failsafe, nothing published.
+    t_end = sim.said_at(reached)
+    g.spin_until_wall(t_end + round((timeout + 2 * WATCHDOG_PERIOD_S) * NS))
+    assert sim.p.poll() is None
+    # Raised: the state at the end is re-sent (marker: everything before it is in), then
+    # it steps on (the controller answers the re-sent state) to the new end.
+    t_raise = time.time_ns()
+    assert all(r.successful for r in set_params(g, max_sim_time_s=0.15))
+    assert g.spin_until(lambda: ans.resent(100_000_000)), sim.log()
     stamps = [t for t, _ in ans.states]
     assert stamps[-1] == 100_000_000 and stamps[0] == 0
     assert np.all(np.diff(stamps) == PERIOD_NS)
-    assert sim.p.poll() is None and 'failsafe' not in sim.log()
+    running = 'running: state at t=0.100 s published'
+    assert sim.said_at(running) - t_end >= timeout * NS        # idle that long
+    assert 'failsafe' not in sim.log_before(running)
     assert sim.log().count('reached') == 1
-    # Raised: steps on (the controller answers the re-sent state) to the new end.
-    assert all(r.successful for r in set_params(g, max_sim_time_s=0.15))
+    assert not [r for r in tap.rx['/odom_ned'] if t_end < r[2] < t_raise], 'published idle'
     ans.send(ans.last)
-    assert g.spin_until(lambda: sim.log().count('reached') == 2, 10), sim.log()
-    g.spin_for(0.2)
-    assert ans.last == 150_000_000
-    assert np.all(np.diff([t for t, _ in ans.states]) == PERIOD_NS)
+    assert g.spin_until(lambda: sim.log().count('reached') == 2), sim.log()
+    # Stopped exactly at the new end: raised once more, the simulator re-sends 0.15 s.
+    assert all(r.successful for r in set_params(g, max_sim_time_s=0.2))
+    assert g.spin_until(lambda: ans.resent(150_000_000)), sim.log()
+    rx = before_resend(ans.rx, 150_000_000)
+    assert rx[-1] == 150_000_000 and max(rx) == 150_000_000, rx[-3:]
+    assert np.all(np.diff(sorted(set(rx))) == PERIOD_NS)
+    assert 'failsafe' not in sim.log_before('running: state at t=0.150 s published')
 
 
 # ---------------------------------------------------------------------------
@@ -184,19 +247,21 @@ class VehicleAnswerer(Answerer):
 
     def __init__(self, g, vehicle, speed=HOVER):
         self.g, self.speed, self.answer = g, speed, True
-        self.states, self.answered = [], set()
+        self.states, self.rx, self.answered, self.sent_at = [], [], set(), {}
         self.pub = g.node.create_publisher(JointState, f'/{vehicle}/motor_speeds', COMMAND_QOS)
         self.sub = g.node.create_subscription(Odometry, f'/{vehicle}/odom_ned', self._cb,
                                               STATE_QOS)
 
 
 def test_world_two_vehicles_one_clock_common_lockstep_and_per_vehicle_failsafe(ros):
+    timeout = 1.0        # > what a drain and a marker (Graph.handled) take on a loaded machine
     sim, g = ros('-p', 'vehicles:=[uav1, uav2]', '-p', f'initial_positions_ned_m:={POSITIONS}',
-                 '-p', 'failsafe_timeout_s:=0.6', '-p', 'startup_timeout_s:=5.0')
+                 '-p', f'failsafe_timeout_s:={timeout}', '-p', 'startup_timeout_s:=5.0')
     a = {v: VehicleAnswerer(g, v) for v in VEHICLES}
     rec = {(v, t): Recorder(g, f'/{v}/{t}', c) for v in VEHICLES
            for t, c in (('odom', Odometry), ('imu', Imu), ('gps', NavSatFix))}
     clock = Recorder(g, '/clock', Clock, CLOCK_SUB_QOS)
+    tap = g.tap(*((f'/{v}/odom_ned', Odometry, STATE_QOS) for v in VEHICLES))
 
     def topics_ok():
         have = dict(g.node.get_topic_names_and_types())
@@ -204,28 +269,40 @@ def test_world_two_vehicles_one_clock_common_lockstep_and_per_vehicle_failsafe(r
                                                          'motor_speeds')}
         return want <= set(have) and g.node.count_publishers('/clock') == 1 \
             and all(g.node.count_subscribers(f'/{v}/motor_speeds') == 1 for v in VEHICLES)
-    assert g.spin_until(topics_ok, 15), g.node.get_topic_names_and_types()
+    assert g.spin_until(topics_ok), g.node.get_topic_names_and_types()
     assert not {'/odom_ned', '/motor_speeds'} & {n for n, _ in g.node.get_topic_names_and_types()}
 
     # Common lockstep: both answer -> both advance with the same stamps.
-    assert g.spin_until(lambda: all(len(x.states) >= 100 for x in a.values()), 30), sim.log()
+    assert g.spin_until(lambda: all(len(x.states) >= 100 for x in a.values())
+                        and all(tap.rx.values())), sim.log()
     s1, s2 = ([t for t, _ in a[v].states] for v in VEHICLES)
     n = min(len(s1), len(s2))
     assert s1[:n] == s2[:n] and s1[0] == 0 and np.all(np.diff(s1) == PERIOD_NS)
-    # One vehicle's answer is not enough.
+
+    def next_state_after(t, v):
+        """The first publication of a state later than t on /<v>/odom_ned (tap)."""
+        topic = f'/{v}/odom_ned'
+        assert g.spin_until(lambda: any(r[0] > t for r in tap.rx[topic])), sim.log()
+        return next(r for r in tap.rx[topic] if r[0] > t)
+
+    # One vehicle's answer is not enough: the world handles uav1's answer (marker) and
+    # publishes the next state only after uav2's answer was sent too.
     for x in a.values():
         x.answer = False
-    g.spin_for(0.15)                         # in flight
+    assert g.spin_until(lambda: all(x.drained() for x in a.values())), sim.log()
     t_k = a['uav1'].last
     assert a['uav2'].last == t_k
     a['uav1'].send(t_k)
-    g.spin_for(0.15)                         # < failsafe_timeout_s
+    t_one = g.handled()
     assert a['uav1'].last == t_k and a['uav2'].last == t_k, 'advanced on one answer'
     a['uav2'].send(t_k)
+    for v in VEHICLES:
+        nxt = next_state_after(t_k, v)
+        assert nxt[0] == t_k + PERIOD_NS and nxt[2] > t_one, f'advanced on one answer ({v})'
     assert g.spin_until(lambda: a['uav1'].last == t_k + PERIOD_NS
-                        and a['uav2'].last == t_k + PERIOD_NS, 5)
+                        and a['uav2'].last == t_k + PERIOD_NS)
     assert g.spin_until(lambda: clock.msgs and conv.time_to_ns(clock.msgs[-1].clock)
-                        == t_k + PERIOD_NS, 5)
+                        == t_k + PERIOD_NS)
 
     # Frames per vehicle (REP-105 prefixes), start positions, exact hover.
     for v, y, z in (('uav1', 0.0, -1.0), ('uav2', 3.0, -5.0)):
@@ -242,16 +319,22 @@ def test_world_two_vehicles_one_clock_common_lockstep_and_per_vehicle_failsafe(r
     # uav2's controller goes quiet: failsafe for uav2 only, uav1 keeps flying in lockstep.
     a['uav1'].answer = True
     a['uav1'].send(a['uav1'].last)
-    assert g.spin_until(lambda: sim.has('failsafe (zero) for uav2: no /uav2/motor_speeds '
-                                        'answer'), 5), sim.log()
+    fs2 = 'failsafe (zero) for uav2: no /uav2/motor_speeds answer'
+    assert g.spin_until(lambda: sim.has(fs2)), sim.log()
+    # Defined in wall time: the timeout runs from the publication of the state uav2 did
+    # not answer, which follows uav2's last answer: not sooner (tight), later under load.
+    waited = (sim.said_at(fs2) - a['uav2'].sent_at[t_k]) / NS
+    assert timeout - 0.001 <= waited < timeout + 30.0, waited
     t_fs = a['uav2'].last
-    assert g.spin_until(lambda: a['uav1'].last >= t_fs + 100 * PERIOD_NS, 10), sim.log()
+    assert g.spin_until(lambda: a['uav1'].last >= t_fs + 100 * PERIOD_NS), sim.log()
+    # uav1 stops answering: the world holds its last state (marker: it re-sends it to
+    # uav1, which owes the answer; not to uav2, in failsafe).
     a['uav1'].answer = False
-    g.spin_for(0.15)
+    assert g.spin_until(a['uav1'].drained), sim.log()
     t1 = a['uav1'].last
-    g.spin_for(0.15)
+    assert g.spin_until(lambda: a['uav1'].resent(t1)), sim.log()
     assert a['uav1'].last == t1, 'uav1 ran ahead of its answers while uav2 was in failsafe'
-    assert a['uav2'].last == t1, 'the vehicles left the common stamps'
+    assert g.spin_until(lambda: a['uav2'].last == t1), 'the vehicles left the common stamps'
     # uav2 (motors off) falls, uav1 hovers exactly.
     v_down = conv.odometry_ned_to_state(a['uav2'].states[-1][1]).v_ned_mps[2]
     assert v_down > 0.5, v_down
@@ -260,21 +343,27 @@ def test_world_two_vehicles_one_clock_common_lockstep_and_per_vehicle_failsafe(r
     for x in a.values():
         x.answer = True
         x.send(t1)
-    assert g.spin_until(lambda: sim.has('lockstep resumed for uav2'), 5), sim.log()
-    assert g.spin_until(lambda: a['uav2'].last >= t1 + 20 * PERIOD_NS, 5)
+    assert g.spin_until(lambda: sim.has('lockstep resumed for uav2')), sim.log()
+    assert g.spin_until(lambda: a['uav2'].last >= t1 + 20 * PERIOD_NS)
+    # uav2 is back in the lockstep: uav1's answer alone is handled (marker) and does not
+    # step the world; uav2's publisher disappears: failsafe at once for uav2, and the
+    # world steps on with uav1's answer (only then: the next state comes after that log).
     for x in a.values():
         x.answer = False
-    g.spin_for(0.15)
+    assert g.spin_until(lambda: all(x.drained() for x in a.values())), sim.log()
     t2 = a['uav1'].last
+    assert a['uav2'].last == t2
     a['uav1'].send(t2)
-    g.spin_for(0.15)
-    assert a['uav1'].last == t2 == a['uav2'].last, 'uav2 not back in the lockstep'
-    # uav2's publisher disappears: failsafe at once; then uav1 times out too: every vehicle
-    # in failsafe, the world steps on by itself.
+    t_one = g.handled()
     g.node.destroy_publisher(a['uav2'].pub)
-    assert g.spin_until(lambda: sim.has('the /uav2/motor_speeds publisher disappeared'), 5)
-    assert g.spin_until(lambda: sim.has('every vehicle in failsafe'), 5), sim.log()
-    assert g.spin_until(lambda: a['uav1'].last >= t2 + 50 * PERIOD_NS, 5)
+    gone = 'the /uav2/motor_speeds publisher disappeared'
+    assert g.spin_until(lambda: sim.has(gone)), sim.log()
+    nxt = next_state_after(t2, 'uav1')
+    assert nxt[0] == t2 + PERIOD_NS and nxt[2] > max(t_one, sim.said_at(gone)), \
+        'uav2 not back in the lockstep'
+    # then uav1 times out too: every vehicle in failsafe, the world steps on by itself.
+    assert g.spin_until(lambda: sim.has('every vehicle in failsafe')), sim.log()
+    assert g.spin_until(lambda: a['uav1'].last >= t2 + 50 * PERIOD_NS)
     assert sim.log().count('failsafe (zero) for uav1') == 1
     # Both stamp sequences: one common, gap-free sequence.
     s1, s2 = ([t for t, _ in a[v].states] for v in VEHICLES)
@@ -285,25 +374,48 @@ def test_world_two_vehicles_one_clock_common_lockstep_and_per_vehicle_failsafe(r
 
 def test_world_vehicle_without_controller_gets_startup_failsafe_paused_start(ros):
     """Only uav1 is answered: the world waits for uav2 startup_timeout_s, then flies uav1
-    on with uav2 in failsafe. Started paused: nothing before the unpause."""
-    sim, g = ros('-p', 'vehicles:=[uav1, uav2]', '-p', 'startup_timeout_s:=0.5',
+    on with uav2 in failsafe. Started paused: nothing before the unpause (for longer than
+    startup_timeout_s, on the simulator's clock); unpaused with the tap expected, so it
+    sees every publication."""
+    timeout = 0.5
+    sim, g = ros('-p', 'vehicles:=[uav1, uav2]', '-p', f'startup_timeout_s:={timeout}',
                  '-p', 'paused:=true', '-p', 'max_sim_time_s:=0.2')
     a1 = VehicleAnswerer(g, 'uav1')
     o2 = Recorder(g, '/uav2/odom_ned', Odometry)
-    assert g.spin_until(lambda: sim.has('paused: nothing published'), 15), sim.log()
+    tap = g.tap(*((f'/{v}/odom_ned', Odometry, STATE_QOS) for v in VEHICLES))
+    paused = 'paused: nothing published'
+    assert g.spin_until(lambda: sim.has(paused)), sim.log()
     assert g.spin_until(lambda: a1.sub.get_publisher_count() == 1
-                        and o2.sub.get_publisher_count() == 1, 10)
-    g.spin_for(0.3)
+                        and o2.sub.get_publisher_count() == 1)
+    t_paused = sim.said_at(paused)
+    g.spin_until_wall(t_paused + round((timeout + 2 * WATCHDOG_PERIOD_S) * NS))
     assert not a1.states and not o2.msgs
-    assert all(r.successful for r in set_params(g, paused=False))
-    assert g.spin_until(lambda: sim.has('failsafe (zero) for uav2: no /uav2/motor_speeds '
-                                        'answer for t=0.000 s within 0.5 s'), 10), sim.log()
-    assert g.spin_until(lambda: sim.has('max_sim_time_s = 0.2 s reached'), 10), sim.log()
-    g.spin_for(0.2)
-    s1 = [t for t, _ in a1.states]
+    t_unpause = time.time_ns()
+    assert all(r.successful for r in set_params(
+        g, start_subscribers=[f'/{v}/odom_ned=2' for v in VEHICLES], paused=False))
+    fs2 = 'failsafe (zero) for uav2: no /uav2/motor_speeds answer for t=0.000 s within 0.5 s'
+    assert g.spin_until(lambda: sim.has(fs2)), sim.log()
+    running = 'running: state at t=0.000 s published'
+    assert sim.said_at(running) - t_paused >= timeout * NS     # paused that long
+    assert 'failsafe' not in sim.log_before(running)
+    # Defined in wall time: startup_timeout_s runs from the unpause: not sooner (tight).
+    waited = (sim.said_at(fs2) - t_unpause) / NS
+    assert timeout - 0.001 <= waited < timeout + 30.0, waited
+    # nothing was published while paused: t=0 is the first publication of each vehicle
+    for topic, rx in tap.rx.items():
+        assert rx and rx[0][:2] == (0, 1), (topic, 'published while paused', rx[:3])
+    reached = 'max_sim_time_s = 0.2 s reached'
+    assert g.spin_until(lambda: sim.has(reached)), sim.log()
+    # Stopped exactly at the end: raised, the world re-sends 0.2 s to every vehicle
+    # (marker: what was published before has arrived).
+    assert all(r.successful for r in set_params(g, max_sim_time_s=0.3))
+    assert g.spin_until(lambda: a1.resent(200_000_000)
+                        and o2.stamps().count(200_000_000) >= 2), sim.log()
+    s1 = sorted(set(before_resend(a1.rx, 200_000_000)))
     assert s1[0] == 0 and s1[-1] == 200_000_000 and np.all(np.diff(s1) == PERIOD_NS)
-    assert sorted(set(o2.stamps())) == s1
-    assert 'every vehicle in failsafe' not in sim.log()
+    assert sorted(set(before_resend(o2.stamps(), 200_000_000))) == s1
+    assert 'every vehicle in failsafe' not in sim.log_before(
+        'running: state at t=0.200 s published')
 
 
 @pytest.mark.parametrize('args, words', [
@@ -424,30 +536,43 @@ def test_lockstep_waits_for_the_slowest_recorder_report(ros, world):
     def last():
         return min((a.last if a.last is not None else -1) for a in answer)
 
-    def settles_at(t_ns, what):
-        assert g.spin_until(lambda: last() >= t_ns, 10), (what, last(), sim.log())
-        g.spin_for(0.3)                 # < failsafe_timeout_s; nothing further may come
-        assert last() == t_ns, (what, last(), t_ns)
+    topic = answer[0].sub.topic_name
+    tap = g.tap((topic, Odometry, STATE_QOS))
 
-    assert g.spin_until(lambda: last() >= 20 * PERIOD_NS and pub.get_subscription_count(),
-                        15), sim.log()
+    def settles_at(t_ns, what, release, meanwhile=()):
+        """The lockstep stops at exactly t_ns: the state t_ns comes and its answers are
+        sent; then ``meanwhile`` (reports that must not let it go on) is sent; all that is
+        handled (marker, at t_in); the next state is t_ns + one period, published only
+        after t_in, i.e. after ``release`` (the report that lets it go on) was sent."""
+        assert g.spin_until(lambda: last() >= t_ns), (what, last(), sim.log())
+        assert g.spin_until(lambda: all(t_ns in a.answered for a in answer)), what
+        for f in meanwhile:
+            f()
+        t_in = g.handled()
+        assert last() == t_ns, (what, last(), t_ns)
+        release()
+        assert g.spin_until(lambda: any(r[0] > t_ns for r in tap.rx[topic])), (what, sim.log())
+        nxt = next(r for r in tap.rx[topic] if r[0] > t_ns)
+        assert nxt[0] == t_ns + PERIOD_NS and nxt[2] > t_in, (what, nxt, t_ns, t_in)
+
+    assert g.spin_until(lambda: last() >= 20 * PERIOD_NS and pub.get_subscription_count()
+                        and tap.rx[topic]), sim.log()
     r = last()
     report('/rec_a', r)
-    assert g.spin_until(lambda: sim.has('recorder /rec_a reports progress'), 10), sim.log()
-    settles_at(r + (lead + 1) * PERIOD_NS, 'held past the report')
+    assert g.spin_until(lambda: sim.has('recorder /rec_a reports progress')), sim.log()
+    settles_at(r + (lead + 1) * PERIOD_NS, 'held past the report',
+               lambda: report('/rec_a', r + 30 * PERIOD_NS))
     assert sim.has('waiting for recorder /rec_a')
-    report('/rec_a', r + 30 * PERIOD_NS)
-    settles_at(r + (30 + lead + 1) * PERIOD_NS, 'the report moved')
-    report('/rec_b', r + 10 * PERIOD_NS)          # a slower second recorder joins late
-    report('/rec_a', r + 100 * PERIOD_NS)
-    g.spin_for(0.3)
-    assert last() == r + (30 + lead + 1) * PERIOD_NS, 'ran past the slower recorder'
-    report('/rec_b', r + 90 * PERIOD_NS)
-    settles_at(r + (90 + lead + 1) * PERIOD_NS, 'the slowest is rec_b')
     from builtin_interfaces.msg import Time
-    pub.publish(Header(frame_id='/rec_b', stamp=Time(sec=FINISHED_SEC)))
-    settles_at(r + (100 + lead + 1) * PERIOD_NS, 'rec_b finished: rec_a is the slowest')
-    pub.publish(Header(frame_id='/rec_a', stamp=Time(sec=FINISHED_SEC)))
-    assert g.spin_until(lambda: last() >= r + 500 * PERIOD_NS, 20), 'not free after both finished'
+    # a slower second recorder joins late; the faster one moves on: still held
+    settles_at(r + (30 + lead + 1) * PERIOD_NS, 'ran past the slower recorder',
+               lambda: report('/rec_b', r + 90 * PERIOD_NS),
+               meanwhile=(lambda: report('/rec_b', r + 10 * PERIOD_NS),
+                          lambda: report('/rec_a', r + 100 * PERIOD_NS)))
+    settles_at(r + (90 + lead + 1) * PERIOD_NS, 'the slowest is rec_b',
+               lambda: pub.publish(Header(frame_id='/rec_b', stamp=Time(sec=FINISHED_SEC))))
+    settles_at(r + (100 + lead + 1) * PERIOD_NS, 'rec_b finished: rec_a is the slowest',
+               lambda: pub.publish(Header(frame_id='/rec_a', stamp=Time(sec=FINISHED_SEC))))
+    assert g.spin_until(lambda: last() >= r + 500 * PERIOD_NS), 'not free after both finished'
     assert sim.has('recorder /rec_b finished') and sim.has('recorder /rec_a finished')
     assert 'failsafe' not in sim.log() and 'Traceback' not in sim.log()
