@@ -115,11 +115,35 @@ def _participant_up(proc, domain):
     return any(_domain_ports(pid, domain) for pid in pids)
 
 
+#: The nodes each run shows in its domain (quad-flight: its own and its children's).
+NODES = {'dynamics_node': {'dynamics_node'}, 'planner_node': {'planner'},
+         'controller_node': {'controller'}, 'recorder': {'recorder'}, 'replay': {'replay'},
+         'quad-flight': {'quad_flight', 'dynamics_node', 'planner', 'controller', 'recorder'},
+         'control:SUBNET': {'dynamics_node'}}
+
+
+def _wait_discovered(proc, domain, nodes):
+    """Positive marker that every participant of the run is complete: a probe in its
+    domain discovers its nodes. A participant announces itself (SPDP) only once it is
+    enabled, after its constructor created every receiving socket it will have, the
+    multicast discovery one included (the SUBNET control checks this at the same
+    marker), so the sockets read after this are final."""
+    probe = Probe(make_env(domain), name='closed_probe')
+    try:
+        _wait(lambda: nodes <= probe.node_names() or not proc.alive(), 60,
+              f'a probe to discover {sorted(nodes)}')
+    finally:
+        probe.close()
+
+
 def test_subnet_control_binds_the_multicast_discovery_port(unset_runs):
     proc, domain = unset_runs['control:SUBNET']
     _wait(lambda: _participant_up(proc, domain) or not proc.alive(), 60, 'the participant')
+    _wait_discovered(proc, domain, NODES['control:SUBNET'])
+    assert proc.alive(), proc.tail()
     port = fastdds_multicast_discovery_port(domain)
-    _wait(lambda: port in _domain_ports(proc.pid, domain), 10, 'the multicast port')
+    # bound by the time the participant is discovered: the marker the tests below rely on
+    assert port in _domain_ports(proc.pid, domain), sorted(_domain_ports(proc.pid, domain))
 
 
 SCRIPT_NAMES = ['dynamics_node', 'planner_node', 'controller_node', 'recorder', 'replay',
@@ -144,9 +168,10 @@ def test_console_script_is_localhost_only_by_default(unset_runs, name, request):
                 'ROS_AUTOMATIC_DISCOVERY_RANGE'))
             assert env.get('ROS_DOMAIN_ID') == str(domain)
     port = fastdds_multicast_discovery_port(domain)
-    # give a SUBNET participant the time it takes to open that port (the control does it
-    # together with its unicast ports)
-    time.sleep(0.5)
+    # every participant complete (discovered), so its sockets are all there: a SUBNET one
+    # would hold the multicast port by now, as the control does
+    _wait_discovered(proc, domain, NODES[name])
+    assert proc.alive(), f'{name} exited:\n{proc.tail()}'
     bound = {p: sorted(_domain_ports(p, domain)) for p in pids}
     assert all(port not in ports for ports in bound.values()), \
         f'{name}: multicast discovery port {port} bound ({bound})'
@@ -172,7 +197,7 @@ def test_runs_in_different_domains_never_see_each_other(tmp_path):
         got = {k: [] for k in 'ab'}
         for k, pr in probes.items():
             pr.node.create_subscription(String, '/shared', lambda m, k=k: got[k].append(m.data),
-                                        10)
+                                        1000)
         pubs = {k: pr.node.create_publisher(String, '/shared', 10) for k, pr in probes.items()}
         seen = {k: set() for k in 'ab'}
 
@@ -183,20 +208,30 @@ def test_runs_in_different_domains_never_see_each_other(tmp_path):
                             for n, ns in pr.node.get_node_names_and_namespaces()}
             return all(f'/{k}/odom_ned' in seen[k] and f'/{k}/dynamics_node' in seen[k]
                        for k in 'ab')
+        # Marker for discovery: each probe sees its own simulator, which is as old as the
+        # other domain's one, so a leak of the other would have shown as well.
         _wait(observe, 60, 'each probe to see its own simulator')
-        # messages: each probe publishes on /shared until the probe of its own domain
-        # has one (so delivery works), then a while longer
-        end = time.monotonic() + 2.0
-        while time.monotonic() < end or not all(got.values()):
+        # Messages: both probes publish on /shared, round after round. Marker: each probe
+        # has received rounds of its own domain sent after both its publisher and the
+        # other domain's (created together) were delivering, so a message of the other
+        # domain, were it matched, would have come too.
+        def own(k):                  # the rounds probe k received from its own domain
+            return [int(m[1:]) for m in list(got[k]) if m[0] == k]
+        rounds = 20
+        end = time.monotonic() + 60
+        i = 0
+        while not (own('a') and own('b')) or any(
+                own(k)[-1] < max(own('a')[0], own('b')[0]) + rounds for k in 'ab'):
             for k in 'ab':
-                pubs[k].publish(String(data=k))
+                pubs[k].publish(String(data=f'{k}{i}'))
+            i += 1
             observe()
             time.sleep(0.05)
-            assert time.monotonic() < end + 30, 'no /shared message within a domain'
+            assert time.monotonic() < end, 'no /shared message within a domain'
         for k, other in (('a', 'b'), ('b', 'a')):
             leaked = sorted(x for x in seen[k] if x.startswith(f'/{other}/'))
             assert not leaked, f'domain {k} saw {leaked}'
-            assert set(got[k]) == {k}, f'probe {k} received {set(got[k])}'
+            assert {m[0] for m in got[k]} == {k}, f'probe {k} received {sorted(got[k])[:5]}'
         for p in procs.values():
             assert p.stop() == 0, p.tail()
     finally:
