@@ -489,27 +489,28 @@ def test_recording_is_lossless(figure8):
     assert codes.get('recorder') == 0, w.procs['recorder'].tail()
     rec = _recorded(mcap)
     by_stamp: dict = {}
-    for data in rec['/odom_ned']:
+    for data in rec.get('/odom_ned', []):
         t = cdr_stamp_ns(data)
         assert by_stamp.setdefault(t, data) == data, f'two different states stamped {t} ns'
     odom = _assert_every_step(by_stamp, DT_NS, REC_END_MIN_NS, '/odom_ned')
     resent = len(rec['/odom_ned']) - len(odom)
     for topic in ('/odom', '/imu', '/clock'):
-        st = [cdr_stamp_ns(d) for d in rec[topic]]
+        st = [cdr_stamp_ns(d) for d in rec.get(topic, [])]
         _assert_every_step(st, DT_NS, REC_END_MIN_NS, topic)
         assert len(st) == len(set(st)), f'{topic}: duplicated steps'
-    cmd = [cdr_stamp_ns(d) for d in rec['/motor_speeds']]
+    cmd = [cdr_stamp_ns(d) for d in rec.get('/motor_speeds', [])]
     _assert_every_step(cmd, DT_NS, REC_END_MIN_NS, '/motor_speeds')
     assert set(cmd) <= set(odom), 'a command answering no recorded state'
     assert len(cmd) - len(set(cmd)) <= resent, 'more repeated commands than re-sent states'
-    _assert_every_step([cdr_stamp_ns(d) for d in rec['/gps']], GPS_NS,
+    _assert_every_step([cdr_stamp_ns(d) for d in rec.get('/gps', [])], GPS_NS,
                        REC_END_MIN_NS - GPS_NS, '/gps')
     from rclpy.serialization import deserialize_message
     from trajectory_msgs.msg import MultiDOFJointTrajectory
     ref = reference_positions([deserialize_message(d, MultiDOFJointTrajectory)
-                               for d in rec['/setpoint']])
+                               for d in rec.get('/setpoint', [])])
     assert not [t for t in odom if t not in ref], 'recorded states without a recorded setpoint'
-    assert [cdr_stamp_ns(d) for d in rec['/planned_path']] == [0]
+    assert [cdr_stamp_ns(d) for d in rec.get('/planned_path', [])] == [0], \
+        'the plan, once (latched)'
     print(f'\nrecorded {len(odom)} steps 0 .. {odom[-1] / NS:.3f} s ({resent} re-sent), '
           f'{len(cmd)} commands, {len(rec["/gps"])} GPS fixes, {len(rec["/setpoint"])} '
           f'horizons')
