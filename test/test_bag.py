@@ -12,7 +12,6 @@ import errno
 import io
 import os
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
@@ -493,16 +492,25 @@ def test_input_validation(tmp_path):
         w.write('/t', b'', 1)
 
 
-def test_raw_write_rate(tmp_path):
-    """Throughput of the pure writer (Odometry-sized messages, zstd); printed for the record."""
+def test_many_messages_all_read_back_in_order(tmp_path):
+    """20000 Odometry-sized messages (zstd, many chunks): every one in the file, in order,
+    with its bytes and log time, per the independent mcap reader. (The writer's rate is a
+    benchmark, not a test: bench/bench_recorder.py measures it, 'raw BagWriter zstd' in
+    the recorder section of BENCHMARKS.md.)"""
     from nav_msgs.msg import Odometry
     raw = serialize_message(Odometry())
     n = 20000
-    with BagWriter(tmp_path / 'rate.mcap') as w:
+    path = tmp_path / 'many.mcap'
+    with BagWriter(path) as w:
         w.add_topic(TopicInfo('/odom', 'nav_msgs/msg/Odometry'))
-        t0 = time.perf_counter()
         for i in range(n):
             w.write('/odom', raw, i)
-        rate = n / (time.perf_counter() - t0)
-    print(f'raw BagWriter rate: {rate:.0f} msg/s')
-    assert rate > 5000  # the stack needs ~5 kHz in total; generous for a shared machine
+    with open(path, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        got = [(m.log_time, m.data) for _, _, m in reader.iter_messages(log_time_order=False)]
+    assert [t for t, _ in got] == list(range(n))
+    assert all(d == raw for _, d in got)
+    assert summary.statistics.message_count == n
+    assert len(summary.chunk_indexes) > 1
+    assert {c.compression for c in summary.chunk_indexes} == {'zstd'}
