@@ -288,11 +288,13 @@ class Answerer:
         on its way (the condition to wait for after ``answer = False``)."""
         return bool(self.answered) and self.last == max(self.answered) + self.period_ns
 
-    def resent(self, t):
-        """The state t came a second time: the simulator re-sent it (every RESEND_PERIOD_S
-        while it waits for an answer, only ever its latest state), so it held t without
-        stepping; and whatever it published before on this writer has arrived."""
-        return self.rx.count(t) >= 2
+    def after(self, t):
+        """The stamps received after the first message with stamp t. Marker: when the
+        first of them is t again, the simulator re-sent t (it only ever re-sends its
+        latest state: every RESEND_PERIOD_S while it waits for an answer, and when it
+        resumes), so it held t without stepping, and what it published on this writer
+        before has all arrived (in order)."""
+        return self.rx[self.rx.index(t) + 1:] if t in self.rx else []
 
 
 @pytest.fixture
@@ -380,8 +382,8 @@ def test_lockstep_topics_frames_rejections_and_stamps(ros):
     ans.answer = False
     assert g.spin_until(ans.drained), sim.log()
     t_last = ans.last
-    assert g.spin_until(lambda: ans.resent(t_last)), sim.log()
-    assert ans.last == t_last
+    assert g.spin_until(lambda: ans.after(t_last)), sim.log()
+    assert ans.after(t_last)[0] == t_last, 'published ahead of the answer'
     assert all(t <= t_last for r in rec.values() for t in r.stamps())
     assert all(conv.time_to_ns(c.clock) <= t_last for c in clock.msgs)
     ans.answer = True
@@ -531,8 +533,8 @@ def test_failsafe_when_answers_stop_then_resync_then_publisher_gone(ros):
     ans.answer = False
     assert g.spin_until(ans.drained), sim.log()
     t_hold = ans.last
-    assert g.spin_until(lambda: ans.resent(t_hold)), sim.log()     # held RESEND_PERIOD_S
-    assert ans.last == t_hold, 'the sim ran ahead of the answers after resynchronising'
+    assert g.spin_until(lambda: ans.after(t_hold)), sim.log()
+    assert ans.after(t_hold)[0] == t_hold, 'the sim ran ahead of the answers after resynchronising'
     assert sim.log().count('failsafe (zero)') == 1
     # The command publisher disappears: failsafe at once (before the timeout would
     # matter; the reason names the publisher).
