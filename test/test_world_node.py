@@ -70,14 +70,6 @@ def set_params(g, **values):
 # ---------------------------------------------------------------------------
 
 
-def before_resend(rx, t):
-    """The receptions of rx before the second one of stamp t (the re-send on resuming:
-    what a writer published earlier has all arrived by then)."""
-    i = [k for k, x in enumerate(rx) if x == t]
-    assert len(i) >= 2, (t, rx[-5:])
-    return rx[:i[1]]
-
-
 def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
     timeout = 1.0
     sim, g = ros('-p', 'paused:=true', '-p', 'initial_z_ned_m:=-1.0',
@@ -214,7 +206,8 @@ def test_max_sim_time_stops_exactly_stays_alive_and_can_be_raised(ros):
     # it steps on (the controller answers the re-sent state) to the new end.
     t_raise = time.time_ns()
     assert all(r.successful for r in set_params(g, max_sim_time_s=0.15))
-    assert g.spin_until(lambda: ans.resent(100_000_000)), sim.log()
+    assert g.spin_until(lambda: ans.after(100_000_000)), sim.log()
+    assert ans.after(100_000_000)[0] == 100_000_000, 'published idle'
     stamps = [t for t, _ in ans.states]
     assert stamps[-1] == 100_000_000 and stamps[0] == 0
     assert np.all(np.diff(stamps) == PERIOD_NS)
@@ -227,10 +220,10 @@ def test_max_sim_time_stops_exactly_stays_alive_and_can_be_raised(ros):
     assert g.spin_until(lambda: sim.log().count('reached') == 2), sim.log()
     # Stopped exactly at the new end: raised once more, the simulator re-sends 0.15 s.
     assert all(r.successful for r in set_params(g, max_sim_time_s=0.2))
-    assert g.spin_until(lambda: ans.resent(150_000_000)), sim.log()
-    rx = before_resend(ans.rx, 150_000_000)
-    assert rx[-1] == 150_000_000 and max(rx) == 150_000_000, rx[-3:]
-    assert np.all(np.diff(sorted(set(rx))) == PERIOD_NS)
+    assert g.spin_until(lambda: ans.after(150_000_000)), sim.log()
+    assert ans.after(150_000_000)[0] == 150_000_000, ('ran past the end', ans.after(150_000_000)[:3])
+    stamps = [t for t, _ in ans.states]
+    assert np.all(np.diff(stamps) == PERIOD_NS)
     assert 'failsafe' not in sim.log_before('running: state at t=0.150 s published')
 
 
@@ -332,8 +325,8 @@ def test_world_two_vehicles_one_clock_common_lockstep_and_per_vehicle_failsafe(r
     a['uav1'].answer = False
     assert g.spin_until(a['uav1'].drained), sim.log()
     t1 = a['uav1'].last
-    assert g.spin_until(lambda: a['uav1'].resent(t1)), sim.log()
-    assert a['uav1'].last == t1, 'uav1 ran ahead of its answers while uav2 was in failsafe'
+    assert g.spin_until(lambda: a['uav1'].after(t1)), sim.log()
+    assert a['uav1'].after(t1)[0] == t1, 'uav1 ran ahead of its answers while uav2 was in failsafe'
     assert g.spin_until(lambda: a['uav2'].last == t1), 'the vehicles left the common stamps'
     # uav2 (motors off) falls, uav1 hovers exactly.
     v_down = conv.odometry_ned_to_state(a['uav2'].states[-1][1]).v_ned_mps[2]
@@ -409,11 +402,17 @@ def test_world_vehicle_without_controller_gets_startup_failsafe_paused_start(ros
     # Stopped exactly at the end: raised, the world re-sends 0.2 s to every vehicle
     # (marker: what was published before has arrived).
     assert all(r.successful for r in set_params(g, max_sim_time_s=0.3))
-    assert g.spin_until(lambda: a1.resent(200_000_000)
-                        and o2.stamps().count(200_000_000) >= 2), sim.log()
-    s1 = sorted(set(before_resend(a1.rx, 200_000_000)))
-    assert s1[0] == 0 and s1[-1] == 200_000_000 and np.all(np.diff(s1) == PERIOD_NS)
-    assert sorted(set(before_resend(o2.stamps(), 200_000_000))) == s1
+    end = 200_000_000
+
+    def after(stamps, t):
+        return stamps[stamps.index(t) + 1:] if t in stamps else []
+    assert g.spin_until(lambda: a1.after(end) and after(o2.stamps(), end)), sim.log()
+    o = o2.stamps()
+    assert a1.after(end)[0] == end and after(o, end)[0] == end, \
+        ('ran past the end', a1.after(end)[:3], after(o, end)[:3])
+    s1 = sorted(set(a1.rx[:a1.rx.index(end) + 1]))
+    assert s1[0] == 0 and s1[-1] == end and np.all(np.diff(s1) == PERIOD_NS)
+    assert sorted(set(o[:o.index(end) + 1])) == s1
     assert 'every vehicle in failsafe' not in sim.log_before(
         'running: state at t=0.200 s published')
 
