@@ -4,7 +4,8 @@ user-mistake handling, Ctrl-C, the composed mode and two vehicles.
 Oracles: the recording is read back with the independent mcap_ros2 reader (not the
 project's own reader), figures are checked as PNG files, exit statuses and the exact
 number of error lines are checked. The default scenario's run (module fixture) is shared by
-several tests; its wall time is printed.
+several tests; its wall time is printed, not asserted (bench/bench_mission.py measures it
+against quad-flight's start-up floor).
 """
 from __future__ import annotations
 
@@ -65,7 +66,7 @@ def default_run(tmp_path_factory):
 
 
 def test_default_scenario_flies_records_and_analyses(default_run):
-    p, wall, cwd = default_run
+    p, _, cwd = default_run
     assert p.returncode == 0, p.stderr[-3000:]
     mcap = cwd / 'runs' / 'default.mcap'
     assert mcap.is_file()
@@ -88,9 +89,10 @@ def test_default_scenario_flies_records_and_analyses(default_run):
     assert m and int(m.group(2)) >= 1 and m.group(3) == '0', out
     assert m.group(1) == 'True', out          # the take-off is in the recording
     rms = float(re.search(r'position error \[m\].*RMS norm ([0-9.e+-]+)', out).group(1))
+    print(f'default scenario tracking RMS {rms:.3g} m')
     assert rms < 0.01
     assert 'Traceback' not in p.stderr
-    assert wall < 60.0
+    # (its wall time, printed above, is a benchmark: bench/bench_mission.py)
 
 
 def test_default_scenario_writes_figures_and_logs(default_run):
