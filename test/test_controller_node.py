@@ -19,7 +19,7 @@ import pytest
 
 from helpers_ros import ROOT, Proc, node_argv
 
-rclpy = pytest.importorskip('rclpy')
+import rclpy  # noqa: E402 - a dependency of the package: never skipped
 from geometry_msgs.msg import QuaternionStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
@@ -374,11 +374,6 @@ def test_holds_after_wall_timeout_and_resumes(ros_env, tester, procs):
     assert waited < wait_s
 
 
-def _have_sim() -> bool:
-    import importlib.util
-    return importlib.util.find_spec('quad_sim.node') is not None
-
-
 # Deep reader queue: DDS fills it in its own threads, so a slowly spinning logger here
 # does not lose states (a lockstep run publishes ~400 per wall second).
 LOG_QOS = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
@@ -416,7 +411,6 @@ def _fly(env, procs, sim_params, planner_params, T_ns):
     return log, run
 
 
-@pytest.mark.skipif(not _have_sim(), reason='quad_sim.node not available')
 def test_lockstep_hover_with_sim_and_planner(ros_env, procs):
     """dynamics_node + planner_node + controller_node: hover at 1 m holds within 1 mm."""
     log, run = _fly(ros_env, procs, {'initial_z_ned_m': -1.0},
@@ -436,7 +430,6 @@ def test_lockstep_hover_with_sim_and_planner(ros_env, procs):
     assert run[0].count(r'failsafe \(') == 0, run[0].tail()
 
 
-@pytest.mark.skipif(not _have_sim(), reason='quad_sim.node not available')
 def test_lockstep_runs_are_deterministic(ros_env, procs):
     """Take-off from the ground and a circle, flown twice: the same states bit for bit
     (plan origin = first odometry, horizons pure functions of (plan, t))."""

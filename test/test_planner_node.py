@@ -21,7 +21,7 @@ import pytest
 
 from helpers_ros import ROOT, Proc, node_argv
 
-rclpy = pytest.importorskip('rclpy')
+import rclpy  # noqa: E402 - a dependency of the package: never skipped
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry, Path  # noqa: E402
 from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
