@@ -93,17 +93,18 @@ class SimProc:
     def has(self, text) -> bool:
         return text in self.log()
 
-    def said_at(self, text, nth=1):
+    def said_at(self, text, nth=1) -> int:
         """Wall time [ns, system clock] of the node's nth log line containing text (the
-        stamp rcutils logging puts on it), or None."""
+        stamp rcutils logging puts on it); a test failure if there is none."""
         k = 0
-        for line in self.log().splitlines():
+        log = self.log()
+        for line in log.splitlines():
             m = _LOG_LINE.match(line)
             if m and text in m.group(3):
                 k += 1
                 if k == nth:
                     return int(m.group(1)) * NS + int(m.group(2))
-        return None
+        pytest.fail(f'no log line #{nth} with {text!r}:\n{log[-3000:]}')
 
     def log_before(self, text) -> str:
         """The log up to the first line containing text (the log is written in order: what
@@ -584,7 +585,8 @@ def test_params_file_namespace_and_reset(ros, tmp_path):
     fut = cli.call_async(Trigger.Request())
     assert g.spin_until(fut.done)
     assert fut.result().success, fut.result().message
-    assert g.spin_until(lambda: ans.last == t_before + 4_000_000)           # time monotonic
+    assert g.spin_until(lambda: ans.last > t_before)
+    assert ans.last == t_before + 4_000_000, (ans.last, t_before)             # time monotonic
     s = conv.odometry_ned_to_state(ans.states[-1][1])
     np.testing.assert_array_equal(s.p_ned_m, [0.0, 0.0, -2.0])
     np.testing.assert_array_equal(s.v_frd_mps, np.zeros(3))
@@ -627,7 +629,7 @@ def test_realtime_mode_waits_for_the_first_command_then_steps_on_wall_clock(ros)
     period boundary), and the failsafe once that command is older than
     failsafe_timeout_s. How closely it keeps up with the factor depends on the machine:
     bench/bench_sim_node.py."""
-    rtf, timeout = 2.0, 0.5
+    rtf, timeout = 0.5, 0.5      # a rate any machine keeps up with: a faster timer shows
     sim, g = ros('-p', 'mode:=realtime', '-p', f'real_time_factor:={rtf}', '-p',
                  'initial_z_ned_m:=-1.0', '-p', f'failsafe_timeout_s:={timeout}')
     tap = g.tap(('/odom_ned', Odometry, STATE_QOS), ('/clock', Clock, STATE_QOS))
@@ -642,8 +644,9 @@ def test_realtime_mode_waits_for_the_first_command_then_steps_on_wall_clock(ros)
     g.spin_until_wall(t_wait + round((timeout + 2 * WATCHDOG_PERIOD_S) * NS))
     # One command: stepping starts.
     ans.send(0)
+    assert g.spin_until(lambda: sim.has('first command at t=')), sim.log()
     first = 'first command at t=0.000 s'
-    assert g.spin_until(lambda: sim.has(first)), sim.log()
+    assert sim.has(first), f'realtime stepped before the first command:\n{sim.log()}'
     t_first = sim.said_at(first)
     assert t_first - t_wait >= timeout * NS          # the quiet period, on its own clock
     assert 'failsafe' not in sim.log_before(first)
@@ -653,7 +656,7 @@ def test_realtime_mode_waits_for_the_first_command_then_steps_on_wall_clock(ros)
     waited = (sim.said_at(fs) - ans.sent_at[0]) / NS  # from the command, in wall time
     assert timeout - 0.001 <= waited < timeout + 30.0, waited
     t_fs = sim.said_at(fs)
-    assert g.spin_until(lambda: tap.after('/clock', t_fs + 100_000_000)), sim.log()
+    assert g.spin_until(lambda: tap.after('/clock', t_fs + 500_000_000)), sim.log()
     for topic in ('/odom_ned', '/clock'):
         rx = list(tap.rx[topic])
         k = next(i for i, r in enumerate(rx) if r[0] > 0)
@@ -663,8 +666,8 @@ def test_realtime_mode_waits_for_the_first_command_then_steps_on_wall_clock(ros)
         assert rx[k][2] > t_first, f'{topic}: stepped before the first command'
         stamps = [r[0] for r in rx[k:]]
         assert stamps[0] == PERIOD_NS and np.all(np.diff(stamps) == PERIOD_NS), topic
-        late = [(t, src) for t, _, src in rx[k:] if t > rtf * (src - t_first) + PERIOD_NS]
-        assert not late, f'{topic}: faster than {rtf}x real time: {late[:3]}'
+        ahead = [(t, src) for t, _, src in rx[k:] if t > rtf * (src - t_first) + PERIOD_NS]
+        assert not ahead, f'{topic}: faster than {rtf}x real time: {ahead[:3]}'
 
 
 # ---------------------------------------------------------------------------
