@@ -93,6 +93,7 @@ def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
 
     ans.answered.clear()                     # that command was ignored: answer t=0 again
     # (unpaused as quad-flight does: the first state waits until the tap is matched)
+    t_unpause = time.time_ns()
     assert all(r.successful for r in set_params(
         g, start_subscribers=['/odom_ned=2', '/imu=2', '/clock=2'], paused=False))
     assert g.spin_until(lambda: len(ans.states) >= 50), sim.log()
@@ -100,10 +101,12 @@ def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
     assert sim.said_at(running) - t_quiet >= timeout * NS      # paused that long
     before = sim.log_before(running)
     assert 'failsafe' not in before and 'waiting for' not in before, sim.log()
-    # Nothing published while paused, not even before anyone matched: the state at t=0
-    # is the first publication of each writer (sequence number 1).
+    # Nothing published while paused, not even before anyone matched: the first
+    # publication of each writer (sequence number 1) is the state at t=0, after the
+    # unpause, and the tap received nothing before it.
     for topic, rx in tap.rx.items():
-        assert rx and rx[0][:2] == (0, 1), (topic, 'published while paused', rx[:3])
+        assert rx and rx[0][:2] == (0, 1) and rx[0][2] > t_unpause, \
+            (topic, 'published while paused', rx[:3], t_unpause)
     stamps = [t for t, _ in ans.states]
     assert stamps[0] == 0 and np.all(np.diff(stamps) == PERIOD_NS)
     # the complete state at t=0: clock and imu too (reliable /clock reader here)
@@ -114,11 +117,11 @@ def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
     t_paused = time.time_ns()                # the simulator paused before it answered
     g.spin_until_wall(t_paused + round((timeout + 2 * WATCHDOG_PERIOD_S) * NS))
     # Unpaused: the same state t_k again (odom_ned only: the rest was out), then on.
-    t_unpause = time.time_ns()
+    t_resume = time.time_ns()
     assert all(r.successful for r in set_params(g, paused=False))
-    assert g.spin_until(lambda: tap.after('/odom_ned', t_unpause)), sim.log()
+    assert g.spin_until(lambda: tap.after('/odom_ned', t_resume)), sim.log()
     odom = list(tap.rx['/odom_ned'])
-    k = odom.index(tap.after('/odom_ned', t_unpause)[0])
+    k = odom.index(tap.after('/odom_ned', t_resume)[0])
     t_hold = odom[k - 1][0]
     ans.send(t_hold)                         # a controller answers a repeated state again
     # (in order: whatever was published before the re-send on resuming has arrived)
@@ -127,8 +130,8 @@ def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
     assert sim.said_at('running: state at t=', 2) - t_paused >= timeout * NS
     assert 'failsafe' not in sim.log()
     assert g.spin_until(lambda: ans.last >= t_hold + 20 * PERIOD_NS), sim.log()
-    assert g.spin_until(lambda: tap.after('/imu', t_unpause)), sim.log()
-    assert not [r for r in tap.rx['/imu'] if t_paused < r[2] < t_unpause], \
+    assert g.spin_until(lambda: tap.after('/imu', t_resume)), sim.log()
+    assert not [r for r in tap.rx['/imu'] if t_paused < r[2] < t_resume], \
         'imu published while paused'
     imu_stamps = [conv.odometry_stamp_ns(m) for m in imu.msgs]
     assert len(set(imu_stamps)) == len(imu_stamps), 'a state other than odom_ned was re-sent'
@@ -207,7 +210,8 @@ def test_max_sim_time_stops_exactly_stays_alive_and_can_be_raised(ros):
     t_raise = time.time_ns()
     assert all(r.successful for r in set_params(g, max_sim_time_s=0.15))
     assert g.spin_until(lambda: ans.after(100_000_000)), sim.log()
-    assert ans.after(100_000_000)[0] == 100_000_000, 'published idle'
+    assert ans.after(100_000_000)[0] == 100_000_000, \
+        ('ran past the end or published idle', ans.after(100_000_000)[:3])
     stamps = [t for t, _ in ans.states]
     assert stamps[-1] == 100_000_000 and stamps[0] == 0
     assert np.all(np.diff(stamps) == PERIOD_NS)
@@ -391,12 +395,16 @@ def test_world_vehicle_without_controller_gets_startup_failsafe_paused_start(ros
     running = 'running: state at t=0.000 s published'
     assert sim.said_at(running) - t_paused >= timeout * NS     # paused that long
     assert 'failsafe' not in sim.log_before(running)
-    # Defined in wall time: startup_timeout_s runs from the unpause: not sooner (tight).
-    waited = (sim.said_at(fs2) - t_unpause) / NS
+    # Defined in wall time: startup_timeout_s runs from the unpause (the state published,
+    # then this line) and again from when the first commander is seen (a watchdog tick
+    # after it): not sooner after this line (tight), later under load (generous).
+    waited = (sim.said_at(fs2) - sim.said_at(running)) / NS
     assert timeout - 0.001 <= waited < timeout + 30.0, waited
-    # nothing was published while paused: t=0 is the first publication of each vehicle
+    # nothing was published while paused: the first publication of each vehicle is t=0,
+    # after the unpause, and the tap received nothing before it
     for topic, rx in tap.rx.items():
-        assert rx and rx[0][:2] == (0, 1), (topic, 'published while paused', rx[:3])
+        assert rx and rx[0][:2] == (0, 1) and rx[0][2] > t_unpause, \
+            (topic, 'published while paused', rx[:3], t_unpause)
     reached = 'max_sim_time_s = 0.2 s reached'
     assert g.spin_until(lambda: sim.has(reached)), sim.log()
     # Stopped exactly at the end: raised, the world re-sends 0.2 s to every vehicle
