@@ -298,6 +298,20 @@ class Answerer:
         return self.rx[self.rx.index(t) + 1:] if t in self.rx else []
 
 
+def set_params(g, **values):
+    """set_parameters on /dynamics_node through its service (as quad-flight does)."""
+    from rcl_interfaces.srv import SetParameters
+    cli = g.node.create_client(SetParameters, '/dynamics_node/set_parameters')
+    try:
+        assert cli.wait_for_service(WAIT_S)
+        f = cli.call_async(SetParameters.Request(parameters=[
+            Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
+        assert g.spin_until(f.done)
+        return f.result().results
+    finally:
+        g.node.destroy_client(cli)
+
+
 @pytest.fixture
 def ros(ros_env, tmp_path):
     made = []
@@ -483,25 +497,37 @@ def test_standalone_waits_for_a_commander_publishing_nothing_and_says_so_once(ro
     re-send, no failsafe: that needs a commander) and says so once. The wait outlasts
     startup_timeout_s, after which a failsafe would fire, as the simulator's own log
     stamps show; then a commander appears and the state re-sent to it is the second
-    publication of odom_ned ever. (Its CPU while waiting: bench/bench_sim_node.py.)"""
+    publication of odom_ned ever. Started paused and unpaused with the tap expected
+    (start_subscribers), so the simulator has matched the tap before it publishes: the
+    tap sees every publication (a reader matched on its side can still be unknown to
+    the writer for a second or more). (Its CPU while waiting: bench/bench_sim_node.py.)"""
     timeout = 0.3
-    sim, g = ros('-p', f'startup_timeout_s:={timeout}', '-p', f'failsafe_timeout_s:={timeout}')
+    sim, g = ros('-p', f'startup_timeout_s:={timeout}', '-p', f'failsafe_timeout_s:={timeout}',
+                 '-p', 'paused:=true')
     tap = g.tap(('/odom_ned', Odometry, STATE_QOS))
-    assert g.spin_until(lambda: sim.has('waiting for a /motor_speeds publisher')), sim.log()
-    t_wait = sim.said_at('waiting for a /motor_speeds publisher')
+    assert g.spin_until(lambda: sim.has('paused: nothing published')), sim.log()
+    assert all(r.successful for r in set_params(g, start_subscribers=['/odom_ned=1'],
+                                                paused=False))
+    waiting = 'waiting for a /motor_speeds publisher'
+    assert g.spin_until(lambda: sim.has(waiting)), sim.log()
+    t_wait = sim.said_at(waiting)
     g.spin_until_wall(t_wait + round((timeout + 2 * WATCHDOG_PERIOD_S) * NS))
     t_cmd = time.time_ns()
     ans = Answerer(g)
     ans.answer = False
-    assert g.spin_until(lambda: sim.has('publisher found: lockstep running')), sim.log()
+    found = 'publisher found: lockstep running'
+    assert g.spin_until(lambda: sim.has(found)), sim.log()
     assert g.spin_until(lambda: tap.after('/odom_ned', t_cmd)), sim.log()
     # the quiet period, on the simulator's clock
-    assert sim.said_at('publisher found: lockstep running') - t_wait >= timeout * NS
+    assert sim.said_at(found) - t_wait >= timeout * NS
+    # the state at t=0 (sequence number 1), then nothing until the commander came: the
+    # state re-sent to it is publication 2
+    rx = tap.rx['/odom_ned']
     first = tap.after('/odom_ned', t_cmd)[0]
-    # sequence number 1: the state at t=0 at start-up (published before the tap matched)
-    assert first[:2] == (0, 2), f'published while waiting for a commander: {first}'
-    before = sim.log_before('publisher found: lockstep running')
-    assert before.count('waiting for a /motor_speeds publisher') == 1
+    assert rx[0][:2] == (0, 1) and first[:2] == (0, 2), \
+        f'published while waiting for a commander: {rx[:4]}, commander at {t_cmd}'
+    before = sim.log_before(found)
+    assert before.count(waiting) == 1
     assert 'failsafe' not in before
 
 
@@ -639,7 +665,7 @@ def test_realtime_mode_waits_for_the_first_command_then_steps_on_wall_clock(ros)
     # No command yet: the state at t=0 (re-sent to late subscribers), no stepping.
     waiting = 'waiting for the first motor_speeds command'
     assert g.spin_until(lambda: sim.has(waiting)), sim.log()
-    assert g.spin_until(lambda: odom.msgs), sim.log()
+    assert g.spin_until(lambda: odom.msgs and tap.rx['/odom_ned']), sim.log()
     t_wait = sim.said_at(waiting)
     g.spin_until_wall(t_wait + round((timeout + 2 * WATCHDOG_PERIOD_S) * NS))
     # One command: stepping starts.
@@ -665,7 +691,10 @@ def test_realtime_mode_waits_for_the_first_command_then_steps_on_wall_clock(ros)
         assert all(r[0] == 0 for r in rx[:k]), (topic, rx[:k])
         assert rx[k][2] > t_first, f'{topic}: stepped before the first command'
         stamps = [r[0] for r in rx[k:]]
-        assert stamps[0] == PERIOD_NS and np.all(np.diff(stamps) == PERIOD_NS), topic
+        # (the tap's odom_ned reader is matched by the simulator, as the t=0 it got shows;
+        # /clock is never re-sent, so its reader may have been matched after a few steps)
+        assert np.all(np.diff(stamps) == PERIOD_NS), topic
+        assert stamps[0] == PERIOD_NS or topic == '/clock', (topic, stamps[:3])
         ahead = [(t, src) for t, _, src in rx[k:] if t > rtf * (src - t_first) + PERIOD_NS]
         assert not ahead, f'{topic}: faster than {rtf}x real time: {ahead[:3]}'
 
