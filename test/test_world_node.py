@@ -20,7 +20,6 @@ import time
 import numpy as np
 import pytest
 import rclpy
-from rclpy.parameter import Parameter
 
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
@@ -29,8 +28,8 @@ from sensor_msgs.msg import Imu, JointState, NavSatFix
 from quad_core.types import MotorCommand
 from quad_ros import conversions as conv
 from quad_ros.qos import CLOCK_SUB_QOS, COMMAND_QOS, STATE_QOS
-from test_dynamics_node import (HOVER, NS, PERIOD_NS, RESEND_PERIOD_S, WAIT_S, WATCHDOG_PERIOD_S,
-                                Answerer, Graph, Recorder, SimProc)
+from test_dynamics_node import (HOVER, NS, PERIOD_NS, RESEND_PERIOD_S, WATCHDOG_PERIOD_S, Answerer,
+                                Graph, Recorder, SimProc, set_params)
 
 
 @pytest.fixture
@@ -49,20 +48,6 @@ def ros(ros_env, tmp_path):
         rc = sim.stop()
         assert rc == 0, f'dynamics_node exit status {rc} after SIGINT:\n{sim.log()[-2000:]}'
         assert 'Traceback' not in sim.log(), sim.log()[-3000:]
-
-
-def set_params(g, **values):
-    """set_parameters on /dynamics_node through its service (as quad-flight does)."""
-    from rcl_interfaces.srv import SetParameters
-    cli = g.node.create_client(SetParameters, '/dynamics_node/set_parameters')
-    try:
-        assert cli.wait_for_service(WAIT_S)
-        f = cli.call_async(SetParameters.Request(parameters=[
-            Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
-        assert g.spin_until(f.done)
-        return f.result().results
-    finally:
-        g.node.destroy_client(cli)
 
 
 # ---------------------------------------------------------------------------
@@ -270,8 +255,10 @@ def test_world_two_vehicles_one_clock_common_lockstep_and_per_vehicle_failsafe(r
     assert not {'/odom_ned', '/motor_speeds'} & {n for n, _ in g.node.get_topic_names_and_types()}
 
     # Common lockstep: both answer -> both advance with the same stamps.
+    # (and every reader of this test has got something: matched by the simulator too)
     assert g.spin_until(lambda: all(len(x.states) >= 100 for x in a.values())
-                        and all(tap.rx.values())), sim.log()
+                        and all(tap.rx.values()) and all(r.msgs for r in rec.values())
+                        and clock.msgs), sim.log()
     s1, s2 = ([t for t, _ in a[v].states] for v in VEHICLES)
     n = min(len(s1), len(s2))
     assert s1[:n] == s2[:n] and s1[0] == 0 and np.all(np.diff(s1) == PERIOD_NS)
