@@ -158,7 +158,10 @@ def read_all(path):
 
 def test_records_full_rate_without_drops(ros_env, ros_node, tmp_path):
     n = 3000
-    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    # As deep as the product's state streams (quad_ros.qos.STATE_DEPTH): a reliable
+    # keep-last writer drops its oldest unacked sample when its history is full, so a
+    # 10-deep one loses messages in a stall of the machine, before any recorder sees them.
+    reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
     pubs = {'odom': ros_node.create_publisher(Odometry, 'odom', reliable),
@@ -229,7 +232,9 @@ def test_records_full_rate_without_drops(ros_env, ros_node, tmp_path):
 
 def test_sim_time_stamps_and_sigterm(ros_env, ros_node, tmp_path):
     out = tmp_path / 'sim.mcap'
-    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    # Deep enough for the whole test: a reliable keep-last writer drops its oldest unacked
+    # sample when its history is full, so depth 10 at 1 kHz lost messages in a stall.
+    reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     odom_pub = ros_node.create_publisher(Odometry, 'odom', reliable)
     rec = start_recorder(ros_env, tmp_path, f'output:={out}', 'use_sim_time:=true',
                          'topics:=[odom, /clock]', 'discovery_period_s:=0.2', 'executor:=single')
@@ -239,7 +244,11 @@ def test_sim_time_stamps_and_sigterm(ros_env, ros_node, tmp_path):
         for i in range(early):  # no /clock publisher yet: sim time is not valid
             odom_pub.publish(make_odom(i))
         # Delivered before any /clock exists (they are buffered in memory, not in the file).
+        # Acked means the recorder's middleware has them, not that its executor took them:
+        # wait for its log line, or a /clock taken first would stamp them as live ones.
         assert odom_pub.wait_for_all_acked(Duration(seconds=10))
+        wait_for(lambda: 'first message on /odom' in rec.log_path.read_text(), 30,
+                 'the recorder to take the first odom', rec)
         clock_pub = ros_node.create_publisher(Clock, '/clock', reliable)
         # Two subscribers: rclpy's TimeSource (use_sim_time) and the recording one.
         wait_for(lambda: clock_pub.get_subscription_count() >= 2, 30, 'clock subscriptions', rec)
@@ -262,6 +271,7 @@ def test_sim_time_stamps_and_sigterm(ros_env, ros_node, tmp_path):
         assert log_ns == t0_ns + i * 1_000_000  # a /clock message carries its own time
     odom_logs = [log for log, _, _ in data['/odom']]
     assert odom_logs[:early] == [t0_ns] * early  # buffered, stamped with the first /clock
+    assert f'writing {early} earlier messages stamped with it' in rec.log_path.read_text()
     assert all(t0_ns <= t <= t0_ns + (n - 1) * 1_000_000 for t in odom_logs)
     assert odom_logs == sorted(odom_logs)
     # Publish time is the sender's system clock (rosbag2 does the same with sim time).
@@ -300,8 +310,8 @@ def test_sim_time_without_any_clock_still_writes_everything(ros_env, ros_node, t
 
 def test_sigkill_keeps_flushed_messages(ros_env, ros_node, tmp_path):
     out = tmp_path / 'killed.mcap'
-    pub = ros_node.create_publisher(Odometry, 'odom',
-                                    QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    pub = ros_node.create_publisher(Odometry, 'odom',     # deep: see the full-rate test
+                                    QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
     rec = start_recorder(ros_env, tmp_path, f'output:={out}', 'topics:=[odom]',
                          'flush_period_s:=0.5')
     try:
