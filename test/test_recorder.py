@@ -9,6 +9,7 @@ Runtime ~25 s.
 """
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import sys
@@ -271,7 +272,9 @@ def test_sim_time_stamps_and_sigterm(ros_env, ros_node, tmp_path):
         assert log_ns == t0_ns + i * 1_000_000  # a /clock message carries its own time
     odom_logs = [log for log, _, _ in data['/odom']]
     assert odom_logs[:early] == [t0_ns] * early  # buffered, stamped with the first /clock
-    assert f'writing {early} earlier messages stamped with it' in rec.log_path.read_text()
+    # (the first paced odom messages may be taken before the first /clock too)
+    buffered = re.search(r'writing (\d+) earlier messages stamped with it', rec.log_path.read_text())
+    assert buffered and int(buffered.group(1)) >= early, rec.log_path.read_text()
     assert all(t0_ns <= t <= t0_ns + (n - 1) * 1_000_000 for t in odom_logs)
     assert odom_logs == sorted(odom_logs)
     # Publish time is the sender's system clock (rosbag2 does the same with sim time).
