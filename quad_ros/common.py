@@ -52,7 +52,8 @@ from typing import Any, Callable, Sequence
 
 __all__ = ['default_localhost_discovery', 'StartupError', 'ParamSpec', 'declare_parameters',
            'parameter_help', 'RejectionCounter', 'StopRequest', 'install_early_stop',
-           'freeze_startup_objects', 'spin_node', 'run_node', 'DISCOVERY_ENV']
+           'freeze_startup_objects', 'spin_node', 'run_node', 'DISCOVERY_ENV',
+           'TeardownGuard', 'TEARDOWN_TIMEOUT_S']
 
 DISCOVERY_ENV = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
 
@@ -487,7 +488,62 @@ def freeze_startup_objects() -> None:
     gc.freeze()
 
 
-def spin_node(node, executor: str | None = None, stop: StopRequest | None = None) -> None:
+#: Wall-time limit of each step of a node's teardown after it stopped spinning (removing
+#: it from the executor; destroy_node and rclpy.try_shutdown). Not the node's own work:
+#: on_exit (the recorder finishing its file) is not limited.
+TEARDOWN_TIMEOUT_S = 3.0
+
+
+class TeardownGuard:
+    """Ends the process if a teardown step hangs. Seen once in CI (not reproduced in 40
+    flights since): a planner stopped by quad-flight after a finished flight exited on
+    neither SIGINT nor SIGTERM and was killed (SIGKILL), and quad-flight failed. Its own
+    work was done; no stack was taken, so where it hung is not known, and the likeliest
+    place is ROS teardown (the middleware destroying entities while the simulator's
+    participant was going away). After ``timeout_s`` of a step the guard writes every thread's stack
+    to stderr (faulthandler: the evidence), one warning line, and calls
+    ``os._exit(status)`` with the status the node would have exited with, so nothing
+    already done is lost and a launcher does not have to kill the process."""
+
+    def __init__(self, prog: str, timeout_s: float = TEARDOWN_TIMEOUT_S):
+        self.prog, self.timeout_s, self.status = prog, timeout_s, 0
+        self._step: str | None = None
+        self._since = 0.0
+        self._cv = threading.Condition()
+        self._thread: threading.Thread | None = None
+
+    def step(self, what: str | None) -> None:
+        """Start timing the step ``what`` (None: no step is running)."""
+        with self._cv:
+            self._step, self._since = what, time.monotonic()
+            if what is not None and self._thread is None:
+                self._thread = threading.Thread(target=self._watch, daemon=True,
+                                                name='quad_flight-teardown')
+                self._thread.start()
+            self._cv.notify_all()
+
+    def _watch(self) -> None:
+        with self._cv:
+            while True:
+                if self._step is None:
+                    self._cv.wait()
+                    continue
+                left = self._since + self.timeout_s - time.monotonic()
+                if left > 0:
+                    self._cv.wait(left)
+                    continue
+                what = self._step
+                break
+        import faulthandler
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        print(f'{self.prog}: warning: {what} did not return within {self.timeout_s:g} s '
+              f'(ROS teardown hung; stacks above); exiting with status {self.status}',
+              file=sys.stderr, flush=True)
+        os._exit(self.status)
+
+
+def spin_node(node, executor: str | None = None, stop: StopRequest | None = None,
+              guard: TeardownGuard | None = None) -> None:
     """Spin ``node`` until its context shuts down or ``stop`` is requested (see the
     module docstring for the executor choice: EventsExecutor through a spin_once
     loop; the SingleThreadedExecutor the same way, so both end on ``stop``)."""
@@ -510,10 +566,14 @@ def spin_node(node, executor: str | None = None, stop: StopRequest | None = None
     finally:
         if stop is not None:
             stop.remove_waker(waker)
+        if guard is not None:
+            guard.step('removing the node from its executor')
         try:
             ex.remove_node(node)
         except Exception:  # noqa: BLE001 - shutting down anyway
             pass
+        if guard is not None:
+            guard.step(None)
 
 
 def _no_op():
@@ -662,11 +722,12 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
             return fail(f'cannot start ROS: {e}')
         node = None
         status = 0
+        guard = TeardownGuard(prog)
         try:
             node = node_factory()
             kind = executor(node) if callable(executor) else executor
             try:
-                spin_node(node, kind, stop)
+                spin_node(node, kind, stop, guard)
             except (KeyboardInterrupt, ExternalShutdownException):
                 pass
             finally:      # also when a callback raised: e.g. a recording is still finished
@@ -675,11 +736,16 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         except (StartupError, ParameterException, VehicleConfigError) as e:
+            guard.status = 2
             return fail(e)
         finally:
+            guard.status = guard.status or status
             if node is not None:
+                guard.step('destroy_node()')
                 node.destroy_node()
+            guard.step('rclpy.try_shutdown()')
             rclpy.try_shutdown()
+            guard.step(None)
         return status
     finally:
         stop.uninstall()
