@@ -584,11 +584,11 @@ class Monitor:
         from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
 
-        from quad_ros.qos import CLOCK_WATCH_QOS
+        from quad_ros.qos import CLOCK_SUB_QOS
         self.node = Node(CLI_NODE, start_parameter_services=False)
         self.latest_ns = {t: None for t in clock_topics}
-        for t in clock_topics:     # reliable: see quad_ros.qos.CLOCK_WATCH_QOS
-            self.node.create_subscription(Clock, t, self._cb(t), CLOCK_WATCH_QOS)
+        for t in clock_topics:
+            self.node.create_subscription(Clock, t, self._cb(t), CLOCK_SUB_QOS)
         self.executor = rclpy.executors.SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self._goal_pubs = {}

@@ -24,19 +24,13 @@
   stalls still gets every /clock (rclpy's TimeSource only wants the newest one and
   asks for depth 1 on its side).
 * CLOCK_SUB_QOS: what TimeSource uses, for nodes subscribing /clock themselves.
-* CLOCK_WATCH_QOS: RELIABLE, KEEP_LAST 1, VOLATILE, for a process that must see the
-  clock reach its end (quad-flight's progress monitor). A best-effort reader drops what
-  arrives before it has itself matched the writer: under heavy load one missed the whole
-  of a 1 s composed flight, and an idle simulator publishes no more /clock, so the run
-  was reported as stalled. Reliable, the writer (CLOCK_PUB_QOS) re-sends what the reader
-  has not acknowledged; depth 1 because only the newest value matters.
 * PROGRESS_QOS (recorder progress reports, quad_ros.recorder_gate): RELIABLE,
   KEEP_LAST 10, VOLATILE: only the newest report of each recorder matters.
 """
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = ['STATE_QOS', 'COMMAND_QOS', 'SETPOINT_QOS', 'PLAN_QOS', 'CLOCK_PUB_QOS',
-           'CLOCK_SUB_QOS', 'CLOCK_WATCH_QOS', 'PROGRESS_QOS', 'STATE_DEPTH']
+           'CLOCK_SUB_QOS', 'PROGRESS_QOS', 'STATE_DEPTH']
 
 STATE_DEPTH = 1000
 
@@ -58,9 +52,6 @@ CLOCK_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_DEPTH,
 CLOCK_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.BEST_EFFORT,
                            durability=DurabilityPolicy.VOLATILE)
-CLOCK_WATCH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
 PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
