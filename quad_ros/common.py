@@ -500,8 +500,8 @@ class TeardownGuard:
     neither SIGINT nor SIGTERM and was killed (SIGKILL), and quad-flight failed. Its own
     work was done; no stack was taken, so where it hung is not known, and the likeliest
     place is ROS teardown (the middleware destroying entities while the simulator's
-    participant was going away). After ``timeout_s`` of a step the guard writes every thread's stack
-    to stderr (faulthandler: the evidence), one warning line, and calls
+    participant was going away). After ``timeout_s`` of a step the guard writes every
+    thread's stack to stderr (faulthandler: the evidence), one warning line, and calls
     ``os._exit(status)`` with the status the node would have exited with, so nothing
     already done is lost and a launcher does not have to kill the process."""
 
