@@ -78,6 +78,7 @@ SCENARIO_DIR = Path(__file__).resolve().parent / 'scenarios'
 DEFAULT_SCENARIO = 'takeoff_land'
 #: Name of this command's own node; its params-file section holds the scenario metadata.
 CLI_NODE = 'quad_flight'
+MONITOR_CLOCK_TOPICS = ('/clock',)      # what this command's Monitor follows
 #: role -> (console script, module, node class, node name).
 ROLES = {
     'sim': ('dynamics_node', 'quad_sim.node', 'DynamicsNode', 'dynamics_node'),
@@ -579,7 +580,7 @@ class Monitor:
     """This command's own small node: sim time of the clock topic(s), the gate (unpausing
     the simulator, :meth:`set_parameters`) and the goal of the 'goal' scenario."""
 
-    def __init__(self, clock_topics=('/clock',)):
+    def __init__(self, clock_topics=MONITOR_CLOCK_TOPICS):
         import rclpy
         from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
@@ -796,6 +797,7 @@ def _make_children(cfg: RunConfig, specs: list[NodeSpec], logs: Path) -> list[Ch
     if cfg.composed:
         import json
         doc = [{'role': s.role, 'args': s.ros_args()} for s in specs]
+        doc.append({'role': 'watch', 'node': CLI_NODE, 'topics': list(MONITOR_CLOCK_TOPICS)})
         argv = [sys.executable, '-m', 'quad_mission.composed', json.dumps(doc)]
         roles = tuple(dict.fromkeys(s.role for s in specs))
         return [Child('composed', roles, argv, logs / 'composed.log')]

@@ -10,7 +10,12 @@ Start gate, as quad-flight does with processes: every node is created at once, t
 simulators paused (``paused:=true`` is appended to their arguments whatever the caller
 passed, so any caller gets a complete recording); they are unpaused (their own parameter,
 set in process) once :func:`quad_mission.cli.stack_ready` holds: every node in the graph,
-controllers and planners subscribed, the recorder subscribed to every topic. All nodes spin
+controllers and planners subscribed, the recorder subscribed to every topic, and every
+``{"role": "watch", "node": <name>, "topics": [...]}`` entry's node (in another process)
+subscribed to its topics. quad-flight's own /clock monitor is such a watcher: a flight
+that ended before the monitor had matched /clock (volatile) left it waiting for a clock
+that never came again, and a finished flight was called stalled (seen beside two busy
+loops). All nodes spin
 on one executor (the EventsExecutor through a spin_once loop, see quad_ros.common;
 QUAD_FLIGHT_EXECUTOR=single selects the SingleThreadedExecutor). One process is one DDS
 participant here, so no settle time is needed before unpausing.
@@ -65,11 +70,15 @@ def main(argv=None) -> int:
     prog = 'quad-flight --composed'
     try:
         doc = json.loads(argv[0]) if argv else None
-        assert isinstance(doc, list) and all(isinstance(d, dict) and 'role' in d and 'args' in d
-                                             for d in doc)
+        assert isinstance(doc, list) and all(isinstance(d, dict) and 'role' in d for d in doc)
+        watch = [d for d in doc if d['role'] == 'watch']
+        doc = [d for d in doc if d['role'] != 'watch']
+        assert all(isinstance(d.get('args'), list) for d in doc)
+        assert all(isinstance(d.get('node'), str) and isinstance(d.get('topics'), list)
+                   for d in watch)
     except (ValueError, AssertionError):
-        print(f'{prog}: error: expected one JSON argument: [{{"role": ..., "args": [...]}}]',
-              file=sys.stderr)
+        print(f'{prog}: error: expected one JSON argument: [{{"role": ..., "args": [...]}}, '
+              '{"role": "watch", "node": ..., "topics": [...]}]', file=sys.stderr)
         return 2
     from quad_ros import common
     from quad_ros.common import StartupError, default_localhost_discovery
@@ -80,7 +89,7 @@ def main(argv=None) -> int:
     from rclpy.parameter import Parameter
 
     from quad_core.vehicle import VehicleConfigError
-    from quad_mission.cli import NodeSpec, stack_ready
+    from quad_mission.cli import NodeSpec, sim_topics, stack_ready, unpause_values
     from quad_record.bag import BagError
 
     import signal
@@ -118,12 +127,28 @@ def main(argv=None) -> int:
             specs += [NodeSpec('sim', '' if n.get_namespace() == '/' else n.get_namespace(),
                                None, (('vehicles', list(n.get_parameter('vehicles').value)),))
                       for n in sims]
-            if len(nodes) > len(sims):
-                _spin_until(ex, ctx, lambda: stack_ready(nodes[0], specs), STACK_TIMEOUT_S,
-                            stop)
+
+            said = []
+
+            def ready():
+                if not stack_ready(nodes[0], specs):
+                    return False
+                missing = [(w['node'], t) for w in watch for t in w['topics'] if w['node'] not
+                           in {i.node_name for i in nodes[0].get_subscriptions_info_by_topic(t)}]
+                if missing and not said:
+                    said.append(True)
+                    print(f'{prog}: start gate: the stack is ready; waiting for '
+                          + ', '.join(f'{n} to subscribe {t}' for n, t in missing),
+                          file=sys.stderr, flush=True)
+                return not missing
+            if len(nodes) > len(sims) or watch:
+                _spin_until(ex, ctx, ready, STACK_TIMEOUT_S, stop)
             common.freeze_startup_objects()      # short GC pauses in flight (see there)
+            # As quad-flight's gate: each simulator holds its first state until it has
+            # matched the subscriptions seen here (a watcher in another process above all)
+            values = unpause_values(nodes[0], [t for t, *_ in sim_topics(specs)])
             for n in sims:
-                n.set_parameters([Parameter('paused', value=False)])
+                n.set_parameters([Parameter(k, value=v) for k, v in values.items()])
         except (StartupError, ParameterException, VehicleConfigError, BagError, ValueError) as e:
             print(f'{prog}: error: {" ".join(str(e).split())}', file=sys.stderr, flush=True)
             return 2

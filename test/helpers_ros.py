@@ -257,7 +257,10 @@ class Probe:
 
     ``subscribe(name, cls, qos, raw=False)`` keeps every message as (wall time
     [time.monotonic], message or serialized bytes) in ``self.msgs[name]``; /rosout is
-    subscribed from the start (``self.logs``: (wall time, node name, text))."""
+    subscribed from the start (``self.logs``: (wall time of receipt, node name, text);
+    ``self.log_emitted[i]``: when line i was logged, on the same time.monotonic() scale,
+    from its own stamp: rcl stamps /rosout lines with the system time at the call, so
+    this wall time does not include the probe's own delivery lag)."""
 
     def __init__(self, env: dict, name: str = 'probe'):
         import rclpy
@@ -274,6 +277,7 @@ class Probe:
         self.cv = threading.Condition()
         self.msgs: dict[str, list] = {}
         self.logs: list[tuple[float, str, str]] = []
+        self.log_emitted: list[float] = []
         self._subs = {}
         # rcl's rosout publishers are transient-local (depth 1000, 10 s lifespan): asking
         # for it too, the probe also gets what a node logged before the probe matched it
@@ -295,7 +299,10 @@ class Probe:
 
     def _on_log(self, m):
         with self.cv:
-            self.logs.append((time.monotonic(), m.name, m.msg))
+            now = time.monotonic()
+            self.logs.append((now, m.name, m.msg))
+            self.log_emitted.append(
+                now - (time.time() - (m.stamp.sec + m.stamp.nanosec * 1e-9)))
             self.cv.notify_all()
 
     def subscribe(self, name: str, cls, qos, raw: bool = False, key: str | None = None):
@@ -338,6 +345,28 @@ class Probe:
             if n == node and text in m and t >= since:
                 return t
         return None
+
+    def emitted_at(self, node: str, text: str, since: float = 0.0) -> float | None:
+        """When (time.monotonic() scale, from the line's own stamp) ``node`` logged the
+        first line containing ``text`` that it logged after wall time ``since``."""
+        with self.cv:
+            for (_, n, m), t in zip(self.logs, self.log_emitted):
+                if n == node and text in m and t >= since:
+                    return t
+        return None
+
+    def call(self, srv_type, name: str, request, timeout_s: float = 30.0):
+        """Call the service ``name`` from the probe (spun by its thread); its response."""
+        client = self.node.create_client(srv_type, name)
+        try:
+            assert client.wait_for_service(timeout_sec=timeout_s), f'service {name} not found'
+            fut = client.call_async(request)
+            done = threading.Event()
+            fut.add_done_callback(lambda _f: done.set())
+            assert done.wait(timeout_s), f'no answer from {name}'
+            return fut.result()
+        finally:
+            self.node.destroy_client(client)
 
     def node_names(self) -> set:
         return {n for n, _ in self.node.get_node_names_and_namespaces()}

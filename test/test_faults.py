@@ -212,9 +212,15 @@ def graph_a(tmp_path_factory):
         w.procs['controller'].kill9()
         fa.soft('failsafe', lambda: probe.said('dynamics_node', 'failsafe',
                                                fa.marks['controller_kill']), 30)
-        fa.info['failsafe_delay_s'] = (probe.said_at('dynamics_node', 'failsafe',
-                                                     fa.marks['controller_kill'])
+        # from the line's own stamp: the simulator's wall time, not the probe's (the
+        # probe, one thread in this process, can be seconds behind its queues on a busy
+        # machine; a CI run once read 4.0 s here for a failsafe logged in time)
+        fa.info['failsafe_delay_s'] = (probe.emitted_at('dynamics_node', 'failsafe',
+                                                        fa.marks['controller_kill'])
                                        or float('nan')) - fa.marks['controller_kill']
+        fa.info['failsafe_seen_s'] = (probe.said_at('dynamics_node', 'failsafe',
+                                                    fa.marks['controller_kill'])
+                                      or float('nan')) - fa.marks['controller_kill']
         fa.sim_advance('failsafe_steps', 20 * DT_NS / NS, 30)
         fa.info['z_failsafe'] = float(fa.position()[2])
         fa.mark('controller_restart')
@@ -393,11 +399,11 @@ def test_controller_killed_failsafe_within_timeout_then_resync_and_recovery(grap
     fa = graph_a
     assert fa.ok['failsafe'], 'no failsafe after the controller was killed'
     d = fa.info['failsafe_delay_s']
-    print(f'\nfailsafe {d:.3f} s (wall) after kill -9 of the controller (timeout {FAILSAFE_S} s); '
-          f'resumed {fa.marks["resumed"] - fa.marks["controller_restart"]:.2f} s after the '
+    print(f'\nfailsafe logged {d:.3f} s (wall) after kill -9 of the controller (timeout '
+          f'{FAILSAFE_S} s), seen here {fa.info["failsafe_seen_s"]:.3f} s after it; resumed {fa.marks["resumed"] - fa.marks["controller_restart"]:.2f} s after the '
           f'restart; z at failsafe {fa.info["z_failsafe"]:.4f} m')
     # the simulator sees the publisher disappear (watchdog 0.05 s) or the answer missing
-    # (timeout); rosout delivery adds some latency
+    # (timeout); the margin is for a watchdog tick delayed on a busy machine
     assert 0.0 < d < FAILSAFE_S + 0.75
     assert fa.info['z_failsafe'] > HOVER_NED[2], 'motors off: the vehicle sinks'
     assert fa.ok['resumed'], 'lockstep did not resume with the restarted controller'
@@ -507,8 +513,8 @@ def graph_b(tmp_path_factory):
         fb.mark('kill')
         w.procs['controller'].kill9()
         fb.soft('failsafe', lambda: probe.said('dynamics_node', 'failsafe', fb.marks['kill']), 30)
-        fb.info['failsafe_delay_s'] = (probe.said_at('dynamics_node', 'failsafe',
-                                                     fb.marks['kill']) or float('nan')) \
+        fb.info['failsafe_delay_s'] = (probe.emitted_at('dynamics_node', 'failsafe',
+                                                        fb.marks['kill']) or float('nan')) \
             - fb.marks['kill']
         fb.mark('restart')
         w.start('controller', node_argv('controller_node', 'hover'))

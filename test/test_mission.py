@@ -244,6 +244,52 @@ def test_composed_runs_all_nodes_in_one_process(tmp_path):
     assert 'position error [m]' in p.stdout
 
 
+def test_composed_holds_its_simulator_for_a_watcher_in_another_process(tmp_path):
+    """A 'watch' entry holds the composed simulator until that node, in another process,
+    has subscribed its topics, so the watcher sees /clock from t = 0. quad-flight's own
+    /clock monitor is such a watcher: a short composed flight that ended before the
+    monitor had matched /clock (volatile) was once called stalled. The watcher here
+    subscribes only once the composed stack is ready, the moment the simulator used to
+    be unpaused (it says so)."""
+    import json
+
+    from rosgraph_msgs.msg import Clock
+
+    from helpers_ros import NS, WAIT_S, Probe, World, node_argv, reliable, stamp_ns, wait_for
+
+    def ros_args(executable, params=None):
+        a = node_argv(executable, 'hover', params)
+        return a[a.index('--ros-args'):]
+    w = World(tmp_path, probe=False)
+    try:
+        doc = [{'role': 'planner', 'args': ros_args('planner_node')},
+               {'role': 'controller', 'args': ros_args('controller_node')},
+               {'role': 'sim', 'args': ros_args('dynamics_node', {'max_sim_time_s': 0.5})},
+               {'role': 'watch', 'node': 'late_watcher', 'topics': ['/clock']}]
+        w.start('composed', [sys.executable, '-m', 'quad_mission.composed', json.dumps(doc)])
+        probe = Probe(w.env, name='late_watcher')
+        try:
+            wait_for(lambda: 'waiting for late_watcher to subscribe /clock' in
+                     w.procs['composed'].text(), WAIT_S, 'the composed start gate',
+                     w.alive())
+            # the simulator is still paused: the gate holds it for the watcher
+            from rcl_interfaces.srv import GetParameters
+            got = probe.call(GetParameters, '/dynamics_node/get_parameters',
+                             GetParameters.Request(names=['paused']))
+            assert [v.bool_value for v in got.values] == [True], 'unpaused before the watcher'
+            clocks = probe.subscribe('/clock', Clock, reliable())
+            probe.wait_until(lambda: clocks and stamp_ns(clocks[-1][1].clock) >= NS // 2,
+                             what='/clock at the end of the flight', procs=w.alive())
+            seen = [stamp_ns(m.clock) for _, m in clocks]
+        finally:
+            probe.close()
+        assert seen[0] == 0, f'the watcher first saw /clock at {seen[0] / NS:.3f} s'
+        assert seen == sorted(set(seen)) and len(seen) == 251, (len(seen), seen[:3])
+        assert w.procs['composed'].stop() == 0, w.procs['composed'].tail()
+    finally:
+        w.close()
+
+
 def test_two_vehicles_fly_in_one_world_with_one_clock_and_common_stamps(tmp_path):
     p, wall = run_cli(['--scenario', 'hover', '--duration', '2', '--vehicles', '2', '--name',
                        'two', '--no-figures'], tmp_path)

@@ -430,19 +430,6 @@ def test_numeric_parameters_declare_their_range(kind, declared):
 # the running executables: /list_parameters, /describe_parameters, /set_parameters
 # ---------------------------------------------------------------------------
 
-def _call(probe, srv_type, name, request, timeout_s=30.0):
-    client = probe.node.create_client(srv_type, name)
-    try:
-        assert client.wait_for_service(timeout_sec=timeout_s), f'service {name} not found'
-        fut = client.call_async(request)
-        done = threading.Event()
-        fut.add_done_callback(lambda _f: done.set())
-        assert done.wait(timeout_s), f'no answer from {name}'
-        return fut.result()
-    finally:
-        probe.node.destroy_client(client)
-
-
 def test_services_enumerate_and_refuse(declared, tmp_path):
     """The four executables (subprocesses) serve the parameters enumerated in-process,
     with the same ranges, and refuse an out-of-range set_parameters with a reason,
@@ -459,13 +446,13 @@ def test_services_enumerate_and_refuse(declared, tmp_path):
                                                f'output:={tmp_path / "svc.mcap"}'])
         for k in KINDS:
             req = ListParameters.Request()
-            names = set(_call(w.probe, ListParameters, f'/{k.node_name}/list_parameters',
+            names = set(w.probe.call(ListParameters, f'/{k.node_name}/list_parameters',
                               req).result.names)
             names = {n for n in names
                      if n not in RCLPY_PARAMS and not n.startswith('qos_overrides.')}
             assert names == set(declared[k.key]), (k.prog, names ^ set(declared[k.key]))
             req = DescribeParameters.Request(names=sorted(names))
-            descs = _call(w.probe, DescribeParameters, f'/{k.node_name}/describe_parameters',
+            descs = w.probe.call(DescribeParameters, f'/{k.node_name}/describe_parameters',
                           req).descriptors
             for d in descs:
                 want = declared[k.key][d.name]
@@ -478,11 +465,11 @@ def test_services_enumerate_and_refuse(declared, tmp_path):
                  'controller': ('setpoint_timeout', -5.0)}
         for node_name, (pname, bad) in cases.items():
             pm = Parameter(pname, value=bad).to_parameter_msg()
-            res = _call(w.probe, SetParameters, f'/{node_name}/set_parameters',
+            res = w.probe.call(SetParameters, f'/{node_name}/set_parameters',
                         SetParameters.Request(parameters=[ParamMsg(name=pm.name, value=pm.value)]))
             r = res.results[0]
             assert not r.successful and r.reason.strip(), (node_name, pname, r)
-            got = _call(w.probe, GetParameters, f'/{node_name}/get_parameters',
+            got = w.probe.call(GetParameters, f'/{node_name}/get_parameters',
                         GetParameters.Request(names=[pname])).values[0]
             kind = next(k for k in KINDS if k.node_name == node_name)
             assert got.double_value == declared[kind.key][pname].value, (node_name, pname)
