@@ -302,7 +302,23 @@ def replay(path, topics=None, remaps=None, rate: float = 1.0, start_s: float = 0
 
     from quad_ros.common import default_localhost_discovery
     default_localhost_discovery()    # localhost-only unless the user chose otherwise
-    rclpy.init(args=ros_args)
+    # Own SIGINT/SIGTERM handlers (as quad_mission.composed): a signal only sets a flag the
+    # loop checks, so the context stays valid until the loop ends. rclpy's handler shut the
+    # context down between the loop's check and pub.publish(), a traceback in CI.
+    import signal
+    import threading
+
+    from rclpy.signals import SignalHandlerOptions
+    stop = []
+    old_handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old_handlers[sig] = signal.signal(sig, lambda signum, frame: stop.append(signum))
+    rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO
+               if old_handlers else SignalHandlerOptions.ALL)
+
+    def running():
+        return not stop and rclpy.ok()
     node = None
     published = {p.out_name: 0 for p in plan}
     loops = 0
@@ -317,14 +333,14 @@ def replay(path, topics=None, remaps=None, rate: float = 1.0, start_s: float = 0
             # Discovery takes a moment: wait (bounded) until every publisher sees a reader,
             # so the first messages are not lost on volatile topics.
             t_end = time.monotonic() + wait_subscribers_s
-            while time.monotonic() < t_end and rclpy.ok():
+            while time.monotonic() < t_end and running():
                 if all(pub.get_subscription_count() > 0 for pub, _ in pubs.values()):
                     break
                 time.sleep(0.02)
         sel = set(pubs)
         t_wall0 = time.monotonic()
         prog = Progress(rec.total_bytes, 'replay', progress)
-        while rclpy.ok():
+        while running():
             first = None
             pacer.log0 = None
             for i, m in enumerate(rec.messages(topics=sel, ordered=True)):
@@ -332,8 +348,8 @@ def replay(path, topics=None, remaps=None, rate: float = 1.0, start_s: float = 0
                     first = m.log_time_ns
                 if m.log_time_ns < first + int(start_s * 1e9):
                     continue
-                pacer.wait(m.log_time_ns, lambda: not rclpy.ok())
-                if not rclpy.ok():
+                pacer.wait(m.log_time_ns, lambda: not running())
+                if not running():
                     break
                 pub, name = pubs[m.channel.topic]
                 pub.publish(m.data)
@@ -348,7 +364,7 @@ def replay(path, topics=None, remaps=None, rate: float = 1.0, start_s: float = 0
         # Let reliable subscribers receive everything before the publishers go away
         # (unless a signal shut the context down meanwhile: then there is no waiting).
         for pub, _ in pubs.values():
-            if not rclpy.ok():
+            if not running():
                 break
             try:
                 pub.wait_for_all_acked(Duration(seconds=5.0))
@@ -363,6 +379,8 @@ def replay(path, topics=None, remaps=None, rate: float = 1.0, start_s: float = 0
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+        for sig, h in old_handlers.items():
+            signal.signal(sig, h)
     return ReplayResult(published, loops,
                         rec.truncation.describe() if rec.truncation is not None else None,
                         wall_s)

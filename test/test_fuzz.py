@@ -277,6 +277,7 @@ class Fuzz:
                                               reliable(100)),
         }
         self.sent = Counter()             # (node, input, kind) -> messages sent
+        self.final_rounds = 0             # rounds of final messages (see fuzzed)
         self.sent_by_topic = Counter()
         self.stale_sent = 0
         self.goal_sends = 0
@@ -375,10 +376,11 @@ class Fuzz:
 
     # -- logs -------------------------------------------------------------------
     def rejection_logs(self):
-        """{(node, input, kind): [(wall time, count), ...]} from RejectionCounter lines."""
+        """{(node, input, kind): [(wall time, count), ...]} from RejectionCounter lines; the
+        wall time is when the node logged it (the line's stamp), not when the probe got it."""
         out = defaultdict(list)
         with self.probe.cv:
-            logs = list(self.probe.logs)
+            logs = [(t, n, m) for t, (_, n, m) in zip(self.probe.log_emitted, self.probe.logs)]
         for t, node, text in logs:
             m = REJECT_LOG_RE.match(text)
             if m:
@@ -432,16 +434,25 @@ def _soft_wait(fz, pred, timeout_s: float, period_s: float = 0.02) -> bool:
 
 
 def _tracking_now(fz) -> float:
-    """|p - p_ref| of the latest state against the latest horizon covering it [m]
-    (inf if none covers it)."""
+    """|p - p_ref| of the latest state against a received horizon covering it [m] (inf if
+    none does). The newest covering horizon, not the newest horizon: the probe's queues
+    drain at different lags on a busy machine (its odom_ned view was seen 8-17 sim s
+    behind its setpoint view, so the newest horizon never covered the newest state); the
+    planner's overlapping horizons are bit-identical, so any covering one will do."""
     b = fz.latest_real('odom_ned')
     t, a = odometry_floats(b)
-    m = decode('/setpoint', fz.latest_real('setpoint'))
-    t0 = m.header.stamp.sec * NS + m.header.stamp.nanosec
-    for pt in m.points:
-        if t0 + pt.time_from_start.sec * NS + pt.time_from_start.nanosec == t:
-            tr = pt.transforms[0].translation
+    with fz.probe.cv:
+        received = [m for _, m in fz.probe.msgs['setpoint'] if m not in fz.own]
+    for raw in reversed(received):
+        m = decode('/setpoint', raw)
+        t0 = m.header.stamp.sec * NS + m.header.stamp.nanosec
+        times = [t0 + pt.time_from_start.sec * NS + pt.time_from_start.nanosec
+                 for pt in m.points]
+        if t in times:
+            tr = m.points[times.index(t)].transforms[0].translation
             return float(np.linalg.norm(a[0:3] - (tr.x, tr.y, tr.z)))
+        if times and times[-1] < t:
+            break                 # older horizons end earlier still
     return math.inf
 
 
@@ -554,16 +565,28 @@ def fuzzed(tmp_path_factory):
         _soft_wait(fz, lambda: time.monotonic() > fz.marks['fuzz_end'] + THROTTLE_S + 0.3,
                    THROTTLE_S + 30)
         fz.mark('final')
-        for (node, inp, kind) in sorted(set(fz.sent)):
-            if node == 'planner' and inp == 'odom_ned':
-                continue                   # the controller's odom_ned messages reach it too
-            fz.hostile(rng, {'motor_speeds': 'motor', 'odom_ned': 'odom',
-                             'setpoint': 'setpoint', 'goal_pose': 'goal',
-                             PROGRESS_TOPIC: 'progress'}[inp], kind)
+        # A node still working through its queue logs later than the fuzz ended, and a
+        # final message within THROTTLE_S of that line is (rightly) not logged: so one
+        # message of each kind not yet logged after the previous round, every period.
+        which = {'motor_speeds': 'motor', 'odom_ned': 'odom', 'setpoint': 'setpoint',
+                 'goal_pose': 'goal', PROGRESS_TOPIC: 'progress'}
         keys = {k for k in fz.sent if k[1] != 'goal_pose'}
-        fz.ok['final_logs'] = _soft_wait(fz, lambda: all(
-            any(t >= fz.marks['final'] for t, _ in fz.rejection_logs().get(k, []))
-            for k in keys), 30)
+        pending = set(fz.sent)
+
+        def logged_since(t0):
+            logs = fz.rejection_logs()
+            return {k for k in keys if any(t >= t0 for t, _ in logs.get(k, []))}
+        for fz.final_rounds in range(1, 6):
+            sent_at = time.monotonic()
+            # (one odom_ned message reaches the controller and the planner)
+            for w_kind in sorted({(which[inp], kind) for _, inp, kind in pending}):
+                fz.hostile(rng, *w_kind)
+            pending = {k for k in pending if k in keys}      # goals: one final message
+            fz.ok['final_logs'] = _soft_wait(
+                fz, lambda: not (pending - logged_since(sent_at)), THROTTLE_S + 2.0)
+            if fz.ok['final_logs']:
+                break
+            pending -= logged_since(sent_at)
         fz.ok['goal'] = _soft_wait(fz, _at(fz, GOAL_NED), 60)
         fz.mark('goal_reached')
         # well-formed odometry with stale / future stamps while hovering at the goal
@@ -760,9 +783,10 @@ def test_each_rejection_kind_is_logged_throttled_and_counted(fuzzed, node, inp):
     fz = fuzzed
     keys = sorted(k for k in _counted(fz) if k[0] == node and k[1] == inp)
     assert len(keys) >= (2 if inp == PROGRESS_TOPIC else 3), keys
-    assert fz.ok['final_logs'], 'not every kind logged its final count'
+    assert fz.ok['final_logs'], \
+        f'not every kind logged its final count in {fz.final_rounds} rounds of finals'
     logs = fz.rejection_logs()
-    span = fz.marks['final'] - fz.marks['fuzz'] + 2.0
+    span = fz.marks['goal_reached'] - fz.marks['fuzz'] + 2.0
     report, problems = [], []
     for k in keys:
         lines = [(t, c) for t, c in logs.get(k, []) if t <= fz.marks['goal_reached']]
@@ -782,7 +806,7 @@ def test_each_rejection_kind_is_logged_throttled_and_counted(fuzzed, node, inp):
         counts = [c for _, c in lines]
         if counts != sorted(counts):
             problems.append(f'{k}: counts not increasing {counts}')
-    print(f'\n{node}/{inp}: ' + '; '.join(report))
+    print(f'\n{node}/{inp}: ' + '; '.join(report) + f' ({fz.final_rounds} rounds of finals)')
     assert not problems, problems
 
 
@@ -791,7 +815,7 @@ def test_goal_rejections_are_throttled_and_counted(fuzzed):
     n_bad = sum(v for k, v in fz.sent.items() if k[1] == 'goal_pose')
     warnings = sum(1 for _, n, m in fz.probe.logs if n == 'planner' and 'rejected goal_pose' in m)
     counted = [k for k in fz.rejection_logs() if k[0] == 'planner' and k[1] == 'goal_pose']
-    span = fz.marks['final'] - fz.marks['fuzz'] + 2.0
+    span = fz.marks['goal_reached'] - fz.marks['fuzz'] + 2.0
     print(f'\n{n_bad} bad goals: {warnings} warnings, counted kinds {counted}')
     assert counted, 'goal_pose rejections must be counted per kind'
     assert warnings <= 4 * (span / THROTTLE_S + 2), f'{warnings} goal warnings: not throttled'
