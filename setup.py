@@ -3,7 +3,7 @@
 One setup.py serves both ways of installing:
 - ``pip install -e '.[test]'`` (PyPI wheels of ROS 2 Jazzy, no ROS install needed), and
 - ``colcon build`` on a real ROS 2 Jazzy install, which puts executables in
-  ``lib/quad_flight/`` (see setup.cfg), and package.xml, launch and config files in
+  ``lib/quad_flight/`` (see setup.cfg), and package.xml, launch, scenario and vehicle files in
   ``share/quad_flight/`` plus the ament index marker, so ``ros2 run quad_flight <exe>``
   and ``ros2 launch quad_flight sim.launch.py`` work.
 """
@@ -61,7 +61,6 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
-        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
         # Scenario params files: package data of quad_mission for the CLI, and
         # installed to share/ for `ros2 launch quad_flight sim.launch.py`.
         ('share/' + PACKAGE + '/scenarios', glob('quad_mission/scenarios/*.yaml')),

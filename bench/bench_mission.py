@@ -67,9 +67,9 @@ def main(argv=None) -> int:
     ap.add_argument('--no-md', action='store_true', help='do not update BENCHMARKS.md')
     a = ap.parse_args(argv)
 
-    from quad_mission import cli
-    scenario = cli.DEFAULT_SCENARIO
-    duration_s = float(cli.load_scenario(scenario).duration_s)
+    from quad_mission.scenarios import DEFAULT_SCENARIO, load_scenario
+    scenario = DEFAULT_SCENARIO
+    duration_s = float(load_scenario(scenario).duration_s)
     info = machine_info(extra_packages=('rclpy',))
     cases = [('floor', ['--scenario', scenario, '--duration', str(FLOOR_S), '--name', 'floor',
                         '--no-figures']),

@@ -309,7 +309,7 @@ INSTRUMENT = {
         ('quad_ros.cdr', 'motor_speeds_bytes', 'controller: encode motor_speeds')],
     'planner': [('quad_planner.node', 'PlannerNode._on_odom', 'planner: _on_odom (callback)'),
                 ('quad_planner.node', 'PlannerNode._publish_horizon', 'planner: _publish_horizon'),
-                ('quad_planner.node', 'PlanSchedule.horizon', 'planner: PlanSchedule.horizon (setpoints)'),
+                ('quad_planner.planning', 'PlanSchedule.horizon', 'planner: PlanSchedule.horizon (setpoints)'),
                 ('quad_ros.cdr', 'setpoints_to_trajectory_bytes',
                  'planner: encode setpoint horizon')],
     'recorder': [('quad_record.recorder_node', 'RecorderNode._discover', 'recorder: _discover (timer)'),
@@ -762,7 +762,7 @@ def run_graph(composed: bool, warmup: int, cycles: int, log_dir: Path, work: Pat
                 launch(role, role, [str(VENV_BIN / exe)], node_args(role, out))
             _wait(lambda: _stack_ready(mon.node), 60.0, 'the stack', children,
                   step=lambda: mon.ex.spin_once(timeout_sec=0.05))
-            # As quad-flight does (quad_mission.cli.open_gate): the simulator starts paused
+            # As quad-flight does (quad_mission.gate.open_gate): the simulator starts paused
             # and is unpaused once it is on the graph, holding its first state until it sees
             # the subscriptions this process sees. Unpaused at launch, a new simulator was
             # seen to miss the recorder for seconds (discovery is per participant pair; a
@@ -772,7 +772,7 @@ def run_graph(composed: bool, warmup: int, cycles: int, log_dir: Path, work: Pat
                    node_args('sim') + ['-p', 'paused:=true'])
             _wait(lambda: 'dynamics_node' in {n for n, _ in mon.node.get_node_names_and_namespaces()},
                   60.0, 'the simulator', children, step=lambda: mon.ex.spin_once(timeout_sec=0.05))
-            from quad_mission.cli import GRAPH_SETTLE_S, set_parameters, unpause_values
+            from quad_mission.gate import GRAPH_SETTLE_S, set_parameters, unpause_values
             end = time.monotonic() + GRAPH_SETTLE_S
             while time.monotonic() < end:
                 mon.spin_once(0.05)

@@ -18,7 +18,7 @@ Arguments (the same names as quad-flight's options):
   vehicles  number of vehicles (default 1). N > 1: one world-mode simulator at the root
             simulating uav1..uavN (or <namespace>1..N), a planner and a controller per
             vehicle in its namespace, starts and paths offset East by ``spacing``: the
-            nodes and parameters of ``quad-flight --vehicles N`` (quad_mission.cli.plan_nodes)
+            nodes and parameters of ``quad-flight --vehicles N`` (quad_mission.plan.plan_nodes)
   spacing   East offset between vehicles [m] (default 3.0)
 
 The scenario file is a ROS 2 params file (``/**/<node>: ros__parameters:``) given to every
@@ -124,14 +124,15 @@ def _nodes(context):
     else:
         # quad-flight's own plan (per-vehicle offsets of starts and paths, world mode),
         # without its start gate and end: the simulator unpaused, no max_sim_time_s.
-        from quad_mission import cli
-        specs = cli.plan_nodes(cli.load_scenario(params_file),
-                               cli.plan_vehicles(n_vehicles, ns, spacing), vehicle,
+        from quad_mission.plan import plan_nodes, plan_vehicles
+        from quad_mission.scenarios import ROLES, load_scenario
+        specs = plan_nodes(load_scenario(params_file),
+                           plan_vehicles(n_vehicles, ns, spacing), vehicle,
                                realtime=realtime, record=False, output=None, overwrite=False)
         sim_node = None
         for s in specs:
             over = {k: v for k, v in s.overrides if k not in ('paused', 'max_sim_time_s')}
-            node = Node(package=PACKAGE, executable=cli.ROLES[s.role][0],
+            node = Node(package=PACKAGE, executable=ROLES[s.role][0],
                         namespace=s.namespace.strip('/'), output='screen',
                         parameters=[params_file, over])
             if s.role == 'sim':

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from quad_core.frames import wrap_angle
+from quad_core.hover import hover_setpoint
 from quad_core.types import Setpoint, TrajectorySample
 from quad_core.vehicle import VehicleParams
-from quad_planner.flatness import flat_to_setpoint
 
 __all__ = ['Horizon', 'HorizonStore', 'interpolate_setpoint', 'hold_setpoint']
 
@@ -150,8 +150,5 @@ class HorizonStore:
 
 
 def hold_setpoint(p_ned_m, yaw_ned_rad: float, vehicle: VehicleParams) -> Setpoint:
-    """Hover at p_ned_m with heading yaw_ned_rad (flatness map of a point at rest)."""
-    z = np.zeros(3)
-    s = TrajectorySample(0.0, np.array(p_ned_m, dtype=float), z, z, z, z, float(yaw_ned_rad),
-                         0.0, 0.0)
-    return flat_to_setpoint(s, vehicle)
+    """Hover at p_ned_m with heading yaw_ned_rad (quad_core.hover.hover_setpoint)."""
+    return hover_setpoint(p_ned_m, yaw_ned_rad, vehicle)

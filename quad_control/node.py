@@ -21,12 +21,12 @@ happens (quad_control.horizon; the rotor speeds assumed: quad_control.rotor_esti
 
 No horizon covers t_k:
 
-* the latest horizon ended more than ``setpoint_timeout`` sim seconds before t_k, or
+* the latest horizon ended more than ``setpoint_timeout_s`` sim seconds before t_k, or
   the planner is gone (no setpoint publisher) after having sent horizons: hold at
   once;
 * otherwise the odometry is kept pending (only the newest) and answered as soon as a
-  covering horizon arrives, for up to ``setpoint_wait_timeout`` of wall time (while
-  a setpoint publisher exists) or ``startup_wait_timeout`` (before the first horizon,
+  covering horizon arrives, for up to ``setpoint_wait_timeout_s`` of wall time (while
+  a setpoint publisher exists) or ``startup_wait_timeout_s`` (before the first horizon,
   when the planner may not be discovered yet); then hold.
 
 Hold = hover at the position and yaw of the last setpoint used (the current position
@@ -36,8 +36,9 @@ horizon covers the odometry time again. Wall time is used only for these waits.
 The integrator is reset when the setpoint position jumps by more than
 ``integral_reset_jump_m`` between two steps and when the odometry timeline restarts
 (a simulator restart: an out-of-line stamp confirmed by the next one,
-quad_ros.timeline; a single stale or far-future stamp is rejected as 'time'). Non-finite odometry or setpoints are rejected (counted,
-throttled warning) and never reach the controller; rejected odometry gets no answer.
+quad_ros.timeline; a single stale or far-future stamp is rejected as 'time').
+Non-finite odometry or setpoints are rejected (counted, throttled warning) and never
+reach the controller; rejected odometry gets no answer.
 
 odom_ned and setpoint are taken raw and decoded from their CDR bytes, motor_speeds is
 published as bytes (quad_ros.cdr: the typed path's values, validation and bytes). A
@@ -80,13 +81,13 @@ CONTROLLER_PARAMETERS: dict[str, tuple] = {
     'publish_debug': (False, None, 'publish attitude_setpoint and commanded_wrench'),
     # Shorter than dynamics_node's failsafe_timeout_s (0.5 s): with a dead planner the
     # controller must hold position before the simulator cuts the motors.
-    'setpoint_wait_timeout': (0.3, (0.0, 3600.0), 'wall time to wait for a horizon covering '
-                              'the odometry time while a setpoint publisher exists; keep it '
-                              "below the simulator's failsafe_timeout_s [s]"),
-    'startup_wait_timeout': (10.0, (0.0, 3600.0), 'wall time to wait for the first horizon '
-                             'ever (planner not discovered yet) [s]'),
-    'setpoint_timeout': (0.1, (0.0, 3600.0), 'sim time after the end of the latest horizon '
-                         'after which the setpoint is stale and the vehicle holds [s]'),
+    'setpoint_wait_timeout_s': (0.3, (0.0, 3600.0), 'wall time to wait for a horizon '
+                                'covering the odometry time while a setpoint publisher exists; '
+                                "keep it below the simulator's failsafe_timeout_s [s]"),
+    'startup_wait_timeout_s': (10.0, (0.0, 3600.0), 'wall time to wait for the first horizon '
+                               'ever (planner not discovered yet) [s]'),
+    'setpoint_timeout_s': (0.1, (0.0, 3600.0), 'sim time after the end of the latest horizon '
+                           'after which the setpoint is stale and the vehicle holds [s]'),
     'frame_prefix': ('', None, "per-vehicle frame id prefix of the debug outputs, e.g. 'uav1/' "
                      '(as the sim\'s); read-only'),
     'rotor_speed_model': ('lag', ('lag', 'command', 'zero'), 'rotor speeds the controller '
@@ -202,7 +203,9 @@ class ControllerNode(Node):
         name = common.declare_parameters(self, v)['vehicle']
         self.vehicle = load_vehicle(name)      # VehicleConfigError: one line, exit 2
         specs = [s for s in parameter_specs(self.vehicle.name) if s.name != 'vehicle']
-        return {'vehicle': name, **common.declare_parameters(self, specs)}
+        values = {'vehicle': name, **common.declare_parameters(self, specs)}
+        common.warn_unknown_overrides(self)
+        return values
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         """Validate a run-time change as a whole (applied in _after_set_parameters)."""
@@ -302,16 +305,16 @@ class ControllerNode(Node):
             self._answer_hold(t_ns, state, '')
             return
         end = self.horizons.latest_end_ns()
-        timeout = self._values['setpoint_timeout']
+        timeout = self._values['setpoint_timeout_s']
         if end is not None and (t_ns - end) / 1e9 > timeout:
             self._answer_hold(t_ns, state, f'latest horizon ended at {end / 1e9:.3f} s, more than '
-                                           f'setpoint_timeout = {timeout:g} s before '
+                                           f'setpoint_timeout_s = {timeout:g} s before '
                                            f't = {t_ns / 1e9:.3f} s')
             return
         if self.horizons.seq == 0:
-            wait = self._values['startup_wait_timeout']
+            wait = self._values['startup_wait_timeout_s']
         elif self.count_publishers('setpoint') > 0:
-            wait = self._values['setpoint_wait_timeout']
+            wait = self._values['setpoint_wait_timeout_s']
         else:
             self._answer_hold(t_ns, state, 'no setpoint publisher')
             return

@@ -83,7 +83,7 @@ def geodetic_to_ecef(point: GeoPoint) -> np.ndarray:
     z = (N (1 - e^2) + h) sin(lat)."""
     _check_point(point, 'point')
     sl, cl = math.sin(point.lat_rad), math.cos(point.lat_rad)
-    n = WGS84_A_M / math.sqrt(1.0 - WGS84_E2 * sl * sl)
+    n = prime_vertical_radius_m(point.lat_rad)
     r = (n + point.alt_m) * cl
     return np.array([r * math.cos(point.lon_rad), r * math.sin(point.lon_rad),
                      (n * (1.0 - WGS84_E2) + point.alt_m) * sl])
@@ -119,7 +119,7 @@ def ecef_to_geodetic(p_ecef_m) -> GeoPoint:
             break
         beta = beta_new
     sl, cl = math.sin(lat), math.cos(lat)
-    n = WGS84_A_M / math.sqrt(1.0 - WGS84_E2 * sl * sl)
+    n = prime_vertical_radius_m(lat)
     h = p * cl + (z + WGS84_E2 * n * sl) * sl - n
     return GeoPoint(lat, lon, h)
 

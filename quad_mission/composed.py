@@ -9,7 +9,7 @@ composed run and a multi-process run configure the nodes identically.
 Start gate, as quad-flight does with processes: every node is created at once, the
 simulators paused (``paused:=true`` is appended to their arguments whatever the caller
 passed, so any caller gets a complete recording); they are unpaused (their own parameter,
-set in process) once :func:`quad_mission.cli.stack_ready` holds: every node in the graph,
+set in process) once :func:`quad_mission.gate.stack_ready` holds: every node in the graph,
 controllers and planners subscribed, the recorder subscribed to every topic, and every
 ``{"role": "watch", "node": <name>, "topics": [...]}`` entry's node (in another process)
 subscribed to its topics. quad-flight's own /clock monitor is such a watcher: a flight
@@ -41,7 +41,7 @@ DRAIN_S = 0.5          # wall time the others spin after the simulators stopped 
 
 def make_node(role: str, args: list):
     """Instantiate the node class of ``role`` with its own ``--ros-args``."""
-    from quad_mission.cli import ROLES
+    from quad_mission.scenarios import ROLES
     _, module, cls_name, _ = ROLES[role]
     cls = getattr(importlib.import_module(module), cls_name)
     return cls(cli_args=list(args), use_global_arguments=False)
@@ -89,7 +89,8 @@ def main(argv=None) -> int:
     from rclpy.parameter import Parameter
 
     from quad_core.vehicle import VehicleConfigError
-    from quad_mission.cli import NodeSpec, sim_topics, stack_ready, unpause_values
+    from quad_mission.gate import stack_ready, unpause_values
+    from quad_mission.plan import NodeSpec, sim_topics
     from quad_record.bag import BagError
 
     import signal

@@ -1,1 +1,2 @@
-"""quad_planner package."""
+"""The planner: trajectories, minimum-snap, differential flatness, feasibility and plans
+(no ROS), and its node (node.py: setpoint horizons with full feed-forward)."""

@@ -296,19 +296,6 @@ class FastDecoder:
 
 
 # ---------------------------------------------------------------------------
-# batch forms of quad_core.frames functions (rows of quaternions [w, x, y, z])
-# ---------------------------------------------------------------------------
-# They live in quad_core.frames (one place for frame math; tested there against the
-# scalar functions). The batch_* names stay for existing importers.
-
-batch_quat_normalize = quats_normalize
-batch_quat_to_dcm = quats_to_dcms
-batch_quat_angle_between = quat_angles_between
-batch_quat_to_yaw = quats_to_yaw
-batch_wrap_angle = wrap_angles
-
-
-# ---------------------------------------------------------------------------
 # running statistics
 # ---------------------------------------------------------------------------
 

@@ -105,7 +105,8 @@ from std_msgs.msg import Header
 
 from quad_record import msgdefs
 from quad_ros import cdr
-from quad_ros.common import ParamSpec, StartupError, declare_parameters, run_node
+from quad_ros.common import (ParamSpec, StartupError, declare_parameters, run_node,
+                             warn_unknown_overrides)
 from quad_ros.qos import PROGRESS_QOS
 from quad_ros.recorder_gate import FINISHED_SEC, PROGRESS_EVERY, PROGRESS_TOPIC
 from quad_record.bag import (BagError, BagWriter, BagWriterOptions,
@@ -242,6 +243,7 @@ class RecorderNode(Node):
     def __init__(self, node_name: str = 'recorder', **kwargs):
         super().__init__(node_name, **kwargs)
         p = declare_parameters(self, PARAMETERS, on_change=self._on_change)
+        warn_unknown_overrides(self)
         try:
             self._wanted = {self.resolve_topic_name(t) for t in p['topics'] if t}
             self._excluded = {self.resolve_topic_name(t) for t in p['exclude_topics'] if t}

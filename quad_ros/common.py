@@ -265,6 +265,20 @@ def declare_parameters(node, specs: Sequence[ParamSpec],
     return values
 
 
+def warn_unknown_overrides(node) -> None:
+    """One warning per start-up override (``-p``, params file) that names no parameter of
+    this node: rclpy ignores it silently, so a typo or an old name would go unnoticed.
+    Call it once every parameter is declared."""
+    import difflib
+    overrides = getattr(node, '_parameter_overrides', None) or {}
+    declared = sorted(node._parameters)
+    for name in sorted(set(overrides) - set(declared)):
+        close = difflib.get_close_matches(name, declared, n=1, cutoff=0.75)
+        hint = f' (did you mean {close[0]!r}?)' if close else ''
+        node.get_logger().warning(f'ignored parameter {name!r}: {node.get_name()} has no such '
+                                  f'parameter{hint}')
+
+
 def _declare_one(node, s: ParamSpec):
     """Declare one parameter; returns its value in force."""
     if not s.typed_empty:

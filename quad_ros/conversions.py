@@ -261,12 +261,6 @@ def check_quat_xyzw(x: float, y: float, z: float, w: float, what: str) -> np.nda
     return quat_from_xyzw(x / n, y / n, z / n, w / n)
 
 
-def _xyz(m, what):
-    x, y, z = m.x, m.y, m.z
-    check_xyz(x, y, z, what)
-    return np.array([x, y, z])
-
-
 def _covariance(c, n, what):
     if c is None:
         return None

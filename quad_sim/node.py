@@ -136,7 +136,8 @@ from quad_core.types import VehicleState
 from quad_core.vehicle import VehicleParams, load_vehicle
 from quad_ros import cdr
 from quad_ros import conversions as conv
-from quad_ros.common import ParamSpec, RejectionCounter, StartupError, declare_parameters, run_node
+from quad_ros.common import (ParamSpec, RejectionCounter, StartupError, declare_parameters,
+                             run_node, warn_unknown_overrides)
 from quad_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, PROGRESS_QOS, STATE_DEPTH, STATE_QOS
 from quad_ros.recorder_gate import FINISHED_SEC, PROGRESS_EVERY, PROGRESS_TOPIC, RecorderGate
 from quad_sim.dynamics import DynamicsConfig, GustConfig, QuadDynamics, state_to_array
@@ -473,6 +474,7 @@ class DynamicsNode(Node):
             raise StartupError('use_sim_time must be false: the simulator is the clock '
                                'source (its stamps are its own sim time)')
         self._values = declare_parameters(self, PARAMETERS, on_change=self._on_change)
+        warn_unknown_overrides(self)
         s = self._settings = settings_from_values(self._values)
         try:
             self._vehicle = load_vehicle(s.vehicle)

@@ -20,11 +20,9 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from quad_core import frames
 from quad_record.analyze import (AnalysisOptions, FastDecoder, GroundMonitor, IntervalStats,
                                  MessageDecoder, RefPoint, SetpointTimeline, analyze_recording,
-                                 batch_quat_angle_between, batch_quat_to_dcm, batch_quat_to_yaw,
-                                 batch_wrap_angle, choose_namespace)
+                                 choose_namespace)
 from quad_record.bag import BagWriter, BagWriterOptions, CompressionType, TopicInfo
 from quad_record.reader import Recording, RecordingError, import_message_type
 from quad_record.synthetic import SyntheticFlight, write_synthetic_flight
@@ -765,27 +763,6 @@ def test_fast_plan_and_clock_match_exact():
                                               -m.poses[3].pose.position.z]
     with pytest.raises((ValueError, struct.error)):
         _FAST.odom_row(b[:40])
-
-
-def test_batch_frames_match_quad_core_frames():
-    rng = np.random.default_rng(7)
-    Q = rng.normal(size=(300, 4))
-    Q /= np.linalg.norm(Q, axis=1, keepdims=True)
-    # gimbal lock (pitch +-90 deg) and pure yaw rows
-    Q[0] = frames.euler_zyx_to_quat((0.3, np.pi / 2, 1.0))
-    Q[1] = frames.euler_zyx_to_quat((-0.2, -np.pi / 2, -2.0))
-    Q[2] = frames.yaw_to_quat(3.1)
-    Q2 = rng.normal(size=(300, 4))
-    Q2 /= np.linalg.norm(Q2, axis=1, keepdims=True)
-    R = batch_quat_to_dcm(Q)
-    yaw = batch_quat_to_yaw(Q)
-    ang = batch_quat_angle_between(Q, Q2)
-    for i in range(len(Q)):
-        np.testing.assert_allclose(R[i], frames.quat_to_dcm(Q[i]), atol=1e-15)
-        assert yaw[i] == pytest.approx(frames.quat_to_yaw(Q[i]), abs=1e-12)
-        assert ang[i] == pytest.approx(frames.quat_angle_between(Q[i], Q2[i]), abs=1e-12)
-    a = rng.uniform(-20, 20, 100)
-    np.testing.assert_allclose(batch_wrap_angle(a), [frames.wrap_angle(x) for x in a], atol=1e-15)
 
 
 def test_exact_decoder_gives_same_report(flight):

@@ -284,7 +284,7 @@ def test_waits_for_a_covering_horizon(ros_env, tester, procs):
     t0 = 0
     od = odom_msg(perturbed_state(0, CIRCLE, 0.0), t0)
     tester.odom_pub.publish(od)
-    # no horizon yet: the controller waits (startup_wait_timeout is 10 s)
+    # no horizon yet: the controller waits (startup_wait_timeout_s is 10 s)
     assert not tester.spin_until(lambda: tester.answer_for(t0) is not None, 1.0)
     # a horizon not covering t0 does not release it either
     tester.sp_pub.publish(horizon_msg(CIRCLE, t0, 5, 20))
@@ -315,9 +315,9 @@ def _hold_sp(p_ned, yaw):
 def test_holds_after_wall_timeout_and_resumes(ros_env, tester, procs):
     wait_s = 0.6
     proc = procs.start('controller_node', {'rotor_speed_model': 'zero', 'drag_aware': False,
-                                           'startup_wait_timeout': wait_s,
-                                           'setpoint_wait_timeout': wait_s,
-                                           'setpoint_timeout': 0.05})
+                                           'startup_wait_timeout_s': wait_s,
+                                           'setpoint_wait_timeout_s': wait_s,
+                                           'setpoint_timeout_s': 0.05})
     _connected(tester)
     c = SE3Controller(VEHICLE, default_gains(VEHICLE.name), drag_aware=False)
 
@@ -333,7 +333,7 @@ def test_holds_after_wall_timeout_and_resumes(ros_env, tester, procs):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
         return waited, st
 
-    # 1. no planner at all: after startup_wait_timeout, hover at the current position
+    # 1. no planner at all: after startup_wait_timeout_s, hover at the current position
     st0 = perturbed_state(0, CIRCLE, 0.0)
     waited, _ = step(0, _hold_sp(st0.p_ned_m, quat_to_yaw(st0.q_ned_frd)))
     assert waited >= wait_s - 0.05
@@ -364,12 +364,12 @@ def test_holds_after_wall_timeout_and_resumes(ros_env, tester, procs):
     assert followed, 'never followed the fresh horizon'
     assert proc.count('following again') == 1
     # 3. horizon ends and the planner stays silent (its publisher still exists): the
-    # controller waits setpoint_wait_timeout, then holds the last setpoint position
+    # controller waits setpoint_wait_timeout_s, then holds the last setpoint position
     last = hz[9]
     waited, _ = step(10, _hold_sp(last.flat.p_ned_m, last.flat.yaw_rad))
     assert waited >= wait_s - 0.05
     assert proc.count('setpoint stale') == 2
-    # 4. far past the end (more than setpoint_timeout of sim time): holding at once
+    # 4. far past the end (more than setpoint_timeout_s of sim time): holding at once
     waited, _ = step(60, _hold_sp(last.flat.p_ned_m, last.flat.yaw_rad))
     assert waited < wait_s
 

@@ -623,7 +623,7 @@ def test_simulator_killed_and_restarted_starts_a_new_flight(tmp_path):
         w.start('sim2', node_argv('dynamics_node', 'hover', {'paused': True}))
         probe.wait_until(lambda: probe.said('dynamics_node', 'paused', t_kill), WAIT_S,
                          'the new simulator to say it is paused', w.alive())
-        from quad_mission.cli import set_parameters
+        from quad_mission.gate import set_parameters
         why = set_parameters(probe.node, time.sleep, '/dynamics_node', {
             'start_subscribers': ['/odom_ned=3'], 'paused': False}, WAIT_S)
         assert why is None, why

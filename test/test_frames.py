@@ -608,6 +608,31 @@ def test_batch_dcms_equal_the_scalar_function_and_scipy():
         assert np.array_equal(np.array(F.quat_to_dcm_rows(*q.tolist())), F.quat_to_dcm(q))
 
 
+def test_batch_forms_at_gimbal_lock_equal_the_scalar_functions():
+    """Rows at pitch +-90 deg and a pure yaw among random ones (the analysis's hot path)."""
+    rng = np.random.default_rng(7)
+    Q, Q2 = _quat_rows(300, 7), _quat_rows(300, 8)
+    Q[0] = F.euler_zyx_to_quat((0.3, np.pi / 2, 1.0))
+    Q[1] = F.euler_zyx_to_quat((-0.2, -np.pi / 2, -2.0))
+    Q[2] = F.yaw_to_quat(3.1)
+    R, yaw, ang = F.quats_to_dcms(Q), F.quats_to_yaw(Q), F.quat_angles_between(Q, Q2)
+    for i in range(len(Q)):
+        np.testing.assert_allclose(R[i], F.quat_to_dcm(Q[i]), atol=1e-15)
+        assert yaw[i] == pytest.approx(F.quat_to_yaw(Q[i]), abs=1e-12)
+        assert ang[i] == pytest.approx(F.quat_angle_between(Q[i], Q2[i]), abs=1e-12)
+    a = rng.uniform(-20, 20, 100)
+    np.testing.assert_allclose(F.wrap_angles(a), [F.wrap_angle(x) for x in a], atol=1e-15)
+
+
+def test_elementary_rotations_against_scipy():
+    """rot_x, rot_y, rot_z (the seed's elementary rotations) map rotated-frame vectors into
+    the original frame: scipy's active rotation about the same axis."""
+    for ang in np.linspace(-3.0, 3.0, 13):
+        for f, axis in ((F.rot_x, 'x'), (F.rot_y, 'y'), (F.rot_z, 'z')):
+            np.testing.assert_allclose(f(ang), Rotation.from_euler(axis, ang).as_matrix(),
+                                       atol=1e-15)
+
+
 def test_batch_angles_yaw_wrap_equal_the_scalar_functions():
     Q1, Q2 = _quat_rows(300, 2), _quat_rows(300, 3)[::-1]
     ang = F.quat_angles_between(Q1, Q2)

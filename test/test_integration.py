@@ -35,7 +35,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from helpers_ros import NS, WAIT_S, Proc, cdr_stamp_ns, make_env, node_argv, stamp_ns
-from quad_mission.cli import GRAPH_SETTLE_S   # the CLI's start-gate settle time
+from quad_mission.gate import GRAPH_SETTLE_S   # the CLI's start-gate settle time
 
 DT_NS = 2_000_000                   # control period of the scenarios (500 Hz)
 GPS_NS = NS // 10                   # 10 Hz GPS
@@ -161,7 +161,7 @@ class Probe:
                 self.cv.wait(0.1)
 
     def unpause_sim(self, sim_topics, procs=(), timeout_s: float = WAIT_S) -> None:
-        """Open the simulator's start gate as quad-flight does (quad_mission.cli.open_gate,
+        """Open the simulator's start gate as quad-flight does (quad_mission.gate.open_gate,
         unpause_values): ``start_subscribers`` = the subscription counts this process sees
         on the simulator's topics, so the simulator holds its first state until it has
         itself matched as many (this process seeing a subscription does not prove the
@@ -169,7 +169,7 @@ class Probe:
         from rclpy.parameter import Parameter
         from rcl_interfaces.srv import SetParameters
 
-        from quad_mission.cli import unpause_values
+        from quad_mission.gate import unpause_values
         self.wait_until(self.set_params_cli.service_is_ready, timeout_s,
                         'the simulator\'s set_parameters service', procs)
         values = unpause_values(self.node, sim_topics)

@@ -25,6 +25,7 @@ import pytest
 import yaml
 
 from quad_mission import cli
+from quad_mission import plan, scenarios
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = ROOT / 'launch' / 'sim.launch.py'
@@ -77,7 +78,7 @@ def test_setup_installs_launch_file_and_scenarios(share_dir, setup_kwargs):
     assert installed == [p.name for p in SCENARIOS] and len(installed) >= 6
     # and as package data of quad_mission (the CLI's lookup)
     assert 'scenarios/*.yaml' in setup_kwargs['package_data']['quad_mission']
-    assert cli.SCENARIO_DIR == ROOT / 'quad_mission' / 'scenarios'
+    assert scenarios.SCENARIO_DIR == ROOT / 'quad_mission' / 'scenarios'
 
 
 # ---------------------------------------------------------------------------
@@ -203,7 +204,7 @@ def test_launch_arguments_are_the_cli_options(launch_file):
     declared, _ = launch_file
     assert REQUIRED_ARGS <= set(declared)
     assert set(declared) <= _cli_option_names(), set(declared) - _cli_option_names()
-    assert declared['scenario'] == cli.DEFAULT_SCENARIO
+    assert declared['scenario'] == scenarios.DEFAULT_SCENARIO
 
 
 def test_launch_default_starts_the_four_nodes_with_the_scenario_file(launch_file, share_dir,
@@ -212,7 +213,7 @@ def test_launch_default_starts_the_four_nodes_with_the_scenario_file(launch_file
     nodes = run()
     assert sorted(e for e, _ in nodes) == ['controller_node', 'dynamics_node', 'planner_node',
                                            'recorder']
-    scenario = share_dir / 'scenarios' / f'{cli.DEFAULT_SCENARIO}.yaml'
+    scenario = share_dir / 'scenarios' / f'{scenarios.DEFAULT_SCENARIO}.yaml'
     for exe, kw in nodes:
         assert exe in console_scripts and kw['package'] == 'quad_flight'
         params_file, overrides = kw['parameters']
@@ -264,7 +265,7 @@ def test_launch_vehicles_starts_one_world_simulator_and_per_vehicle_stacks(launc
         assert [kw['namespace'] for kw in got] == ['uav1', 'uav2']
         assert [kw['parameters'][1]['frame_prefix'] for kw in got] == ['uav1/', 'uav2/']
     planners = [kw['parameters'][1] for e, kw in nodes if e == 'planner_node']
-    c0 = cli.load_scenario('figure8').node_params('planner').get('center')
+    c0 = scenarios.load_scenario('figure8').node_params('planner').get('center')
     assert 'center' not in planners[0] and planners[1]['center'][1] == c0[1] + 2.5
     with pytest.raises(RuntimeError, match='vehicles'):
         run(vehicles='two')
@@ -293,7 +294,7 @@ def test_scenario_is_a_ros_params_file(path):
         nodes.add(m.group(1))
         assert list(section) == ['ros__parameters'] and isinstance(section['ros__parameters'], dict)
     assert nodes == {'quad_flight', 'dynamics_node', 'planner', 'controller', 'recorder'}
-    sc = cli.load_scenario(path.stem)
+    sc = scenarios.load_scenario(path.stem)
     assert sc.description and sc.duration_s > 0
 
 
@@ -312,7 +313,7 @@ def ros_context():
 
 def _instantiate(role: str, args: list, ctx):
     import importlib
-    _, module, cls_name, _ = cli.ROLES[role]
+    _, module, cls_name, _ = scenarios.ROLES[role]
     cls = getattr(importlib.import_module(module), cls_name)
     return cls(cli_args=['--ros-args', *args], use_global_arguments=False, context=ctx)
 
@@ -329,7 +330,7 @@ def test_scenario_parameters_are_declared_by_the_nodes(path, ros_context, tmp_pa
     section and holds the file's value; start-up validation (ranges, plan feasibility)
     passes."""
     doc = yaml.safe_load(path.read_text())
-    for role, (_, _, _, node_name) in cli.ROLES.items():
+    for role, (_, _, _, node_name) in scenarios.ROLES.items():
         section = doc[f'/**/{node_name}']['ros__parameters']
         extra = ['-p', f'output:={tmp_path / (role + ".mcap")}'] if role == 'recorder' else []
         node = _instantiate(role, ['--params-file', str(path), *extra], ros_context)
@@ -347,13 +348,13 @@ def test_scenario_parameters_are_declared_by_the_nodes(path, ros_context, tmp_pa
 def test_parameters_passed_by_cli_and_launch_are_declared(ros_context, tmp_path):
     """Every -p name quad-flight (plan_nodes, also for 2 vehicles and --realtime) and the
     launch file pass exists on the node it is passed to."""
-    sc = cli.load_scenario('takeoff_land')
-    specs = cli.plan_nodes(sc, cli.plan_vehicles(2, '', 3.0), 'crazyflie', realtime=True,
+    sc = scenarios.load_scenario('takeoff_land')
+    specs = plan.plan_nodes(sc, plan.plan_vehicles(2, '', 3.0), 'crazyflie', realtime=True,
                            record=True, output=tmp_path / 'x.mcap', overwrite=False)
     names = {}
     for s in specs:
         names.setdefault(s.role, set()).update(k for k, _ in s.overrides)
-    one = cli.plan_nodes(sc, cli.plan_vehicles(1, 'ns1', 3.0), 'crazyflie', realtime=False,
+    one = plan.plan_nodes(sc, plan.plan_vehicles(1, 'ns1', 3.0), 'crazyflie', realtime=False,
                          record=True, output=tmp_path / 'x.mcap', overwrite=False,
                          duration_s=1.0)
     for s in one:
@@ -376,11 +377,11 @@ def test_parameters_passed_by_cli_and_launch_are_declared(ros_context, tmp_path)
 
 
 def test_multi_vehicle_plan_offsets_starts_and_paths(tmp_path):
-    sc = cli.load_scenario('takeoff_land')
-    vs = cli.plan_vehicles(3, '', 2.5)
+    sc = scenarios.load_scenario('takeoff_land')
+    vs = plan.plan_vehicles(3, '', 2.5)
     assert [v.namespace for v in vs] == ['/uav1', '/uav2', '/uav3']
     assert [v.name for v in vs] == ['uav1', 'uav2', 'uav3']
-    specs = cli.plan_nodes(sc, vs, 'crazyflie', realtime=False, record=True,
+    specs = plan.plan_nodes(sc, vs, 'crazyflie', realtime=False, record=True,
                            output=tmp_path / 'x.mcap', overwrite=False, duration_s=4.0)
     # one world-mode simulator for all (last: started paused, see quad_mission.cli.run)
     assert [s.role for s in specs] == ['recorder'] + ['planner', 'controller'] * 3 + ['sim']
@@ -392,7 +393,7 @@ def test_multi_vehicle_plan_offsets_starts_and_paths(tmp_path):
     assert 'frame_prefix' not in sim
     assert [dict(s.overrides)['frame_prefix'] for s in specs if s.role == 'controller'] == \
         ['uav1/', 'uav2/', 'uav3/']
-    topics = [t for t, *_ in cli.sim_topics(specs)]
+    topics = [t for t, *_ in plan.sim_topics(specs)]
     assert topics.count('/clock') == 1 and '/uav3/odom_ned' in topics and len(topics) == 13
     planners = [dict(s.overrides) for s in specs if s.role == 'planner']
     wp0 = sc.node_params('planner')['waypoints']

@@ -22,6 +22,7 @@ import pytest
 
 from conftest import next_domain_id
 from quad_mission import cli
+from quad_mission.scenarios import DEFAULT_SCENARIO, load_scenario
 
 BIN = Path(sys.executable).parent
 QUAD_FLIGHT = str(BIN / 'quad-flight')
@@ -60,7 +61,7 @@ def is_png(p: Path) -> bool:
 def default_run(tmp_path_factory):
     cwd = tmp_path_factory.mktemp('default')
     p, wall = run_cli(['--name', 'default'], cwd)
-    print(f'\nquad-flight (default scenario {cli.DEFAULT_SCENARIO}): {wall:.1f} s wall, '
+    print(f'\nquad-flight (default scenario {DEFAULT_SCENARIO}): {wall:.1f} s wall, '
           f'exit {p.returncode}')
     return p, wall, cwd
 
@@ -71,7 +72,7 @@ def test_default_scenario_flies_records_and_analyses(default_run):
     mcap = cwd / 'runs' / 'default.mcap'
     assert mcap.is_file()
     stamps = independent_odom_stamps(mcap)
-    duration_ns = int(cli.load_scenario(cli.DEFAULT_SCENARIO).duration_s * 1e9)
+    duration_ns = int(load_scenario(DEFAULT_SCENARIO).duration_s * 1e9)
     # Lockstep: every state once (a re-sent state twice), from t=0 (the simulator starts
     # paused and is unpaused once the recorder is subscribed: the start gate) to exactly the
     # duration (the simulator's max_sim_time_s), none missing in between (the writer history,

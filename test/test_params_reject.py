@@ -405,6 +405,41 @@ def test_runtime_refuses_every_bad_value_and_keeps_the_old_one(kind, declared, l
     assert not problems, f'{len(problems)} of {n} bad values not refused:\n' + '\n'.join(problems)
 
 
+#: An old name of a renamed parameter of each node, and the name that replaced it.
+RENAMED = {'sim': ('failsafe_timeout', 'failsafe_timeout_s'),
+           'planner': ('horizon_dt', 'horizon_dt_s'),
+           'controller': ('setpoint_timeout', 'setpoint_timeout_s'),
+           'recorder': ('flush_period', 'flush_period_s')}
+
+
+@pytest.mark.parametrize('kind', KINDS, ids=KIND_IDS)
+def test_an_unknown_parameter_is_named_with_the_closest_one(kind, tmp_path, capfd):
+    """rclpy ignores an override of an undeclared parameter; the node says so, once, with
+    the closest declared name (a typo, or a name from before the units were added)."""
+    old, new = RENAMED[kind.key]
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(make_env()['ROS_DOMAIN_ID']))
+    try:
+        over = [Parameter(old, value=0.25), Parameter('no_such_thing_at_all', value=1)]
+        if kind.key == 'recorder':
+            over.append(Parameter('output', value=str(tmp_path / 'x.mcap')))
+        node = kind.construct(ctx, over)
+        try:
+            err = capfd.readouterr().err
+        finally:
+            if kind.key == 'recorder':
+                node.finish()
+            node.destroy_node()
+    finally:
+        ctx.try_shutdown()
+    lines = [ln for ln in err.splitlines() if 'ignored parameter' in ln]
+    assert len(lines) == 2, err[-2000:]
+    hinted = [ln for ln in lines if f'ignored parameter {old!r}' in ln]
+    assert hinted and f'did you mean {new!r}?' in hinted[0], lines
+    other = [ln for ln in lines if "'no_such_thing_at_all'" in ln]
+    assert other and 'did you mean' not in other[0], lines
+
+
 @pytest.mark.parametrize('kind', KINDS, ids=KIND_IDS)
 def test_read_only_parameters_refuse_valid_changes(kind, declared, live):
     node = live(kind)
@@ -462,7 +497,7 @@ def test_services_enumerate_and_refuse(declared, tmp_path):
         # one refused change per node through the service
         cases = {'dynamics_node': ('real_time_factor', 1000.0),
                  'planner': ('v_max_mps', -1.0),
-                 'controller': ('setpoint_timeout', -5.0)}
+                 'controller': ('setpoint_timeout_s', -5.0)}
         for node_name, (pname, bad) in cases.items():
             pm = Parameter(pname, value=bad).to_parameter_msg()
             res = w.probe.call(SetParameters, f'/{node_name}/set_parameters',

@@ -3,7 +3,8 @@
 quad_core, quad_sim, quad_planner and quad_control are pure except their ``node.py``;
 quad_ros holds two ROS-free logic modules (timeline, recorder_gate). They are imported
 together in a fresh interpreter, which must then hold no rclpy, rosidl or message
-package.
+package. The controller does not import the planner (its hold setpoint is
+quad_core.hover, checked here against the planner's flatness map).
 """
 from __future__ import annotations
 
@@ -29,7 +30,8 @@ def pure_modules() -> list:
 
 def test_the_list_covers_the_modules_that_matter():
     mods = pure_modules()
-    for m in ('quad_core.frames', 'quad_sim.dynamics', 'quad_planner.flatness',
+    for m in ('quad_core.frames', 'quad_core.hover', 'quad_sim.dynamics', 'quad_planner.flatness',
+              'quad_planner.planning',
               'quad_control.se3', 'quad_control.horizon', 'quad_control.rotor_estimate',
               'quad_ros.recorder_gate'):
         assert m in mods
@@ -48,3 +50,45 @@ def test_pure_modules_import_no_ros():
     assert r.returncode == 0, r.stderr
     ros = json.loads(r.stdout.strip().splitlines()[-1])
     assert ros == [], f'ROS modules imported by the pure cores: {ros}'
+
+
+def test_the_controller_does_not_import_the_planner():
+    """quad_control (node included) runs without quad_planner: its hold setpoint comes
+    from quad_core.hover."""
+    code = ('import importlib, json, sys\n'
+            f'for m in {[m for m in pure_modules() if m.startswith("quad_control.")]!r}'
+            ' + ["quad_control.node"]:\n'
+            '    importlib.import_module(m)\n'
+            'print(json.dumps(sorted(n for n in sys.modules if n.startswith("quad_planner"))))\n')
+    r = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == []
+
+
+def test_the_hover_setpoint_is_the_flatness_map_at_rest():
+    """quad_core.hover against an independent computation: quad_planner.flatness's map
+    of the same point at rest, for both vehicles and random positions and headings."""
+    import numpy as np
+    from hypothesis import given, strategies as st
+
+    from quad_core.hover import hover_setpoint
+    from quad_core.types import TrajectorySample
+    from quad_core.vehicle import load_vehicle
+    from quad_planner.flatness import flat_to_setpoint
+    vehicles = [load_vehicle(n) for n in ('crazyflie', 'x500')]
+    finite = st.floats(-100.0, 100.0)
+
+    @given(st.sampled_from(vehicles), st.tuples(finite, finite, finite), st.floats(-3.14, 3.14))
+    def check(vehicle, p, yaw):
+        z = np.zeros(3)
+        got = hover_setpoint(p, yaw, vehicle)
+        want = flat_to_setpoint(TrajectorySample(0.0, np.array(p), z, z, z, z, yaw, 0.0, 0.0),
+                                vehicle)
+        assert np.allclose(got.flat.p_ned_m, p, atol=0.0) and got.flat.yaw_rad == yaw
+        assert abs(float(np.dot(got.q_ned_frd_des, want.q_ned_frd_des))) > 1.0 - 1e-12
+        for name in ('omega_frd_des_radps', 'alpha_frd_des_radps2', 'torque_frd_nm'):
+            assert np.allclose(getattr(got, name), getattr(want, name), atol=1e-9), name
+        assert np.allclose(got.rotor_speeds_radps, want.rotor_speeds_radps, rtol=1e-9)
+        assert got.thrust_n == want.thrust_n == vehicle.weight_n
+    check()
