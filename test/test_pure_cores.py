@@ -37,33 +37,32 @@ def test_the_list_covers_the_modules_that_matter():
         assert m in mods
 
 
-def test_pure_modules_import_no_ros():
+def _modules_after_importing(modules: list, select: str) -> list:
+    """In a fresh interpreter, import ``modules``, then return the sorted names in
+    sys.modules for which the expression ``select`` (over ``n``) holds."""
     code = ('import importlib, json, sys\n'
-            f'for m in {pure_modules()!r}:\n'
+            f'for m in {list(modules)!r}:\n'
             '    importlib.import_module(m)\n'
-            'ros = sorted(n for n in sys.modules if n.split(".")[0] in ("rclpy", "rpyutils")\n'
-            '             or n.split(".")[0].startswith("rosidl")\n'
-            '             or n.split(".")[0].endswith(("_msgs", "_interfaces")))\n'
-            'print(json.dumps(ros))\n')
+            f'print(json.dumps(sorted(n for n in sys.modules if {select})))\n')
     r = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True, text=True,
                        env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=300)
     assert r.returncode == 0, r.stderr
-    ros = json.loads(r.stdout.strip().splitlines()[-1])
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_pure_modules_import_no_ros():
+    ros = _modules_after_importing(
+        pure_modules(), 'n.split(".")[0] in ("rclpy", "rpyutils") '
+        'or n.split(".")[0].startswith("rosidl") '
+        'or n.split(".")[0].endswith(("_msgs", "_interfaces"))')
     assert ros == [], f'ROS modules imported by the pure cores: {ros}'
 
 
 def test_the_controller_does_not_import_the_planner():
     """quad_control (node included) runs without quad_planner: its hold setpoint comes
     from quad_core.hover."""
-    code = ('import importlib, json, sys\n'
-            f'for m in {[m for m in pure_modules() if m.startswith("quad_control.")]!r}'
-            ' + ["quad_control.node"]:\n'
-            '    importlib.import_module(m)\n'
-            'print(json.dumps(sorted(n for n in sys.modules if n.startswith("quad_planner"))))\n')
-    r = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True, text=True,
-                       env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=300)
-    assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout.strip().splitlines()[-1]) == []
+    mods = [m for m in pure_modules() if m.startswith('quad_control.')] + ['quad_control.node']
+    assert _modules_after_importing(mods, 'n.startswith("quad_planner")') == []
 
 
 def test_the_hover_setpoint_is_the_flatness_map_at_rest():
