@@ -410,7 +410,10 @@ class IntervalStats:
 
     def __init__(self):
         self.hist = np.zeros(self.DECADES * self.PER_DEC + 2, dtype=np.int64)
-        self.hist_sum = np.zeros(len(self.hist))   # sum of the intervals in each bin [s]
+        # sum of the intervals in each bin, integer ns: the median of a regular topic is
+        # then its exact period (a float sum gave 0.0019999999999999766 s for 2 ms, and every
+        # exact 4 ms interval counted as a gap > 2x nominal)
+        self.hist_sum_ns = np.zeros(len(self.hist), dtype=np.int64)
         self.n = 0
         self.max_gap_ns = 0
         self.long: list[int] = []
@@ -437,7 +440,7 @@ class IntervalStats:
         self.max_gap_ns = max(self.max_gap_ns, int(a.max()))
         b = self._bin(a * 1e-9)
         np.add.at(self.hist, b, 1)
-        np.add.at(self.hist_sum, b, a * 1e-9)
+        np.add.at(self.hist_sum_ns, b, a)
         med = self._median_est if self._median_est is not None else float(np.median(a)) * 1e-9
         big = a[a * 1e-9 > 1.5 * med]
         if len(self.long) + len(big) > 100_000:
@@ -446,27 +449,34 @@ class IntervalStats:
             self.long.extend(big.tolist())
         self._median_est = self.median_s()
 
-    def median_s(self) -> float | None:
-        """Median of the positive intervals [s] (zero intervals: messages logged at the same
+    def median_ns(self) -> int | None:
+        """Median of the positive intervals [ns] (zero intervals: messages logged at the same
         time, e.g. a log clock coarser than the topic, do not define a period): the mean of
-        the intervals in the histogram bin holding the median (exact for a regular topic)."""
+        the intervals in the histogram bin holding the median, rounded down to the ns (exact
+        for a regular topic)."""
         h = self.hist[1:]
         tot = int(h.sum())
         if tot == 0:
             return None
         k = int(np.searchsorted(np.cumsum(h), (tot + 1) // 2)) + 1
-        return float(self.hist_sum[k] / self.hist[k])
+        return int(self.hist_sum_ns[k]) // int(self.hist[k])
+
+    def median_s(self) -> float | None:
+        """median_ns in seconds."""
+        m = self.median_ns()
+        return None if m is None else m * 1e-9
 
     def finish(self) -> tuple[float | None, int]:
         """(nominal period s, gaps > 2x nominal)."""
         self._flush()
-        med = self.median_s()
-        if med is None:
+        med_ns = self.median_ns()
+        if med_ns is None:
             return None, 0
+        med = med_ns * 1e-9
         if self.long_overflow:   # irregular topic: count from the histogram instead
             edges = 10 ** (self.LO + (np.arange(len(self.hist)) - 1) / self.PER_DEC)
             return med, int(self.hist[1:][edges[1:] >= 2 * med].sum())
-        return med, sum(1 for d in self.long if d * 1e-9 > 2 * med)
+        return med, sum(1 for d in self.long if d > 2 * med_ns)
 
 
 class TopicMonitor:

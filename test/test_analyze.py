@@ -318,6 +318,18 @@ def test_interval_stats_median_and_gaps():
     assert s.max_gap_ns == 9_000_000
 
 
+def test_interval_stats_exact_period_and_exactly_twice_it_is_no_gap():
+    """A regular 2 ms topic has its exact period; an interval of exactly 2T is not a gap
+    (> 2T), 1 ns more is (the float sum once gave 0.0019999999999999766 s and counted every
+    4 ms interval)."""
+    s = IntervalStats()
+    for d in [2_000_000] * 9000 + [4_000_000] * 300 + [4_000_001]:
+        s.add(d)
+    med, gaps = s.finish()
+    assert s.median_ns() == 2_000_000 and med == 2_000_000 * 1e-9
+    assert gaps == 1
+
+
 def test_choose_namespace():
     assert choose_namespace(['/clock', '/a/odom_ned', '/a/setpoint'], None) == '/a'
     with pytest.raises(RecordingError, match='several vehicle namespaces'):
