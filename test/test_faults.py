@@ -236,7 +236,10 @@ def graph_a(tmp_path_factory):
         why = _mount_tmpfs(full_dir, '1m')
         fa.info['mount'] = why
         if why is None:
-            w.start('rec_full', recorder_argv(full_dir / 'full.mcap', '-p', 'compression:=none'))
+            # several chunks fit before the disk is full (the default 768 KiB chunk is most
+            # of the 1 MiB), so the check below is about flushed chunks, not about one
+            w.start('rec_full', recorder_argv(full_dir / 'full.mcap', '-p', 'compression:=none',
+                                              '-p', 'chunk_size_bytes:=131072'))
             fa.soft('rec_full_exited', lambda: not w.procs['rec_full'].alive(), 60)
             fa.mark('rec_full_exited')
             fa.info['rec_full_rc'] = w.procs['rec_full'].p.poll()
@@ -435,8 +438,16 @@ def test_disk_full_recorder_stops_cleanly_and_the_flight_goes_on(graph_a):
     # its last progress report tells the simulator not to wait for it
     assert fa.logs('dynamics_node', 'recorder /full finished', fa.marks['rec_kill'])
     _kept_going(fa, fa.marks['rec_full_exited'] - 1.0, fa.marks['after_rec_full'])
-    rec, stamps = _recording_stamps(fa.tmp / 'full' / 'full.mcap')
-    assert stamps, 'what was flushed before the disk filled up must be readable'
+    # Every topic: lockstep fills the 1 MiB in well under a second of wall time, which can
+    # be before this late recorder has discovered /odom_ned (a CI run's file had none).
+    from quad_record.reader import Recording
+    rec = Recording(fa.tmp / 'full' / 'full.mcap')
+    counts = {}
+    for m in rec.messages():
+        counts[m.channel.topic] = counts.get(m.channel.topic, 0) + 1
+    print(f'readable in the full disk\'s file: {counts}; {rec.truncation.describe()}')
+    assert rec.truncation is not None
+    assert sum(counts.values()) > 0, 'what was flushed before the disk filled up must be readable'
 
 
 @pytest.mark.parametrize('name', ['rec_int', 'rec_term'])
