@@ -27,7 +27,11 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 # _HOLD ids, so that the moment between choosing an id and starting the processes,
 # and an in-process probe on it, are covered without starving other runs).
 _LOCK_DIR = os.path.join(tempfile.gettempdir(), 'quad_flight_ros_domains')
-_HOLD = 20
+# 45: two runs side by side hold at most 90 of the 100 ids. With 20, a run that had
+# allocated 20 more ids since released the lock of an id whose in-process nodes (no trace
+# in /proc/*/environ) were still alive, and the other run took it (seen with two
+# fresh-clone suites side by side: a foreign /imu subscriber in a start-gate test).
+_HOLD = 45
 _held: dict = {}     # id -> fd, oldest first
 _cursor = [os.getpid() * 7]
 

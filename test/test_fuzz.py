@@ -281,6 +281,7 @@ class Fuzz:
         self.sent_by_topic = Counter()
         self.stale_sent = 0
         self.goal_sends = 0
+        self.first_goal_sends = 0         # sends of the fuzz's good goal
         self.marks, self.t_ns, self.ok = {}, {}, {}
         self.mcap = tmp / 'fuzz.mcap'
         self._rec = None
@@ -600,9 +601,17 @@ def fuzzed(tmp_path_factory):
         # is back to normal after the previous phase
         fz.ok['tracking_again'] = _soft_wait(fz, lambda: _tracking_now(fz) < 0.002, 60, 0.1)
         start, _ = fz.state()
-        fz.goal(GOAL2_NED)
+        # the goal sent again each second until the planner says it took it (as the first
+        # one: once, a loaded run saw no motion in 30 s, cause not shown)
+        t_goal2, fz.first_goal_sends = time.monotonic(), fz.goal_sends
+        for _ in range(30):
+            fz.goal(GOAL2_NED)
+            if _soft_wait(fz, lambda: fz.probe.emitted_at('planner', 'new goal', t_goal2)
+                          is not None, 1.0, 0.05):
+                break
+        fz.ok['goal2_taken'] = fz.probe.emitted_at('planner', 'new goal', t_goal2) is not None
         fz.ok['moving'] = _soft_wait(fz, lambda: np.linalg.norm(fz.state()[0] - start) > 0.05,
-                                     30)
+                                     60)
         fz.mark('stale_horizons')
         _stale_horizons(fz)
         fz.mark('stale_horizons_end')
@@ -625,7 +634,7 @@ def test_thousands_of_hostile_messages_were_sent(fuzzed):
     print(f'\nfuzz: {total} hostile messages ({dict(fz.sent_by_topic)}) in {wall:.1f} s wall, '
           f'{sim:.2f} s sim; per (node, input, kind): '
           + ', '.join(f'{k[0]}/{k[1]}/{k[2]}={v}' for k, v in sorted(fz.sent.items()))
-          + f'; stale motor commands {fz.stale_sent}; good goal sent {fz.goal_sends - 1}x')
+          + f'; stale motor commands {fz.stale_sent}; good goal sent {fz.first_goal_sends}x')
     assert total >= N_HOSTILE
     assert all(v > 0 for v in fz.sent_by_topic.values()) and len(fz.sent_by_topic) == len(SHARE)
     assert sim > 0.5, 'the simulator must have kept stepping during the fuzz'
@@ -837,6 +846,7 @@ def test_valid_horizons_with_stale_or_future_stamps_do_not_disturb(fuzzed):
     # and flying to the second goal when the stale horizons were sent.
     assert fz.ok['tracking_again'], \
         f'not tracking within 2 mm again after the stale odometry {fz.ok}'
+    assert fz.ok['goal2_taken'], f'the planner did not take the second goal {fz.ok}'
     assert fz.ok['moving'], f'not flying to the second goal {fz.ok}'
     e, _, missing = _tracking(fz, *_window(fz, 'stale_horizons', 'stale_horizons_end'))
     dist = _disturbances(fz, 'stale_horizons', 'stale_horizons_end')
