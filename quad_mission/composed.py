@@ -15,10 +15,9 @@ controllers and planners subscribed, the recorder subscribed to every topic, and
 subscribed to its topics. quad-flight's own /clock monitor is such a watcher: a flight
 that ended before the monitor had matched /clock (volatile) left it waiting for a clock
 that never came again, and a finished flight was called stalled (seen beside two busy
-loops). All nodes spin
-on one executor (the EventsExecutor through a spin_once loop, see quad_ros.common;
-QUAD_FLIGHT_EXECUTOR=single selects the SingleThreadedExecutor). One process is one DDS
-participant here, so no settle time is needed before unpausing.
+loops). All nodes spin on one executor (the EventsExecutor through a spin_once loop, see
+quad_ros.common; QUAD_FLIGHT_EXECUTOR=single selects the SingleThreadedExecutor). One
+process is one DDS participant here, so no settle time is needed before unpausing.
 
 SIGINT / SIGTERM end the spinning (between two callbacks): the simulators stop first, the
 others spin DRAIN_S longer for what is still in flight (a second signal skips that); then

@@ -270,6 +270,7 @@ def warn_unknown_overrides(node) -> None:
     this node: rclpy ignores it silently, so a typo or an old name would go unnoticed.
     Call it once every parameter is declared."""
     import difflib
+    # rclpy keeps the overrides of this node (its own and '/**' ones) here; no public getter
     overrides = getattr(node, '_parameter_overrides', None) or {}
     declared = sorted(node._parameters)
     for name in sorted(set(overrides) - set(declared)):
