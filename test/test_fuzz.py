@@ -601,17 +601,20 @@ def fuzzed(tmp_path_factory):
         # is back to normal after the previous phase
         fz.ok['tracking_again'] = _soft_wait(fz, lambda: _tracking_now(fz) < 0.002, 60, 0.1)
         start, _ = fz.state()
-        # the goal sent again each second until the planner says it took it (as the first
-        # one: once, a loaded run saw no motion in 30 s, cause not shown)
+        # The goal sent again every 3 s until the planner says it took it (once, a loaded
+        # run saw no motion in 30 s after a single send; cause not shown). Not more often:
+        # each replan costs the planner CPU while the controller runs out of horizon.
         t_goal2, fz.first_goal_sends = time.monotonic(), fz.goal_sends
-        for _ in range(30):
+        for _ in range(10):
             fz.goal(GOAL2_NED)
             if _soft_wait(fz, lambda: fz.probe.emitted_at('planner', 'new goal', t_goal2)
-                          is not None, 1.0, 0.05):
+                          is not None, 3.0, 0.05):
                 break
         fz.ok['goal2_taken'] = fz.probe.emitted_at('planner', 'new goal', t_goal2) is not None
-        fz.ok['moving'] = _soft_wait(fz, lambda: np.linalg.norm(fz.state()[0] - start) > 0.05,
-                                     60)
+        # ... and the stale horizons start once the flight there is under way and on its
+        # reference (a loaded run entered this phase 16 mm off, from a hold before it)
+        fz.ok['moving'] = _soft_wait(fz, lambda: np.linalg.norm(fz.state()[0] - start) > 0.05
+                                     and _tracking_now(fz) < 0.002, 60, 0.1)
         fz.mark('stale_horizons')
         _stale_horizons(fz)
         fz.mark('stale_horizons_end')
@@ -847,7 +850,7 @@ def test_valid_horizons_with_stale_or_future_stamps_do_not_disturb(fuzzed):
     assert fz.ok['tracking_again'], \
         f'not tracking within 2 mm again after the stale odometry {fz.ok}'
     assert fz.ok['goal2_taken'], f'the planner did not take the second goal {fz.ok}'
-    assert fz.ok['moving'], f'not flying to the second goal {fz.ok}'
+    assert fz.ok['moving'], f'not flying to the second goal within 2 mm of its reference {fz.ok}'
     e, _, missing = _tracking(fz, *_window(fz, 'stale_horizons', 'stale_horizons_end'))
     dist = _disturbances(fz, 'stale_horizons', 'stale_horizons_end')
     wall = fz.marks['stale_horizons_end'] - fz.marks['stale_horizons']
