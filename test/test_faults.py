@@ -36,6 +36,7 @@ Runtime: ~100 s wall for the module.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import time
@@ -450,6 +451,16 @@ def test_disk_full_recorder_stops_cleanly_and_the_flight_goes_on(graph_a):
     assert sum(counts.values()) > 0, 'what was flushed before the disk filled up must be readable'
 
 
+def _logged_t_ns(fa, text: str, pattern: str, since: float) -> int | None:
+    """The sim time [ns] named (``pattern``'s group) by the first simulator line containing
+    ``text`` received after wall time ``since``; None if that line names none."""
+    for _, _, m in fa.logs('dynamics_node', text, since)[:1]:
+        found = re.search(pattern, m)
+        if found:
+            return round(float(found.group(1)) * NS)
+    return None
+
+
 @pytest.mark.parametrize('name', ['rec_int', 'rec_term'])
 def test_sigint_and_sigterm_lose_nothing(graph_a, name):
     fa = graph_a
@@ -472,10 +483,15 @@ def test_sigint_and_sigterm_lose_nothing(graph_a, name):
             # controller's first ones can reach the probe before a recorder has
             # discovered the new writer (both seen once, 24 commands, beside two busy
             # loops). Everything else must be there.
-            excused = lost & (fa.stamps(key, fa.marks['controller_kill'] - 1.0,
-                                        fa.marks['controller_kill'] + 0.5)
-                              | fa.stamps(key, fa.marks['controller_restart'],
-                                          fa.marks['resumed'] + 1.0))
+            # The windows in sim time, from the simulator's own lines (the probe's receipt
+            # times lag on a busy machine): the second before the unanswered state, and
+            # the second after lockstep resumed.
+            t_fs = _logged_t_ns(fa, 'failsafe', r'answer for t=([0-9.]+) s',
+                                fa.marks['controller_kill'])
+            t_back = _logged_t_ns(fa, 'lockstep resumed', r'back at t=([0-9.]+) s',
+                                  fa.marks['controller_restart'])
+            excused = {t for t in lost if (t_fs is not None and t_fs - NS <= t <= t_fs)
+                       or (t_back is not None and t_back <= t <= t_back + NS)}
         lost = sorted(lost - excused)
         report[topic] = (len(stamps), len(seen), len(lost), len(excused))
         # Commands too: their writer keeps STATE_DEPTH (1000) samples (COMMAND_QOS), and a
