@@ -56,7 +56,8 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'bench', 'bench.*']),
-    package_data={'quad_core': ['vehicles/*.yaml'], 'quad_mission': ['scenarios/*.yaml']},
+    package_data={'quad_core': ['vehicles/*.yaml'], 'quad_mission': ['scenarios/*.yaml'],
+                  'quad_ros': ['fastdds_profile.xml']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),

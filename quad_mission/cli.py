@@ -344,8 +344,8 @@ def _make_children(cfg: RunConfig, specs: list[NodeSpec], logs: Path) -> list[Ch
 
 def run(cfg: RunConfig) -> int:
     """Fly ``cfg`` (processes, progress, shutdown), then analyse. Returns the exit status."""
-    from quad_ros.common import default_localhost_discovery
-    default_localhost_discovery()
+    from quad_ros.common import default_ros_environment
+    default_ros_environment()
     env = dict(os.environ)
     env['PYTHONUNBUFFERED'] = '1'
     logs = cfg.run_dir / 'logs'

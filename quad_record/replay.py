@@ -300,8 +300,8 @@ def replay(path, topics=None, remaps=None, rate: float = 1.0, start_s: float = 0
     from rclpy.duration import Duration
     from rclpy.executors import ExternalShutdownException
 
-    from quad_ros.common import default_localhost_discovery
-    default_localhost_discovery()    # localhost-only unless the user chose otherwise
+    from quad_ros.common import default_ros_environment
+    default_ros_environment()    # localhost-only etc., unless the user chose otherwise
     # Own SIGINT/SIGTERM handlers (as quad_mission.composed): a signal only sets a flag the
     # loop checks, so the context stays valid until the loop ends. rclpy's handler shut the
     # context down between the loop's check and pub.publish(), a traceback in CI.

@@ -48,12 +48,14 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
-__all__ = ['default_localhost_discovery', 'StartupError', 'ParamSpec', 'declare_parameters',
+__all__ = ['default_localhost_discovery', 'default_ros_environment', 'StartupError', 'ParamSpec', 'declare_parameters',
            'parameter_help', 'RejectionCounter', 'StopRequest', 'install_early_stop',
            'freeze_startup_objects', 'spin_node', 'run_node', 'DISCOVERY_ENV',
-           'TeardownGuard', 'TEARDOWN_TIMEOUT_S']
+           'TeardownGuard', 'TEARDOWN_TIMEOUT_S', 'flush_publishers',
+           'FLUSH_TIMEOUT_S']
 
 DISCOVERY_ENV = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
 
@@ -67,6 +69,27 @@ def default_localhost_discovery() -> str:
     if not os.environ.get(DISCOVERY_ENV):
         os.environ[DISCOVERY_ENV] = 'LOCALHOST'
     return os.environ[DISCOVERY_ENV]
+
+
+#: Fast DDS reads its default XML profile from these (2.x: FASTRTPS_, 3.x: FASTDDS_).
+FASTDDS_PROFILE_ENVS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+#: The project's profile: reliable writers' heartbeat every 50 ms (why: in the file).
+FASTDDS_PROFILE = Path(__file__).with_name('fastdds_profile.xml')
+
+
+def default_ros_environment() -> None:
+    """The middleware settings every quad_flight process starts with, unless the user
+    chose otherwise; call before rclpy.init(). Discovery on this host only
+    (default_localhost_discovery), and, with Fast DDS (the default RMW), the project's
+    profile (FASTDDS_PROFILE) when no profile file is set: quick repair of a sample lost
+    in transport, and a teardown whose flush (flush_publishers) is acknowledged within
+    about 50 ms instead of Fast DDS's 3 s heartbeat period."""
+    default_localhost_discovery()
+    rmw = os.environ.get('RMW_IMPLEMENTATION', '')
+    if (rmw in ('', 'rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp')
+            and not any(os.environ.get(k) for k in FASTDDS_PROFILE_ENVS)):
+        for k in FASTDDS_PROFILE_ENVS:
+            os.environ[k] = str(FASTDDS_PROFILE)
 
 
 class StartupError(Exception):
@@ -595,6 +618,33 @@ def _no_op():
     pass
 
 
+#: How long a stopping node waits, in all, for its reliable subscribers to acknowledge
+#: what it published (wall time: this is teardown, not behaviour).
+FLUSH_TIMEOUT_S = 1.0
+
+
+def flush_publishers(node, timeout_s: float = FLUSH_TIMEOUT_S) -> list[str]:
+    """Wait until every message ``node``'s reliable publishers published is acknowledged
+    by their matched subscribers (at most ``timeout_s`` in all); returns the topics
+    still waiting. Why: a reliable writer repairs a sample lost in transport (a full
+    shared-memory queue on a loaded machine) only after a heartbeat and the reader's
+    negative acknowledgement; a node that exits before that takes the repair with it,
+    and a recorder or a test misses states the simulator did publish (seen: 5 states
+    just before a SIGINT on a busy machine, while the commands answering them
+    arrived). Best-effort publishers return at once."""
+    from rclpy.duration import Duration
+    end = time.monotonic() + timeout_s
+    late = []
+    for pub in list(node.publishers):
+        left = end - time.monotonic()
+        try:
+            if not pub.wait_for_all_acked(Duration(nanoseconds=max(0, int(left * 1e9)))):
+                late.append(pub.topic_name)
+        except Exception:  # noqa: BLE001 - context or publisher already gone: nothing to wait for
+            pass
+    return late
+
+
 def _wants_help(args: Sequence[str]) -> bool:
     for a in args[1:]:
         if a == '--ros-args':
@@ -704,7 +754,7 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
     if bad:
         print(f'{prog}: error: {bad}', file=sys.stderr, flush=True)
         return 2
-    default_localhost_discovery()
+    default_ros_environment()
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
@@ -756,6 +806,13 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
         finally:
             guard.status = guard.status or status
             if node is not None:
+                guard.step('waiting for subscribers to acknowledge')
+                late = flush_publishers(node)
+                if late:
+                    print(f'{prog}: warning: not acknowledged within {FLUSH_TIMEOUT_S:g} s '
+                          f'by every subscriber: {", ".join(late)} (a subscriber stopped '
+                          'or gone without leaving the graph may miss the last messages)',
+                          file=sys.stderr, flush=True)
                 guard.step('destroy_node()')
                 node.destroy_node()
             guard.step('rclpy.try_shutdown()')

@@ -256,7 +256,9 @@ class Probe:
     """An rclpy node in its own context on the test's domain, spun in a background thread.
 
     ``subscribe(name, cls, qos, raw=False)`` keeps every message as (wall time
-    [time.monotonic], message or serialized bytes) in ``self.msgs[name]``; /rosout is
+    [time.monotonic], message or serialized bytes) in ``self.msgs[name]``, and in
+    ``self.sent[name][i]`` when its writer published it (the middleware's source
+    timestamp, the writer's system time, on the same time.monotonic() scale); /rosout is
     subscribed from the start (``self.logs``: (wall time of receipt, node name, text);
     ``self.log_emitted[i]``: when line i was logged, on the same time.monotonic() scale,
     from its own stamp: rcl stamps /rosout lines with the system time at the call, so
@@ -278,6 +280,7 @@ class Probe:
         self.msgs: dict[str, list] = {}
         self.logs: list[tuple[float, str, str]] = []
         self.log_emitted: list[float] = []
+        self.sent: dict[str, list[float]] = {}
         self._subs = {}
         # rcl's rosout publishers are transient-local (depth 1000, 10 s lifespan): asking
         # for it too, the probe also gets what a node logged before the probe matched it
@@ -309,9 +312,13 @@ class Probe:
         key = key or name
         lst = self.msgs.setdefault(key, [])
 
-        def cb(m):
+        sent = self.sent.setdefault(key, [])
+
+        def cb(m, info):
             with self.cv:
-                lst.append((time.monotonic(), m))
+                now = time.monotonic()
+                lst.append((now, m))
+                sent.append(now - (time.time_ns() - info['source_timestamp']) * 1e-9)
                 self.cv.notify_all()
         self._subs[key] = self.node.create_subscription(cls, name, cb, qos, raw=raw)
         return lst

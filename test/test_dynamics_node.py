@@ -873,6 +873,30 @@ def test_default_localhost_discovery_keeps_user_choice(monkeypatch):
     assert default_localhost_discovery() == 'LOCALHOST'
 
 
+def test_default_ros_environment_sets_the_fastdds_profile_unless_the_user_chose(monkeypatch):
+    """The project's Fast DDS profile is used by default, never over a user's file or
+    with another RMW. (That it takes effect: test_entry's flush test, whose running
+    subscriber acknowledges within FLUSH_TIMEOUT_S only with the 50 ms heartbeat.)"""
+    from quad_ros.common import FASTDDS_PROFILE, FASTDDS_PROFILE_ENVS, default_ros_environment
+    import xml.etree.ElementTree as ET
+    period = ET.parse(FASTDDS_PROFILE).getroot().find('.//{*}heartbeatPeriod')
+    assert period.find('{*}nanosec').text == '50000000'      # the file parses; 50 ms
+    for k in FASTDDS_PROFILE_ENVS + ('RMW_IMPLEMENTATION',):
+        monkeypatch.delenv(k, raising=False)
+    default_ros_environment()
+    assert all(os.environ[k] == str(FASTDDS_PROFILE) for k in FASTDDS_PROFILE_ENVS)
+    for k in FASTDDS_PROFILE_ENVS:
+        monkeypatch.delenv(k)
+    monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', '/users/own.xml')
+    default_ros_environment()
+    assert os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/users/own.xml'
+    assert 'FASTDDS_DEFAULT_PROFILES_FILE' not in os.environ
+    monkeypatch.delenv('FASTRTPS_DEFAULT_PROFILES_FILE')
+    monkeypatch.setenv('RMW_IMPLEMENTATION', 'rmw_cyclonedds_cpp')
+    default_ros_environment()
+    assert not any(k in os.environ for k in FASTDDS_PROFILE_ENVS)
+
+
 def test_rejection_counter_throttles_per_kind():
     logged = []
 

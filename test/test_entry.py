@@ -109,3 +109,113 @@ def test_a_hung_teardown_ends_with_the_stacks_and_the_nodes_status(ros_env):
     # defined in wall time: never before the limit (on a loaded machine, maybe later)
     assert took >= TEARDOWN_TIMEOUT_S, took
     print(f'\nhung teardown ended {took:.2f} s after SIGINT (limit {TEARDOWN_TIMEOUT_S} s)')
+
+
+# A reliable subscriber that counts what it receives and prints the count at SIGINT.
+_COUNTING = """
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import UInt32
+rclpy.init()
+node = Node('counting')
+got = []
+node.create_subscription(UInt32, '/flush_t', lambda m: got.append(m.data),
+                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+print('ready', flush=True)
+try:
+    rclpy.spin(node)
+except (KeyboardInterrupt, ExternalShutdownException):
+    pass
+print(len(got), len(set(got)), flush=True)
+"""
+
+# A node run through run_node that publishes a reliable UInt32 every 2 ms once it has
+# a subscriber (500 at once, first), and prints how many it published after its teardown's flush.
+_PUBLISHING = """
+import sys
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import UInt32
+from quad_ros import common
+class Publishing(Node):
+    def __init__(self):
+        super().__init__('publishing')
+        self.pub = self.create_publisher(
+            UInt32, '/flush_t', QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        self.n = 0
+        self.create_timer(0.002, self.tick)
+    def tick(self):
+        if self.n == 0 and self.pub.get_subscription_count() == 0:
+            return
+        for _ in range(500 if self.n == 0 else 1):   # a burst first, then every 2 ms
+            self.pub.publish(UInt32(data=self.n))
+            self.n += 1
+        if self.n == 500:
+            print('matched', flush=True)
+    def destroy_node(self):
+        print('published', self.n, flush=True)
+        super().destroy_node()
+sys.exit(common.run_node(Publishing, sys.argv, prog='publishing'))
+"""
+
+
+def _start(script, env):
+    return subprocess.Popen([sys.executable, '-c', script], env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _readline_or_fail(p, want, timeout_s=60.0):
+    """The first stdout line of p, which must be ``want`` (read with a deadline)."""
+    import selectors
+    sel = selectors.DefaultSelector()
+    sel.register(p.stdout, selectors.EVENT_READ)
+    assert sel.select(timeout_s), f'no {want!r} within {timeout_s} s'
+    line = p.stdout.readline().strip()
+    assert line == want, (line, p.stderr.read() if p.poll() is not None else '')
+
+
+@pytest.mark.parametrize('subscriber', ['running', 'stopped'])
+def test_a_stopping_node_waits_for_its_reliable_subscribers(subscriber, ros_env):
+    """quad_ros.common.flush_publishers, in run_node's teardown: a node stopped with
+    SIGINT first waits (at most FLUSH_TIMEOUT_S) until its reliable subscribers have
+    acknowledged everything it published, so a subscriber that is alive gets every
+    message; one that does not acknowledge (here: SIGSTOPped) costs one warning line
+    naming the topic, and the exit status stays 0."""
+    from quad_ros.common import FLUSH_TIMEOUT_S
+    sub = _start(_COUNTING, ros_env)
+    pub = None
+    try:
+        _readline_or_fail(sub, 'ready')
+        pub = _start(_PUBLISHING, ros_env)
+        _readline_or_fail(pub, 'matched')
+        if subscriber == 'stopped':
+            os.kill(sub.pid, signal.SIGSTOP)
+        t0 = time.monotonic()
+        pub.send_signal(signal.SIGINT)
+        out, err = pub.communicate(timeout=60)
+        took = time.monotonic() - t0
+        if subscriber == 'stopped':
+            os.kill(sub.pid, signal.SIGCONT)
+        sub.send_signal(signal.SIGINT)
+        sub_out, sub_err = sub.communicate(timeout=60)
+    finally:
+        for p in (sub, pub):
+            if p is not None and p.poll() is None:
+                os.kill(p.pid, signal.SIGCONT)
+                p.kill()
+                p.wait()
+    assert pub.returncode == 0, (pub.returncode, err[-2000:])
+    published = int(out.split()[-1])
+    warned = [ln for ln in err.splitlines() if ln.startswith('publishing: warning: ')]
+    print(f'\nsubscriber {subscriber}: published {published}, teardown {took:.2f} s, '
+          f'subscriber got {sub_out.strip()!r}; warnings {warned}')
+    if subscriber == 'running':
+        assert warned == [], err[-2000:]
+        got, distinct = map(int, sub_out.split())
+        assert got == distinct == published, (got, distinct, published)
+    else:
+        assert len(warned) == 1 and '/flush_t' in warned[0], err[-2000:]
+        assert f'within {FLUSH_TIMEOUT_S:g} s' in warned[0]
+        assert took >= FLUSH_TIMEOUT_S, took      # it did wait, in wall time

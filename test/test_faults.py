@@ -119,11 +119,14 @@ class Faults:
     def near(self, p_ned, tol_m):
         return lambda: np.linalg.norm(self.position() - p_ned) < tol_m
 
-    def stamps(self, key, since=None, until=None):
-        """Stack stamps the probe received (wall time in [since, until])."""
+    def stamps(self, key, since=None, until=None, by='received'):
+        """Stack stamps the probe received (wall time in [since, until]): of receipt, or
+        ``by='sent'``: of publication by their writer (Probe.sent)."""
         with self.probe.cv:
             msgs = list(self.probe.msgs[key])
-        return {cdr_stamp_ns(b) for t, b in msgs
+            sent = list(self.probe.sent[key])
+        times = sent if by == 'sent' else [t for t, _ in msgs]
+        return {cdr_stamp_ns(b) for t, (_, b) in zip(times, msgs)
                 if (since is None or t >= since) and (until is None or t <= until)}
 
     def logs(self, node=None, text='', since=0.0, until=None):
@@ -664,7 +667,9 @@ def test_simulator_killed_and_restarted_starts_a_new_flight(tmp_path):
               f'{err * 1e3:.3f} mm from the hover point')
         assert err < 0.005
         assert not probe.said('dynamics_node', 'failsafe', t_kill)
-        new = sorted(fc.stamps('odom_ned', since=t_kill))
+        # the new flight: what was published after the kill (the killed writer's last
+        # states can still arrive after it, late on a busy machine, and are not its)
+        new = sorted(fc.stamps('odom_ned', since=t_kill, by='sent'))
         assert new and new[0] == 0, new[:3]
         assert not _contiguous(new), _contiguous(new)[:3]      # and every step of it
         codes = w.stop(['sim2', 'planner', 'controller'])
