@@ -288,8 +288,8 @@ def child_main(spec: dict) -> int:
 INSTRUMENT = {
     'sim': [('quad_sim.node', 'DynamicsNode._on_command', 'sim: _on_command (callback)'),
             ('quad_sim.node', 'DynamicsNode._on_watchdog', 'sim: _on_watchdog (timer)'),
-            ('quad_sim.node', 'DynamicsNode._advance', 'sim: _advance (physics, 2 RK4 steps)'),
-            ('quad_sim.node', 'DynamicsNode._publish_state', 'sim: _publish_state'),
+            ('quad_sim.node', '_Vehicle.advance', 'sim: advance (physics, 2 RK4 steps)'),
+            ('quad_sim.node', '_Vehicle.publish_state', 'sim: publish_state'),
             # the nodes' raw CDR paths (quad_ros.cdr): encoders, decoders
             ('quad_ros.cdr', 'OdometryEncoder.__call__', 'sim: encode odom_ned + odom'),
             ('quad_sim.node', 'ned_frd_to_enu_flu_unchecked', 'sim: NED/FRD -> ENU/FLU'),
@@ -1229,7 +1229,7 @@ def _findings(instr) -> list:
         f'{sim_conv:.0f} us (the ENU frame map alone {u("sim: NED/FRD -> ENU/FLU"):.0f}).',
         f'- the controller: SE3Controller.update {ctrl:.0f} us, RotorSpeedModel (numpy on 4-vectors) '
         f'{rot:.0f} us, raw decode and encode {u("controller: decode odom_ned") + u("controller: encode motor_speeds"):.0f} us.',
-        f'- physics: `_advance` {u("sim: _advance (physics, 2 RK4 steps)"):.0f} us; the recorder\'s '
+        f'- physics: `advance` {u("sim: advance (physics, 2 RK4 steps)"):.0f} us; the recorder\'s '
         f'callbacks {rec:.0f} us ({fn.get("recorder: on_message (callback)", {}).get("calls_per_cycle", 0):.1f} '
         'messages per cycle).', '']
 

@@ -48,6 +48,9 @@ from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
 
 from mcap.writer import CompressionType, IndexType, Writer
 
+from quad_record.errors import BagError
+from quad_record.msgdefs import definition_or_empty
+
 __all__ = [
     'BagClosedError',
     'BagError',
@@ -78,10 +81,6 @@ _UINT64_MAX = 2 ** 64 - 1
 
 
 # --------------------------------------------------------------------------- errors
-
-class BagError(Exception):
-    """Root of every error raised by quad_record's bag writing."""
-
 
 class BagExistsError(BagError, FileExistsError):
     """The output file exists and overwriting was not requested."""
@@ -529,7 +528,6 @@ class BagWriter:
             raise ValueError('add_topic() takes a TopicInfo')
         definition = topic.definition
         if definition is None:
-            from quad_record.msgdefs import definition_or_empty  # lazy: msgdefs imports us
             definition = definition_or_empty(topic.type)
         with self._lock:
             self._check_open()

@@ -42,7 +42,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
-from quad_record.bag import BagError
+from quad_record.errors import BagError
 
 __all__ = [
     'DELIMITER_LINE',

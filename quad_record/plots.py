@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from quad_record.report import COMPARE_METRICS, compare_rows
+
 FIGURES = ('path3d.png', 'errors.png', 'motors.png')
 
 
@@ -151,7 +153,6 @@ def _fmt(v):
 def write_report_figures(report, out, overwrite: bool = False) -> list[Path]:
     """Figures of one AnalysisReport into directory ``out`` (created; must not exist unless
     overwrite). Returns the written paths."""
-    from quad_record.analyze import COMPARE_METRICS
     plt = _plt()
     d = _prepare_dir(out, overwrite)
     s = report.series
@@ -172,7 +173,6 @@ def write_report_figures(report, out, overwrite: bool = False) -> list[Path]:
 
 def write_compare_figures(a, b, out, overwrite: bool = False) -> list[Path]:
     """A vs B overlay figures and a metrics table into ``out``."""
-    from quad_record.analyze import compare_rows
     plt = _plt()
     d = _prepare_dir(out, overwrite)
     fig = plt.figure(figsize=(8, 7))

@@ -475,7 +475,7 @@ class _TimelineReference:
     """'exact': a point exactly at t; 'hold': the latest point at or before t (<= 1 s)."""
 
     def __init__(self, mode: str, tolerance_ns: int):
-        from quad_record.analyze import SetpointTimeline
+        from quad_record.monitors import SetpointTimeline
         self.mode = mode
         self.tl = SetpointTimeline(tolerance_ns)
         self._stamp = 0
@@ -513,7 +513,7 @@ class RecordedLoop:
 
     def __init__(self, path, namespace: str | None = None, reference: str = 'node',
                  rotor_speeds: str = 'zeros', vehicle=None, tolerance_s: float = 0.05):
-        from quad_record.analyze import MessageDecoder, choose_namespace
+        from quad_record.decode import MessageDecoder, choose_namespace
         if reference not in ('node', 'exact', 'hold'):
             raise RecordingError('bad_option', '--reference', f"must be node, exact or hold, got {reference!r}")
         self.rec = Recording(path)

@@ -122,7 +122,7 @@ def write_synthetic_flight(path, cfg: SyntheticFlight = SyntheticFlight(), overw
     counts = {}
     dec = None
     if motor_fn is not None:
-        from quad_record.analyze import MessageDecoder
+        from quad_record.decode import MessageDecoder
         dec = MessageDecoder(veh)
         if cfg.setpoint_every != 1:
             raise ValueError('motor_fn needs setpoint_every == 1')

@@ -1,5 +1,10 @@
 """Simulator node (``dynamics_node``): a thin ROS shell over quad_sim.dynamics.
 
+The rules below (lockstep, failsafe, realtime, start gate, end, recorder back-pressure)
+are one ROS-free state machine, quad_sim.lockstep.SimLoop, for one vehicle or a world of
+them; this node declares the parameters, wires topics and timers to it and converts the
+messages.
+
 Topics (relative names, so one namespace = one vehicle; frame ids optionally
 prefixed with the ``frame_prefix`` parameter, e.g. ``uav1/``; several vehicles in one
 node: world mode below):
@@ -117,8 +122,6 @@ from __future__ import annotations
 import math
 import re
 import sys
-import time
-from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -131,24 +134,26 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from quad_core.frames import ned_frd_to_enu_flu_unchecked
-from quad_core.geodesy import GeoPoint, ned_to_geodetic
-from quad_core.types import VehicleState
-from quad_core.vehicle import VehicleParams, load_vehicle
+from quad_core.geodesy import ned_to_geodetic
+from quad_core.vehicle import load_vehicle
 from quad_ros import cdr
 from quad_ros import conversions as conv
 from quad_ros.common import (ParamSpec, RejectionCounter, StartupError, declare_parameters,
                              run_node, warn_unknown_overrides)
 from quad_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, PROGRESS_QOS, STATE_DEPTH, STATE_QOS
 from quad_ros.recorder_gate import FINISHED_SEC, PROGRESS_EVERY, PROGRESS_TOPIC, RecorderGate
-from quad_sim.dynamics import DynamicsConfig, GustConfig, QuadDynamics, state_to_array
+from quad_sim.dynamics import QuadDynamics, state_to_array
+from quad_sim.lockstep import RESEND_PERIOD_S, SimLoop
+from quad_sim.settings import (SimSettings, failsafe_speeds, initial_state,
+                               parse_start_subscribers, settings_from_values,
+                               vehicle_settings)
 
 __all__ = ['PARAMETERS', 'SimSettings', 'settings_from_values', 'vehicle_settings',
-           'DynamicsNode', 'main']
+           'DynamicsNode', 'RESEND_PERIOD_S', 'WATCHDOG_PERIOD_S', 'main']
 
 _NS = 1_000_000_000
-_NO_END_NS = 2 ** 63 - 1        # max_sim_time_s = 0: no end
+#: The wall-clock watchdog's period [s] (failsafe detection, re-sends, realtime wait).
 WATCHDOG_PERIOD_S = 0.05
-RESEND_PERIOD_S = 0.2
 
 
 def _vec3(name):
@@ -171,18 +176,6 @@ def _vehicle_names(v):
         return f'vehicles must be unique, got {list(v)}'
     return None
 
-
-def parse_start_subscribers(v) -> tuple:
-    """start_subscribers entries '<absolute topic>=<count>' -> ((topic, count), ...);
-    ValueError naming a bad entry."""
-    out = []
-    for e in v:
-        topic, sep, n = e.rpartition('=')
-        if not sep or not topic.startswith('/') or not n.isdigit():
-            raise ValueError(f"start_subscribers: {e!r} must be '<absolute topic>=<count>', "
-                             "e.g. '/clock=2'")
-        out.append((topic, int(n)))
-    return tuple(out)
 
 
 def _start_subscribers(v):
@@ -288,159 +281,114 @@ PARAMETERS = (
 )
 
 
-@dataclass(frozen=True)
-class SimSettings:
-    """Validated node settings (units in the names; see PARAMETERS)."""
-    mode: str
-    physics_dt_ns: int
-    substeps: int
-    control_period_ns: int
-    real_time_factor: float
-    vehicle: str
-    initial_p_ned_m: tuple
-    initial_yaw_rad: float
-    home: GeoPoint
-    gps_period_ns: int            # 0 = off
-    gps_noise_std_m: float
-    gyro_noise_std_radps: float
-    accel_noise_std_mps2: float
-    gyro_bias_frd_radps: tuple
-    accel_bias_frd_mps2: tuple
-    noise_seed: int
-    dynamics: DynamicsConfig
-    failsafe_timeout_s: float
-    startup_timeout_s: float
-    failsafe_mode: str
-    failsafe_idle_speed_radps: float
-    frame_prefix: str
-    wait_for_recorders: bool = True
-    recorder_max_lead_steps: int = 200
-    recorder_timeout_s: float = 5.0
-    paused: bool = False
-    start_subscribers: tuple = ()   # ((absolute topic, count), ...)
-    max_sim_time_ns: int = 0        # 0 = no end
-    vehicles: tuple = ()            # world mode: vehicle names; () = single vehicle
-    initial_positions_ned_m: tuple = ()   # world mode: one (x, y, z) per vehicle [m]
+class _Vehicle:
+    """One simulated vehicle of a DynamicsNode (the only one, or one of a world): its
+    settings, dynamics, noise stream, CDR encoders (with the fixed frame ids, built once:
+    frame_prefix is read-only), publishers and motor_speeds subscription. Topics are
+    ``ns + name`` (ns '' or '<vehicle>/'); /clock goes through clock_pub (vehicle 0
+    only: one /clock per step)."""
 
+    def __init__(self, node: 'DynamicsNode', i: int, s: SimSettings, ns: str, seed, clock_pub):
+        self.name = s.vehicles[i] if s.vehicles else ''
+        self.settings = s
+        self.vehicle = node._vehicle
+        self.dyn = QuadDynamics(self.vehicle, s.dynamics)
+        self.rng = np.random.default_rng(seed)
+        self.rejections = RejectionCounter(node.get_logger(), ns + 'motor_speeds')
+        fp = s.frame_prefix
+        self.enc_odom_ned = cdr.OdometryNedEncoder(fp)
+        self.enc_odom = cdr.OdometryEnuEncoder(fp)
+        self.enc_imu = _imu_encoder(s)
+        self.b_odom_ned = None             # the latest odom_ned bytes (re-sent as they are)
+        self.m_gps = NavSatFix()
+        self.pub_odom_ned = node.create_publisher(Odometry, ns + 'odom_ned', STATE_QOS)
+        self.pub_odom = node.create_publisher(Odometry, ns + 'odom', STATE_QOS)
+        self.pub_imu = node.create_publisher(Imu, ns + 'imu', STATE_QOS)
+        self.pub_gps = node.create_publisher(NavSatFix, ns + 'gps', STATE_QOS)
+        self.pub_clock = clock_pub
+        self.sub = node.create_subscription(JointState, ns + 'motor_speeds',
+                                            lambda m: node._on_command(i, m),
+                                            COMMAND_QOS, raw=True)
+        self.cmd_topic = self.sub.topic_name
+        self.next_gps_ns = 0
+        self.flat = None
+        self.cmd = None
+        self.set_initial(0)
 
-def settings_from_values(v: dict) -> SimSettings:
-    """Parameter values -> SimSettings; cross-checks the single parameters cannot
-    express. Raises StartupError naming the parameter."""
-    phys, ctrl = int(v['physics_rate_hz']), int(v['control_rate_hz'])
-    if _NS % phys:
-        raise StartupError(f'physics_rate_hz={phys}: 1e9 / rate must be an integer number of '
-                           'nanoseconds (e.g. 500, 1000, 2000, 4000)')
-    if ctrl > phys or phys % ctrl:
-        raise StartupError(f'control_rate_hz={ctrl} must divide physics_rate_hz={phys}')
-    dt_ns = _NS // phys
-    subs = phys // ctrl
-    gps = float(v['gps_rate_hz'])
-    gps_period = 0 if gps == 0.0 else round(_NS / gps)
-    z = float(v['initial_z_ned_m'])
-    if v['ground'] and z > 0.0:
-        raise StartupError(f'initial_z_ned_m={z} is below the ground (z_ned > 0); use <= 0 '
-                           'or ground:=false')
-    sigma = tuple(float(x) for x in v['gust_sigma_ned_mps'])
-    gust = GustConfig(sigma_ned_mps=sigma, seed=int(v['gust_seed'])) if any(sigma) else None
-    try:
-        dyn = DynamicsConfig(rotor_drag=bool(v['rotor_drag']), body_drag=bool(v['body_drag']),
-                             motor_lag=bool(v['motor_lag']), ground=bool(v['ground']),
-                             wind_ned_mps=tuple(float(x) for x in v['wind_ned_mps']), gust=gust)
-    except ValueError as e:
-        raise StartupError(str(e)) from None
-    vehicles = tuple(v['vehicles'])
-    positions = _world_positions(v, vehicles, (float(v['initial_x_ned_m']),
-                                               float(v['initial_y_ned_m']), z))
-    return SimSettings(
-        mode=v['mode'], physics_dt_ns=dt_ns, substeps=subs, control_period_ns=dt_ns * subs,
-        real_time_factor=float(v['real_time_factor']), vehicle=v['vehicle'],
-        initial_p_ned_m=(float(v['initial_x_ned_m']), float(v['initial_y_ned_m']), z),
-        initial_yaw_rad=float(v['initial_yaw_rad']),
-        home=GeoPoint.from_deg(v['home_lat_deg'], v['home_lon_deg'], v['home_alt_m']),
-        gps_period_ns=gps_period, gps_noise_std_m=float(v['gps_noise_std_m']),
-        gyro_noise_std_radps=float(v['imu_gyro_noise_std_radps']),
-        accel_noise_std_mps2=float(v['imu_accel_noise_std_mps2']),
-        gyro_bias_frd_radps=tuple(float(x) for x in v['imu_gyro_bias_frd_radps']),
-        accel_bias_frd_mps2=tuple(float(x) for x in v['imu_accel_bias_frd_mps2']),
-        noise_seed=int(v['noise_seed']), dynamics=dyn,
-        failsafe_timeout_s=float(v['failsafe_timeout_s']),
-        startup_timeout_s=float(v['startup_timeout_s']), failsafe_mode=v['failsafe_mode'],
-        failsafe_idle_speed_radps=float(v['failsafe_idle_speed_radps']),
-        frame_prefix=v['frame_prefix'], paused=bool(v['paused']),
-        start_subscribers=parse_start_subscribers(v['start_subscribers']),
-        wait_for_recorders=bool(v['wait_for_recorders']),
-        recorder_max_lead_steps=int(v['recorder_max_lead_steps']),
-        recorder_timeout_s=float(v['recorder_timeout_s']),
-        # > 0 s is at least 1 ns (a tiny limit must not read as 'no end')
-        max_sim_time_ns=(max(1, round(float(v['max_sim_time_s']) * _NS))
-                         if v['max_sim_time_s'] > 0.0 else 0),
-        vehicles=vehicles, initial_positions_ned_m=positions)
+    def set_initial(self, t_ns: int):
+        """Initial state at sim time t_ns (crash flag cleared); the held command is the
+        initial rotor speeds (it only matters for the IMU with motor_lag off)."""
+        self.flat = state_to_array(initial_state(self.settings, self.vehicle)).tolist()
+        self.cmd = self.flat[13:17]
+        self.dyn.reset(t_ns * 1e-9)
 
+    def advance(self, cmd, t_ns: int):
+        """Integrate one control period from t_ns with cmd held (None: the failsafe
+        command)."""
+        s = self.settings
+        if cmd is None:
+            cmd = failsafe_speeds(s, self.vehicle)
+        dyn, flat, dt_ns = self.dyn, self.flat, s.physics_dt_ns
+        dt = dt_ns * 1e-9
+        for i in range(s.substeps):
+            dyn.time_s = (t_ns + i * dt_ns) * 1e-9   # exact time for the gusts
+            flat = dyn.step_flat(flat, cmd, dt)
+        self.flat = flat
+        self.cmd = cmd
 
-def _world_positions(v: dict, vehicles: tuple, default_p_ned_m: tuple) -> tuple:
-    """initial_positions_ned_m -> one (x, y, z) NED [m] per vehicle (checked)."""
-    flat = [float(x) for x in v['initial_positions_ned_m']]
-    if not vehicles:
-        if flat:
-            raise StartupError('initial_positions_ned_m needs vehicles (world mode); use '
-                               'initial_{x,y,z}_ned_m for one vehicle')
-        return ()
-    if v['frame_prefix']:
-        raise StartupError(f"frame_prefix={v['frame_prefix']!r} with vehicles: world mode "
-                           "prefixes each vehicle's frame ids with '<vehicle>/' itself; "
-                           'leave frame_prefix empty')
-    if not flat:
-        return tuple(default_p_ned_m for _ in vehicles)
-    if len(flat) != 3 * len(vehicles):
-        raise StartupError(f'initial_positions_ned_m must have 3 entries [x, y, z] per vehicle '
-                           f'({3 * len(vehicles)} for {len(vehicles)} vehicles), got {len(flat)}')
-    out = tuple(tuple(flat[3 * i:3 * i + 3]) for i in range(len(vehicles)))
-    for name, p in zip(vehicles, out):
-        if v['ground'] and p[2] > 0.0:
-            raise StartupError(f'initial_positions_ned_m: {name} at z_ned={p[2]} is below the '
-                               'ground (z_ned > 0); use <= 0 or ground:=false')
-    return out
+    def publish_state(self, t: int):
+        """Publish the state at t [ns]: odom_ned first (the lockstep handshake), then
+        the rest while the controller works."""
+        s, f = self.settings, self.flat
+        # flat state: p_ned (0:3), v_frd (3:6), q_ned_frd [w, x, y, z] (6:10), omega_frd
+        # (10:13), rotor speeds (13:17); encoded straight into the messages' bytes
+        p, v, q, om = f[0:3], f[3:6], f[6:10], f[10:13]
+        self.b_odom_ned = self.enc_odom_ned(t, p, q, v, om)
+        self.pub_odom_ned.publish(self.b_odom_ned)
+        self.pub_clock.publish(cdr.clock_bytes(t))
+        # The sim's own, valid state: the unvalidated exact frame map (what
+        # conv.state_to_odometry_enu gives for it).
+        o = ned_frd_to_enu_flu_unchecked(p, q, v, om)
+        self.pub_odom.publish(self.enc_odom(t, o.p_enu_m, o.q_enu_flu, o.v_flu_mps,
+                                            o.omega_flu_radps))
+        self.dyn.time_s = t * 1e-9
+        # The sim's own state and command (valid by construction): the unvalidated
+        # flat path (specific_force_frd is its validated form).
+        sf = self.dyn.specific_force_flat(f, self.cmd)
+        if s.gyro_noise_std_radps or s.accel_noise_std_mps2:
+            om = np.array(om) + self.rng.normal(0.0, s.gyro_noise_std_radps, 3)
+            sf = np.array(sf) + self.rng.normal(0.0, s.accel_noise_std_mps2, 3)
+        if any(s.gyro_bias_frd_radps):
+            om = np.asarray(om) + np.array(s.gyro_bias_frd_radps)
+        if any(s.accel_bias_frd_mps2):
+            sf = np.asarray(sf) + np.array(s.accel_bias_frd_mps2)
+        self.pub_imu.publish(self.enc_imu(t, om, sf))
+        if s.gps_period_ns and t >= self.next_gps_ns:
+            self.next_gps_ns = t - (t % s.gps_period_ns) + s.gps_period_ns
+            p = np.array(p)
+            if s.gps_noise_std_m:
+                p = p + self.rng.normal(0.0, s.gps_noise_std_m, 3)
+            self.pub_gps.publish(conv.navsat_fix_message(
+                t, ned_to_geodetic(p, s.home), s.frame_prefix,
+                s.gps_noise_std_m if s.gps_noise_std_m else None, out=self.m_gps))
 
+    def resend(self):
+        """Publish the latest odom_ned again (the same bytes: the same message)."""
+        if self.b_odom_ned is not None:
+            self.pub_odom_ned.publish(self.b_odom_ned)
 
-def vehicle_settings(s: SimSettings, i: int) -> SimSettings:
-    """The settings of vehicle i of a world (s.vehicles[i]): frame prefix '<name>/', its
-    initial position, and its own gust field (seed gust_seed + i)."""
-    dyn = s.dynamics
-    if dyn.gust is not None:
-        dyn = replace(dyn, gust=replace(dyn.gust, seed=dyn.gust.seed + i))
-    return replace(s, frame_prefix=s.vehicles[i] + '/',
-                   initial_p_ned_m=s.initial_positions_ned_m[i], dynamics=dyn)
-
-
-def initial_state(s: SimSettings, vehicle: VehicleParams) -> VehicleState:
-    """At rest at the initial pose; rotors at hover speed when airborne."""
-    w = vehicle.hover_rotor_speed_radps if s.initial_p_ned_m[2] < 0.0 else 0.0
-    return VehicleState.at_rest(s.initial_p_ned_m, s.initial_yaw_rad, (w, w, w, w))
-
-
-def failsafe_speeds(s: SimSettings, vehicle: VehicleParams) -> list:
-    if s.failsafe_mode == 'zero':
-        return [0.0] * 4
-    w = s.failsafe_idle_speed_radps or float(vehicle.rotor_speed_min_radps)
-    return [w] * 4
-
-
-def _attach_io(h, node: Node, s: SimSettings, ns: str, clock_pub) -> None:
-    """Give holder h (the node itself, or a world-mode _Vehicle) its encoders (CDR
-    templates with the fixed frame ids, built once: frame_prefix is read-only) and
-    publishers: topics ``ns + name`` (ns '' or '<vehicle>/'), frame ids prefixed with
-    s.frame_prefix, /clock through clock_pub."""
-    fp = s.frame_prefix
-    h._enc_odom_ned = cdr.OdometryNedEncoder(fp)
-    h._enc_odom = cdr.OdometryEnuEncoder(fp)
-    h._enc_imu = _imu_encoder(s)
-    h._b_odom_ned = None                  # the latest odom_ned bytes (re-sent as they are)
-    h._m_gps = NavSatFix()
-    h._pub_odom_ned = node.create_publisher(Odometry, ns + 'odom_ned', STATE_QOS)
-    h._pub_odom = node.create_publisher(Odometry, ns + 'odom', STATE_QOS)
-    h._pub_imu = node.create_publisher(Imu, ns + 'imu', STATE_QOS)
-    h._pub_gps = node.create_publisher(NavSatFix, ns + 'gps', STATE_QOS)
-    h._pub_clock = clock_pub
+    def reconfigure(self, s: SimSettings):
+        """New settings: a new dynamics model if its configuration changed (time and
+        crash flag kept), a new IMU encoder if the noise did."""
+        old, self.settings = self.settings, s
+        if s.dynamics != old.dynamics:
+            t, crashed = self.dyn.time_s, self.dyn.crashed
+            self.dyn = QuadDynamics(self.vehicle, s.dynamics)
+            self.dyn.reset(t)
+            self.dyn.crashed = crashed
+        if ((s.gyro_noise_std_radps, s.accel_noise_std_mps2)
+                != (old.gyro_noise_std_radps, old.accel_noise_std_mps2)):
+            self.enc_imu = _imu_encoder(s)
 
 
 def _imu_encoder(s: SimSettings) -> cdr.ImuEncoder:
@@ -459,14 +407,19 @@ def _command(msg) -> tuple[int, list]:
     return conv.odometry_stamp_ns(msg), w
 
 
-def _resend(h) -> None:
-    """Publish h's latest odom_ned again (the same bytes: the same message)."""
-    if h._b_odom_ned is not None:
-        h._pub_odom_ned.publish(h._b_odom_ned)
+class _NoPublisher:
+    """Stands in for /clock on every vehicle of a world but the first: one /clock per
+    step."""
+
+    @staticmethod
+    def publish(msg):
+        pass
 
 
 class DynamicsNode(Node):
-    """The simulator node (module docstring). rclpy must be initialised."""
+    """The simulator node (module docstring): parameters, topics and timers wired to one
+    quad_sim.lockstep.SimLoop over one _Vehicle per simulated vehicle (a single vehicle
+    is a world of one). It is the loop's SimIO. rclpy must be initialised."""
 
     def __init__(self, **kw):
         super().__init__('dynamics_node', **kw)
@@ -482,413 +435,107 @@ class DynamicsNode(Node):
             raise StartupError(f'parameter vehicle: {e}') from None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._pub_clock = self.create_publisher(ClockMsg, '/clock', CLOCK_PUB_QOS)
-        # Sim state.
-        self._t_ns = 0
-        self._t_end_ns = s.max_sim_time_ns or _NO_END_NS
-        self._halted = s.paused          # paused or finished (max_sim_time_s)
-        self._finished = False
-        self._unpublished = False        # state t_k not published yet (paused)
-        self._failsafe = False
-        self._failsafe_since_ns = 0        # t_k when the failsafe began
-        self._commands_accepted = 0
-        self._latest_cmd = None          # realtime: (speeds, wall time)
-        self._step_timer = None          # failsafe (lockstep) or step (realtime) timer
         if s.vehicles:
-            # World mode: the same per-vehicle code on one _Vehicle per vehicle.
-            self._world = [_Vehicle(self, i, vehicle_settings(s, i))
-                           for i in range(len(s.vehicles))]
-            self._cmd_topic = 'motor_speeds'
+            # World mode: vehicle i has its own settings, gusts and noise stream.
+            self._vehicles = [
+                _Vehicle(self, i, vehicle_settings(s, i), s.vehicles[i] + '/',
+                         [s.noise_seed, i], self._pub_clock if i == 0 else _NoPublisher)
+                for i in range(len(s.vehicles))]
         else:
-            self._world = None
-            self._dyn = QuadDynamics(self._vehicle, s.dynamics)
-            self._rng = np.random.default_rng(s.noise_seed)
-            self._rejections = RejectionCounter(self.get_logger(), 'motor_speeds')
-            self.stale_commands = 0
-            _attach_io(self, self, s, '', self._pub_clock)
-            self._sub = self.create_subscription(JointState, 'motor_speeds', self._on_command,
-                                                 COMMAND_QOS, raw=True)
-            self._cmd_topic = self._sub.topic_name
-            self._next_gps_ns = 0
-            self._flat = None
-            self._set_initial()
+            self._vehicles = [_Vehicle(self, 0, s, '', s.noise_seed, self._pub_clock)]
         self.create_service(Trigger, 'reset', self._on_reset)
         # Recorder back-pressure (lockstep only: real time cannot wait).
-        self._recorders = None
-        self._held = None                # lockstep: a command for t_k held for a recorder
-        self._subscribers_checked = False    # start_subscribers seen and matched
-        self._subscriber_timer = None
-        self._world_held = False         # world lockstep: the step waits for a recorder
+        recorders = None
         if s.mode == 'lockstep' and s.wait_for_recorders:
-            self._recorders = RecorderGate(s.recorder_max_lead_steps * s.control_period_ns,
-                                           s.recorder_timeout_s,
-                                           STATE_DEPTH * s.control_period_ns)
+            recorders = RecorderGate(s.recorder_max_lead_steps * s.control_period_ns,
+                                     s.recorder_timeout_s, STATE_DEPTH * s.control_period_ns)
             self._progress_rejections = RejectionCounter(self.get_logger(), PROGRESS_TOPIC)
             self.create_subscription(Header, PROGRESS_TOPIC, self._on_progress, PROGRESS_QOS)
-        now = time.monotonic()
-        self._wait_since = now
-        self._last_send = now
-        self._n_cmd_pubs = 0
-        self._n_odom_subs = 0
-        self._rt_odom_subs = [0] * len(self._world or (self,))   # realtime wait
-        self._commander_seen = False
-        self._said_waiting = False
-        if s.mode == 'lockstep':
-            cb = self._on_watchdog if self._world is None else self._on_world_watchdog
-        else:
-            cb = self._on_realtime_wait
-        self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, cb, clock=self._steady)
-        if s.paused:
-            self._unpublished = True
-            state = 'paused: nothing published until paused is set to false'
-        else:
-            self._publish_all()
-            state = 'state published at t=0'
-        what = (f'vehicle {self._vehicle.name}' if self._world is None else
-                f'world of {len(self._world)} {self._vehicle.name} vehicles '
+        self._step_timer = None          # failsafe (lockstep) or step (realtime) timer
+        self._gate_timer = None
+        self._loop = SimLoop(s, self, [v.cmd_topic for v in self._vehicles], recorders)
+        self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog,
+                                           clock=self._steady)
+        state = self._loop.start()
+        what = (f'vehicle {self._vehicle.name}' if not s.vehicles else
+                f'world of {len(s.vehicles)} {self._vehicle.name} vehicles '
                 f'({", ".join(s.vehicles)})')
         end = f', ends at {s.max_sim_time_ns * 1e-9:g} s' if s.max_sim_time_ns else ''
         self.get_logger().info(
             f'{s.mode}: {what}, physics {_NS / s.physics_dt_ns:g} Hz, '
             f'control {_NS / s.control_period_ns:g} Hz{end}, {state}')
 
-    # -- state ------------------------------------------------------------
-    def _set_initial(self):
-        """Initial state (crash flag cleared, sim time kept); the held command is the
-        initial rotor speeds (it only matters for the IMU with motor_lag off)."""
-        self._flat = state_to_array(initial_state(self._settings, self._vehicle)).tolist()
-        self._cmd = self._flat[13:17]
-        self._dyn.reset(self._t_ns * 1e-9)
-
-    def _failsafe_cmd(self):
-        return failsafe_speeds(self._settings, self._vehicle)
-
-    def _tick_period(self):
-        s = self._settings
-        return s.control_period_ns * 1e-9 / s.real_time_factor
-
-    def _advance(self, cmd):
-        """Integrate one control period with cmd held; t_k -> t_{k+1}."""
-        s = self._settings
-        dyn, flat, dt_ns = self._dyn, self._flat, s.physics_dt_ns
-        dt = dt_ns * 1e-9
-        t = self._t_ns
-        for i in range(s.substeps):
-            dyn.time_s = (t + i * dt_ns) * 1e-9   # exact time for the gusts
-            flat = dyn.step_flat(flat, cmd, dt)
-        self._flat = flat
-        self._cmd = cmd
-        self._t_ns = t + s.control_period_ns
-
-    def _publish_state(self):
-        """Publish the state at t_k: odom_ned first (the lockstep handshake), then
-        the rest while the controller works."""
-        s, t, f = self._settings, self._t_ns, self._flat
-        # flat state: p_ned (0:3), v_frd (3:6), q_ned_frd [w, x, y, z] (6:10), omega_frd
-        # (10:13), rotor speeds (13:17); encoded straight into the messages' bytes
-        p, v, q, om = f[0:3], f[3:6], f[6:10], f[10:13]
-        self._b_odom_ned = self._enc_odom_ned(t, p, q, v, om)
-        self._pub_odom_ned.publish(self._b_odom_ned)
-        self._pub_clock.publish(cdr.clock_bytes(t))
-        # The sim's own, valid state: the unvalidated exact frame map (what
-        # conv.state_to_odometry_enu gives for it).
-        o = ned_frd_to_enu_flu_unchecked(p, q, v, om)
-        self._pub_odom.publish(self._enc_odom(t, o.p_enu_m, o.q_enu_flu, o.v_flu_mps,
-                                              o.omega_flu_radps))
-        self._dyn.time_s = t * 1e-9
-        # The sim's own state and command (valid by construction): the unvalidated
-        # flat path (specific_force_frd is its validated form).
-        sf = self._dyn.specific_force_flat(f, self._cmd)
-        if s.gyro_noise_std_radps or s.accel_noise_std_mps2:
-            om = np.array(om) + self._rng.normal(0.0, s.gyro_noise_std_radps, 3)
-            sf = np.array(sf) + self._rng.normal(0.0, s.accel_noise_std_mps2, 3)
-        if any(s.gyro_bias_frd_radps):
-            om = np.asarray(om) + np.array(s.gyro_bias_frd_radps)
-        if any(s.accel_bias_frd_mps2):
-            sf = np.asarray(sf) + np.array(s.accel_bias_frd_mps2)
-        self._pub_imu.publish(self._enc_imu(t, om, sf))
-        if s.gps_period_ns and t >= self._next_gps_ns:
-            self._next_gps_ns = t - (t % s.gps_period_ns) + s.gps_period_ns
-            p = np.array(p)
-            if s.gps_noise_std_m:
-                p = p + self._rng.normal(0.0, s.gps_noise_std_m, 3)
-            self._pub_gps.publish(conv.navsat_fix_message(
-                t, ned_to_geodetic(p, s.home), s.frame_prefix,
-                s.gps_noise_std_m if s.gps_noise_std_m else None, out=self._m_gps))
-
-    # -- commands -----------------------------------------------------------
-    def _on_command(self, msg):
-        if self._halted:                 # paused or finished: motor_speeds ignored
+    # -- callbacks: convert, validate, hand to the loop ------------------------------
+    def _on_command(self, i: int, msg):
+        """motor_speeds of vehicle i (CDR bytes, or a JointState from this process)."""
+        if self._loop.halted:            # paused or finished: not even validated
             return
         try:
             stamp, w = _command(msg)
         except conv.MessageRejected as e:
-            self._rejections.reject(e.kind, str(e))
+            self._vehicles[i].rejections.reject(e.kind, str(e))
             return
-        if self._settings.mode == 'realtime':
-            self._latest_cmd = (w, time.monotonic())
-            if self._step_timer is None:
-                self._start_realtime()
-            return
-        if stamp != self._t_ns:
-            if stamp > self._t_ns:
-                self._rejections.reject('future_stamp', f'stamp {stamp} ns is ahead of the '
-                                        f'latest state t={self._t_ns} ns')
-            else:
-                self.stale_commands += 1
-                if self._failsafe and stamp > self._failsafe_since_ns:
-                    # The controller is back but answers the states the failsafe
-                    # published meanwhile, from its queue: stop stepping and wait for
-                    # its answer to t_k, or it would never catch up (world mode does
-                    # the same per vehicle).
-                    self._leave_failsafe()
-                    self._wait_since = self._last_send = time.monotonic()
-            return
-        if self._failsafe:
-            self._leave_failsafe()
-        if self._held is not None:
-            return                       # a repeated answer (to a re-sent state)
-        self._commands_accepted += 1
-        self._held = w
-        self._step_held()
+        self._loop.on_command(i, stamp, w)
 
-    def _step_held(self):
-        """Lockstep: step with the held command for t_k unless a recorder is too far
-        behind (then _on_progress or the watchdog steps later)."""
-        now = time.monotonic()
-        if self._recorders_hold(now):
-            self._wait_since = now       # the command is in: the failsafe clock is idle
-            return
-        w, self._held = self._held, None
-        self._advance(w)
-        self._publish_state()
-        self._wait_since = self._last_send = time.monotonic()
-        if self._t_ns >= self._t_end_ns:
-            self._finish()
-
-    # -- recorder back-pressure (quad_ros.recorder_gate) -------------------------
     def _on_progress(self, msg):
         name, sec = msg.frame_id, msg.stamp.sec
         if not name:
             self._progress_rejections.reject('name', 'a progress report without a recorder '
                                              'name (header.frame_id)')
             return
-        stamp = None if sec == FINISHED_SEC else sec * _NS + msg.stamp.nanosec
-        what = self._recorders.report(name, stamp, time.monotonic(), self._t_ns)
-        if what == 'finished':
-            self.get_logger().info(f'recorder {name} finished: not waiting for it')
-        elif what == 'new':
-            self.get_logger().info(
-                f'recorder {name} reports progress: lockstep stays within '
-                f'{self._settings.recorder_max_lead_steps} steps of it')
-        elif what == 'behind':
-            self._progress_rejections.reject(
-                'behind', f'recorder {name} reports t={stamp * 1e-9:.3f} s, more than '
-                f'{STATE_DEPTH} steps behind the state t={self._t_ns * 1e-9:.3f} s (its '
-                'queues overflowed, or not this flight): not waiting for it')
-        self._release_held()
+        self._loop.on_progress(name, None if sec == FINISHED_SEC
+                               else sec * _NS + msg.stamp.nanosec)
 
-    def _recorders_hold(self, now):
-        """Whether the state after t_k must wait for a recorder (says so, throttled)."""
-        g = self._recorders
-        if g is None:
-            return False
-        waits = g.waits
-        if not g.holds(self._t_ns, now):
-            return False
-        if g.waits != waits:
-            slowest = min(g.recorders.items(), key=lambda kv: kv[1])
-            self.get_logger().info(
-                f'waiting for recorder {slowest[0]} (at t={slowest[1] * 1e-9:.3f} s, state '
-                f't={self._t_ns * 1e-9:.3f} s; {g.waits} waits so far)',
-                throttle_duration_sec=10.0)
-        return True
-
-    def _release_held(self):
-        """Step whatever waits for the recorders (a held command, a world step)."""
-        if self._halted:
-            return
-        if self._world is None:
-            if self._held is not None:
-                self._step_held()
-        elif self._world_held:
-            self._world_try_step()
-
-    def _expire_recorders(self, now):
-        """Forget recorders that hold the lockstep without reporting (killed, hung)."""
-        if self._recorders is None:
-            return
-        for name, stamp in self._recorders.expire(self._t_ns, now):
-            self.get_logger().warning(
-                f'recorder {name} has not reported for {self._recorders.timeout_s:g} s '
-                f'(last at t={stamp * 1e-9:.3f} s, state t={self._t_ns * 1e-9:.3f} s held): '
-                'not waiting for it until it reports again')
-        self._release_held()
-
-    # -- lockstep watchdog and failsafe ------------------------------------
     def _on_watchdog(self):
-        if self._halted:
-            return
-        now = time.monotonic()
-        self._expire_recorders(now)
-        if self._held is not None:       # the command is in; a recorder is behind
-            return
-        n_pubs = self.count_publishers(self._cmd_topic)
-        n_subs = self._pub_odom_ned.get_subscription_count()
-        resend = False
-        if n_pubs > self._n_cmd_pubs:
-            if not self._commander_seen:
-                self.get_logger().info(f'{self._cmd_topic} publisher found: lockstep running')
-                self._wait_since = now
-            self._commander_seen = True
-            resend = True
-        elif n_pubs == 0 and self._n_cmd_pubs > 0 and not self._failsafe:
-            self._enter_failsafe(f'the {self._cmd_topic} publisher disappeared')
-        if n_subs > self._n_odom_subs:
-            resend = True
-        self._n_cmd_pubs, self._n_odom_subs = n_pubs, n_subs
-        if not self._commander_seen:
-            if not self._said_waiting:
-                self._said_waiting = True
-                self.get_logger().info(f'waiting for a {self._cmd_topic} publisher '
-                                       '(lockstep: holding the state at '
-                                       f't={self._t_ns * 1e-9:.3f} s)')
-            return
-        if self._failsafe:
-            return
-        timeout = (self._settings.failsafe_timeout_s if self._commands_accepted
-                   else self._settings.startup_timeout_s)
-        if now - self._wait_since > timeout:
-            self._enter_failsafe(f'no {self._cmd_topic} answer for t={self._t_ns * 1e-9:.3f} s '
-                                 f'within {timeout:g} s')
-            return
-        if resend or now - self._last_send >= RESEND_PERIOD_S:
-            self._last_send = now
-            _resend(self)
+        self._loop.on_watchdog()
 
-    def _enter_failsafe(self, reason):
-        self._failsafe = True
-        self._failsafe_since_ns = self._t_ns
-        self.get_logger().warning(
-            f'failsafe ({self._settings.failsafe_mode}): {reason}; stepping on at '
-            f'{self._settings.real_time_factor:g}x real time until commands answer the '
-            'latest state')
-        self._step_timer = self.create_timer(self._tick_period(), self._on_failsafe_tick,
-                                             clock=self._steady)
+    def _on_step_timer(self):
+        self._loop.on_step_timer()
 
-    def _leave_failsafe(self):
-        self._failsafe = False
-        if self._step_timer is not None:
-            self.destroy_timer(self._step_timer)
-            self._step_timer = None
-        self.get_logger().info(f'{self._cmd_topic} answers are back at '
-                               f't={self._t_ns * 1e-9:.3f} s: lockstep resumed')
+    def _on_reset(self, request, response):
+        response.message = self._loop.on_reset()
+        response.success = True
+        return response
 
-    def _on_failsafe_tick(self):
-        if self._recorders_hold(time.monotonic()):
-            return
-        self._advance(self._failsafe_cmd())
-        self._publish_state()
-        if self._t_ns >= self._t_end_ns:
-            self._finish()
+    def _on_change(self, changed: dict):
+        values = {**self._values, **changed}
+        try:
+            s = settings_from_values(values)
+        except StartupError as e:
+            return str(e)
+        self._values, self._settings = values, s
+        for i, v in enumerate(self._vehicles):
+            v.reconfigure(vehicle_settings(s, i) if s.vehicles else s)
+        self._loop.reconfigure(s)
+        return None
 
-    # -- realtime -----------------------------------------------------------
-    def _start_realtime(self):
-        """The first valid command arrived: step on the wall clock from now on."""
-        cb = self._on_realtime_tick if self._world is None else self._on_world_realtime_tick
-        self._step_timer = self.create_timer(self._tick_period(), cb, clock=self._steady)
-        self.get_logger().info(f'first command at t={self._t_ns * 1e-9:.3f} s: stepping at '
-                               f'{self._settings.real_time_factor:g}x real time')
+    # -- SimIO (quad_sim.lockstep) ------------------------------------------------
+    def advance(self, i, cmd, t_ns):
+        self._vehicles[i].advance(cmd, t_ns)
 
-    def _on_realtime_wait(self):
-        """Realtime before the first command: re-send odom_ned at t_k to a new subscriber
-        and every RESEND_PERIOD_S, so a controller that joins late still gets a state
-        to answer (as the lockstep watchdog does)."""
-        if self._halted or self._step_timer is not None:
-            return
-        if not self._said_waiting:
-            self._said_waiting = True
-            self.get_logger().info('waiting for the first motor_speeds command (realtime: '
-                                   f'holding the state at t={self._t_ns * 1e-9:.3f} s)')
-        now = time.monotonic()
-        periodic = now - self._last_send >= RESEND_PERIOD_S
-        if periodic:
-            self._last_send = now
-        for i, h in enumerate(self._world or (self,)):
-            n = h._pub_odom_ned.get_subscription_count()
-            if periodic or n > self._rt_odom_subs[i]:
-                _resend(h)
-            self._rt_odom_subs[i] = n
+    def publish(self, i, t_ns):
+        self._vehicles[i].publish_state(t_ns)
 
-    def _on_realtime_tick(self):
-        now = time.monotonic()
-        lc = self._latest_cmd
-        if now - lc[1] <= self._settings.failsafe_timeout_s:
-            if self._failsafe:
-                self._failsafe = False
-                self.get_logger().info(f'{self._cmd_topic} commands are back: failsafe ended')
-            cmd = lc[0]
-        else:
-            if not self._failsafe:
-                self._failsafe = True
-                self.get_logger().warning(
-                    f'failsafe ({self._settings.failsafe_mode}): no command for '
-                    f'{self._settings.failsafe_timeout_s:g} s')
-            cmd = self._failsafe_cmd()
-        self._advance(cmd)
-        self._publish_state()
-        if self._t_ns >= self._t_end_ns:
-            self._finish()
+    def resend(self, i):
+        self._vehicles[i].resend()
 
-    # -- start gate (paused) and end (max_sim_time_s) ---------------------------
-    def _publish_all(self):
-        """Publish the state t_k (of every vehicle, in world mode)."""
-        if self._world is None:
-            self._publish_state()
-        else:
-            self._world_publish()
+    def reset(self, i, t_ns):
+        self._vehicles[i].set_initial(t_ns)
 
-    def _finish(self):
-        self._finished = True
-        self.get_logger().info(
-            f'max_sim_time_s = {self._t_end_ns * 1e-9:g} s reached: stopped stepping at '
-            f't={self._t_ns * 1e-9:.3f} s (idle, still alive)')
-        self._update_gate()
+    def command_publishers(self, i):
+        return self.count_publishers(self._vehicles[i].cmd_topic)
 
-    def _update_gate(self):
-        """Halt (paused or finished) or resume, after a change of either."""
-        halted = self._settings.paused or self._finished
-        if halted == self._halted:
-            return
-        self._halted = halted
-        if halted:
-            if self._step_timer is not None:
-                self._step_timer.cancel()
-            return
-        if self._settings.start_subscribers and not self._subscribers_checked:
-            self._halted = True          # until this node sees its subscribers
-            self._await_subscribers()
-            return
-        now = time.monotonic()
-        self._wait_since = self._last_send = now
-        for h in self._world or (self,):
-            if h._latest_cmd is not None:      # realtime: the held command counts from now
-                h._latest_cmd = (h._latest_cmd[0], now)
-        if self._step_timer is not None:
-            self._step_timer.reset()
-        if self._unpublished:
-            self._unpublished = False
-            self._publish_all()
-        else:                                  # t_k was published: the same message again
-            for h in self._world or (self,):
-                _resend(h)
-        self.get_logger().info(f'running: state at t={self._t_ns * 1e-9:.3f} s published')
-        if self._t_ns >= self._t_end_ns:
-            self._finish()
+    def odom_subscribers(self, i):
+        return self._vehicles[i].pub_odom_ned.get_subscription_count()
 
-    def _missing_subscribers(self) -> list:
-        """start_subscribers entries this node does not see (graph) or has not matched."""
-        pubs = {p.topic_name: p for h in (self._world or (self,))
-                for p in (h._pub_odom_ned, h._pub_odom, h._pub_imu, h._pub_gps)}
+    def missing_subscribers(self) -> list:
+        """start_subscribers entries this node does not see (graph) or has not matched.
+        A launcher seeing a subscription does not prove the simulator does: discovery
+        runs per pair of processes, and a lost first reply is only repeated at the next
+        announcement, seconds later (measured: a recorder that missed the start, or
+        never got /clock)."""
+        pubs = {p.topic_name: p for v in self._vehicles
+                for p in (v.pub_odom_ned, v.pub_odom, v.pub_imu, v.pub_gps)}
         pubs['/clock'] = self._pub_clock
         out = []
         for topic, n in self._settings.start_subscribers:
@@ -898,323 +545,47 @@ class DynamicsNode(Node):
                 out.append(f'{topic} {min(seen, matched)}/{n}')
         return out
 
-    def _await_subscribers(self):
-        """Unpaused with start_subscribers: hold the first state until this node's own
-        graph shows and has matched them. A launcher seeing a subscription does not prove
-        the simulator does: discovery runs per pair of processes, and a lost first reply is
-        only repeated at the next announcement, seconds later (measured: a recorder that
-        missed the start, or never got /clock)."""
-        start = time.monotonic()
-        end = start + self._settings.startup_timeout_s
+    def reject(self, i, kind, text):
+        (self._progress_rejections if i is None else
+         self._vehicles[i].rejections).reject(kind, text)
 
-        def check():
-            missing = self._missing_subscribers()
-            if missing and time.monotonic() < end:
-                return
-            if self._subscriber_timer is not None:
-                self.destroy_timer(self._subscriber_timer)
-                self._subscriber_timer = None
-            if missing:
-                self.get_logger().warning(
-                    f'start gate: still not matched after {self._settings.startup_timeout_s:g} '
-                    f's: {", ".join(missing)}; starting anyway')
-            else:
-                self.get_logger().info('start gate: every expected subscription matched '
-                                       f'after {time.monotonic() - start:.2f} s')
-            self._subscribers_checked = True
-            self._update_gate()              # halted -> running (unless paused again)
-        if self._subscriber_timer is None and self._missing_subscribers():
-            self._subscriber_timer = self.create_timer(0.02, check, clock=self._steady)
-        elif self._subscriber_timer is None:
-            check()                          # all there already: no timer needed
-
-    # -- world mode ---------------------------------------------------------------
-    def _world_publish(self):
-        """Publish state t_k of every vehicle (the first one also publishes /clock)."""
-        self._world_held = False
-        for v in self._world:
-            v.pending = None
-            v._publish_state()
-        self._wait_since = self._last_send = time.monotonic()
-
-    def _world_step(self):
-        """Advance every vehicle one control period with its pending command (the
-        failsafe command if it has none) and publish t_{k+1}."""
-        for v in self._world:
-            c = v.pending
-            v._advance(v._failsafe_cmd() if c is None else c)
-        self._t_ns += self._settings.control_period_ns
-        self._world_publish()
-        if self._t_ns >= self._t_end_ns:
-            self._finish()
-
-    def _world_try_step(self):
-        """Step once every vehicle not in failsafe has its command for t_k (and at least
-        one command is in: with every vehicle in failsafe the failsafe timer steps)."""
-        ready = False
-        for v in self._world:
-            if v.pending is not None:
-                ready = True
-            elif not v._failsafe:
-                return
-        if ready:
-            now = time.monotonic()
-            self._world_held = self._recorders_hold(now)
-            if self._world_held:
-                self._wait_since = now
-            else:
-                self._world_step()
-
-    def _on_world_command(self, v, msg):
-        if self._halted:
-            return
-        try:
-            stamp, w = _command(msg)
-        except conv.MessageRejected as e:
-            v._rejections.reject(e.kind, str(e))
-            return
-        if self._settings.mode == 'realtime':
-            v._latest_cmd = (w, time.monotonic())
-            if self._step_timer is None:
-                self._start_realtime()
-            return
-        if stamp != self._t_ns:
-            if stamp > self._t_ns:
-                v._rejections.reject('future_stamp', f'stamp {stamp} ns is ahead of the '
-                                     f'latest state t={self._t_ns} ns')
-            else:
-                v.stale_commands += 1
-                if v._failsafe and stamp > v._failsafe_since_ns:
-                    # Its controller answers states published during the failsafe: it is
-                    # back, only behind the others (who step the world on at once), so it
-                    # would never catch up. The world waits for its answer to t_k again.
-                    self._world_leave_failsafe(v)
-            return
-        if v.pending is not None:
-            return                       # a repeated answer (to a re-sent state)
-        v.pending = w
-        v._commands_accepted += 1
-        if v._failsafe:
-            self._world_leave_failsafe(v)
-        self._world_try_step()
-
-    def _on_world_watchdog(self):
-        """The lockstep watchdog per vehicle (see _on_watchdog and the module docstring)."""
-        if self._halted:
-            return
-        now = time.monotonic()
-        self._expire_recorders(now)
-        if self._world_held:             # every command is in; a recorder is behind
-            return
-        lost, fresh = [], []
-        for v in self._world:
-            n_pubs = self.count_publishers(v._cmd_topic)
-            n_subs = v._pub_odom_ned.get_subscription_count()
-            if n_pubs > v._n_cmd_pubs:
-                if not v._commander_seen:
-                    v._commander_seen = True
-                    first = not self._commander_seen
-                    self.get_logger().info(f'{v._cmd_topic} publisher found'
-                                           + (': lockstep running' if first else ''))
-                    if first:
-                        self._commander_seen = True
-                        self._wait_since = now
-                fresh.append(v)
-            elif n_pubs == 0 and v._n_cmd_pubs > 0 and not v._failsafe:
-                lost.append((v, f'the {v._cmd_topic} publisher disappeared'))
-            if n_subs > v._n_odom_subs:
-                fresh.append(v)
-            v._n_cmd_pubs, v._n_odom_subs = n_pubs, n_subs
-        if not self._commander_seen:
-            if not self._said_waiting:
-                self._said_waiting = True
-                self.get_logger().info(
-                    f'waiting for a motor_speeds publisher of {", ".join(self._settings.vehicles)} '
-                    f'(lockstep: holding the states at t={self._t_ns * 1e-9:.3f} s)')
-            return
-        if self._step_timer is not None:      # every vehicle in failsafe: the timer steps
-            return
-        s = self._settings
-        for v in self._world:
-            if v.pending is None and not v._failsafe and all(v is not x for x, _ in lost):
-                timeout = s.failsafe_timeout_s if v._commands_accepted else s.startup_timeout_s
-                if now - self._wait_since > timeout:
-                    lost.append((v, f'no {v._cmd_topic} answer for t={self._t_ns * 1e-9:.3f} s '
-                                    f'within {timeout:g} s'))
-        if lost:
-            for v, why in lost:
-                self._world_enter_failsafe(v, why)
-            self._world_try_step()
-            return
-        periodic = now - self._last_send >= RESEND_PERIOD_S
-        if periodic:
-            self._last_send = now
-        for v in self._world:                 # re-send to the vehicles still owing an answer
-            if v.pending is None and not v._failsafe and (periodic or v in fresh):
-                _resend(v)
-
-    def _world_enter_failsafe(self, v, reason):
-        v._failsafe = True
-        v._failsafe_since_ns = self._t_ns
-        s = self._settings
-        flying = sum(1 for x in self._world if not x._failsafe)
-        then = (f'it gets the failsafe command, {flying} other vehicle(s) keep flying in '
-                'lockstep' if flying else
-                f'every vehicle in failsafe: stepping on at {s.real_time_factor:g}x real time')
-        self.get_logger().warning(f'failsafe ({s.failsafe_mode}) for {v.name}: {reason}; '
-                                  f'{then} until its commands answer the latest state')
-        if not flying:
-            self._step_timer = self.create_timer(self._tick_period(),
-                                                 self._on_world_failsafe_tick, clock=self._steady)
-
-    def _world_leave_failsafe(self, v):
-        v._failsafe = False
-        if self._step_timer is not None:
-            self.destroy_timer(self._step_timer)
-            self._step_timer = None
-        self.get_logger().info(f'{v._cmd_topic} answers are back at t={self._t_ns * 1e-9:.3f} s: '
-                               f'lockstep resumed for {v.name}')
-
-    def _on_world_failsafe_tick(self):
-        if self._recorders_hold(time.monotonic()):
-            return
-        self._world_step()
-
-    def _on_world_realtime_tick(self):
-        now = time.monotonic()
-        s = self._settings
-        for v in self._world:
-            lc = v._latest_cmd
-            if lc is not None and now - lc[1] <= s.failsafe_timeout_s:
-                if v._failsafe:
-                    v._failsafe = False
-                    self.get_logger().info(f'{v._cmd_topic} commands are back: failsafe ended')
-                v.pending = lc[0]
-            else:
-                if not v._failsafe:
-                    v._failsafe = True
-                    why = ('no command yet' if lc is None else
-                           f'no command for {s.failsafe_timeout_s:g} s')
-                    self.get_logger().warning(f'failsafe ({s.failsafe_mode}) for {v.name}: {why}')
-                v.pending = None
-        self._world_step()
-
-    # -- reset and parameters ---------------------------------------------
-    def _on_reset(self, request, response):
-        self._held = None                     # a held command answers the old state
-        if self._settings.mode == 'lockstep':
-            # Never publish two different states with one stamp: the reset state
-            # is the state at t_{k+1}.
-            self._t_ns += self._settings.control_period_ns
-        for h in self._world or (self,):
-            h._t_ns = self._t_ns
-            h._set_initial()
-        if self._halted:
-            self._unpublished = True          # published on resuming
+    def info(self, text, throttle_s=None):
+        if throttle_s is None:
+            self.get_logger().info(text)
         else:
-            self._publish_all()
-            self._wait_since = self._last_send = time.monotonic()
-        response.success = True
-        response.message = f'reset to the initial state at t={self._t_ns * 1e-9:.3f} s'
-        self.get_logger().info(response.message)
-        if not self._halted and self._t_ns >= self._t_end_ns:
-            self._finish()
-        return response
+            self.get_logger().info(text, throttle_duration_sec=throttle_s)
 
-    def _on_change(self, changed: dict):
-        values = {**self._values, **changed}
-        try:
-            s = settings_from_values(values)
-        except StartupError as e:
-            return str(e)
-        old = self._settings
-        self._values, self._settings = values, s
-        for i, h in enumerate(self._world or (self,)):
-            hs = s if self._world is None else vehicle_settings(s, i)
-            ho = old if self._world is None else h._settings
-            h._settings = hs
-            if hs.dynamics != ho.dynamics:
-                t = h._dyn.time_s
-                crashed = h._dyn.crashed
-                h._dyn = QuadDynamics(self._vehicle, hs.dynamics)
-                h._dyn.reset(t)
-                h._dyn.crashed = crashed
-            if (hs.gyro_noise_std_radps, hs.accel_noise_std_mps2) != (ho.gyro_noise_std_radps,
-                                                                       ho.accel_noise_std_mps2):
-                h._enc_imu = _imu_encoder(hs)
-        if s.real_time_factor != old.real_time_factor and self._step_timer is not None:
-            world = self._world is not None
-            if s.mode == 'realtime':
-                cb = self._on_world_realtime_tick if world else self._on_realtime_tick
-            else:
-                cb = self._on_world_failsafe_tick if world else self._on_failsafe_tick
-            self.destroy_timer(self._step_timer)
-            self._step_timer = self.create_timer(self._tick_period(), cb, clock=self._steady)
-            if self._halted:
-                self._step_timer.cancel()
-        if s.max_sim_time_ns != old.max_sim_time_ns:
-            self._t_end_ns = s.max_sim_time_ns or _NO_END_NS
-            if self._finished and self._t_ns < self._t_end_ns:
-                self._finished = False        # raised: step on (resumed below)
-            elif not (self._finished or self._unpublished) and self._t_ns >= self._t_end_ns:
-                self._finish()                # the state at t_k >= the new end is out
-        self._update_gate()
-        return None
+    def warning(self, text):
+        self.get_logger().warning(text)
+
+    def start_step_timer(self, period_s):
+        self._step_timer = self.create_timer(period_s, self._on_step_timer, clock=self._steady)
+
+    def stop_step_timer(self):
+        self.destroy_timer(self._step_timer)
+        self._step_timer = None
+
+    def pause_step_timer(self):
+        self._step_timer.cancel()
+
+    def resume_step_timer(self):
+        self._step_timer.reset()
+
+    def start_gate_timer(self):
+        self._gate_timer = self.create_timer(0.02, self._loop.on_gate_timer, clock=self._steady)
+
+    def stop_gate_timer(self):
+        self.destroy_timer(self._gate_timer)
+        self._gate_timer = None
 
     # -- introspection (tests) ----------------------------------------------
     @property
     def rejection_counts(self) -> dict:
         """{kind: count}; world mode: {vehicle: {kind: count}}."""
-        if self._world is None:
-            return self._rejections.counts
-        return {v.name: v._rejections.counts for v in self._world}
+        if not self._settings.vehicles:
+            return self._vehicles[0].rejections.counts
+        return {v.name: v.rejections.counts for v in self._vehicles}
 
-
-class _NoPublisher:
-    """Stands in for /clock on every vehicle of a world but the first: one /clock per
-    step."""
-
-    @staticmethod
-    def publish(msg):
-        pass
-
-
-class _Vehicle:
-    """One vehicle of a world-mode DynamicsNode: its settings (vehicle_settings),
-    dynamics, noise stream, messages, publishers, motor_speeds subscription and
-    lockstep bookkeeping. Its state and publication methods ARE the single-vehicle
-    node's (same code, same per-step cost): they use only the attributes set here."""
-
-    _set_initial = DynamicsNode._set_initial
-    _failsafe_cmd = DynamicsNode._failsafe_cmd
-    _advance = DynamicsNode._advance
-    _publish_state = DynamicsNode._publish_state
-
-    def __init__(self, node: DynamicsNode, i: int, s: SimSettings):
-        self.name = s.vehicles[i]
-        self._settings = s
-        self._vehicle = node._vehicle
-        self._dyn = QuadDynamics(self._vehicle, s.dynamics)
-        self._rng = np.random.default_rng([s.noise_seed, i])
-        self._rejections = RejectionCounter(node.get_logger(), f'{self.name}/motor_speeds')
-        self.stale_commands = 0
-        _attach_io(self, node, s, self.name + '/', node._pub_clock if i == 0 else _NoPublisher)
-        self._sub = node.create_subscription(JointState, self.name + '/motor_speeds',
-                                             lambda m: node._on_world_command(self, m),
-                                             COMMAND_QOS, raw=True)
-        self._cmd_topic = self._sub.topic_name
-        self._t_ns = node._t_ns
-        self._next_gps_ns = 0
-        self._flat = None
-        self._set_initial()
-        self.pending = None                # command for t_k (speeds) or None
-        self._failsafe = False
-        self._failsafe_since_ns = 0        # t_k when the failsafe began
-        self._commands_accepted = 0
-        self._latest_cmd = None            # realtime: (speeds, wall time)
-        self._n_cmd_pubs = 0
-        self._n_odom_subs = 0
-        self._commander_seen = False
 
 
 def main(args=None) -> int:

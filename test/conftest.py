@@ -3,7 +3,7 @@
 * Hypothesis runs derandomized (seeded from the test itself), so a CI run is
   reproducible; the profile 'thorough' (HYPOTHESIS_PROFILE=thorough) searches more.
 * ``ros_env`` gives each integration test its own ROS_DOMAIN_ID and keeps DDS on
-  loopback; subprocesses get the whole environment (the ROS wheels re-exec Python
+  loopback (the pytest process itself starts with the project's middleware settings); subprocesses get the whole environment (the ROS wheels re-exec Python
   to set LD_LIBRARY_PATH, so a clean environment would break them).
 """
 import fcntl
@@ -18,7 +18,16 @@ settings.register_profile('ci', derandomize=True, max_examples=200, deadline=Non
 settings.register_profile('thorough', derandomize=False, max_examples=5000, deadline=None)
 settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'ci'))
 
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+# The middleware settings of the project's own processes (quad_ros.common
+# default_ros_environment: localhost discovery, the Fast DDS profile with a 50 ms
+# heartbeat) for the test's in-process nodes too: a test publisher stands for a node of
+# the stack. Without the profile, a sample lost in transport on a busy machine was
+# repaired only at Fast DDS's 3 s heartbeat, holding every later sample of that reliable
+# stream back (seen: a recorder killed 1 s after such a loss had received nothing
+# since it, though it flushed every 0.5 s).
+from quad_ros.common import default_ros_environment  # noqa: E402
+
+default_ros_environment()
 
 # Domain ids 1..100 (Linux: ids <= 101 keep the DDS port range valid). Several test
 # runs may share a machine (a soak run beside the suite, two checkouts): an id is only

@@ -20,9 +20,9 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from quad_record.analyze import (AnalysisOptions, FastDecoder, GroundMonitor, IntervalStats,
-                                 MessageDecoder, RefPoint, SetpointTimeline, analyze_recording,
-                                 choose_namespace)
+from quad_record.decode import FastDecoder, MessageDecoder, RefPoint, choose_namespace
+from quad_record.metrics import AnalysisOptions, analyze_recording
+from quad_record.monitors import GroundMonitor, IntervalStats, SetpointTimeline
 from quad_record.bag import BagWriter, BagWriterOptions, CompressionType, TopicInfo
 from quad_record.reader import Recording, RecordingError, import_message_type
 from quad_record.synthetic import SyntheticFlight, write_synthetic_flight

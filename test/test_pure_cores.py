@@ -30,7 +30,8 @@ def pure_modules() -> list:
 
 def test_the_list_covers_the_modules_that_matter():
     mods = pure_modules()
-    for m in ('quad_core.frames', 'quad_core.hover', 'quad_sim.dynamics', 'quad_planner.flatness',
+    for m in ('quad_core.frames', 'quad_core.hover', 'quad_sim.dynamics', 'quad_sim.lockstep',
+              'quad_sim.settings', 'quad_planner.flatness',
               'quad_planner.planning',
               'quad_control.se3', 'quad_control.horizon', 'quad_control.rotor_estimate',
               'quad_ros.recorder_gate'):
@@ -91,3 +92,61 @@ def test_the_hover_setpoint_is_the_flatness_map_at_rest():
         assert np.allclose(got.rotor_speeds_radps, want.rotor_speeds_radps, rtol=1e-9)
         assert got.thrust_n == want.thrust_n == vehicle.weight_n
     check()
+
+
+PACKAGES = ('quad_core', 'quad_sim', 'quad_planner', 'quad_control', 'quad_ros', 'quad_record',
+            'quad_mission')
+#: Which packages each package may import (the layers of the README's layout table).
+ALLOWED = {
+    'quad_core': set(),
+    'quad_ros': {'quad_core'},
+    'quad_sim': {'quad_core', 'quad_ros'},
+    'quad_planner': {'quad_core', 'quad_ros'},
+    'quad_control': {'quad_core', 'quad_ros'},
+    'quad_record': {'quad_core', 'quad_ros', 'quad_control'},
+    'quad_mission': set(PACKAGES) - {'quad_mission'},
+}
+
+
+def module_imports(root: Path = ROOT) -> dict:
+    """{module: set of project modules it imports}, read from the source with ast,
+    imports inside functions included (a lazy import is still a dependency)."""
+    import ast
+    mods = {f'{p}.{f.stem}': f for p in PACKAGES for f in sorted((root / p).glob('*.py'))}
+    graph = {m: set() for m in mods}
+    for m, f in mods.items():
+        for n in ast.walk(ast.parse(f.read_text())):
+            if isinstance(n, ast.ImportFrom) and n.module and n.level == 0:
+                if n.module in PACKAGES:        # from quad_ros import cdr
+                    graph[m] |= {f'{n.module}.{a.name}' for a in n.names} & mods.keys()
+                elif n.module in mods:
+                    graph[m].add(n.module)
+            elif isinstance(n, ast.Import):
+                graph[m] |= {a.name for a in n.names} & mods.keys()
+        graph[m].discard(m)
+    return graph
+
+
+def test_imports_run_one_way():
+    """No two project modules import each other, directly or round a longer circle
+    (issue 15: analyze <-> plots and bag <-> msgdefs were), and each package imports
+    only the layers below it: the controller not the planner, no core the mission."""
+    graph = module_imports()
+    state, cycles = {}, []
+
+    def visit(m, path):
+        state[m] = 'open'
+        for d in sorted(graph[m]):
+            if state.get(d) == 'open':
+                cycles.append(path[path.index(d):] + [d])
+            elif d not in state:
+                visit(d, path + [d])
+        state[m] = 'done'
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    assert cycles == [], [' -> '.join(c) for c in cycles]
+    wrong = sorted(f'{m} imports {d}' for m, ds in graph.items() for d in ds
+                   if d.split('.')[0] != m.split('.')[0]
+                   and d.split('.')[0] not in ALLOWED[m.split('.')[0]])
+    assert wrong == [], wrong

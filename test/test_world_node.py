@@ -483,23 +483,23 @@ def test_world_vehicle_matches_the_single_vehicle_simulator_exactly():
                               context=ctx)
         world = DynamicsNode(cli_args=['--ros-args', *common, '-p', 'vehicles:=[a, b]'],
                              use_global_arguments=False, context=ctx)
-        va, vb = world._world
+        va, vb = world._vehicles
 
         def cmd(flat, t):
             f = 1.0 + 0.4 * (flat[2] + 2.0) + 0.3 * flat[5]    # crude altitude hold
             w = HOVER * math.sqrt(max(f, 0.0))
             return conv.motor_command_to_joint_state(MotorCommand(np.full(4, w)), t)
         for _ in range(300):
-            t = single._t_ns
-            assert world._t_ns == t
-            single._on_command(cmd(single._flat, t))
-            world._on_world_command(va, cmd(va._flat, t))
-            assert world._t_ns == t, 'the world advanced before b answered'
-            world._on_world_command(vb, cmd(vb._flat, t))
-            assert va._flat == single._flat
-        assert world._t_ns == single._t_ns == 300 * PERIOD_NS
-        assert vb._flat != va._flat                # its own gusts
-        assert abs(va._flat[2] + 2.0) < 0.1
+            t = single._loop.t_ns
+            assert world._loop.t_ns == t
+            single._on_command(0, cmd(single._vehicles[0].flat, t))
+            world._on_command(0, cmd(va.flat, t))
+            assert world._loop.t_ns == t, 'the world advanced before b answered'
+            world._on_command(1, cmd(vb.flat, t))
+            assert va.flat == single._vehicles[0].flat
+        assert world._loop.t_ns == single._loop.t_ns == 300 * PERIOD_NS
+        assert vb.flat != va.flat                  # its own gusts
+        assert abs(va.flat[2] + 2.0) < 0.1
         single.destroy_node()
         world.destroy_node()
     finally:

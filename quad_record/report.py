@@ -1,0 +1,113 @@
+"""quad_record.report: an AnalysisReport as text, and two of them compared (the third
+layer, beside quad_record.plots: decode -> metrics -> report and plots -> CLI)."""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+from quad_record.metrics import AnalysisReport
+
+JSON_COMPARE_SCHEMA = 'quad_flight.compare/1'
+
+def _f(x, fmt='{:.4g}'):
+    if x is None:
+        return '-'
+    if isinstance(x, (list, tuple)):
+        return '[' + ', '.join(_f(v, fmt) for v in x) + ']'
+    return fmt.format(x)
+
+
+def format_report(r: AnalysisReport) -> str:
+    base = {True: 'wall clock', False: 'sim time', None: '-'}[r.log_time_is_wall]
+    L = [f'recording: {r.recording}' + ('' if r.complete else '  (PARTIAL)'),
+         f'namespace: {r.namespace or "/"}   messages: {r.messages}   bytes: {r.bytes}   '
+         f'log time: {base}']
+    for p in r.problems:
+        L.append(f'  ! {p}')
+    for w in r.warnings:
+        L.append(f'  warning: {w}')
+    L.append('')
+    L.append(f'{"topic":32s} {"type":42s} {"count":>7s} {"rate Hz":>9s} {"max gap s":>10s} {"gaps>2T":>7s}')
+    for name, t in r.topics.items():
+        L.append(f'{name:32s} {t.type:42s} {t.count:7d} {_f(t.rate_hz, "{:9.2f}"):>9s} '
+                 f'{_f(t.max_gap_s, "{:10.4f}"):>10s} {t.gaps_over_2x:7d}')
+    L.append('')
+    tr = r.tracking
+    if tr is None:
+        L.append('tracking: no odom_ned / setpoint pairs')
+    else:
+        m = tr.matched
+        L.append(f'tracking (match tolerance {tr.match_tolerance_s} s): exact {m["exact"]}, '
+                 f'interp {m["interp"]}, nearest {m["nearest"]}, unmatched {m["unmatched"]}')
+        for name, e in (('position error [m]', tr.position_error_m),
+                        ('velocity error [m/s]', tr.velocity_error_mps)):
+            if e is not None:
+                L.append(f'  {name:22s} RMS x,y,z {_f(e.rms)}  max|.| {_f(e.max_abs)}  '
+                         f'mean {_f(e.mean)}  RMS norm {_f(e.rms_norm)}  max norm {_f(e.max_norm)}'
+                         f' at t={_f(e.t_max_norm_s, "{:.3f}")} s')
+        for name, e in (('attitude error [rad]', tr.attitude_error_rad),
+                        ('yaw error [rad]', tr.yaw_error_rad)):
+            if e is not None:
+                L.append(f'  {name:22s} RMS {_f(e.rms)}  max|.| {_f(e.max_abs)}  mean {_f(e.mean)}')
+    mo = r.motors
+    if mo is not None:
+        L.append(f'motors: {mo.n} commands, limits [{mo.rotor_speed_min_radps:.0f}, '
+                 f'{mo.rotor_speed_max_radps:.0f}] rad/s ({mo.limits_source})')
+        L.append(f'  at max {_f(mo.frac_at_max, "{:.3f}")}  at min {_f(mo.frac_at_min, "{:.3f}")}  '
+                 f'any saturated {mo.frac_any_saturated:.3f}')
+        L.append(f'  observed max {_f(mo.observed_max_radps, "{:.0f}")}  min '
+                 f'{_f(mo.observed_min_radps, "{:.0f}")}  mean {_f(mo.mean_radps, "{:.0f}")}')
+    g = r.ground
+    if g is not None:
+        L.append(f'ground: started on ground {g.started_on_ground}, touchdowns {g.touchdowns}, '
+                 f'crashes {g.crashes}, time on ground {g.ground_time_s:.2f} s, '
+                 f'min z_ned {_f(g.min_z_ned_m, "{:.3f}")} m')
+        for e in g.events[:10]:
+            L.append(f'  t={e["t_s"]:.3f} s impact {e["impact_speed_mps"]:.2f} m/s tilt '
+                     f'{math.degrees(e["max_tilt_rad"]):.1f} deg{"  CRASH" if e["crash"] else ""}')
+    tm = r.timing
+    L.append(f'timing: sim span {_f(tm.sim_span_s, "{:.3f}")} s ({tm.sim_source or "-"}), wall span '
+             f'{_f(tm.wall_span_s, "{:.3f}")} s ({tm.wall_source or "-"}), real-time factor '
+             f'{_f(tm.real_time_factor, "{:.3f}")}')
+    return '\n'.join(L)
+
+
+#: Metrics of the compare table: (label, getter).
+COMPARE_METRICS: list[tuple[str, Callable]] = [
+    ('messages', lambda r: r.messages),
+    ('pos RMS norm [m]', lambda r: r.tracking and r.tracking.position_error_m and r.tracking.position_error_m.rms_norm),
+    ('pos max norm [m]', lambda r: r.tracking and r.tracking.position_error_m and r.tracking.position_error_m.max_norm),
+    ('vel RMS norm [m/s]', lambda r: r.tracking and r.tracking.velocity_error_mps and r.tracking.velocity_error_mps.rms_norm),
+    ('att RMS [rad]', lambda r: r.tracking and r.tracking.attitude_error_rad and r.tracking.attitude_error_rad.rms),
+    ('att max [rad]', lambda r: r.tracking and r.tracking.attitude_error_rad and r.tracking.attitude_error_rad.max_abs),
+    ('yaw RMS [rad]', lambda r: r.tracking and r.tracking.yaw_error_rad and r.tracking.yaw_error_rad.rms),
+    ('motor any saturated', lambda r: r.motors and r.motors.frac_any_saturated),
+    ('touchdowns', lambda r: r.ground and r.ground.touchdowns),
+    ('crashes', lambda r: r.ground and r.ground.crashes),
+    ('sim span [s]', lambda r: r.timing.sim_span_s),
+    ('real-time factor', lambda r: r.timing.real_time_factor),
+]
+
+
+def compare_rows(a: AnalysisReport, b: AnalysisReport) -> list[tuple[str, object, object, object]]:
+    rows = []
+    for name, get in COMPARE_METRICS:
+        va, vb = get(a), get(b)
+        va = None if va is False else va
+        vb = None if vb is False else vb
+        d = vb - va if isinstance(va, (int, float)) and isinstance(vb, (int, float)) else None
+        rows.append((name, va, vb, d))
+    return rows
+
+
+def format_compare(a: AnalysisReport, b: AnalysisReport) -> str:
+    L = [f'A: {a.recording}' + ('' if a.complete else '  (PARTIAL)'),
+         f'B: {b.recording}' + ('' if b.complete else '  (PARTIAL)')]
+    for p in a.problems:
+        L.append(f'  ! A: {p}')
+    for p in b.problems:
+        L.append(f'  ! B: {p}')
+    L.append(f'{"metric":24s} {"A":>12s} {"B":>12s} {"B - A":>12s}')
+    for name, va, vb, d in compare_rows(a, b):
+        L.append(f'{name:24s} {_f(va):>12s} {_f(vb):>12s} {_f(d):>12s}')
+    return '\n'.join(L)
