@@ -64,7 +64,7 @@ from quad_control.gains import RANGES, VECTOR_GAINS, SE3Gains, default_gains
 from quad_control.horizon import HorizonStore, hold_setpoint
 from quad_control.rotor_estimate import RotorSpeedModel
 from quad_control.se3 import SE3Controller
-from quad_ros import cdr, common, conversions, qos
+from quad_ros import cdr, common, conversions, params, qos
 from quad_ros.timeline import Stamp, StampTimeline
 
 __all__ = ['gains_from_values', 'parameter_specs', 'ControllerNode', 'main', 'GAIN_NAMES',
@@ -121,7 +121,7 @@ def gains_from_values(values: dict) -> SE3Gains:
 # ---------------------------------------------------------------------------
 
 def parameter_specs(vehicle_name: str = 'crazyflie') -> list:
-    """quad_ros.common.ParamSpec list of the controller; gain defaults for the vehicle
+    """quad_ros.params.ParamSpec list of the controller; gain defaults for the vehicle
     (quad_control.gains.default_gains), ranges from quad_control.gains.RANGES (per
     component for the 3-vector gains)."""
     specs = []
@@ -131,7 +131,7 @@ def parameter_specs(vehicle_name: str = 'crazyflie') -> list:
             kw['choices'] = rng
         elif rng is not None:
             kw['min'], kw['max'] = rng
-        specs.append(common.ParamSpec(name, default, desc,
+        specs.append(params.ParamSpec(name, default, desc,
                                       read_only=name in ('vehicle', 'frame_prefix'), **kw))
     g = default_gains(vehicle_name).to_dict()
     for name in GAIN_NAMES:
@@ -142,11 +142,11 @@ def parameter_specs(vehicle_name: str = 'crazyflie') -> list:
                     return f'{name} must have 1 or 3 values (x, y, z), got {len(v)}'
                 bad = [x for x in v if not lo <= x <= hi]
                 return f'{name} = {list(v)} out of range [{lo:g}, {hi:g}]' if bad else None
-            specs.append(common.ParamSpec(name, [float(x) for x in g[name]],
+            specs.append(params.ParamSpec(name, [float(x) for x in g[name]],
                                           f'{desc}; 1 or 3 values, each in [{lo:g}, {hi:g}]',
                                           validator=check))
         else:
-            specs.append(common.ParamSpec(name, float(g[name]), desc, min=lo, max=hi))
+            specs.append(params.ParamSpec(name, float(g[name]), desc, min=lo, max=hi))
     return specs
 
 
@@ -162,7 +162,7 @@ class ControllerNode(Node):
             self.controller = SE3Controller(self.vehicle, self.gains,
                                             bool(self._values['drag_aware']))
         except ValueError as e:
-            raise common.StartupError(str(e)) from None
+            raise params.StartupError(str(e)) from None
         self.rotor_model = RotorSpeedModel(self.vehicle, self._values['rotor_speed_model'])
         self.horizons = HorizonStore()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -200,11 +200,11 @@ class ControllerNode(Node):
     # -- parameters -----------------------------------------------------------
     def _declare_all(self) -> dict:
         v = [s for s in parameter_specs() if s.name == 'vehicle']
-        name = common.declare_parameters(self, v)['vehicle']
+        name = params.declare_parameters(self, v)['vehicle']
         self.vehicle = load_vehicle(name)      # VehicleConfigError: one line, exit 2
         specs = [s for s in parameter_specs(self.vehicle.name) if s.name != 'vehicle']
-        values = {'vehicle': name, **common.declare_parameters(self, specs)}
-        common.warn_unknown_overrides(self)
+        values = {'vehicle': name, **params.declare_parameters(self, specs)}
+        params.warn_unknown_overrides(self)
         return values
 
     def _on_set_parameters(self, params) -> SetParametersResult:

@@ -80,7 +80,8 @@ def main(argv=None) -> int:
               '{"role": "watch", "node": ..., "topics": [...]}]', file=sys.stderr)
         return 2
     from quad_ros import common
-    from quad_ros.common import StartupError, default_ros_environment
+    from quad_ros.common import default_ros_environment
+    from quad_ros.params import StartupError
     default_ros_environment()
     import rclpy
     from rclpy.exceptions import ParameterException

@@ -132,22 +132,26 @@ def set_parameters(node, spin_once, node_fqn: str, values: dict, timeout_s: floa
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
     cli = node.create_client(SetParameters, f'{node_fqn}/set_parameters')
-    try:
-        end = time.monotonic() + timeout_s
-        while not cli.service_is_ready():
+    end = time.monotonic() + timeout_s
+
+    def wait(done, late: str) -> str | None:
+        """Spin until done() (None), abort() ('aborted') or the deadline (late)."""
+        while not done():
             if abort():
                 return 'aborted'
             if time.monotonic() > end:
-                return f'{node_fqn}/set_parameters not available after {timeout_s:.0f} s'
+                return f'{node_fqn}/set_parameters {late} {timeout_s:.0f} s'
             spin_once(0.05)
+        return None
+    try:
+        why = wait(cli.service_is_ready, 'not available after')
+        if why:
+            return why
         fut = cli.call_async(SetParameters.Request(parameters=[
             Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
-        while not fut.done():
-            if abort():
-                return 'aborted'
-            if time.monotonic() > end:
-                return f'{node_fqn}/set_parameters did not answer within {timeout_s:.0f} s'
-            spin_once(0.05)
+        why = wait(fut.done, 'did not answer within')
+        if why:
+            return why
         bad = [r.reason for r in fut.result().results if not r.successful]
         return f'{node_fqn} refused {sorted(values)}: {bad[0]}' if bad else None
     finally:

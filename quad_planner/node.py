@@ -83,7 +83,7 @@ from quad_planner.planning import (PARAMETERS, Plan, PlanSchedule, build_plan, c
                                    check_plan, ned_default, plan_from_goal, rest_sample,
                                    settings_from_values)
 from quad_planner.trajectories import Hover, Trajectory
-from quad_ros import cdr, common, conversions, qos
+from quad_ros import cdr, common, conversions, params, qos
 from quad_ros.timeline import Stamp, StampTimeline
 
 __all__ = ['goal_from_pose', 'parameter_specs', 'PlannerNode', 'main']
@@ -128,7 +128,7 @@ def goal_from_pose(msg: PoseStamped) -> tuple[np.ndarray, float]:
 
 
 def parameter_specs(input_frame: str = 'ned') -> list:
-    """quad_ros.common.ParamSpec list of the planner (defaults in ``input_frame``),
+    """quad_ros.params.ParamSpec list of the planner (defaults in ``input_frame``),
     without waypoint_yaws_rad (an empty double array is declared separately)."""
     specs = []
     for name, (_, rng, desc) in PARAMETERS.items():
@@ -147,7 +147,7 @@ def parameter_specs(input_frame: str = 'ned') -> list:
             kw['choices'] = rng
         elif isinstance(rng, tuple):
             kw['min'], kw['max'] = rng
-        specs.append(common.ParamSpec(name, d, desc, read_only=name in ('vehicle', 'frame_prefix'),
+        specs.append(params.ParamSpec(name, d, desc, read_only=name in ('vehicle', 'frame_prefix'),
                                       **kw))
     return specs
 
@@ -163,7 +163,7 @@ class PlannerNode(Node):
             self.vehicle = load_vehicle(self._values['vehicle'])
             self._check_nominal(self.settings)
         except ValueError as e:            # PlanError, FeasibilityError, VehicleConfigError
-            raise common.StartupError(str(e)) from None
+            raise params.StartupError(str(e)) from None
         self.schedule: PlanSchedule | None = None
         self._pending_plan = None
         self._last_t_ns: int | None = None
@@ -190,9 +190,9 @@ class PlannerNode(Node):
     # -- parameters -----------------------------------------------------------
     def _declare_all(self) -> dict:
         spec_frame = [s for s in parameter_specs() if s.name == 'input_frame']
-        frame = common.declare_parameters(self, spec_frame)['input_frame']
+        frame = params.declare_parameters(self, spec_frame)['input_frame']
         specs = [s for s in parameter_specs(frame) if s.name != 'input_frame']
-        values = {'input_frame': frame, **common.declare_parameters(self, specs)}
+        values = {'input_frame': frame, **params.declare_parameters(self, specs)}
         # An empty default would be typed BYTE_ARRAY: declare the type only.
         self.declare_parameter('waypoint_yaws_rad', Parameter.Type.DOUBLE_ARRAY,
                                ParameterDescriptor(description=PARAMETERS['waypoint_yaws_rad'][2]))
@@ -200,7 +200,7 @@ class PlannerNode(Node):
             values['waypoint_yaws_rad'] = list(self.get_parameter('waypoint_yaws_rad').value)
         except ParameterUninitializedException:
             values['waypoint_yaws_rad'] = []
-        common.warn_unknown_overrides(self)
+        params.warn_unknown_overrides(self)
         return values
 
     def _check_nominal(self, s):

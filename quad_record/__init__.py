@@ -1,2 +1,2 @@
-"""Recordings: the rosbag2-compatible MCAP writer and reader, the recorder node, and the
-analysis, figures and replay of a recorded flight."""
+"""Recordings: the rosbag2-compatible MCAP writer and reader and the recorder node; the
+analysis (decode -> monitors -> metrics -> report and plots -> the analyze CLI) and replay."""

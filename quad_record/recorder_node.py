@@ -59,7 +59,7 @@ finished, 1 = write error, 2 = could not start (file exists or cannot be created
 parameter: one line ``recorder: error: ...`` on stderr). ``recorder --help`` prints the
 parameter table without starting ROS.
 
-Parameters (declared with ParameterDescriptors through quad_ros.common.ParamSpec; rclpy
+Parameters (declared with ParameterDescriptors through quad_ros.params.ParamSpec; rclpy
 refuses out-of-range values and read-only changes, with a reason):
 
 * ``output`` (string, read-only): output file; '' = quad_flight_<date>_<time>.mcap in the
@@ -105,8 +105,8 @@ from std_msgs.msg import Header
 
 from quad_record import msgdefs
 from quad_ros import cdr
-from quad_ros.common import (ParamSpec, StartupError, declare_parameters, run_node,
-                             warn_unknown_overrides)
+from quad_ros.common import run_node
+from quad_ros.params import ParamSpec, StartupError, declare_parameters, warn_unknown_overrides
 from quad_ros.qos import PROGRESS_QOS
 from quad_ros.recorder_gate import FINISHED_SEC, PROGRESS_EVERY, PROGRESS_TOPIC
 from quad_record.bag import (BagError, BagWriter, BagWriterOptions,

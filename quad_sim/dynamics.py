@@ -312,6 +312,18 @@ _FLIGHT = (False, False, 0.0, 0.0, False)
 _REST = (True, False, 0.0, 0.0, False)
 
 
+def _model_kernels(model, vehicle: VehicleParams, config: DynamicsConfig):
+    """Check and keep a model's vehicle and configuration (QuadDynamics, BatchDynamics);
+    returns the step kernels."""
+    if not isinstance(vehicle, VehicleParams):
+        raise ValueError('vehicle must be a VehicleParams')
+    if not isinstance(config, DynamicsConfig):
+        raise ValueError('config must be a DynamicsConfig')
+    model.vehicle = vehicle
+    model.config = config
+    return _kernels()
+
+
 class QuadDynamics:
     """One quadrotor: fixed-step RK4 of the 6-DoF model (module docstring).
 
@@ -324,13 +336,7 @@ class QuadDynamics:
     """
 
     def __init__(self, vehicle: VehicleParams, config: DynamicsConfig = DynamicsConfig()):
-        if not isinstance(vehicle, VehicleParams):
-            raise ValueError('vehicle must be a VehicleParams')
-        if not isinstance(config, DynamicsConfig):
-            raise ValueError('config must be a DynamicsConfig')
-        self.vehicle = vehicle
-        self.config = config
-        K = self._K = _kernels()
+        K = self._K = _model_kernels(self, vehicle, config)
         self._jit = K.JIT_ENABLED
         self._vec = _container(self._jit)
         C = _model_constants(vehicle, config)
@@ -475,13 +481,7 @@ class BatchDynamics:
     """
 
     def __init__(self, vehicle: VehicleParams, config: DynamicsConfig = DynamicsConfig()):
-        if not isinstance(vehicle, VehicleParams):
-            raise ValueError('vehicle must be a VehicleParams')
-        if not isinstance(config, DynamicsConfig):
-            raise ValueError('config must be a DynamicsConfig')
-        self.vehicle = vehicle
-        self.config = config
-        K = self._K = _kernels()
+        K = self._K = _model_kernels(self, vehicle, config)
         self._jit = K.JIT_ENABLED
         C = _model_constants(vehicle, config)
         self._C = C if self._jit else C.tolist()

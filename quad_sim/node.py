@@ -138,8 +138,8 @@ from quad_core.geodesy import ned_to_geodetic
 from quad_core.vehicle import load_vehicle
 from quad_ros import cdr
 from quad_ros import conversions as conv
-from quad_ros.common import (ParamSpec, RejectionCounter, StartupError, declare_parameters,
-                             run_node, warn_unknown_overrides)
+from quad_ros.common import RejectionCounter, run_node
+from quad_ros.params import ParamSpec, StartupError, declare_parameters, warn_unknown_overrides
 from quad_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, PROGRESS_QOS, STATE_DEPTH, STATE_QOS
 from quad_ros.recorder_gate import FINISHED_SEC, PROGRESS_EVERY, PROGRESS_TOPIC, RecorderGate
 from quad_sim.dynamics import QuadDynamics, state_to_array

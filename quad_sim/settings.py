@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 from quad_core.geodesy import GeoPoint
 from quad_core.types import VehicleState
 from quad_core.vehicle import VehicleParams
-from quad_ros.common import StartupError
+from quad_ros.params import StartupError
 from quad_sim.dynamics import DynamicsConfig, GustConfig
 
 __all__ = ['SimSettings', 'settings_from_values', 'vehicle_settings', 'initial_state',

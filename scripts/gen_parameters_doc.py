@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Write docs/parameters.md from the nodes' own parameter specs (quad_ros.common.ParamSpec).
+"""Write docs/parameters.md from the nodes' own parameter specs (quad_ros.params.ParamSpec).
 
 The specs are the one place where a parameter's name, default, range and meaning
 live; this page is generated from them and test/test_docs.py fails when it is

@@ -55,9 +55,10 @@ from quad_core.constants import GRAVITY_MPS2
 from quad_core.types import MotorCommand
 from quad_core.vehicle import load_vehicle
 from quad_ros import conversions as conv
-from quad_ros.common import ParamSpec, RejectionCounter, StartupError, declare_parameters
+from quad_ros.common import RejectionCounter
+from quad_ros.params import ParamSpec, StartupError, declare_parameters
 from quad_ros.qos import CLOCK_SUB_QOS, COMMAND_QOS, STATE_QOS
-from quad_sim.node import RESEND_PERIOD_S, WATCHDOG_PERIOD_S
+from quad_sim.node import WATCHDOG_PERIOD_S
 
 NodeNameNonExistentError = _rclpy_impl.NodeNameNonExistentError
 BIN = Path(sys.executable).parent

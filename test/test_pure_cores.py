@@ -1,9 +1,9 @@
 """Pure cores, thin nodes: every math and logic module imports no ROS.
 
 quad_core, quad_sim, quad_planner and quad_control are pure except their ``node.py``;
-quad_ros holds two ROS-free logic modules (timeline, recorder_gate). They are imported
-together in a fresh interpreter, which must then hold no rclpy, rosidl or message
-package. The controller does not import the planner (its hold setpoint is
+quad_ros holds ROS-free modules too (timeline, recorder_gate, params; common imports
+rclpy only when a node runs). They are imported together in a fresh interpreter, which
+must then hold no rclpy, rosidl or message package. The controller does not import the planner (its hold setpoint is
 quad_core.hover, checked here against the planner's flatness map).
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PURE_PACKAGES = ('quad_core', 'quad_sim', 'quad_planner', 'quad_control')
-PURE_EXTRA = ('quad_ros.timeline', 'quad_ros.recorder_gate')
+PURE_EXTRA = ('quad_ros.timeline', 'quad_ros.recorder_gate', 'quad_ros.params', 'quad_ros.common')
 
 
 def pure_modules() -> list:

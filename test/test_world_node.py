@@ -437,7 +437,7 @@ def test_bad_world_parameters_give_one_line(ros_env, args, words):
 ])
 def test_world_parameter_checks(over, words):
     """The checks behind those one-line errors (validator, then settings_from_values)."""
-    from quad_ros.common import StartupError
+    from quad_ros.params import StartupError
     from quad_sim.node import PARAMETERS, settings_from_values
     spec = {p.name: p for p in PARAMETERS}
     values = {**{p.name: p.default for p in PARAMETERS}, **over}
