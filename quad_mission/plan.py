@@ -171,6 +171,10 @@ def plan_nodes(scenario: Scenario, vehicles: list[Vehicle], vehicle: str, *, rea
         sov['failsafe_mode'] = 'idle'
         sov['failsafe_idle_speed_radps'] = _hover_speed_radps(vehicle)
         sov['control_rate_hz'] = REALTIME_CONTROL_RATE_HZ
+        # The mission's vehicle starts airborne and its controller is up (the start
+        # gate saw it): hold t = 0 until its first command rather than step the first
+        # ticks with the failsafe command.
+        sov['hold_until_first_command'] = True
     sov.update(extra.get('sim', {}))
     specs.append(NodeSpec('sim', sim_ns, pf, tuple(sov.items())))
     return specs

@@ -83,6 +83,11 @@ refuses out-of-range values and read-only changes, with a reason):
   (SingleThreadedExecutor).
 * ``fsync`` (bool, read-only, false): fsync the file at every flush.
 * ``report_progress`` (bool, read-only, true): the progress reports above.
+* ``drop_resent`` (bool, read-only, true): a message of a stamped type (its first field a
+  std_msgs/Header, or rosgraph_msgs/Clock) that repeats the previous message of its topic
+  byte for byte is a re-send (quad_sim.node re-sends a held state, on every topic, as
+  the same message) and is not written again: each state stamp is in the file once. The
+  count is logged at the end. Set it false to keep every message as delivered.
 * ``use_sim_time`` (rclpy's own): stamp log times with /clock (see above).
 """
 from __future__ import annotations
@@ -176,6 +181,10 @@ PARAMETERS = (
               f'{PROGRESS_TOPIC} (every {PROGRESS_EVERY} /clock messages), so a lockstep '
               'simulator waits for this recorder instead of overrunning its queues '
               '(quad_ros.recorder_gate)', read_only=True),
+    ParamSpec('drop_resent', True, 'keep a re-sent message once: a message of a stamped type '
+              '(std_msgs/Header first, or rosgraph_msgs/Clock) that repeats the previous one '
+              'of its topic byte for byte is not written (the simulator re-sends a held '
+              'state as the same message)', read_only=True),
 )
 
 
@@ -252,6 +261,8 @@ class RecorderNode(Node):
         self._include_hidden = p['include_hidden_topics']
         self._qos_depth = p['qos_depth']
         self._sim = bool(self.get_parameter('use_sim_time').value)
+        self._drop_resent = p['drop_resent']
+        self.resent_dropped = 0
         self._max_prestart = p['max_prestart_messages']
         self.executor_kind = p['executor']
         output = p['output'] or time.strftime('quad_flight_%Y%m%d_%H%M%S.mcap')
@@ -370,7 +381,8 @@ class RecorderNode(Node):
         if record:
             # Topic first, as rosbag2 does: the first callback may run before create returns.
             self._writer.add_topic(info)
-        callback = self._make_callback(name, record, name == _CLOCK_TOPIC)
+        callback = self._make_callback(name, record, name == _CLOCK_TOPIC,
+                                       self._drop_resent and _is_stamped(msg_class))
         subscription = self.create_subscription(msg_class, name, callback, qos, raw=True)
         if hasattr(subscription, '_callback_type'):
             subscription._callback_type = type(subscription).CallbackType.WithMessageInfo
@@ -379,9 +391,11 @@ class RecorderNode(Node):
                                + ('' if record else ' for the clock and progress only'))
 
     # ----------------------------------------------------------------- callbacks
-    def _make_callback(self, name: str, record: bool, is_clock: bool) -> Callable:
+    def _make_callback(self, name: str, record: bool, is_clock: bool,
+                       drop_resent: bool) -> Callable:
         write = self._writer.write
         sim = self._sim
+        last = [None]              # drop_resent: the previous message's bytes
         # One log line at the first message taken on each recorded topic: from then on
         # the file holds that topic up to the last flush (the SIGKILL promise), and a user
         # (or a test) can tell a topic that never delivered from one that did.
@@ -392,6 +406,11 @@ class RecorderNode(Node):
                 raw, info = raw
             if self.failed is not None:
                 return
+            if drop_resent:
+                if raw == last[0]:
+                    self.resent_dropped += 1
+                    return
+                last[0] = raw
             if unseen[0]:
                 unseen[0] = False
                 self.get_logger().info(f'first message on {name}')
@@ -524,9 +543,19 @@ class RecorderNode(Node):
             logger.error(f'could not finish {self._writer.path}: {exc}')
             return None
         counts = ', '.join(f'{k}: {v}' for k, v in summary.topic_message_counts.items())
+        resent = (f'; {self.resent_dropped} re-sent messages kept once (drop_resent)'
+                  if self.resent_dropped else '')
         logger.info(f'wrote {summary.message_count} messages to {summary.path} '
-                               f'({summary.size_bytes} bytes) [{counts}]')
+                    f'({summary.size_bytes} bytes) [{counts}]{resent}')
         return summary
+
+
+def _is_stamped(msg_class) -> bool:
+    """A stamped type: its first field is a std_msgs/Header, or it is rosgraph_msgs/Clock
+    (a re-send of such a message repeats its stamp, so equal bytes mean the same message)."""
+    fields = list(msg_class.get_fields_and_field_types().items())
+    return bool(fields) and (fields[0][1] == 'std_msgs/Header' or (
+        msg_class.__name__ == 'Clock' and msg_class.__module__.startswith('rosgraph_msgs.')))
 
 
 def _make_node() -> RecorderNode:

@@ -26,6 +26,8 @@ __all__ = ['SimIO', 'SimLoop', 'RESEND_PERIOD_S', 'NO_END_NS']
 RESEND_PERIOD_S = 0.2
 #: max_sim_time_s = 0: no end.
 NO_END_NS = 2 ** 63 - 1
+#: Realtime: at most this many steps in one timer tick to catch up with the wall clock.
+MAX_CATCH_UP_STEPS = 10
 
 
 class SimIO(Protocol):
@@ -40,7 +42,8 @@ class SimIO(Protocol):
         """Publish vehicle i's state at t_ns (odom_ned first; vehicle 0 also /clock)."""
 
     def resend(self, i: int) -> None:
-        """Publish vehicle i's latest odom_ned again (the same message)."""
+        """Publish vehicle i's latest state again on every topic (the same messages: odom_ned,
+        odom, imu, the latest gps fix; vehicle 0 also /clock)."""
 
     def reset(self, i: int, t_ns: int) -> None:
         """Vehicle i back to its initial state at sim time t_ns."""
@@ -48,8 +51,9 @@ class SimIO(Protocol):
     def command_publishers(self, i: int) -> int:
         """Publishers of vehicle i's motor_speeds in the graph."""
 
-    def odom_subscribers(self, i: int) -> int:
-        """Subscriptions matched by vehicle i's odom_ned publisher."""
+    def state_subscribers(self, i: int) -> int:
+        """Subscriptions matched by vehicle i's state publishers (odom_ned, odom, imu, gps;
+        vehicle 0 also /clock), summed: a rise is a new subscriber somewhere."""
 
     def missing_subscribers(self) -> list:
         """start_subscribers entries not yet seen and matched ('<topic> n/N')."""
@@ -60,7 +64,7 @@ class SimIO(Protocol):
 
     def info(self, text: str, throttle_s: Optional[float] = None) -> None: ...
 
-    def warning(self, text: str) -> None: ...
+    def warning(self, text: str, throttle_s: Optional[float] = None) -> None: ...
 
     def start_step_timer(self, period_s: float) -> None:
         """Call SimLoop.on_step_timer every period_s of wall time from now on."""
@@ -81,8 +85,8 @@ class SimIO(Protocol):
 class _Slot:
     """One vehicle's lockstep bookkeeping."""
     __slots__ = ('name', 'cmd_topic', 'pending', 'failsafe', 'failsafe_since_ns',
-                 'commands_accepted', 'latest_cmd', 'n_cmd_pubs', 'n_odom_subs',
-                 'rt_odom_subs', 'commander_seen', 'stale_commands')
+                 'commands_accepted', 'latest_cmd', 'n_cmd_pubs', 'n_state_subs',
+                 'commander_seen', 'stale_commands')
 
     def __init__(self, name: str, cmd_topic: str):
         self.name = name
@@ -93,8 +97,7 @@ class _Slot:
         self.commands_accepted = 0
         self.latest_cmd = None             # realtime: (speeds, wall time)
         self.n_cmd_pubs = 0
-        self.n_odom_subs = 0
-        self.rt_odom_subs = 0              # realtime wait
+        self.n_state_subs = 0
         self.commander_seen = False
         self.stale_commands = 0
 
@@ -126,6 +129,8 @@ class SimLoop:
         self.subscribers_checked = False  # start_subscribers seen and matched
         self._gate_timer = False
         self._gate_start = self._gate_end = 0.0
+        self._rt_anchor = (0.0, 0)       # realtime: (wall time, sim time due then)
+        self._rt_fresh = True
         self.commander_seen = False
         self.said_waiting = False
         now = clock()
@@ -152,6 +157,7 @@ class SimLoop:
             self.unpublished = True
             return 'paused: nothing published until paused is set to false'
         self._publish_all()
+        self._start_realtime_unless_held()
         return 'state published at t=0'
 
     def _publish_all(self):
@@ -278,10 +284,10 @@ class SimLoop:
         self._expire_recorders(now)
         if self.held:
             return
-        lost, fresh = [], set()
+        lost = []
+        fresh = self._new_subscribers()
         for i, v in enumerate(self.slots):
             n_pubs = self.io.command_publishers(i)
-            n_subs = self.io.odom_subscribers(i)
             if n_pubs > v.n_cmd_pubs:
                 if not v.commander_seen:
                     v.commander_seen = True
@@ -294,9 +300,7 @@ class SimLoop:
                 fresh.add(i)
             elif n_pubs == 0 and v.n_cmd_pubs > 0 and not v.failsafe:
                 lost.append((i, f'the {v.cmd_topic} publisher disappeared'))
-            if n_subs > v.n_odom_subs:
-                fresh.add(i)
-            v.n_cmd_pubs, v.n_odom_subs = n_pubs, n_subs
+            v.n_cmd_pubs = n_pubs
         if not self.commander_seen:
             if not self.said_waiting:
                 self.said_waiting = True
@@ -307,6 +311,7 @@ class SimLoop:
                 else:
                     self.io.info(f'waiting for a {self.slots[0].cmd_topic} publisher '
                                  f'(lockstep: holding the state at {self._t()})')
+            self._resend_waiting(now, fresh)
             return
         if self.stepping:                # every vehicle in failsafe: the step timer steps
             return
@@ -323,10 +328,28 @@ class SimLoop:
                 self._enter_failsafe(self.slots[i], why)
             self._try_step()
             return
+        self._resend_waiting(now, fresh)
+
+    def _new_subscribers(self) -> set:
+        """The vehicles with more state subscribers than at the last look."""
+        fresh = set()
+        for i, v in enumerate(self.slots):
+            n = self.io.state_subscribers(i)
+            if n > v.n_state_subs:
+                fresh.add(i)
+            v.n_state_subs = n
+        return fresh
+
+    def _resend_waiting(self, now: float, fresh: set):
+        """While the state t_k waits (for a commander, or for answers): re-send it, on
+        every topic, to the vehicles still owing an answer, every RESEND_PERIOD_S and at
+        once to a vehicle with a new subscriber, so a late controller, ``ros2 topic echo``,
+        RViz or a recorder sees the held state within RESEND_PERIOD_S (a re-sent message
+        is the same message: quad-flight's recorder keeps it once)."""
         periodic = now - self.last_send >= RESEND_PERIOD_S
         owing = [i for i, v in enumerate(self.slots)
                  if v.pending is None and not v.failsafe and (periodic or i in fresh)]
-        if owing:                        # re-send to the vehicles still owing an answer
+        if owing:
             self.last_send = now
             for i in owing:
                 self.io.resend(i)
@@ -367,35 +390,73 @@ class SimLoop:
             self._step()
 
     # -- realtime ---------------------------------------------------------------
-    def _start_realtime(self):
-        """The first valid command arrived: step on the wall clock from now on."""
+    def _start_realtime(self, why: str = 'first command'):
+        """Step on the wall clock from now on (the first valid command arrived, or at
+        once: see _start_realtime_unless_held)."""
         self.stepping = True
+        self._anchor_realtime()
         self.io.start_step_timer(self._tick_period())
-        self.io.info(f'first command at {self._t()}: stepping at '
-                     f'{self.s.real_time_factor:g}x real time')
+        self.io.info(f'{why} at {self._t()}: stepping at {self.s.real_time_factor:g}x '
+                     'real time')
+
+    def _start_realtime_unless_held(self):
+        """Real time means the clock runs: step from the start (with the failsafe command
+        until a command arrives), unless hold_until_first_command."""
+        if (self.s.mode == 'realtime' and not self.stepping and not self.halted
+                and not self.s.hold_until_first_command):
+            self._start_realtime('start')
 
     def _realtime_wait(self):
-        """Realtime before the first command: re-send odom_ned at t_k to a new subscriber
-        and every RESEND_PERIOD_S, so a controller that joins late still gets a state
-        to answer (as the lockstep watchdog does)."""
+        """Realtime with hold_until_first_command, before the first command: re-send the
+        state t_k (as the lockstep watchdog does)."""
         if self.halted or self.stepping:
             return
         if not self.said_waiting:
             self.said_waiting = True
             self.io.info('waiting for the first motor_speeds command (realtime: holding the '
                          f'state at {self._t()})')
-        now = self.clock()
-        periodic = now - self.last_send >= RESEND_PERIOD_S
-        if periodic:
-            self.last_send = now
-        for i, v in enumerate(self.slots):
-            n = self.io.odom_subscribers(i)
-            if periodic or n > v.rt_odom_subs:
-                self.io.resend(i)
-            v.rt_odom_subs = n
+        self._resend_waiting(self.clock(), self._new_subscribers())
 
     def _realtime_tick(self):
+        """Step as many periods as the wall clock asks since the anchor (one when the
+        timer keeps up; more after a late tick, so sim time does not fall behind), each
+        with the vehicles' latest commands."""
         now = self.clock()
+        for _ in range(self._steps_due(now)):
+            self._realtime_commands(now)
+            self._step()
+            if self.halted:              # max_sim_time_s reached
+                break
+
+    def _anchor_realtime(self):
+        """Realtime: sim time t_k is due at this wall time (stepping starts or resumes)."""
+        self._rt_anchor = (self.clock(), self.t_ns)
+        self._rt_fresh = True            # no tick since: a slow first tick is no stall
+
+    def _steps_due(self, now: float) -> int:
+        """Steps due at wall time now (sim time = anchor + real_time_factor x wall time
+        since, in whole periods; 1 us of slack for the float product). Further behind
+        than MAX_CATCH_UP_STEPS (a stalled machine) the anchor moves to now instead:
+        one step, and a warning (throttled)."""
+        wall0, t0 = self._rt_anchor
+        p = self.s.control_period_ns
+        due_ns = t0 + int((now - wall0) * self.s.real_time_factor * 1e9 + 1000) // p * p
+        n = (due_ns - self.t_ns) // p
+        fresh, self._rt_fresh = self._rt_fresh, False
+        if n > MAX_CATCH_UP_STEPS:
+            if fresh:                    # the node's start-up, not a stall: start from now
+                self._rt_anchor = (now, self.t_ns + p)
+                return 1
+            self.io.warning(f'realtime: {(n - 1) * p * 1e-9:.3f} sim s behind '
+                            f'{self.s.real_time_factor:g}x the wall clock at {self._t()}: not '
+                            'caught up (the machine cannot keep this rate)', throttle_s=10.0)
+            self._rt_anchor = (now, self.t_ns + p)
+            return 1
+        return max(0, n)
+
+    def _realtime_commands(self, now: float):
+        """Each vehicle's command for the next realtime step: its latest, or the failsafe
+        command (None) when it has none or the latest is older than failsafe_timeout_s."""
         s = self.s
         for v in self.slots:
             lc = v.latest_cmd
@@ -412,7 +473,6 @@ class SimLoop:
                     self.io.warning(f'failsafe ({s.failsafe_mode})'
                                     + (f' for {v.name}' if self.world else '') + f': {why}')
                 v.pending = None
-        self._step()
 
     # -- start gate (paused), end (max_sim_time_s), reset, settings ---------------
     def _finish(self):
@@ -441,6 +501,7 @@ class SimLoop:
             if v.latest_cmd is not None:   # realtime: the held command counts from now
                 v.latest_cmd = (v.latest_cmd[0], now)
         if self.stepping:
+            self._anchor_realtime()      # paused wall time is not caught up
             self.io.resume_step_timer()
         if self.unpublished:
             self.unpublished = False
@@ -449,6 +510,7 @@ class SimLoop:
             for i in range(len(self.slots)):
                 self.io.resend(i)
         self.io.info(f'running: state at {self._t()} published')
+        self._start_realtime_unless_held()
         if self.t_ns >= self.t_end_ns:
             self._finish()
 
@@ -486,13 +548,12 @@ class SimLoop:
 
     def on_reset(self) -> str:
         """Every vehicle back to its initial state; returns the log line. Sim time is
-        not reset (it must stay monotonic): in lockstep the reset state is t_{k+1}."""
+        not reset (it must stay monotonic): the reset state is t_{k+1}, in both modes
+        (never two different states with one stamp; realtime used to publish it at t_k)."""
         self.held = False                # held commands answer the old state
         for v in self.slots:
             v.pending = None
-        if self.s.mode == 'lockstep':
-            # never publish two different states with one stamp
-            self.t_ns += self.s.control_period_ns
+        self.t_ns += self.s.control_period_ns
         for i in range(len(self.slots)):
             self.io.reset(i, self.t_ns)
         if self.halted:
@@ -510,6 +571,7 @@ class SimLoop:
         time, paused."""
         old, self.s = self.s, s
         if s.real_time_factor != old.real_time_factor and self.stepping:
+            self._anchor_realtime()
             self.io.stop_step_timer()
             self.io.start_step_timer(self._tick_period())
             if self.halted:

@@ -11,7 +11,7 @@ node: world mode below):
 
 * pub ``/clock`` (rosgraph_msgs/Clock, absolute): sim time, once per control step.
   The simulator is the clock source: it never uses sim time itself
-  (``use_sim_time:=true`` is refused); every stamp is its own integer-nanosecond
+  (``use_sim_time:=true`` is refused, at start-up and at run time); every stamp is its own integer-nanosecond
   sim time t_k = k * control period.
 * pub ``odom_ned`` (nav_msgs/Odometry map_ned -> base_link_frd), ``odom``
   (map -> base_link, ENU/FLU), ``imu`` (sensor_msgs/Imu, FLU base_link: body rates
@@ -23,8 +23,8 @@ node: world mode below):
   header.stamp = the state stamp the command was computed from). NaN/inf, wrong
   sizes or names and negative speeds are rejected (counted, throttled warning).
 * service ``reset`` (std_srvs/Trigger): back to the initial state. Sim time is not
-  reset (it must stay monotonic for /clock users): in lockstep the reset state is
-  published at the next control step t_{k+1}.
+  reset (it must stay monotonic for /clock users): the reset state is published at
+  the next control step t_{k+1} (never two different states with one stamp).
 
 QoS: quad_ros.qos (state streams reliable keep-last 1000, commands reliable
 keep-last 10, /clock reliable keep-last 1000). The per-step messages (odom_ned, odom,
@@ -40,11 +40,19 @@ Modes (``mode``, read-only)
   once, so it runs as fast as the graph allows and a run is deterministic.
   Commands with other stamps are ignored (older: counted as stale; newer:
   rejected as 'future_stamp').
-  - Nobody commanding (no motor_speeds publisher ever seen): the sim waits, says
-    so once, and costs nothing but a 20 Hz wall-clock watchdog.
-  - The state is re-sent (same message, same stamp) when a new odom_ned subscriber
-    or motor_speeds publisher appears while waiting, and every 0.2 s of waiting, so
-    a late-joining controller cannot miss it.
+  - Nobody commanding (no motor_speeds publisher ever seen): the sim holds t_k,
+    says so once, and costs nothing but a 20 Hz wall-clock watchdog and the re-sends.
+  - While the state waits (for a commander or for its answer) it is re-sent on every
+    topic (odom_ned, /clock, odom, imu and the latest gps fix: the same messages,
+    the same stamps) every 0.2 s of wall time and at once when a subscriber appears
+    on any of them or a motor_speeds publisher does: a lone simulator is visible to
+    ``ros2 topic echo``, RViz or Foxglove, and a late-joining controller cannot miss
+    the state. Why re-sends and not transient-local durability: a volatile reader
+    (RViz, Foxglove and most nodes ask for one) gets nothing from a writer's
+    history, and a 1000-deep transient-local history would replay up to 1000 old
+    states to every late reader, a restarted controller included. A re-sent
+    message repeats the previous one of its topic byte for byte, so a recorder can
+    tell it (quad-flight's recorder keeps it once: ``drop_resent``).
   - Recorders (``wait_for_recorders``, default on): a recorder reports the latest
     /clock it has taken on ``/quad_flight/recorder_progress``; the sim does not publish
     a state more than ``recorder_max_lead_steps`` steps ahead of the slowest recorder,
@@ -61,11 +69,16 @@ Modes (``mode``, read-only)
     ``real_time_factor`` x real time, and resynchronises (logged) as soon as a
     command answers the latest state (a restarted controller answers the latest
     state it gets).
-* ``realtime``: publishes the state at t=0 and waits (re-sending it like the
-  lockstep watchdog does) for the first valid command; from then on it steps on a
-  wall-clock timer at ``real_time_factor`` x real time, applying the latest valid
-  command whatever its stamp; a command older than ``failsafe_timeout_s`` (wall
-  time) gives the failsafe command.
+* ``realtime``: the clock runs. From the start (or the unpause) it steps on a
+  wall-clock timer at ``real_time_factor`` x real time and publishes every topic at
+  its rate whether or not a controller is connected, applying the latest valid
+  command whatever its stamp; before the first command, and when the latest is
+  older than ``failsafe_timeout_s`` (wall time), the failsafe command (a vehicle
+  with no command rests on the ground, or falls to it). With
+  ``hold_until_first_command`` (read-only) it instead holds the state at t=0,
+  re-sent on every topic as in lockstep, until the first valid command (an
+  airborne start that must not drop before its controller answers; quad-flight
+  --realtime sets it).
 Failsafe command (``failsafe_mode``): ``zero`` = motors off; ``idle`` = all
 rotors at ``failsafe_idle_speed_radps`` (0 = the vehicle's rotor_speed_min).
 
@@ -74,8 +87,8 @@ Start gate and end (both modes)
 * ``paused`` (bool, run-time): while true the sim publishes nothing (not even the
   state at t=0 when it starts paused), ignores motor_speeds, and its watchdog is
   idle (no re-sends, no failsafe; a failsafe or realtime step timer is stopped).
-  On the change to false it publishes the state t_k at once (only odom_ned again if
-  t_k was already published: a re-sent state is the same message) and restarts its
+  On the change to false it publishes the state t_k at once (re-sent if t_k was
+  already published: a re-sent state is the same message) and restarts its
   wait timers (a realtime command held counts as received then). A launcher starts
   the sim paused and unpauses it (set_parameters) once the graph is complete, so
   observers such as a recorder get everything from t=0. With ``start_subscribers``
@@ -111,8 +124,9 @@ every vehicle at initial_{x,y,z}_ned_m. ``reset`` resets every vehicle.
   itself at ``real_time_factor``. Before any motor_speeds publisher is seen the world
   waits (said once); after that a vehicle whose controller was never seen gets
   ``startup_timeout_s``. Re-sends go to the vehicles still owing an answer.
-* realtime: waits for the first command of any vehicle, then every vehicle steps on
-  the common timer with its own latest command (failsafe per vehicle).
+* realtime: every vehicle steps on the common timer with its own latest command
+  (failsafe per vehicle); with hold_until_first_command the world waits for the
+  first command of any vehicle.
 
 Start: at rest at (initial_{x,y,z}_ned_m, initial_yaw_rad); rotors at the hover
 speed when airborne (z < 0), else stopped.
@@ -205,6 +219,10 @@ PARAMETERS = (
               'integer number of nanoseconds', min=10, max=100000, read_only=True),
     ParamSpec('control_rate_hz', 500, 'state publication / command rate [Hz]; must divide '
               'physics_rate_hz', min=1, max=100000, read_only=True),
+    ParamSpec('hold_until_first_command', False, 'realtime: hold the state at t=0 (re-sent on '
+              'every topic) until the first motor_speeds command, instead of stepping from '
+              'the start with the failsafe command (e.g. an airborne start that must not '
+              'drop before its controller answers)', read_only=True),
     ParamSpec('real_time_factor', 1.0, 'sim seconds per wall second in realtime mode and '
               'while failsafe-stepping in lockstep', min=0.01, max=100.0),
     ParamSpec('vehicle', 'crazyflie', 'built-in vehicle name or path of a vehicle YAML file',
@@ -299,8 +317,10 @@ class _Vehicle:
         self.enc_odom_ned = cdr.OdometryNedEncoder(fp)
         self.enc_odom = cdr.OdometryEnuEncoder(fp)
         self.enc_imu = _imu_encoder(s)
-        self.b_odom_ned = None             # the latest odom_ned bytes (re-sent as they are)
+        # the latest message of each topic, re-sent as it is while the state waits
+        self.b_odom_ned = self.b_odom = self.b_imu = self.b_clock = None
         self.m_gps = NavSatFix()
+        self.gps_sent = False
         self.pub_odom_ned = node.create_publisher(Odometry, ns + 'odom_ned', STATE_QOS)
         self.pub_odom = node.create_publisher(Odometry, ns + 'odom', STATE_QOS)
         self.pub_imu = node.create_publisher(Imu, ns + 'imu', STATE_QOS)
@@ -345,12 +365,13 @@ class _Vehicle:
         p, v, q, om = f[0:3], f[3:6], f[6:10], f[10:13]
         self.b_odom_ned = self.enc_odom_ned(t, p, q, v, om)
         self.pub_odom_ned.publish(self.b_odom_ned)
-        self.pub_clock.publish(cdr.clock_bytes(t))
+        self.b_clock = cdr.clock_bytes(t)
+        self.pub_clock.publish(self.b_clock)
         # The sim's own, valid state: the unvalidated exact frame map (what
         # conv.state_to_odometry_enu gives for it).
         o = ned_frd_to_enu_flu_unchecked(p, q, v, om)
-        self.pub_odom.publish(self.enc_odom(t, o.p_enu_m, o.q_enu_flu, o.v_flu_mps,
-                                            o.omega_flu_radps))
+        self.b_odom = self.enc_odom(t, o.p_enu_m, o.q_enu_flu, o.v_flu_mps, o.omega_flu_radps)
+        self.pub_odom.publish(self.b_odom)
         self.dyn.time_s = t * 1e-9
         # The sim's own state and command (valid by construction): the unvalidated
         # flat path (specific_force_frd is its validated form).
@@ -362,7 +383,8 @@ class _Vehicle:
             om = np.asarray(om) + np.array(s.gyro_bias_frd_radps)
         if any(s.accel_bias_frd_mps2):
             sf = np.asarray(sf) + np.array(s.accel_bias_frd_mps2)
-        self.pub_imu.publish(self.enc_imu(t, om, sf))
+        self.b_imu = self.enc_imu(t, om, sf)
+        self.pub_imu.publish(self.b_imu)
         if s.gps_period_ns and t >= self.next_gps_ns:
             self.next_gps_ns = t - (t % s.gps_period_ns) + s.gps_period_ns
             p = np.array(p)
@@ -371,11 +393,25 @@ class _Vehicle:
             self.pub_gps.publish(conv.navsat_fix_message(
                 t, ned_to_geodetic(p, s.home), s.frame_prefix,
                 s.gps_noise_std_m if s.gps_noise_std_m else None, out=self.m_gps))
+            self.gps_sent = True
 
     def resend(self):
-        """Publish the latest odom_ned again (the same bytes: the same message)."""
-        if self.b_odom_ned is not None:
-            self.pub_odom_ned.publish(self.b_odom_ned)
+        """Publish the latest state again on every topic, odom_ned first (the same bytes:
+        the same messages; gps: the latest fix)."""
+        if self.b_odom_ned is None:
+            return
+        self.pub_odom_ned.publish(self.b_odom_ned)
+        self.pub_clock.publish(self.b_clock)
+        self.pub_odom.publish(self.b_odom)
+        self.pub_imu.publish(self.b_imu)
+        if self.gps_sent:
+            self.pub_gps.publish(self.m_gps)
+
+    def state_subscribers(self) -> int:
+        n = sum(p.get_subscription_count()
+                for p in (self.pub_odom_ned, self.pub_odom, self.pub_imu, self.pub_gps))
+        return n + (self.pub_clock.get_subscription_count()
+                    if self.pub_clock is not _NoPublisher else 0)
 
     def reconfigure(self, s: SimSettings):
         """New settings: a new dynamics model if its configuration changed (time and
@@ -407,6 +443,17 @@ def _command(msg) -> tuple[int, list]:
     return conv.odometry_stamp_ns(msg), w
 
 
+def _refuse_sim_time(params):
+    """use_sim_time:=true at run time is refused as at start-up (the simulator is the
+    clock source)."""
+    from rcl_interfaces.msg import SetParametersResult
+    for p in params:
+        if p.name == 'use_sim_time' and p.value:
+            return SetParametersResult(successful=False, reason=(
+                'use_sim_time must stay false: the simulator is the clock source'))
+    return SetParametersResult(successful=True)
+
+
 class _NoPublisher:
     """Stands in for /clock on every vehicle of a world but the first: one /clock per
     step."""
@@ -427,6 +474,7 @@ class DynamicsNode(Node):
             raise StartupError('use_sim_time must be false: the simulator is the clock '
                                'source (its stamps are its own sim time)')
         self._values = declare_parameters(self, PARAMETERS, on_change=self._on_change)
+        self.add_on_set_parameters_callback(_refuse_sim_time)
         warn_unknown_overrides(self)
         s = self._settings = settings_from_values(self._values)
         try:
@@ -525,8 +573,8 @@ class DynamicsNode(Node):
     def command_publishers(self, i):
         return self.count_publishers(self._vehicles[i].cmd_topic)
 
-    def odom_subscribers(self, i):
-        return self._vehicles[i].pub_odom_ned.get_subscription_count()
+    def state_subscribers(self, i):
+        return self._vehicles[i].state_subscribers()
 
     def missing_subscribers(self) -> list:
         """start_subscribers entries this node does not see (graph) or has not matched.
@@ -555,8 +603,11 @@ class DynamicsNode(Node):
         else:
             self.get_logger().info(text, throttle_duration_sec=throttle_s)
 
-    def warning(self, text):
-        self.get_logger().warning(text)
+    def warning(self, text, throttle_s=None):
+        if throttle_s is None:
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().warning(text, throttle_duration_sec=throttle_s)
 
     def start_step_timer(self, period_s):
         self._step_timer = self.create_timer(period_s, self._on_step_timer, clock=self._steady)

@@ -58,6 +58,7 @@ class SimSettings:
     failsafe_mode: str
     failsafe_idle_speed_radps: float
     frame_prefix: str
+    hold_until_first_command: bool = False   # realtime only
     wait_for_recorders: bool = True
     recorder_max_lead_steps: int = 200
     recorder_timeout_s: float = 5.0
@@ -113,6 +114,7 @@ def settings_from_values(v: dict) -> SimSettings:
         failsafe_idle_speed_radps=float(v['failsafe_idle_speed_radps']),
         frame_prefix=v['frame_prefix'], paused=bool(v['paused']),
         start_subscribers=parse_start_subscribers(v['start_subscribers']),
+        hold_until_first_command=bool(v['hold_until_first_command']),
         wait_for_recorders=bool(v['wait_for_recorders']),
         recorder_max_lead_steps=int(v['recorder_max_lead_steps']),
         recorder_timeout_s=float(v['recorder_timeout_s']),

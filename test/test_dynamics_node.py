@@ -58,7 +58,7 @@ from quad_ros import conversions as conv
 from quad_ros.common import RejectionCounter
 from quad_ros.params import ParamSpec, StartupError, declare_parameters
 from quad_ros.qos import CLOCK_SUB_QOS, COMMAND_QOS, STATE_QOS
-from quad_sim.node import WATCHDOG_PERIOD_S
+from quad_sim.node import RESEND_PERIOD_S, WATCHDOG_PERIOD_S
 
 NodeNameNonExistentError = _rclpy_impl.NodeNameNonExistentError
 BIN = Path(sys.executable).parent
@@ -437,7 +437,11 @@ def test_lockstep_topics_frames_rejections_and_stamps(ros):
     gps = rec['gps'].msgs
     assert gps and gps[-1].header.frame_id == 'base_link'
     gps_stamps = [conv.odometry_stamp_ns(x) for x in gps]
-    assert np.all(np.diff(gps_stamps) == 100_000_000)                          # 10 Hz sim time
+    # 10 Hz sim time; a fix repeated back to back is the held state's re-send (the same
+    # message: issue 16, every topic is re-sent while the state waits)
+    new = [0] + [i for i in range(1, len(gps)) if gps_stamps[i] != gps_stamps[i - 1]]
+    assert all(gps[i] == gps[i - 1] for i in range(1, len(gps)) if i not in new)
+    assert np.all(np.diff([gps_stamps[i] for i in new]) == 100_000_000)
     import pymap3d
     lat, lon, alt = pymap3d.ned2geodetic(0.0, 0.0, -1.0, 47.397742, 8.545594, 488.0)
     assert gps[-1].latitude == pytest.approx(lat, abs=1e-9)
@@ -493,40 +497,40 @@ def test_lockstep_is_deterministic(ros):
 # ---------------------------------------------------------------------------
 
 
-def test_standalone_waits_for_a_commander_publishing_nothing_and_says_so_once(ros):
-    """Nobody commanding: the simulator holds the state at t=0, publishes nothing more (no
-    re-send, no failsafe: that needs a commander) and says so once. The wait outlasts
-    startup_timeout_s, after which a failsafe would fire, as the simulator's own log
-    stamps show; then a commander appears and the state re-sent to it is the second
-    publication of odom_ned ever. Started paused and unpaused with the tap expected
+def test_standalone_holds_t0_resending_it_until_a_commander_and_says_so_once(ros):
+    """Nobody commanding: the simulator holds the state at t=0 and re-sends it (the same
+    message: stamp 0, a new publication each time) every RESEND_PERIOD_S, so a lone
+    simulator is visible (issue 16); no failsafe (that needs a commander), said once.
+    The wait outlasts startup_timeout_s, after which a failsafe would fire, as the
+    simulator's own log stamps show. Started paused and unpaused with the tap expected
     (start_subscribers), so the simulator has matched the tap before it publishes: the
-    tap sees every publication (a reader matched on its side can still be unknown to
-    the writer for a second or more). (Its CPU while waiting: bench/bench_sim_node.py.)"""
+    tap sees every publication. (Its CPU while waiting: bench/bench_sim_node.py.)"""
     timeout = 0.3
     sim, g = ros('-p', f'startup_timeout_s:={timeout}', '-p', f'failsafe_timeout_s:={timeout}',
                  '-p', 'paused:=true')
-    tap = g.tap(('/odom_ned', Odometry, STATE_QOS))
+    tap = g.tap(('/odom_ned', Odometry, STATE_QOS), ('/clock', Clock, STATE_QOS))
     assert g.spin_until(lambda: sim.has('paused: nothing published')), sim.log()
-    assert all(r.successful for r in set_params(g, start_subscribers=['/odom_ned=1'],
+    assert all(r.successful for r in set_params(g, start_subscribers=['/odom_ned=1',
+                                                                      '/clock=1'],
                                                 paused=False))
     waiting = 'waiting for a /motor_speeds publisher'
     assert g.spin_until(lambda: sim.has(waiting)), sim.log()
     t_wait = sim.said_at(waiting)
     g.spin_until_wall(t_wait + round((timeout + 2 * WATCHDOG_PERIOD_S) * NS))
-    t_cmd = time.time_ns()
+    assert g.spin_until(lambda: len(tap.rx['/odom_ned']) >= 4), sim.log()
     ans = Answerer(g)
     ans.answer = False
     found = 'publisher found: lockstep running'
     assert g.spin_until(lambda: sim.has(found)), sim.log()
-    assert g.spin_until(lambda: tap.after('/odom_ned', t_cmd)), sim.log()
-    # the quiet period, on the simulator's clock
-    assert sim.said_at(found) - t_wait >= timeout * NS
-    # the state at t=0 (sequence number 1), then nothing until the commander came: the
-    # state re-sent to it is publication 2
-    rx = tap.rx['/odom_ned']
-    first = tap.after('/odom_ned', t_cmd)[0]
-    assert rx[0][:2] == (0, 1) and first[:2] == (0, 2), \
-        f'published while waiting for a commander: {rx[:4]}, commander at {t_cmd}'
+    t_found = sim.said_at(found)
+    for topic in ('/odom_ned', '/clock'):
+        rx = [r for r in tap.rx[topic] if r[2] < t_found]
+        # every publication before the commander is the state t=0, each one new
+        assert [r[0] for r in rx] == [0] * len(rx) and len(rx) >= 3, (topic, rx[:5])
+        assert [r[1] for r in rx] == list(range(1, len(rx) + 1)), (topic, rx[:5])
+        # re-sent on the watchdog's period grid, never faster than RESEND_PERIOD_S
+        gaps = np.diff([r[2] for r in rx[1:]]) * 1e-9
+        assert np.all(gaps >= RESEND_PERIOD_S - 0.01), (topic, gaps)
     before = sim.log_before(found)
     assert before.count(waiting) == 1
     assert 'failsafe' not in before
@@ -647,8 +651,10 @@ def test_runtime_parameter_changes(ros):
     assert set_('failsafe_timeout_s', 1.5).successful
 
 
-def test_realtime_mode_waits_for_the_first_command_then_steps_on_wall_clock(ros):
-    """realtime: the state at t=0 (re-sent), no stepping and no failsafe before the first
+def test_realtime_held_until_the_first_command_then_steps_on_wall_clock(ros):
+    """realtime with hold_until_first_command (quad-flight --realtime; without it the
+    clock runs from the start: test_standalone): the state at t=0 (re-sent), no
+    stepping and no failsafe before the first
     command however long that takes (here longer than failsafe_timeout_s, on the
     simulator's own clock); from the first command on it steps on the wall clock:
     gap-free stamps, never faster than real_time_factor x the wall time since that
@@ -658,7 +664,8 @@ def test_realtime_mode_waits_for_the_first_command_then_steps_on_wall_clock(ros)
     bench/bench_sim_node.py."""
     rtf, timeout = 0.5, 0.5      # a rate any machine keeps up with: a faster timer shows
     sim, g = ros('-p', 'mode:=realtime', '-p', f'real_time_factor:={rtf}', '-p',
-                 'initial_z_ned_m:=-1.0', '-p', f'failsafe_timeout_s:={timeout}')
+                 'initial_z_ned_m:=-1.0', '-p', f'failsafe_timeout_s:={timeout}',
+                 '-p', 'hold_until_first_command:=true')
     tap = g.tap(('/odom_ned', Odometry, STATE_QOS), ('/clock', Clock, STATE_QOS))
     odom = Recorder(g, 'odom_ned', Odometry)
     ans = Answerer(g)
@@ -693,7 +700,7 @@ def test_realtime_mode_waits_for_the_first_command_then_steps_on_wall_clock(ros)
         assert rx[k][2] > t_first, f'{topic}: stepped before the first command'
         stamps = [r[0] for r in rx[k:]]
         # (the tap's odom_ned reader is matched by the simulator, as the t=0 it got shows;
-        # /clock is never re-sent, so its reader may have been matched after a few steps)
+        # its /clock reader may have been matched only after a few steps)
         assert np.all(np.diff(stamps) == PERIOD_NS), topic
         assert stamps[0] == PERIOD_NS or topic == '/clock', (topic, stamps[:3])
         ahead = [(t, src) for t, _, src in rx[k:] if t > rtf * (src - t_first) + PERIOD_NS]

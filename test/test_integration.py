@@ -369,6 +369,12 @@ def test_frame_ids(figure8):
     assert {tuple(x.name) for x in m['motor_speeds']} == {('rotor_0', 'rotor_1', 'rotor_2', 'rotor_3')}
 
 
+def _not_resent(msgs: list) -> list:
+    """msgs without the re-sends: a message equal to the one before it is the simulator's
+    re-send of a held state (issue 16: every topic, as the same message)."""
+    return [x for i, x in enumerate(msgs) if i == 0 or x != msgs[i - 1]]
+
+
 def test_rates_in_sim_time(figure8):
     """500 Hz state, imu and commands, every control step exactly once (lockstep), each
     command stamped with the state it answers, 10 Hz GPS, horizons covering every step."""
@@ -392,10 +398,10 @@ def test_rates_in_sim_time(figure8):
     lo = max(odom[0], min(cmd))
     assert set(t for t in odom[:-1] if t >= lo) <= set(cmd)
     assert set(c for c in cmd if c >= lo) <= set(odom) and min(cmd) <= 3 * NS
-    gps = [stamp_ns(x.header.stamp) for x in m['gps']]
+    gps = [stamp_ns(x.header.stamp) for x in _not_resent(m['gps'])]
     assert np.all(np.diff(gps) == GPS_NS) and all(g % GPS_NS == 0 for g in gps)
     assert gps[0] == 0 and gps[-1] >= int(FIG8_FLIGHT_S * NS) - GPS_NS
-    clock = [x.clock.sec * NS + x.clock.nanosec for x in m['clock']]
+    clock = [x.clock.sec * NS + x.clock.nanosec for x in _not_resent(m['clock'])]
     assert clock == list(range(0, clock[-1] + 1, DT_NS)), '/clock: every step once, from 0'
     assert clock[-1] >= n * DT_NS
     ref = reference_positions(m['setpoint'])
@@ -483,8 +489,10 @@ def test_recording_is_lossless(figure8):
     gate holds the first state until every subscription is matched): every step from
     t = 0 to the end of the recording, on every stream that has one message per step
     (/odom_ned, /odom, /imu, /clock, /motor_speeds), every GPS fix (10 Hz), horizons
-    covering every recorded state, the latched plan once. A state the simulator re-sent
-    while waiting is in the file twice, as the same bytes; nothing else is duplicated."""
+    covering every recorded state, the latched plan once; and every stamp once (issue 16:
+    a state the simulator re-sent while waiting, and the controller's repeated answer
+    to it, repeat the previous message byte for byte and the recorder keeps them once,
+    drop_resent)."""
     w, mcap, codes = figure8
     assert codes.get('recorder') == 0, w.procs['recorder'].tail()
     rec = _recorded(mcap)
@@ -493,7 +501,7 @@ def test_recording_is_lossless(figure8):
         t = cdr_stamp_ns(data)
         assert by_stamp.setdefault(t, data) == data, f'two different states stamped {t} ns'
     odom = _assert_every_step(by_stamp, DT_NS, REC_END_MIN_NS, '/odom_ned')
-    resent = len(rec['/odom_ned']) - len(odom)
+    assert len(rec['/odom_ned']) == len(odom), '/odom_ned: a state recorded twice'
     for topic in ('/odom', '/imu', '/clock'):
         st = [cdr_stamp_ns(d) for d in rec.get(topic, [])]
         _assert_every_step(st, DT_NS, REC_END_MIN_NS, topic)
@@ -501,9 +509,10 @@ def test_recording_is_lossless(figure8):
     cmd = [cdr_stamp_ns(d) for d in rec.get('/motor_speeds', [])]
     _assert_every_step(cmd, DT_NS, REC_END_MIN_NS, '/motor_speeds')
     assert set(cmd) <= set(odom), 'a command answering no recorded state'
-    assert len(cmd) - len(set(cmd)) <= resent, 'more repeated commands than re-sent states'
-    _assert_every_step([cdr_stamp_ns(d) for d in rec.get('/gps', [])], GPS_NS,
-                       REC_END_MIN_NS - GPS_NS, '/gps')
+    assert len(cmd) == len(set(cmd)), '/motor_speeds: a command recorded twice'
+    gps = [cdr_stamp_ns(d) for d in rec.get('/gps', [])]
+    _assert_every_step(gps, GPS_NS, REC_END_MIN_NS - GPS_NS, '/gps')
+    assert len(gps) == len(set(gps)), '/gps: a fix recorded twice'
     from rclpy.serialization import deserialize_message
     from trajectory_msgs.msg import MultiDOFJointTrajectory
     ref = reference_positions([deserialize_message(d, MultiDOFJointTrajectory)
@@ -511,7 +520,7 @@ def test_recording_is_lossless(figure8):
     assert not [t for t in odom if t not in ref], 'recorded states without a recorded setpoint'
     assert [cdr_stamp_ns(d) for d in rec.get('/planned_path', [])] == [0], \
         'the plan, once (latched)'
-    print(f'\nrecorded {len(odom)} steps 0 .. {odom[-1] / NS:.3f} s ({resent} re-sent), '
+    print(f'\nrecorded {len(odom)} steps 0 .. {odom[-1] / NS:.3f} s (each once), '
           f'{len(cmd)} commands, {len(rec["/gps"])} GPS fixes, {len(rec["/setpoint"])} '
           f'horizons')
 
@@ -544,8 +553,8 @@ def test_recording_analyses_to_the_live_errors(figure8):
     common_ref = set(rec_ref) & set(live_ref)
     assert both <= common_ref
     assert all(np.array_equal(rec_ref[t], live_ref[t]) for t in common_ref)
-    # every recorded message counts (a state re-sent while waiting is there twice, and
-    # the analysis counts it twice too)
+    # every recorded message counts (each state is there once: the recorder keeps a
+    # re-sent state once, drop_resent)
     stamps = [stamp_ns(m.header.stamp) for m in odom_msgs]
     e = tracking_errors(rec_odom, rec_ref, stamps)
     rep = analyze_recording(mcap, AnalysisOptions(progress=False))

@@ -48,7 +48,7 @@ class FakeIO:
     def __init__(self, n: int):
         self.calls = []
         self.cmd_pubs = [0] * n
-        self.odom_subs = [0] * n
+        self.state_subs = [0] * n
         self.missing = []
         self.timer = None          # None, 'on', 'paused'
         self.gate = False
@@ -69,8 +69,8 @@ class FakeIO:
     def command_publishers(self, i):
         return self.cmd_pubs[i]
 
-    def odom_subscribers(self, i):
-        return self.odom_subs[i]
+    def state_subscribers(self, i):
+        return self.state_subs[i]
 
     def missing_subscribers(self):
         return list(self.missing)
@@ -81,7 +81,7 @@ class FakeIO:
     def info(self, text, throttle_s=None):
         self.logs.append(('info', text))
 
-    def warning(self, text):
+    def warning(self, text, throttle_s=None):
         self.logs.append(('warning', text))
 
     def start_step_timer(self, period_s):
@@ -155,17 +155,25 @@ def test_lockstep_publishes_t0_and_steps_only_on_the_answer_to_the_latest_state(
     assert loop.t_ns == P
 
 
-def test_waiting_state_is_resent_periodically_and_to_a_new_subscriber():
+@pytest.mark.parametrize('commanded', [False, True], ids=['alone', 'commanded'])
+def test_waiting_state_is_resent_periodically_and_to_a_new_subscriber(commanded):
+    """Issue 16: also a lone simulator (no motor_speeds publisher) re-sends the held
+    state, so a late `ros2 topic echo` sees it."""
     loop, io, clock = make()
-    commander(loop, io, clock)
+    if commanded:
+        commander(loop, io, clock)
+    else:
+        clock.t += RESEND_PERIOD_S
+        loop.on_watchdog()
+        assert io.calls[-1] == ('resend', 0) and not loop.commander_seen
     n = io.calls.count(('resend', 0))
     clock.t += 0.05
     loop.on_watchdog()
     assert io.calls.count(('resend', 0)) == n     # not yet
-    io.odom_subs = [1]
+    io.state_subs = [1]
     clock.t += 0.05
     loop.on_watchdog()
-    assert io.calls.count(('resend', 0)) == n + 1   # a new odom_ned subscriber
+    assert io.calls.count(('resend', 0)) == n + 1   # a new subscriber on a state topic
     clock.t += RESEND_PERIOD_S
     loop.on_watchdog()
     assert io.calls.count(('resend', 0)) == n + 2   # periodic
@@ -296,26 +304,73 @@ def test_a_silent_recorder_is_forgotten_after_its_timeout():
     assert io.published()[-1] == 3 * P and io.said('recorder rec has not reported for 1 s')
 
 
-def test_realtime_steps_on_the_timer_with_the_latest_command_then_failsafe():
+def test_realtime_steps_from_the_start_with_the_latest_command_then_failsafe():
+    """Real time means the clock runs: stepping from t = 0 with the failsafe command
+    until a command arrives, then with the latest one (any stamp)."""
     loop, io, clock = make(mode='realtime')
-    clock.t += 0.05
-    loop.on_watchdog()
-    assert io.said('waiting for the first motor_speeds command')
-    assert io.calls[-1] == ('resend', 0) or io.calls == [('publish', 0, 0)]
-    loop.on_command(0, 123, W)                     # any stamp
     assert io.timer == 'on' and io.calls[-1] == ('timer', P * 1e-9)
+    assert io.said('start at t=0.000 s: stepping at 1x real time')
+    clock.t += P * 1e-9
     loop.on_step_timer()
-    assert io.calls[-2:] == [('advance', 0, tuple(W), 0), ('publish', 0, P)]
-    clock.t += 0.6
+    assert io.calls[-2:] == [('advance', 0, None, 0), ('publish', 0, P)]
+    assert io.said('failsafe (idle): no command yet')
+    loop.on_command(0, 123, W)                     # any stamp
+    clock.t += P * 1e-9
     loop.on_step_timer()
-    assert io.calls[-2] == ('advance', 0, None, P)
-    assert io.said('failsafe (idle): no command for 0.5 s')
-    loop.on_command(0, 0, [600.0] * 4)
-    loop.on_step_timer()
-    assert io.calls[-2] == ('advance', 0, (600.0,) * 4, 2 * P)
+    assert io.calls[-2:] == [('advance', 0, tuple(W), P), ('publish', 0, 2 * P)]
     assert io.said('commands are back: failsafe ended')
+    clock.t += 0.6 - 2 * P * 1e-9                  # 148 periods late: not caught up
+    loop.on_step_timer()
+    assert io.calls[-2] == ('advance', 0, None, 2 * P) and loop.t_ns == 3 * P
+    assert io.said('failsafe (idle): no command for 0.5 s')
+    assert io.said('realtime: 0.588 sim s behind 1x the wall clock at t=0.008 s: not caught up')
     loop.reconfigure(replace(loop.s, real_time_factor=2.0))
     assert io.calls[-1] == ('timer', P * 1e-9 / 2.0)
+
+
+def test_realtime_catches_up_after_a_late_tick_and_never_runs_ahead():
+    """Sim time follows real_time_factor x the wall time since the start: a tick that
+    comes 3 periods late steps 3 times, an early or repeated tick does nothing."""
+    loop, io, clock = make(mode='realtime', real_time_factor=2.0)
+    loop.on_step_timer()                           # at once: nothing due yet
+    assert loop.t_ns == 0
+    clock.t += 3 * P * 1e-9 / 2.0
+    loop.on_step_timer()
+    assert io.published() == [0, P, 2 * P, 3 * P]
+    loop.on_step_timer()                           # the same instant again: nothing
+    assert loop.t_ns == 3 * P
+    loop.reconfigure(replace(loop.s, paused=True))
+    clock.t += 5.0                                 # paused wall time is not caught up
+    loop.reconfigure(replace(loop.s, paused=False))
+    clock.t += P * 1e-9 / 2.0
+    loop.on_step_timer()
+    assert loop.t_ns == 4 * P
+
+
+def test_realtime_paused_starts_stepping_when_the_gate_opens():
+    loop, io, clock = make(mode='realtime', paused=True)
+    assert io.timer is None and io.published() == []
+    loop.reconfigure(replace(loop.s, paused=False))
+    assert io.published() == [0] and io.timer == 'on'
+    loop.reconfigure(replace(loop.s, paused=True))
+    assert io.timer == 'paused'
+    loop.reconfigure(replace(loop.s, paused=False))
+    assert io.timer == 'on' and io.calls[-1] == ('resend', 0)
+
+
+def test_realtime_held_until_the_first_command_resends_the_state():
+    """hold_until_first_command: t = 0 held and re-sent until the first command."""
+    loop, io, clock = make(mode='realtime', hold_until_first_command=True)
+    assert io.timer is None
+    clock.t += RESEND_PERIOD_S
+    loop.on_watchdog()
+    assert io.said('waiting for the first motor_speeds command')
+    assert io.calls[-1] == ('resend', 0)
+    loop.on_command(0, 123, W)
+    assert io.timer == 'on' and io.said('first command at t=0.000 s')
+    clock.t += P * 1e-9
+    loop.on_step_timer()
+    assert io.calls[-2:] == [('advance', 0, tuple(W), 0), ('publish', 0, P)]
 
 
 # ---------------------------------------------------------------------------
@@ -380,10 +435,10 @@ EVENTS = st.lists(st.tuples(
     st.integers(0, 2), st.floats(0.0, 0.8)), max_size=120)
 
 
-def run_events(n, events, recorders=False):
+def run_events(n, events, recorders=False, mode='lockstep'):
     """Feed events to a loop (n = 0: single vehicle); returns (loop, io)."""
-    gate = RecorderGate(3 * P, 1.0, 1000 * P) if recorders else None
-    loop, io, clock = make(n, recorders=gate)
+    gate = RecorderGate(3 * P, 1.0, 1000 * P) if recorders and mode == 'lockstep' else None
+    loop, io, clock = make(n, recorders=gate, mode=mode)
     nv = len(loop.slots)
     for kind, i, dt in events:
         i %= nv
@@ -402,7 +457,7 @@ def run_events(n, events, recorders=False):
         elif kind == 'pubs':
             io.cmd_pubs[i] = 1 - io.cmd_pubs[i]
         elif kind == 'subs':
-            io.odom_subs[i] += 1
+            io.state_subs[i] += 1
         elif kind == 'progress' and gate is not None:
             loop.on_progress('rec', max(0, loop.t_ns - int(dt * 10) * P))
         elif kind == 'reset':
@@ -413,9 +468,10 @@ def run_events(n, events, recorders=False):
 
 
 @settings(max_examples=300, derandomize=True, deadline=None)
-@given(st.integers(0, 3), EVENTS, st.booleans())
-def test_stamps_advance_one_period_per_step_and_every_vehicle_steps_together(n, events, rec):
-    loop, io = run_events(n, events, rec)
+@given(st.integers(0, 3), EVENTS, st.booleans(), st.sampled_from(['lockstep', 'realtime']))
+def test_stamps_advance_one_period_per_step_and_every_vehicle_steps_together(n, events, rec,
+                                                                            mode):
+    loop, io = run_events(n, events, rec, mode)
     nv = len(loop.slots)
     seqs = [io.published(i) for i in range(nv)]
     assert all(s == seqs[0] for s in seqs), 'every vehicle publishes the same stamps'
@@ -432,12 +488,12 @@ def test_stamps_advance_one_period_per_step_and_every_vehicle_steps_together(n, 
 
 
 @settings(max_examples=300, derandomize=True, deadline=None)
-@given(EVENTS, st.booleans())
-def test_a_world_of_one_is_the_single_vehicle_simulator(events, rec):
+@given(EVENTS, st.booleans(), st.sampled_from(['lockstep', 'realtime']))
+def test_a_world_of_one_is_the_single_vehicle_simulator(events, rec, mode):
     """Same events, same requests (advance, publish, re-send, reset, timers,
     rejections) and the same failsafe episodes: one state machine for both."""
-    _, single = run_events(0, events, rec)
-    _, world = run_events(1, events, rec)
+    _, single = run_events(0, events, rec, mode)
+    _, world = run_events(1, events, rec, mode)
     assert single.calls == world.calls
     assert ([k for k, _ in single.logs] == [k for k, _ in world.logs])
 

@@ -285,7 +285,9 @@ def test_composed_holds_its_simulator_for_a_watcher_in_another_process(tmp_path)
         finally:
             probe.close()
         assert seen[0] == 0, f'the watcher first saw /clock at {seen[0] / NS:.3f} s'
-        assert seen == sorted(set(seen)) and len(seen) == 251, (len(seen), seen[:3])
+        # (a /clock repeated back to back is the held state's re-send, issue 16)
+        new = [t for i, t in enumerate(seen) if i == 0 or t != seen[i - 1]]
+        assert new == sorted(set(seen)) and len(new) == 251, (len(new), seen[:3])
         assert w.procs['composed'].stop() == 0, w.procs['composed'].tail()
     finally:
         w.close()

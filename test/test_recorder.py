@@ -215,7 +215,11 @@ def test_records_full_rate_without_drops(ros_env, ros_node, tmp_path):
 
     # Channel metadata against what the publishers' endpoints report to the graph.
     for topic, pub in pubs.items():
-        (info,) = ros_node.get_publishers_info_by_topic(topic)
+        # this node's own endpoint (a CI run once saw a second /odom publisher here:
+        # another in-process node on a reused domain id; the channel is checked against
+        # ours, and the recording above holds exactly our messages)
+        (info,) = [i for i in ros_node.get_publishers_info_by_topic(topic)
+                   if i.node_name == ros_node.get_name()]
         meta = channels['/' + topic].metadata
         assert meta['topic_type_hash'] == str(info.topic_type_hash)
         (offered,) = yaml.safe_load(meta['offered_qos_profiles'])
@@ -309,6 +313,54 @@ def test_sim_time_without_any_clock_still_writes_everything(ros_env, ros_node, t
     assert all(t0 - 1e9 < log_ns < time.time_ns() for log_ns, _, _ in data['/odom'])
     for i, (_, _, decoded) in enumerate(data['/odom']):
         assert_msg_equal(make_odom(i), decoded)
+
+
+@pytest.mark.parametrize('drop', [True, False])
+def test_a_resent_stamped_message_is_recorded_once(drop, ros_env, ros_node, tmp_path):
+    """drop_resent (default): a message of a stamped type that repeats the previous one of
+    its topic byte for byte (the simulator's re-send of a held state) is written once; the
+    same stamp with other content, a repeat after another message, and repeats of an
+    unstamped type (std_msgs/String) are all kept. drop_resent:=false keeps everything."""
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+    out = tmp_path / 'resent.mcap'
+    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    pubs = {'odom': ros_node.create_publisher(Odometry, 'odom', reliable),
+            'clock': ros_node.create_publisher(Clock, '/clock', reliable),
+            'text': ros_node.create_publisher(String, 'text', reliable)}
+    rec = start_recorder(ros_env, tmp_path, f'output:={out}', 'topics:=[odom, /clock, text]',
+                         f'drop_resent:={str(drop).lower()}', 'discovery_period_s:=0.1')
+    other = make_odom(0)
+    other.pose.pose.position.y = 1.0              # same stamp, other content
+    odoms = [make_odom(0), make_odom(0), make_odom(0), other, make_odom(0), make_odom(1)]
+    clocks = [0, 0, 4_000_000, 4_000_000]
+    texts = ['a', 'a', 'a']
+    try:
+        wait_for(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 30,
+                 'subscriptions', rec)
+        for m in odoms:
+            pubs['odom'].publish(m)
+        for ns in clocks:
+            c = Clock()
+            c.clock.sec, c.clock.nanosec = divmod(ns, 1_000_000_000)
+            pubs['clock'].publish(c)
+        for t in texts:
+            pubs['text'].publish(String(data=t))
+        assert all(p.wait_for_all_acked(Duration(seconds=10)) for p in pubs.values())
+    finally:
+        code = stop(rec, signal.SIGINT)
+    log = rec.log_path.read_text()
+    assert code == 0, log
+    data, _ = read_all(out)
+    got_x = [(d.pose.pose.position.x, d.pose.pose.position.y) for _, _, d in data['/odom']]
+    got_clock = [d.clock.sec * 1_000_000_000 + d.clock.nanosec for _, _, d in data['/clock']]
+    if drop:
+        assert got_x == [(0.0, 0.0), (0.0, 1.0), (0.0, 0.0), (1.0, 0.0)], got_x
+        assert got_clock == [0, 4_000_000], got_clock
+        assert '4 re-sent messages kept once (drop_resent)' in log, log
+    else:
+        assert len(got_x) == len(odoms) and len(got_clock) == len(clocks), (got_x, got_clock)
+    assert [d.data for _, _, d in data['/text']] == texts
 
 
 def test_sigkill_keeps_flushed_messages(ros_env, ros_node, tmp_path):

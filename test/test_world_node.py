@@ -14,7 +14,6 @@ tap (as quad-flight does), so the state waits until the simulator has matched it
 Runtime ~35 s (up to ~70 s of wall time on a heavily loaded 2-core machine).
 """
 import math
-import random
 import time
 
 import numpy as np
@@ -28,8 +27,10 @@ from sensor_msgs.msg import Imu, JointState, NavSatFix
 from quad_core.types import MotorCommand
 from quad_ros import conversions as conv
 from quad_ros.qos import CLOCK_SUB_QOS, COMMAND_QOS, STATE_QOS
-from test_dynamics_node import (HOVER, NS, PERIOD_NS, RESEND_PERIOD_S, WATCHDOG_PERIOD_S, Answerer,
-                                Graph, Recorder, SimProc, set_params)
+from quad_sim.node import RESEND_PERIOD_S, WATCHDOG_PERIOD_S
+from conftest import next_domain_id
+from test_dynamics_node import (HOVER, NS, PERIOD_NS, Answerer, Graph, Recorder, SimProc,
+                                set_params)
 
 
 @pytest.fixture
@@ -101,7 +102,7 @@ def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
     assert all(r.successful for r in set_params(g, paused=True))
     t_paused = time.time_ns()                # the simulator paused before it answered
     g.spin_until_wall(t_paused + round((timeout + 2 * WATCHDOG_PERIOD_S) * NS))
-    # Unpaused: the same state t_k again (odom_ned only: the rest was out), then on.
+    # Unpaused: the same state t_k again (on every topic, as the same messages), then on.
     t_resume = time.time_ns()
     assert all(r.successful for r in set_params(g, paused=False))
     assert g.spin_until(lambda: tap.after('/odom_ned', t_resume)), sim.log()
@@ -119,7 +120,11 @@ def test_paused_publishes_nothing_until_unpaused_then_from_t0(ros):
     assert not [r for r in tap.rx['/imu'] if t_paused < r[2] < t_resume], \
         'imu published while paused'
     imu_stamps = [conv.odometry_stamp_ns(m) for m in imu.msgs]
-    assert len(set(imu_stamps)) == len(imu_stamps), 'a state other than odom_ned was re-sent'
+    # on resuming every topic's state t_k is re-sent (issue 16), as the same message:
+    # a repeated stamp is always the message before it again
+    rep = [i for i in range(1, len(imu_stamps)) if imu_stamps[i] == imu_stamps[i - 1]]
+    assert all(imu.msgs[i] == imu.msgs[i - 1] for i in rep), 'a re-sent imu differs'
+    assert len(set(imu_stamps)) == len(imu_stamps) - len(rep), 'imu stamps out of order'
     stamps = [t for t, _ in ans.states]
     assert np.all(np.diff(stamps) == PERIOD_NS)
     assert 'failsafe' not in sim.log(), sim.log()
@@ -473,7 +478,7 @@ def test_world_vehicle_matches_the_single_vehicle_simulator_exactly():
     vehicle has its own gust field (seed + 1), so it differs. Commands are fed to the
     nodes' callbacks directly (no DDS), so this is exact and fast."""
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=random.randint(60, 99),
+    rclpy.init(context=ctx, domain_id=next_domain_id(),   # locked: no other run's id
                signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     from quad_sim.node import DynamicsNode
     common = ['-p', 'gust_sigma_ned_mps:=[0.8, 0.8, 0.3]', '-p', 'gust_seed:=5',
