@@ -97,6 +97,21 @@ class AnalysisReport:
         return jsonable(d)
 
 
+def coverage_warnings(tm: TimingReport) -> list:
+    """What a recording of the states misses: its start (a flight starts at t = 0), and
+    steps between its first and last state (issue 16)."""
+    out = []
+    if tm.first_state_s is not None and tm.state_period_s is not None \
+            and tm.first_state_s >= tm.state_period_s:
+        out.append(f'the recording starts at t = {tm.first_state_s:.3f} s (sim time): the '
+                   f'first {tm.first_state_s:.3f} s of the flight are not in it (a recorder '
+                   'started after the simulator had stepped?)')
+    if tm.states_missing:
+        out.append(f'{tm.states_missing} state(s) missing between t = {tm.first_state_s:.3f} '
+                   f'and {tm.last_state_s:.3f} s (one every {tm.state_period_s:g} s expected)')
+    return out
+
+
 def jsonable(x):
     if isinstance(x, dict):
         return {k: jsonable(v) for k, v in x.items()}
@@ -318,6 +333,7 @@ class FlightAnalyzer:
                                   g.n_touchdowns, g.n_crashes, g.ground_ns * 1e-9,
                                   g.min_z if math.isfinite(g.min_z) else None, list(g.events))
         timing = self.timing.report()
+        warnings[:0] = coverage_warnings(timing)
         if recording.truncation is not None:
             problems.insert(0, recording.truncation.describe())
         if tracking is not None and tracking.matched['unmatched'] and not any(

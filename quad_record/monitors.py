@@ -627,9 +627,16 @@ class TimingMonitor:
     stamps (and their messages' MCAP times) are used the same way. If the sim clock itself
     is wall time (no simulation clock) the factor is not reported."""
 
+    #: Distinct intervals between consecutive states kept (bounded memory).
+    MAX_INTERVALS = 64
+
     def __init__(self):
         self.clock: list = [None, None, 0]    # first (sim, log, pub), last, count
         self.odom: list = [None, None, 0]
+        # the states' coverage of sim time: distinct stamps, intervals between them
+        self.states = 0
+        self.prev_state_ns: int | None = None
+        self.intervals: dict = {}             # interval [ns] -> how often
 
     @staticmethod
     def _add(acc, sim_ns: int, log_ns: int, pub_ns: int):
@@ -644,8 +651,31 @@ class TimingMonitor:
 
     def add_odom(self, stamp_ns: int, log_ns: int, pub_ns: int):
         self._add(self.odom, stamp_ns, log_ns, pub_ns)
+        prev = self.prev_state_ns
+        if stamp_ns == prev:
+            return                            # the same state again (a re-send)
+        self.states += 1
+        if prev is not None and stamp_ns > prev:
+            d = stamp_ns - prev
+            if d in self.intervals or len(self.intervals) < self.MAX_INTERVALS:
+                self.intervals[d] = self.intervals.get(d, 0) + 1
+        self.prev_state_ns = stamp_ns
+
+    def _coverage(self) -> tuple:
+        """(first state [s], last state [s], the state period [s]: the most common
+        interval, states missing between first and last at that period)."""
+        first, last, n = self.odom
+        if n == 0:
+            return None, None, None, None
+        t0, t1 = first[0], last[0]
+        if not self.intervals:
+            return t0 * 1e-9, t1 * 1e-9, None, 0
+        period = max(self.intervals.items(), key=lambda kv: (kv[1], -kv[0]))[0]
+        expected = (t1 - t0) // period + 1 if t1 >= t0 else self.states
+        return t0 * 1e-9, t1 * 1e-9, period * 1e-9, max(0, expected - self.states)
 
     def report(self) -> 'TimingReport':
+        cov = self._coverage()
         for acc, source in ((self.clock, 'clock'), (self.odom, 'odom_ned stamps')):
             first, last, n = acc
             if n < 2:
@@ -657,19 +687,27 @@ class TimingMonitor:
                         and last[idx] > first[idx]):
                     wall, src = (last[idx] - first[idx]) * 1e-9, name
                     break
-            return TimingReport(source, sim, wall, src, sim / wall if wall else None)
-        return TimingReport(None, None, None, None, None)
+            return TimingReport(source, sim, wall, src, sim / wall if wall else None, *cov)
+        return TimingReport(None, None, None, None, None, *cov)
 
 
 @dataclass(frozen=True)
 class TimingReport:
     """sim_span_s: simulated time covered; wall_span_s: wall time it took (from wall_source);
-    real_time_factor: sim / wall (None when unknown)."""
+    real_time_factor: sim / wall (None when unknown). The states (odom_ned): first_state_s
+    and last_state_s (sim time; a flight starts at 0, so first_state_s > 0 means the
+    recording misses its start), state_period_s (the most common interval between
+    distinct stamps) and states_missing (steps of that period between first and last
+    with no state; a re-sent state counts once)."""
     sim_source: str | None
     sim_span_s: float | None
     wall_span_s: float | None
     wall_source: str | None
     real_time_factor: float | None
+    first_state_s: float | None = None
+    last_state_s: float | None = None
+    state_period_s: float | None = None
+    states_missing: int | None = None
 
 
 # ---------------------------------------------------------------------------

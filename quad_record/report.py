@@ -69,6 +69,9 @@ def format_report(r: AnalysisReport) -> str:
     L.append(f'timing: sim span {_f(tm.sim_span_s, "{:.3f}")} s ({tm.sim_source or "-"}), wall span '
              f'{_f(tm.wall_span_s, "{:.3f}")} s ({tm.wall_source or "-"}), real-time factor '
              f'{_f(tm.real_time_factor, "{:.3f}")}')
+    if tm.first_state_s is not None:
+        L.append(f'states: t = {tm.first_state_s:.3f} .. {tm.last_state_s:.3f} s, every '
+                 f'{_f(tm.state_period_s, "{:g}")} s, {tm.states_missing} missing')
     return '\n'.join(L)
 
 

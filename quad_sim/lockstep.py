@@ -58,6 +58,12 @@ class SimIO(Protocol):
     def missing_subscribers(self) -> list:
         """start_subscribers entries not yet seen and matched ('<topic> n/N')."""
 
+    def recorders_not_ready(self, reported) -> list:
+        """The recorders this node sees (publishers of the recorder progress topic) that
+        are not in ``reported`` (names that have reported progress), and, if any recorder
+        is seen, the state topics with a subscription seen but not matched yet;
+        descriptions, [] when every recorder seen is ready (or none is seen)."""
+
     def reject(self, i: Optional[int], kind: str, text: str) -> None:
         """Count and log (throttled) a rejected message of vehicle i's motor_speeds
         (None: the recorder progress topic)."""
@@ -133,6 +139,13 @@ class SimLoop:
         self._rt_fresh = True
         self.commander_seen = False
         self.said_waiting = False
+        # The first step of a lockstep run started by hand waits for recorders (see
+        # _first_step_ready); a launcher's start_subscribers gate replaces it.
+        self.first_gate = (s.mode == 'lockstep' and recorders is not None
+                           and s.recorder_discovery_s > 0 and not s.start_subscribers)
+        self._first_gate_since: Optional[float] = None
+        self._first_gate_said = False
+        self._first_gate_waits = False
         now = clock()
         self.wait_since = now
         self.last_send = now
@@ -167,6 +180,8 @@ class SimLoop:
             v.pending = None
             self.io.publish(i, self.t_ns)
         self.wait_since = self.last_send = self.clock()
+        if self._first_gate_since is None:
+            self._first_gate_since = self.wait_since   # recorder discovery starts now
 
     def _step(self):
         """Advance every vehicle one control period with its pending command (the
@@ -190,7 +205,7 @@ class SimLoop:
                 return
         if ready:
             now = self.clock()
-            self.held = self._recorders_hold(now)
+            self.held = not self._first_step_ready(now) or self._recorders_hold(now)
             if self.held:
                 self.wait_since = now    # the commands are in: the failsafe clock is idle
             else:
@@ -257,6 +272,40 @@ class SimLoop:
                          f'state {self._t()}; {g.waits} waits so far)', throttle_s=10.0)
         return True
 
+    def _first_step_ready(self, now: float) -> bool:
+        """Whether the first step (answering t = 0) may go: recorder_discovery_s of wall
+        time after t = 0 was first published (discovery of recorders started with the
+        stack), then once every recorder seen has reported and every subscription seen is
+        matched, at most startup_timeout_s (then with a warning). While it waits the
+        state t = 0 is re-sent, so a recorder that subscribes late gets it and reports."""
+        if not self.first_gate:
+            return True
+        waited = now - self._first_gate_since
+        if waited < self.s.recorder_discovery_s:
+            if not self._first_gate_said:
+                self._first_gate_said = True
+                self.io.info(f'first step held {self.s.recorder_discovery_s:g} s while '
+                             'recorders started with the stack are discovered '
+                             '(recorder_discovery_s)')
+            return False
+        missing = self.io.recorders_not_ready(set(self.recorders.recorders))
+        if missing and waited < self.s.recorder_discovery_s + self.s.startup_timeout_s:
+            if not self._first_gate_waits:
+                self._first_gate_waits = True
+                self.io.info(f'first step held for recorders: {", ".join(missing)} (at most '
+                             f'{self.s.startup_timeout_s:g} s)')
+            return False
+        self.first_gate = False
+        if missing:
+            self.io.warning(f'first step: recorders still not ready after '
+                            f'{self.s.startup_timeout_s:g} s: {", ".join(missing)}; stepping '
+                            'anyway')
+        elif self.recorders.recorders:
+            self.io.info(f'first step: every recorder seen is ready after {waited:.2f} s')
+        else:
+            self.io.info(f'first step after {waited:.2f} s: no recorder seen')
+        return True
+
     def _release_held(self):
         if not self.halted and self.held:
             self._try_step()
@@ -283,6 +332,8 @@ class SimLoop:
         now = self.clock()
         self._expire_recorders(now)
         if self.held:
+            if self.first_gate:          # the first step waits for recorders: re-send t=0
+                self._resend_waiting(now, self._new_subscribers(), everyone=True)
             return
         lost = []
         fresh = self._new_subscribers()
@@ -340,7 +391,7 @@ class SimLoop:
             v.n_state_subs = n
         return fresh
 
-    def _resend_waiting(self, now: float, fresh: set):
+    def _resend_waiting(self, now: float, fresh: set, everyone: bool = False):
         """While the state t_k waits (for a commander, or for answers): re-send it, on
         every topic, to the vehicles still owing an answer, every RESEND_PERIOD_S and at
         once to a vehicle with a new subscriber, so a late controller, ``ros2 topic echo``,
@@ -348,7 +399,8 @@ class SimLoop:
         is the same message: quad-flight's recorder keeps it once)."""
         periodic = now - self.last_send >= RESEND_PERIOD_S
         owing = [i for i, v in enumerate(self.slots)
-                 if v.pending is None and not v.failsafe and (periodic or i in fresh)]
+                 if (everyone or v.pending is None and not v.failsafe)
+                 and (periodic or i in fresh)]
         if owing:
             self.last_send = now
             for i in owing:
@@ -570,6 +622,8 @@ class SimLoop:
         """New settings (a run-time parameter change): the step timer's rate, the end
         time, paused."""
         old, self.s = self.s, s
+        if s.start_subscribers:
+            self.first_gate = False      # a launcher gates the start itself
         if s.real_time_factor != old.real_time_factor and self.stepping:
             self._anchor_realtime()
             self.io.stop_step_timer()

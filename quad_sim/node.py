@@ -61,6 +61,15 @@ Modes (``mode``, read-only)
     ``recorder_timeout_s`` of wall time without reporting (killed, hung) is forgotten,
     with a warning, until it reports again (quad_ros.recorder_gate). Failsafe stepping
     waits for recorders too; realtime mode cannot.
+  - Started by hand (no ``start_subscribers``: nodes run one by one with ``ros2 run``),
+    the first step waits ``recorder_discovery_s`` (3 s) of wall time after t = 0 was
+    published, so that recorders started with the stack are discovered (discovery of a
+    pair of processes takes one announcement period, up to ~3 s, when the first is
+    lost), then until every recorder seen (a publisher of the progress topic) has
+    reported and every subscription seen is matched, at most ``startup_timeout_s``
+    (logged); t = 0 is re-sent meanwhile. A recorder started before the simulator, or
+    with it, records from t = 0; one started later records from where it joined (and
+    ``analyze`` says where its recording starts). quad-flight gates its start itself.
   - Failsafe (logged once per episode): the expected command did not arrive within
     ``failsafe_timeout_s`` of wall time (``startup_timeout_s`` until the first
     command was accepted, so a stack still starting up is not cut off), or the
@@ -280,6 +289,13 @@ PARAMETERS = (
     ParamSpec('recorder_timeout_s', 5.0, 'wall time a recorder may hold the lockstep '
               'without reporting before it is forgotten (killed or hung) [s]',
               min=0.1, max=3600.0, read_only=True),
+    ParamSpec('recorder_discovery_s', 3.0, 'lockstep, started without start_subscribers '
+              '(by hand, not by quad-flight): the first step waits this long (wall time) '
+              'for recorders to be discovered, then until every recorder seen (a '
+              f'{PROGRESS_TOPIC} publisher) has reported and every subscription seen is '
+              'matched, at most startup_timeout_s, so a recording started with the stack '
+              'holds the flight from t = 0 [s]; 0 = no wait', min=0.0, max=60.0,
+              read_only=True),
     ParamSpec('frame_prefix', '', "per-vehicle frame id prefix, e.g. 'uav1/' (REP-105)",
               read_only=True),
     ParamSpec('paused', False, 'start gate: true = publish nothing, ignore motor_speeds, '
@@ -592,6 +608,21 @@ class DynamicsNode(Node):
             if min(seen, matched) < n:
                 out.append(f'{topic} {min(seen, matched)}/{n}')
         return out
+
+    def recorders_not_ready(self, reported) -> list:
+        out = []
+        for info in self.get_publishers_info_by_topic(PROGRESS_TOPIC):
+            fqn = info.node_namespace.rstrip('/') + '/' + info.node_name
+            if fqn not in reported:
+                out.append(f'{fqn} (no progress report yet)')
+        if not out and not reported:
+            return []                    # no recorder seen: nothing to wait for
+        for v in self._vehicles:
+            for p in (v.pub_odom_ned, v.pub_odom, v.pub_imu, v.pub_gps, self._pub_clock):
+                seen, matched = self.count_subscribers(p.topic_name), p.get_subscription_count()
+                if matched < seen:
+                    out.append(f'{p.topic_name} {matched}/{seen} matched')
+        return sorted(set(out))
 
     def reject(self, i, kind, text):
         (self._progress_rejections if i is None else

@@ -62,6 +62,7 @@ class SimSettings:
     wait_for_recorders: bool = True
     recorder_max_lead_steps: int = 200
     recorder_timeout_s: float = 5.0
+    recorder_discovery_s: float = 0.0   # lockstep: first-step wait for recorders
     paused: bool = False
     start_subscribers: tuple = ()   # ((absolute topic, count), ...)
     max_sim_time_ns: int = 0        # 0 = no end
@@ -118,6 +119,7 @@ def settings_from_values(v: dict) -> SimSettings:
         wait_for_recorders=bool(v['wait_for_recorders']),
         recorder_max_lead_steps=int(v['recorder_max_lead_steps']),
         recorder_timeout_s=float(v['recorder_timeout_s']),
+        recorder_discovery_s=float(v['recorder_discovery_s']),
         # > 0 s is at least 1 ns (a tiny limit must not read as 'no end')
         max_sim_time_ns=(max(1, round(float(v['max_sim_time_s']) * _NS))
                          if v['max_sim_time_s'] > 0.0 else 0),

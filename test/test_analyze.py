@@ -166,6 +166,25 @@ def test_topic_rates_gaps_and_rtf(flight):
     assert r.timing.real_time_factor == pytest.approx(CFG.rtf, rel=1e-6)
     assert r.timing.sim_span_s == pytest.approx(tr.sim_span_s, rel=1e-9)
     assert r.timing.wall_source == 'publish_time'
+    # what the recording misses (issue 16): its start (the synthetic flight's first state
+    # is at t0_s, a flight starts at 0) and the dropped states, said first
+    tm = r.timing
+    assert tm.first_state_s == pytest.approx(tr.t_ns[0] * 1e-9) and tm.first_state_s > 0
+    assert tm.state_period_s == pytest.approx(period, rel=1e-9)
+    assert tm.states_missing == CFG.drop_odom[1]
+    assert r.warnings[0] == (f'the recording starts at t = {tm.first_state_s:.3f} s (sim time): '
+                             f'the first {tm.first_state_s:.3f} s of the flight are not in it '
+                             '(a recorder started after the simulator had stepped?)')
+    assert r.warnings[1].startswith(f'{CFG.drop_odom[1]} state(s) missing between t = ')
+
+
+def test_a_recording_from_t0_with_every_state_says_nothing_is_missing(rec_dir):
+    path = rec_dir / 'from0.mcap'
+    tr = write_synthetic_flight(path, SyntheticFlight(duration_s=0.5, t0_s=0.0))
+    r = analyze_recording(path)
+    assert r.timing.first_state_s == 0.0 and r.timing.states_missing == 0
+    assert r.timing.last_state_s == pytest.approx(tr.t_ns[-1] * 1e-9)
+    assert not [w for w in r.warnings if 'missing' in w or 'starts at' in w], r.warnings
 
 
 def test_rtf_without_clock_topic(flight, rec_dir):
@@ -368,7 +387,11 @@ def test_cli_text_and_json(flight):
     pe = d['tracking']['position_error_m']
     assert set(pe) == {'n', 'rms', 'max_abs', 'mean', 'rms_norm', 'max_norm', 't_max_norm_s'}
     assert len(pe['rms']) == 3 and all(isinstance(x, float) for x in pe['rms'])
-    assert set(d['timing']) == {'sim_source', 'sim_span_s', 'wall_span_s', 'wall_source', 'real_time_factor'}
+    assert set(d['timing']) == {'sim_source', 'sim_span_s', 'wall_span_s', 'wall_source',
+                                'real_time_factor', 'first_state_s', 'last_state_s',
+                                'state_period_s', 'states_missing'}
+    assert d['warnings'][0].startswith('the recording starts at t = ')
+    assert r.stdout.index('the recording starts at t = ') < r.stdout.index('position error')
     assert set(d['topics']['/clock']) == {'type', 'count', 'bytes', 'first_s', 'last_s', 'rate_hz',
                                          'nominal_period_s', 'max_gap_s', 'gaps_over_2x'}
     e_p = expected_errors(tr)[0]

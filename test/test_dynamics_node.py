@@ -85,6 +85,10 @@ class SimProc:
     def __init__(self, env, tmp_path, *ros_args, name='sim', exe=SIM):
         self.log_path = tmp_path / f'{name}.log'
         self._f = open(self.log_path, 'wb')
+        # (these tests drive the simulator themselves: no first-step wait for recorders
+        # unless a test asks for one; it is tested in test_lockstep and test_standalone)
+        if exe == SIM and not any('recorder_discovery_s' in a for a in ros_args):
+            ros_args = (*ros_args, '-p', 'recorder_discovery_s:=0.0')
         cmd = [exe] + (['--ros-args', *ros_args] if ros_args else [])
         self.p = subprocess.Popen(cmd, env=env, stdout=self._f, stderr=subprocess.STDOUT)
 

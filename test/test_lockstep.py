@@ -50,6 +50,7 @@ class FakeIO:
         self.cmd_pubs = [0] * n
         self.state_subs = [0] * n
         self.missing = []
+        self.recorders_seen = []
         self.timer = None          # None, 'on', 'paused'
         self.gate = False
         self.logs = []
@@ -74,6 +75,9 @@ class FakeIO:
 
     def missing_subscribers(self):
         return list(self.missing)
+
+    def recorders_not_ready(self, reported):
+        return [r for r in self.recorders_seen if r not in reported]
 
     def reject(self, i, kind, text):
         self.calls.append(('reject', i, kind))
@@ -289,6 +293,56 @@ def test_a_slow_recorder_holds_the_command_until_it_reports():
     assert io.published()[-1] == 4 * P and not loop.held
     loop.on_progress('rec', None)                  # finished: not waited for
     assert io.said('recorder rec finished')
+
+
+def test_the_first_step_waits_for_recorder_discovery_and_the_recorders_seen():
+    """Started by hand (no start_subscribers): the answer to t = 0 waits
+    recorder_discovery_s, then for each recorder seen to report (t = 0 re-sent
+    meanwhile, so it can), at most startup_timeout_s."""
+    gate = RecorderGate(10 * P, 5.0, 1000 * P)
+    loop, io, clock = make(recorders=gate, recorder_discovery_s=1.0)
+    commander(loop, io, clock)
+    loop.on_command(0, 0, W)
+    assert loop.held and io.published() == [0]
+    clock.t += 0.5
+    loop.on_watchdog()
+    assert io.published() == [0]                    # discovery time
+    io.recorders_seen = ['/rec']
+    clock.t += 0.6
+    loop.on_watchdog()
+    assert io.published() == [0] and io.said('first step held for recorders: /rec')
+    assert io.said('first step held 1 s while recorders started with the stack are discovered')
+    assert io.calls[-1] == ('resend', 0)            # t = 0 again, for the recorder
+    loop.on_progress('/rec', 0)
+    assert io.published() == [0, P] and io.said('every recorder seen is ready')
+    loop.on_command(0, P, W)
+    assert io.published()[-1] == 2 * P              # only the first step waits
+
+
+@pytest.mark.parametrize('case', ['no recorder', 'silent recorder', 'launcher'])
+def test_the_first_step_gate_ends(case):
+    gate = RecorderGate(10 * P, 60.0, 1000 * P)
+    loop, io, clock = make(recorders=gate, recorder_discovery_s=1.0, paused=True)
+    io.recorders_seen = [] if case == 'no recorder' else ['/rec']
+    loop.reconfigure(replace(loop.s, paused=False, start_subscribers=(
+        (('/clock', 1),) if case == 'launcher' else ())))
+    commander(loop, io, clock)
+    loop.on_command(0, 0, W)
+    if case == 'launcher':                           # quad-flight gated the start itself
+        assert io.published() == [0, P]
+        return
+    clock.t += 1.01
+    loop.on_watchdog()
+    if case == 'no recorder':
+        assert io.published() == [0, P] and not io.said('held for recorders')
+        assert io.said('s: no recorder seen')
+        return
+    assert io.published() == [0]
+    clock.t += 2.0                                   # startup_timeout_s
+    loop.on_watchdog()
+    assert io.published() == [0, P]
+    assert ('warning', 'first step: recorders still not ready after 2 s: /rec; stepping '
+            'anyway') in io.logs
 
 
 def test_a_silent_recorder_is_forgotten_after_its_timeout():

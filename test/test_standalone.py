@@ -146,3 +146,93 @@ def test_use_sim_time_is_refused_at_run_time(tmp_path):
         assert w.stop(['sim']) == {'sim': 0}
     finally:
         w.close()
+
+
+# ---------------------------------------------------------------------------
+# the four nodes started by hand, one after the other, in several orders
+# ---------------------------------------------------------------------------
+
+FLIGHT_S = 2.0
+LATE_FLIGHT_S = 30.0       # ~6 s of wall time: long enough for a recorder to join mid-flight
+NODE_NAMES = {'sim': 'dynamics_node', 'planner': 'planner', 'controller': 'controller',
+              'recorder': 'recorder'}
+
+
+def _flushed_last_state_ns(path) -> int:
+    """The latest /odom_ned stamp the recorder has flushed to ``path`` so far (a
+    non-seeking read of the unfinished file; -1 while there is none)."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+    from helpers_ros import cdr_stamp_ns
+    last, odom = -1, set()
+    try:
+        with open(path, 'rb') as f:
+            for r in StreamReader(f).records:
+                if isinstance(r, Channel) and r.topic == '/odom_ned':
+                    odom.add(r.id)
+                elif isinstance(r, Message) and r.channel_id in odom:
+                    last = max(last, cdr_stamp_ns(r.data))
+    except Exception:  # noqa: BLE001 - the unfinished end of a file being written
+        pass
+    return last
+
+
+def _argv(role, out, flight_s):
+    if role == 'sim':
+        return node_argv('dynamics_node', 'hover', {'max_sim_time_s': flight_s})
+    if role == 'recorder':
+        return node_argv('recorder', 'hover', {'output': str(out)})
+    return node_argv({'planner': 'planner_node', 'controller': 'controller_node'}[role],
+                     'hover')
+
+
+@pytest.mark.parametrize('order', [
+    ('recorder', 'planner', 'controller', 'sim'),
+    ('planner', 'recorder', 'sim', 'controller'),
+    ('controller', 'recorder', 'sim', 'planner'),
+    ('sim', 'planner', 'controller', 'recorder'),        # the recorder comes late
+], ids=lambda o: '-'.join(o))
+def test_nodes_started_by_hand_in_any_order_record_from_t0(order, tmp_path):
+    """Each node started only once the one before is in the graph (as a user typing
+    `ros2 run` in four terminals would). A recorder started before the simulator
+    records from t = 0 with no state missing: the simulator's first step waits for
+    recorders it can see (recorder_discovery_s, then their progress reports). One
+    started after the flight began records from where it joined, and analyze says so
+    in its first lines."""
+    from quad_record.metrics import analyze_recording
+    out = tmp_path / 'hand.mcap'
+    late = order[-1] == 'recorder'
+    flight_s = LATE_FLIGHT_S if late else FLIGHT_S
+    w = World(tmp_path)
+    probe = w.probe
+    try:
+        for i, role in enumerate(order):
+            if role == 'recorder' and late:
+                # late: once the flight is under way
+                probe.wait_until(lambda: probe.said('dynamics_node', 'first step'),
+                                 WAIT_S, 'the flight under way', w.alive())
+            w.start(role, _argv(role, out, flight_s))
+            name = NODE_NAMES[role]
+            probe.wait_until(lambda: name in probe.node_names(), WAIT_S, f'{name} up',
+                             w.alive())
+        probe.wait_until(lambda: probe.said('dynamics_node', 'max_sim_time_s'), WAIT_S,
+                         'the end of the flight', w.alive())
+        # the recorder may be up to recorder_max_lead_steps behind: stopped once its file
+        # holds the last state (it flushes every 0.5 s)
+        probe.wait_until(lambda: _flushed_last_state_ns(out) >= round(flight_s * NS), WAIT_S,
+                         'the last state in the file', w.alive())
+        codes = w.stop(['recorder', 'sim', 'planner', 'controller'])
+    finally:
+        w.close()
+    assert codes == {'recorder': 0, 'sim': 0, 'planner': 0, 'controller': 0}, codes
+    r = analyze_recording(out)
+    tm = r.timing
+    print(f'\n{"-".join(order)}: recording t = {tm.first_state_s:.3f} .. '
+          f'{tm.last_state_s:.3f} s, {tm.states_missing} states missing; {r.warnings[:1]}')
+    assert tm.states_missing == 0 and tm.last_state_s >= flight_s, tm
+    if late:
+        assert tm.first_state_s > 0
+        assert r.warnings[0].startswith(f'the recording starts at t = {tm.first_state_s:.3f} s')
+    else:
+        assert tm.first_state_s == 0.0, tm
+        assert not [x for x in r.warnings if 'starts at' in x], r.warnings

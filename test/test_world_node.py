@@ -482,7 +482,7 @@ def test_world_vehicle_matches_the_single_vehicle_simulator_exactly():
                signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     from quad_sim.node import DynamicsNode
     common = ['-p', 'gust_sigma_ned_mps:=[0.8, 0.8, 0.3]', '-p', 'gust_seed:=5',
-              '-p', 'initial_z_ned_m:=-2.0']
+              '-p', 'initial_z_ned_m:=-2.0', '-p', 'recorder_discovery_s:=0.0']
     try:
         single = DynamicsNode(cli_args=['--ros-args', *common], use_global_arguments=False,
                               context=ctx)
