@@ -195,7 +195,7 @@ class ControllerNode(Node):
         self.add_post_set_parameters_callback(self._after_set_parameters)
         self.get_logger().info(f'controller ready for {self.vehicle.name} '
                                f'(drag_aware={self.controller.drag_aware}, rotor speeds: '
-                               f'{self.rotor_model.mode})')
+                               f'{self.rotor_model.mode}); waiting for odom_ned')
 
     # -- parameters -----------------------------------------------------------
     def _declare_all(self) -> dict:

@@ -45,7 +45,7 @@ from quad_ros.params import ParamSpec, StartupError, parameter_help
 __all__ = ['default_localhost_discovery', 'default_ros_environment', 'RejectionCounter', 'StopRequest', 'install_early_stop',
            'freeze_startup_objects', 'spin_node', 'run_node', 'DISCOVERY_ENV',
            'TeardownGuard', 'TEARDOWN_TIMEOUT_S', 'flush_publishers',
-           'FLUSH_TIMEOUT_S']
+           'FLUSH_TIMEOUT_S', 'STACKS_SIGNAL']
 
 DISCOVERY_ENV = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
 
@@ -383,6 +383,21 @@ def flush_publishers(node, timeout_s: float = FLUSH_TIMEOUT_S) -> list[str]:
     return late
 
 
+#: ``kill -USR2 <pid>`` makes a node print every thread's stack to stderr and go on.
+STACKS_SIGNAL = signal.SIGUSR2
+
+
+def _stacks_on_sigusr2() -> None:
+    """Why: a node that stops answering (a hang inside the middleware, seen once in a
+    recorder that took no message and ignored SIGINT for 20 s) can then be asked where
+    it is without killing it; a test that times out on a node sends it first."""
+    import faulthandler
+    try:
+        faulthandler.register(STACKS_SIGNAL, file=sys.stderr, all_threads=True, chain=False)
+    except (AttributeError, ValueError, OSError):   # no such signal here, stderr closed
+        pass
+
+
 def _wants_help(args: Sequence[str]) -> bool:
     for a in args[1:]:
         if a == '--ros-args':
@@ -493,6 +508,7 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
         print(f'{prog}: error: {bad}', file=sys.stderr, flush=True)
         return 2
     default_ros_environment()
+    _stacks_on_sigusr2()
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException

@@ -58,10 +58,20 @@ def start_recorder(ros_env, tmp_path, *params, name='rec'):
 
 
 def stop(proc, sig=signal.SIGINT, timeout=20.0):
+    """Stop the recorder; one that does not exit within timeout is asked for its stacks
+    (quad_ros.common.STACKS_SIGNAL), killed, and the test fails with its log."""
+    from quad_ros.common import STACKS_SIGNAL
     if proc.poll() is None:
         proc.send_signal(sig)
     try:
         return proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(STACKS_SIGNAL)
+        deadline = time.monotonic() + 5.0
+        while 'File "' not in proc.log_path.read_text() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        raise AssertionError(f'the recorder did not exit within {timeout:g} s of {sig!r}; '
+                             f'its log and stacks:\n{proc.log_path.read_text()[-6000:]}')
     finally:
         if proc.poll() is None:
             proc.kill()

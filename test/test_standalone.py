@@ -236,3 +236,50 @@ def test_nodes_started_by_hand_in_any_order_record_from_t0(order, tmp_path):
     else:
         assert tm.first_state_s == 0.0, tm
         assert not [x for x in r.warnings if 'starts at' in x], r.warnings
+
+
+@pytest.mark.parametrize('roles', [('sim', 'controller'), ('sim', 'planner'), ('planner',),
+                                   ('controller',)], ids=lambda r: '+'.join(r))
+def test_every_partial_stack_does_something_documented_and_says_what_it_waits_for(roles,
+                                                                                 tmp_path):
+    """Simulator + controller without a planner: the controller holds where the vehicle
+    is (after setpoint_wait_timeout_s) and the flight steps on. Simulator + planner
+    without a controller: the simulator holds t = 0, the planner plans from that state
+    and publishes setpoints. A planner or a controller alone waits for odom_ned. Each
+    says once what it waits for."""
+    from trajectory_msgs.msg import MultiDOFJointTrajectory
+    w = World(tmp_path)
+    probe = w.probe
+    try:
+        sp = probe.subscribe('/setpoint', MultiDOFJointTrajectory, ECHO_QOS)
+        odom = probe.subscribe('/odom_ned', Odometry, QoSProfile(
+            depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        for role in roles:
+            w.start(role, _argv(role, tmp_path / 'unused.mcap', FLIGHT_S))
+        names = [NODE_NAMES[r] for r in roles]
+        probe.wait_until(lambda: set(names) <= probe.node_names(), WAIT_S, 'the nodes up',
+                         w.alive())
+        if roles == ('sim', 'controller'):
+            probe.wait_until(lambda: probe.said('controller', 'setpoint stale'), WAIT_S,
+                             'the controller holding', w.alive())
+            probe.wait_until(lambda: probe.said('dynamics_node', 'max_sim_time_s'), WAIT_S,
+                             'the flight to its end', w.alive())
+            z = [m.pose.pose.position.z for _, m in list(odom)]
+            assert abs(z[-1] + 1.0) < 0.01, z[-3:]       # held at the hover point
+        elif roles == ('sim', 'planner'):
+            probe.wait_until(lambda: sp, WAIT_S, 'a setpoint', w.alive())
+            probe.wait_until(lambda: probe.said('dynamics_node', 'waiting for a '
+                                                '/motor_speeds publisher'), WAIT_S,
+                             'the simulator waiting', w.alive())
+            assert {m.header.stamp.sec * NS + m.header.stamp.nanosec
+                    for _, m in list(odom)} == {0}, 'no controller: t = 0 held'
+        else:
+            name = names[0]
+            probe.wait_until(lambda: probe.said(name, 'waiting for odom_ned'), WAIT_S,
+                             f'{name} saying what it waits for', w.alive())
+            assert not sp or roles == ('planner',)
+        for role in roles:
+            assert w.procs[role].count('waiting for') <= 1, w.procs[role].tail()
+        assert w.stop(list(roles)) == {r: 0 for r in roles}
+    finally:
+        w.close()
