@@ -25,10 +25,11 @@ The scenario file is a ROS 2 params file (``/**/<node>: ros__parameters:``) give
 node, so the nodes get exactly the parameters quad-flight gives them. Unlike quad-flight,
 the launch runs until Ctrl-C (no --duration; the planner holds its last point when a finite
 trajectory ends), does not send the goal of the 'goal' scenario (publish one on goal_pose
-yourself), and has no start gate: the simulator is started SIM_START_DELAY_S after the
-others instead of paused (so a slow start may cost the recording its first states; or run
-it with ``paused:=true`` via a params file and ``ros2 param set /dynamics_node paused
-false``). On Ctrl-C launch stops all nodes; the recorder finishes its file.
+yourself), and has no start gate of its own: the simulator is started SIM_START_DELAY_S
+after the others, and its first step waits for the recorders it discovers (quad_sim.node:
+recorder_discovery_s, then their progress reports), so the recording holds the flight from
+t = 0 as with nodes started by hand (test_standalone flies the four nodes started at
+once). On Ctrl-C launch stops all nodes; the recorder finishes its file.
 """
 import os
 from datetime import datetime, timezone

@@ -84,8 +84,12 @@ CONTROLLER_PARAMETERS: dict[str, tuple] = {
     'setpoint_wait_timeout_s': (0.3, (0.0, 3600.0), 'wall time to wait for a horizon '
                                 'covering the odometry time while a setpoint publisher exists; '
                                 "keep it below the simulator's failsafe_timeout_s [s]"),
-    'startup_wait_timeout_s': (10.0, (0.0, 3600.0), 'wall time to wait for the first horizon '
-                               'ever (planner not discovered yet) [s]'),
+    # Shorter than dynamics_node's startup_timeout_s (10 s): with no planner at all the
+    # controller holds before the simulator's start-up failsafe cuts the motors (at 10 s
+    # each, the failsafe came 10 ms first and the vehicle sagged 4 cm: test_standalone).
+    'startup_wait_timeout_s': (5.0, (0.0, 3600.0), 'wall time to wait for the first horizon '
+                               "ever (planner not discovered yet); keep it below the "
+                               "simulator's startup_timeout_s [s]"),
     'setpoint_timeout_s': (0.1, (0.0, 3600.0), 'sim time after the end of the latest horizon '
                            'after which the setpoint is stale and the vehicle holds [s]'),
     'frame_prefix': ('', None, "per-vehicle frame id prefix of the debug outputs, e.g. 'uav1/' "

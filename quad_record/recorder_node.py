@@ -86,8 +86,10 @@ refuses out-of-range values and read-only changes, with a reason):
 * ``drop_resent`` (bool, read-only, true): a message of a stamped type (its first field a
   std_msgs/Header, or rosgraph_msgs/Clock) that repeats the previous message of its topic
   byte for byte is a re-send (quad_sim.node re-sends a held state, on every topic, as
-  the same message) and is not written again: each state stamp is in the file once. The
-  count is logged at the end. Set it false to keep every message as delivered.
+  the same bytes) and is not written again: each state stamp is in the file once. The
+  count is logged at the end. Set it false to keep every message as delivered. (A
+  publisher that re-publishes a typed message may send other bytes: rmw's serializer
+  leaves the CDR padding unset, and such a repeat is kept.)
 * ``use_sim_time`` (rclpy's own): stamp log times with /clock (see above).
 """
 from __future__ import annotations

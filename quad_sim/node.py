@@ -30,7 +30,7 @@ QoS: quad_ros.qos (state streams reliable keep-last 1000, commands reliable
 keep-last 10, /clock reliable keep-last 1000). The per-step messages (odom_ned, odom,
 imu, /clock) are published as CDR bytes (quad_ros.cdr: the bytes of the typed messages
 quad_ros.conversions builds) and motor_speeds is taken raw and decoded from its bytes
-(the same validation); gps is published typed (at most gps_rate_hz).
+(the same validation); gps is serialized by rclpy (at most gps_rate_hz).
 
 Modes (``mode``, read-only)
 ---------------------------
@@ -151,6 +151,7 @@ import numpy as np
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState, NavSatFix
 from std_msgs.msg import Header
@@ -334,9 +335,8 @@ class _Vehicle:
         self.enc_odom = cdr.OdometryEnuEncoder(fp)
         self.enc_imu = _imu_encoder(s)
         # the latest message of each topic, re-sent as it is while the state waits
-        self.b_odom_ned = self.b_odom = self.b_imu = self.b_clock = None
+        self.b_odom_ned = self.b_odom = self.b_imu = self.b_clock = self.b_gps = None
         self.m_gps = NavSatFix()
-        self.gps_sent = False
         self.pub_odom_ned = node.create_publisher(Odometry, ns + 'odom_ned', STATE_QOS)
         self.pub_odom = node.create_publisher(Odometry, ns + 'odom', STATE_QOS)
         self.pub_imu = node.create_publisher(Imu, ns + 'imu', STATE_QOS)
@@ -406,10 +406,13 @@ class _Vehicle:
             p = np.array(p)
             if s.gps_noise_std_m:
                 p = p + self.rng.normal(0.0, s.gps_noise_std_m, 3)
-            self.pub_gps.publish(conv.navsat_fix_message(
+            # serialized here, once: its re-sends are then the same bytes (rmw's own
+            # serializer leaves CDR padding unset, so two typed publishes of one message
+            # can differ byte for byte)
+            self.b_gps = serialize_message(conv.navsat_fix_message(
                 t, ned_to_geodetic(p, s.home), s.frame_prefix,
                 s.gps_noise_std_m if s.gps_noise_std_m else None, out=self.m_gps))
-            self.gps_sent = True
+            self.pub_gps.publish(self.b_gps)
 
     def resend(self):
         """Publish the latest state again on every topic, odom_ned first (the same bytes:
@@ -420,8 +423,8 @@ class _Vehicle:
         self.pub_clock.publish(self.b_clock)
         self.pub_odom.publish(self.b_odom)
         self.pub_imu.publish(self.b_imu)
-        if self.gps_sent:
-            self.pub_gps.publish(self.m_gps)
+        if self.b_gps is not None:
+            self.pub_gps.publish(self.b_gps)
 
     def state_subscribers(self) -> int:
         n = sum(p.get_subscription_count()

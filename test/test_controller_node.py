@@ -284,7 +284,7 @@ def test_waits_for_a_covering_horizon(ros_env, tester, procs):
     t0 = 0
     od = odom_msg(perturbed_state(0, CIRCLE, 0.0), t0)
     tester.odom_pub.publish(od)
-    # no horizon yet: the controller waits (startup_wait_timeout_s is 10 s)
+    # no horizon yet: the controller waits (startup_wait_timeout_s is 5 s)
     assert not tester.spin_until(lambda: tester.answer_for(t0) is not None, 1.0)
     # a horizon not covering t0 does not release it either
     tester.sp_pub.publish(horizon_msg(CIRCLE, t0, 5, 20))

@@ -330,7 +330,10 @@ def test_a_resent_stamped_message_is_recorded_once(drop, ros_env, ros_node, tmp_
     """drop_resent (default): a message of a stamped type that repeats the previous one of
     its topic byte for byte (the simulator's re-send of a held state) is written once; the
     same stamp with other content, a repeat after another message, and repeats of an
-    unstamped type (std_msgs/String) are all kept. drop_resent:=false keeps everything."""
+    unstamped type (std_msgs/String) are all kept. drop_resent:=false keeps everything.
+    Published as serialized bytes, as the simulator re-sends: two typed publishes of one
+    message can differ in their CDR padding (rmw does not clear it; seen in CI)."""
+    from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import String
     out = tmp_path / 'resent.mcap'
@@ -348,14 +351,18 @@ def test_a_resent_stamped_message_is_recorded_once(drop, ros_env, ros_node, tmp_
     try:
         wait_for(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 30,
                  'subscriptions', rec)
+        once = {}               # one serialization per distinct message: repeats are its bytes
+
+        def cdr(m):
+            return once.setdefault(repr(m), serialize_message(m))
         for m in odoms:
-            pubs['odom'].publish(m)
+            pubs['odom'].publish(cdr(m))
         for ns in clocks:
             c = Clock()
             c.clock.sec, c.clock.nanosec = divmod(ns, 1_000_000_000)
-            pubs['clock'].publish(c)
+            pubs['clock'].publish(cdr(c))
         for t in texts:
-            pubs['text'].publish(String(data=t))
+            pubs['text'].publish(cdr(String(data=t)))
         assert all(p.wait_for_all_acked(Duration(seconds=10)) for p in pubs.values())
     finally:
         code = stop(rec, signal.SIGINT)

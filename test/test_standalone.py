@@ -191,6 +191,7 @@ def _argv(role, out, flight_s):
     ('planner', 'recorder', 'sim', 'controller'),
     ('controller', 'recorder', 'sim', 'planner'),
     ('sim', 'planner', 'controller', 'recorder'),        # the recorder comes late
+    ('together',),              # all four at once, as sim.launch.py starts them
 ], ids=lambda o: '-'.join(o))
 def test_nodes_started_by_hand_in_any_order_record_from_t0(order, tmp_path):
     """Each node started only once the one before is in the graph (as a user typing
@@ -201,6 +202,9 @@ def test_nodes_started_by_hand_in_any_order_record_from_t0(order, tmp_path):
     in its first lines."""
     from quad_record.metrics import analyze_recording
     out = tmp_path / 'hand.mcap'
+    together = order == ('together',)
+    if together:
+        order = ('planner', 'controller', 'recorder', 'sim')
     late = order[-1] == 'recorder'
     flight_s = LATE_FLIGHT_S if late else FLIGHT_S
     w = World(tmp_path)
@@ -213,8 +217,9 @@ def test_nodes_started_by_hand_in_any_order_record_from_t0(order, tmp_path):
                                  WAIT_S, 'the flight under way', w.alive())
             w.start(role, _argv(role, out, flight_s))
             name = NODE_NAMES[role]
-            probe.wait_until(lambda: name in probe.node_names(), WAIT_S, f'{name} up',
-                             w.alive())
+            if not together:
+                probe.wait_until(lambda: name in probe.node_names(), WAIT_S, f'{name} up',
+                                 w.alive())
         probe.wait_until(lambda: probe.said('dynamics_node', 'max_sim_time_s'), WAIT_S,
                          'the end of the flight', w.alive())
         # the recorder may be up to recorder_max_lead_steps behind: stopped once its file
@@ -264,8 +269,10 @@ def test_every_partial_stack_does_something_documented_and_says_what_it_waits_fo
                              'the controller holding', w.alive())
             probe.wait_until(lambda: probe.said('dynamics_node', 'max_sim_time_s'), WAIT_S,
                              'the flight to its end', w.alive())
+            # held where the controller found it (near the hover start: a loaded run saw
+            # it 4 cm low when it began holding) and no longer moving
             z = [m.pose.pose.position.z for _, m in list(odom)]
-            assert abs(z[-1] + 1.0) < 0.01, z[-3:]       # held at the hover point
+            assert abs(z[-1] + 1.0) < 0.1 and abs(z[-1] - z[-50]) < 1e-3, z[-50::10]
         elif roles == ('sim', 'planner'):
             probe.wait_until(lambda: sp, WAIT_S, 'a setpoint', w.alive())
             probe.wait_until(lambda: probe.said('dynamics_node', 'waiting for a '
