@@ -53,7 +53,7 @@ from geometry_msgs.msg import QuaternionStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from quad_ros.node_base import QuadNode
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -154,7 +154,7 @@ def parameter_specs(vehicle_name: str = 'crazyflie') -> list:
     return specs
 
 
-class ControllerNode(Node):
+class ControllerNode(QuadNode):
     """Thin ROS wrapper around SE3Controller (see module docstring)."""
 
     def __init__(self, **kwargs):

@@ -30,11 +30,11 @@ class Monitor:
 
     def __init__(self, clock_topics=MONITOR_CLOCK_TOPICS):
         import rclpy
-        from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
 
+        from quad_ros.node_base import QuadNode
         from quad_ros.qos import CLOCK_SUB_QOS
-        self.node = Node(CLI_NODE, start_parameter_services=False)
+        self.node = QuadNode(CLI_NODE, start_parameter_services=False)
         self.latest_ns = {t: None for t in clock_topics}
         for t in clock_topics:
             self.node.create_subscription(Clock, t, self._cb(t), CLOCK_SUB_QOS)

@@ -70,7 +70,7 @@ from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.node import Node
+from quad_ros.node_base import QuadNode
 from rclpy.parameter import Parameter
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -152,7 +152,7 @@ def parameter_specs(input_frame: str = 'ned') -> list:
     return specs
 
 
-class PlannerNode(Node):
+class PlannerNode(QuadNode):
     """Thin ROS wrapper around the planning functions above (see module docstring)."""
 
     def __init__(self, **kwargs):

@@ -105,7 +105,7 @@ from typing import Any, Callable, Dict, Optional, Tuple
 import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from quad_ros.node_base import QuadNode
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
 from std_msgs.msg import Header
@@ -248,7 +248,7 @@ class _Topic:
     record: bool
 
 
-class RecorderNode(Node):
+class RecorderNode(QuadNode):
     """Records topics into one MCAP file. Call :meth:`finish` after spinning stops."""
 
     def __init__(self, node_name: str = 'recorder', **kwargs):

@@ -301,6 +301,7 @@ def replay(path, topics=None, remaps=None, rate: float = 1.0, start_s: float = 0
     from rclpy.executors import ExternalShutdownException
 
     from quad_ros.common import default_ros_environment
+    from quad_ros.node_base import QuadNode
     default_ros_environment()    # localhost-only etc., unless the user chose otherwise
     # Own SIGINT/SIGTERM handlers (as quad_mission.composed): a signal only sets a flag the
     # loop checks, so the context stays valid until the loop ends. rclpy's handler shut the
@@ -324,7 +325,7 @@ def replay(path, topics=None, remaps=None, rate: float = 1.0, start_s: float = 0
     loops = 0
     t_wall0 = time.monotonic()
     try:
-        node = rclpy.create_node('replay', enable_rosout=False, start_parameter_services=False)
+        node = QuadNode('replay', enable_rosout=False, start_parameter_services=False)
         pubs = {}
         for p in plan:
             pubs[p.recorded] = (node.create_publisher(import_message_type(p.type), p.out_name,

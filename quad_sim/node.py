@@ -150,7 +150,7 @@ import numpy as np
 
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from quad_ros.node_base import QuadNode
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState, NavSatFix
@@ -482,7 +482,7 @@ class _NoPublisher:
         pass
 
 
-class DynamicsNode(Node):
+class DynamicsNode(QuadNode):
     """The simulator node (module docstring): parameters, topics and timers wired to one
     quad_sim.lockstep.SimLoop over one _Vehicle per simulated vehicle (a single vehicle
     is a world of one). It is the loop's SimIO. rclpy must be initialised."""

@@ -219,3 +219,57 @@ def test_a_stopping_node_waits_for_its_reliable_subscribers(subscriber, ros_env)
         assert len(warned) == 1 and '/flush_t' in warned[0], err[-2000:]
         assert f'within {FLUSH_TIMEOUT_S:g} s' in warned[0]
         assert took >= FLUSH_TIMEOUT_S, took      # it did wait, in wall time
+
+
+def test_no_node_registers_qos_event_handlers(tmp_path):
+    """Every quad_flight node is a QuadNode (quad_ros.node_base): its publishers and
+    subscriptions, rclpy's own /parameter_events publisher and the TimeSource's /clock
+    subscription included, carry no QoS event handler, so the EventsExecutor never
+    registers one (a lock-order inversion in rmw_fastrtps 8.4.3). A plain rclpy Node
+    has them (the check can fail), and event callbacks a caller passes are kept."""
+    import rclpy
+    from rclpy.event_handler import EventHandler, SubscriptionEventCallbacks
+    from rclpy.node import Node
+    from std_msgs.msg import UInt32
+
+    from conftest import next_domain_id
+    from quad_control.node import ControllerNode
+    from quad_planner.node import PlannerNode
+    from quad_record.recorder_node import RecorderNode
+    from quad_ros.node_base import QuadNode
+    from quad_sim.node import DynamicsNode
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=next_domain_id(),
+               signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    nodes = []
+
+    def make(cls, *args, **params):
+        ros_args = [a for k, v in params.items() for a in ('-p', f'{k}:={v}')]
+        node = cls(*args, cli_args=['--ros-args', *ros_args], use_global_arguments=False,
+                   context=ctx)
+        nodes.append(node)
+        return node
+
+    def handlers(node):
+        return [w for w in node.waitables if isinstance(w, EventHandler)]
+    try:
+        plain = make(Node, 'plain')
+        plain.create_subscription(UInt32, 'x', lambda m: None, 10)
+        assert handlers(plain), 'a plain rclpy Node has default QoS event handlers'
+        ours = [make(DynamicsNode, use_sim_time='false'), make(ControllerNode, use_sim_time='true'),
+                make(PlannerNode, use_sim_time='true'),
+                make(RecorderNode, use_sim_time='true', output=str(tmp_path / 'r.mcap'))]
+        for node in ours:
+            assert list(node.publishers) and handlers(node) == [], node.get_name()
+        assert len(list(ours[3].subscriptions)) > 3     # the recorder subscribed to the others'
+        assert any(s.topic_name == '/clock' for s in ours[1].subscriptions)  # TimeSource's
+        kept = make(QuadNode, 'kept')
+        kept.create_subscription(UInt32, 'x', lambda m: None, 10,
+                                 event_callbacks=SubscriptionEventCallbacks(
+                                     incompatible_qos=lambda e: None,
+                                     use_default_callbacks=False))
+        assert len(handlers(kept)) == 1
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        ctx.try_shutdown()
