@@ -149,3 +149,19 @@ def default_gains(vehicle_name: str) -> SE3Gains:
     """Tuned gains for a built-in vehicle name; the generic defaults (SE3Gains())
     for any other name."""
     return DEFAULT_GAINS.get(vehicle_name, SE3Gains())
+
+
+def gains_from_values(values: dict) -> SE3Gains:
+    """SE3Gains from parameter values (vector gains: 1 or 3 numbers). ValueError names
+    the gain and the reason."""
+    kw = {}
+    for name in RANGES:
+        v = values[name]
+        if name in VECTOR_GAINS:
+            a = [float(x) for x in v]
+            if len(a) not in (1, 3):
+                raise ValueError(f'{name}: must have 1 or 3 values (x, y, z), got {len(a)}')
+            kw[name] = a[0] if len(a) == 1 else tuple(a)
+        else:
+            kw[name] = float(v)
+    return SE3Gains(**kw)

@@ -53,18 +53,19 @@ from geometry_msgs.msg import QuaternionStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from quad_ros.node_base import QuadNode
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from quad_core.frames import FRAME_BASE_LINK_FRD, FRAME_MAP_NED, quat_to_yaw
 from quad_core.types import Setpoint, VehicleState
-from quad_core.vehicle import load_vehicle
-from quad_control.gains import RANGES, VECTOR_GAINS, SE3Gains, default_gains
+from quad_core.vehicle import load_vehicle, vehicle_to_dict
+from quad_control.gains import RANGES, VECTOR_GAINS, default_gains, gains_from_values
 from quad_control.horizon import HorizonStore, hold_setpoint
-from quad_control.rotor_estimate import RotorSpeedModel
 from quad_control.se3 import SE3Controller
+from quad_control.stepper import stepper_from_parameters
 from quad_ros import cdr, common, conversions, params, qos
+from quad_ros.node_base import QuadNode
+from quad_ros.param_record import ParameterRecord, in_force_after
 from quad_ros.timeline import Stamp, StampTimeline
 
 __all__ = ['gains_from_values', 'parameter_specs', 'ControllerNode', 'main', 'GAIN_NAMES',
@@ -102,22 +103,6 @@ CONTROLLER_PARAMETERS: dict[str, tuple] = {
                               'position jumps by more than this between two steps [m] '
                               '(0 = never)'),
 }
-
-
-def gains_from_values(values: dict) -> SE3Gains:
-    """SE3Gains from parameter values (vector gains: 1 or 3 numbers). ValueError names
-    the gain and the reason."""
-    kw = {}
-    for name in GAIN_NAMES:
-        v = values[name]
-        if name in _VECTOR_GAINS:
-            a = [float(x) for x in v]
-            if len(a) not in (1, 3):
-                raise ValueError(f'{name}: must have 1 or 3 values (x, y, z), got {len(a)}')
-            kw[name] = a[0] if len(a) == 1 else tuple(a)
-        else:
-            kw[name] = float(v)
-    return SE3Gains(**kw)
 
 
 # ---------------------------------------------------------------------------
@@ -163,11 +148,10 @@ class ControllerNode(QuadNode):
         try:
             # cross checks: Routh-Hurwitz, > 0, attitude loop vs the vehicle's motor lag
             self.gains = gains_from_values(self._values)
-            self.controller = SE3Controller(self.vehicle, self.gains,
-                                            bool(self._values['drag_aware']))
+            self.stepper = stepper_from_parameters(self._values, self.vehicle)
         except ValueError as e:
             raise params.StartupError(str(e)) from None
-        self.rotor_model = RotorSpeedModel(self.vehicle, self._values['rotor_speed_model'])
+        self.controller = self.stepper.controller
         self.horizons = HorizonStore()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._pending: tuple[int, VehicleState] | None = None
@@ -175,7 +159,6 @@ class ControllerNode(QuadNode):
         self._pending_timeout_s = 0.0
         self._holding = False
         self._hold_sp: Setpoint | None = None
-        self._last_sp: Setpoint | None = None
         self._last_t_ns: int | None = None
         self._timeline = StampTimeline()
         self._last_answer: tuple[int, bytes] | None = None   # (stamp, motor_speeds CDR)
@@ -197,9 +180,13 @@ class ControllerNode(QuadNode):
         self.create_timer(0.01, self._on_wait_timer, clock=self._steady)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
+        # In force from just after the latest odometry stamp taken (0 before any).
+        self._param_record = ParameterRecord(
+            self, now_ns=lambda: in_force_after(self._timeline.last_ns),
+            extra={'vehicle_definition': vehicle_to_dict(self.vehicle)})
         self.get_logger().info(f'controller ready for {self.vehicle.name} '
                                f'(drag_aware={self.controller.drag_aware}, rotor speeds: '
-                               f'{self.rotor_model.mode}); waiting for odom_ned')
+                               f'{self.stepper.rotor_model.mode}); waiting for odom_ned')
 
     # -- parameters -----------------------------------------------------------
     def _declare_all(self) -> dict:
@@ -231,13 +218,10 @@ class ControllerNode(QuadNode):
             return
         (values, gains), self._pending_values = self._pending_values, None
         self._values = values
-        if gains != self.gains or bool(values['drag_aware']) != self.controller.drag_aware:
-            # bumpless: integrator, previous time and feed-forward are kept
-            self.controller.set_gains(gains, bool(values['drag_aware']))
+        # bumpless: integrator, previous time and feed-forward are kept (ControlStepper.apply)
+        if self.stepper.apply(values, self.vehicle):
             self.gains = gains
             self.get_logger().info(f'controller gains / drag_aware changed: {gains}')
-        if values['rotor_speed_model'] != self.rotor_model.mode:
-            self.rotor_model = RotorSpeedModel(self.vehicle, values['rotor_speed_model'])
 
     # -- setpoints ------------------------------------------------------------
     def _on_setpoint(self, msg: bytes | MultiDOFJointTrajectory):
@@ -295,10 +279,8 @@ class ControllerNode(QuadNode):
             went = 'went back' if t_ns < (self._last_t_ns or 0) else 'jumped'
             self.get_logger().warning(f'odometry time {went} to {t_ns / 1e9:.3f} s: '
                                       'controller reset')
-            self.controller.reset()
-            self.rotor_model.reset()
+            self.stepper.reset()
             self.horizons.drop_through(self._seq_at_last_odom)
-            self._last_sp = None
         self._seq_at_last_odom = self.horizons.seq
         h = self.horizons.find(t_ns)
         if h is not None:
@@ -329,38 +311,33 @@ class ControllerNode(QuadNode):
 
     def _answer_hold(self, t_ns: int, state: VehicleState, reason: str):
         if not self._holding:
-            if self._last_sp is not None:
-                p, yaw = self._last_sp.flat.p_ned_m, self._last_sp.flat.yaw_rad
+            last = self.stepper.last_setpoint
+            if last is not None:
+                p, yaw = last.flat.p_ned_m, last.flat.yaw_rad
             else:
                 p, yaw = state.p_ned_m, quat_to_yaw(state.q_ned_frd)
             self._hold_sp = hold_setpoint(p, yaw, self.vehicle)
             self._holding = True
             self.get_logger().warning(f'setpoint stale ({reason}): holding p_ned = '
                                       f'{np.round(p, 3).tolist()} m, yaw {yaw:.3f} rad')
-        self._step(t_ns, state, self._hold_sp)
+        self._step(t_ns, state, self._hold_sp, follow=False)
 
     def _answer(self, t_ns: int, state: VehicleState, sp: Setpoint):
         if self._holding:
             self._holding = False
             self.get_logger().info(f'fresh setpoints at t = {t_ns / 1e9:.3f} s: following again')
-        jump = self._values['integral_reset_jump_m']
-        if (jump > 0 and self._last_sp is not None
-                and float(np.linalg.norm(sp.flat.p_ned_m - self._last_sp.flat.p_ned_m)) > jump):
-            self.get_logger().info('setpoint jumped: integrator reset')
-            self.controller.reset()
-        self._last_sp = sp
         self._step(t_ns, state, sp)
 
-    def _step(self, t_ns: int, state: VehicleState, sp: Setpoint):
-        w = self.rotor_model.estimate(t_ns, sp.rotor_speeds_radps)
-        state = VehicleState(state.p_ned_m, state.v_frd_mps, state.q_ned_frd,
-                             state.omega_frd_radps, w)
+    def _step(self, t_ns: int, state: VehicleState, sp: Setpoint, follow: bool = True):
+        resets = self.stepper.integrator_resets
         try:
-            cmd = self.controller.update(t_ns / 1e9, state, sp)
+            cmd = self.stepper.step(t_ns, state, sp, follow)
         except ValueError as e:
             self._odom_rejects.reject('step', f'control step at t = {t_ns / 1e9:.3f} s: {e}')
             return
-        self.rotor_model.commanded(t_ns, w, cmd.rotor_speeds_radps)
+        finally:
+            if self.stepper.integrator_resets != resets:
+                self.get_logger().info('setpoint jumped: integrator reset')
         self._last_t_ns = t_ns
         msg = cdr.motor_speeds_bytes(t_ns, cmd.rotor_speeds_radps)
         self._pub.publish(msg)

@@ -292,6 +292,25 @@ def vehicle_from_dict(d: dict, where: str = 'vehicle') -> VehicleParams:
         raise VehicleConfigError(f'{where}: {msg}') from None
 
 
+def vehicle_to_dict(p: VehicleParams) -> dict:
+    """The inverse of :func:`vehicle_from_dict`: ``p`` in the YAML schema (explicit
+    rotor_positions and rotor_spin, the full 3x3 inertia), plain floats and lists, so
+    vehicle_from_dict(vehicle_to_dict(p)) has every field of ``p``. A recording carries
+    this (quad_ros.param_record)."""
+    d = {'name': p.name, 'mass': float(p.mass_kg),
+         'inertia': np.asarray(p.inertia_frd_kg_m2, dtype=float).tolist(),
+         'rotor_positions': np.asarray(p.rotor_pos_frd_m, dtype=float).tolist(),
+         'rotor_spin': np.asarray(p.rotor_spin, dtype=float).tolist(),
+         'k_f': float(p.k_f), 'k_m': float(p.k_m), 'motor_time_constant': float(p.motor_tau_s),
+         'rotor_speed_min': float(p.rotor_speed_min_radps),
+         'rotor_speed_max': float(p.rotor_speed_max_radps),
+         'k_d': float(p.k_d), 'k_z': float(p.k_z),
+         'body_drag': np.asarray(p.body_drag_frd, dtype=float).tolist()}
+    if p.motor_tau_down_s is not None:
+        d['motor_time_constant_down'] = float(p.motor_tau_down_s)
+    return d
+
+
 def load_vehicle(name_or_path: str) -> VehicleParams:
     """Load a vehicle by built-in name ('crazyflie', 'x500') or YAML file path."""
     import yaml  # local: keep module import light

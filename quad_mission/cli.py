@@ -324,24 +324,6 @@ def _make_children(cfg: RunConfig, specs: list[NodeSpec], logs: Path) -> list[Ch
                   namespace=s.namespace) for s in specs]
 
 
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 def run(cfg: RunConfig) -> int:
     """Fly ``cfg`` (processes, progress, shutdown), then analyse. Returns the exit status."""
     from quad_ros.common import default_ros_environment

@@ -125,7 +125,9 @@ def plan_nodes(scenario: Scenario, vehicles: list[Vehicle], vehicle: str, *, rea
     if record:
         ov = {'output': str(output), 'overwrite': bool(overwrite), 'use_sim_time': True,
               # Catch the topics of nodes started after the recorder quickly.
-              'discovery_period_s': 0.1, **extra.get('recorder', {})}
+              'discovery_period_s': 0.1,
+              # The recording carries its scenario file (quad_record.provenance).
+              'attachments': [str(pf)], **extra.get('recorder', {})}
         specs.append(NodeSpec('recorder', '', pf, tuple(ov.items())))
     sim_p = scenario.node_params('sim')
     pl_p = scenario.node_params('planner')

@@ -70,7 +70,6 @@ from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
-from quad_ros.node_base import QuadNode
 from rclpy.parameter import Parameter
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -78,12 +77,14 @@ from quad_core.frames import (FRAME_MAP, FRAME_MAP_NED, enu_to_ned, ned_to_enu,
                               quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu, quat_to_yaw,
                               yaw_to_quat)
 from quad_core.types import TrajectorySample, VehicleState
-from quad_core.vehicle import load_vehicle
+from quad_core.vehicle import load_vehicle, vehicle_to_dict
 from quad_planner.planning import (PARAMETERS, Plan, PlanSchedule, build_plan, check_nominal,
                                    check_plan, ned_default, plan_from_goal, rest_sample,
                                    settings_from_values)
 from quad_planner.trajectories import Hover, Trajectory
 from quad_ros import cdr, common, conversions, params, qos
+from quad_ros.node_base import QuadNode
+from quad_ros.param_record import ParameterRecord, in_force_after
 from quad_ros.timeline import Stamp, StampTimeline
 
 __all__ = ['goal_from_pose', 'parameter_specs', 'PlannerNode', 'main']
@@ -182,6 +183,10 @@ class PlannerNode(QuadNode):
         self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, 10)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
+        # In force from just after the latest odometry stamp taken (0 before any).
+        self._param_record = ParameterRecord(
+            self, now_ns=lambda: in_force_after(self._last_t_ns),
+            extra={'vehicle_definition': vehicle_to_dict(self.vehicle)})
         self.get_logger().info(
             f'planner ready: {self.settings.trajectory} for {self.vehicle.name}, horizon '
             f'{self.settings.horizon_points} x {self.settings.horizon_dt_ns / 1e6:g} ms; '

@@ -586,6 +586,37 @@ class BagWriter:
             if self._end_ns is None or log_time_ns > self._end_ns:
                 self._end_ns = log_time_ns
 
+    def add_metadata(self, name: str, data: Dict[str, str]) -> None:
+        """Append an MCAP metadata record (``name``, a str -> str mapping) where the
+        stream is now; rosbag2 readers only read the one named 'rosbag2' (written at
+        :meth:`finish`), so the name must be another."""
+        if name == 'rosbag2':
+            raise ValueError("metadata name 'rosbag2' is the writer's own (finish)")
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
+            raise ValueError(f'metadata {name!r}: keys and values must be str')
+        with self._lock:
+            self._check_open()
+            try:
+                self._mcap.add_metadata(name, dict(data))
+            except OSError as exc:
+                self._fail('write', exc)
+                raise self._failed from exc
+
+    def add_attachment(self, name: str, data: bytes, media_type: str = 'application/octet-stream',
+                       log_time_ns: int = 0) -> None:
+        """Append an MCAP attachment (a file the recording carries, e.g. the scenario);
+        rosbag2 readers skip attachments. log_time_ns / create time: ``log_time_ns``."""
+        if not isinstance(log_time_ns, int) or not 0 <= log_time_ns <= _UINT64_MAX:
+            raise ValueError(f'log_time_ns must be an int in [0, 2**64), got {log_time_ns!r}')
+        with self._lock:
+            self._check_open()
+            try:
+                self._mcap.add_attachment(create_time=log_time_ns, log_time=log_time_ns,
+                                          name=name, media_type=media_type, data=bytes(data))
+            except OSError as exc:
+                self._fail('write', exc)
+                raise self._failed from exc
+
     def flush(self) -> None:
         """Close the open chunk (if it has messages) and pass all bytes to the OS."""
         with self._lock:

@@ -61,6 +61,31 @@ class FlightSeries:
 
 
 @dataclass(frozen=True)
+class ProvenanceReport:
+    """What the recording says made it (quad_record.provenance): ``version`` of quad_flight
+    and ``time`` base of the recorder (None: a recording from elsewhere); ``attachments``:
+    the attached file names; ``nodes``: fully qualified node name -> {'parameters': the
+    start-up values, 'changes': [{'t_s': sim time it is in force from, 'changed': {name:
+    new value}}]}; ``skipped``: records that could not be read."""
+    version: str | None
+    time: str | None
+    attachments: list
+    nodes: dict
+    skipped: list
+
+    @classmethod
+    def of(cls, prov) -> 'ProvenanceReport':
+        nodes = {}
+        for node in prov.nodes:
+            h = prov.history(node)
+            nodes[node] = {'parameters': dict(h[0].parameters), 'changes': [
+                {'t_s': d.t_ns * 1e-9, 'changed': {k: d.parameters.get(k) for k in d.changed}}
+                for d in h[1:]]}
+        return cls(prov.recording.get('version'), prov.recording.get('time'),
+                   [a.name for a in prov.attachments], nodes, list(prov.skipped))
+
+
+@dataclass(frozen=True)
 class AnalysisReport:
     """Everything ``analyze`` reports; :meth:`to_dict` gives the --json document.
 
@@ -84,6 +109,7 @@ class AnalysisReport:
     timing: TimingReport
     vehicle: str
     series: FlightSeries | None = field(default=None, repr=False, compare=False)
+    provenance: ProvenanceReport | None = None
 
     def to_dict(self) -> dict:
         d = {'schema': JSON_SCHEMA}
@@ -91,7 +117,7 @@ class AnalysisReport:
                   'log_time_is_wall', 'vehicle'):
             d[k] = getattr(self, k)
         d['topics'] = {k: asdict(v) for k, v in self.topics.items()}
-        for k in ('tracking', 'motors', 'ground', 'timing'):
+        for k in ('tracking', 'motors', 'ground', 'timing', 'provenance'):
             v = getattr(self, k)
             d[k] = None if v is None else asdict(v)
         return jsonable(d)
@@ -346,9 +372,13 @@ class FlightAnalyzer:
                               tr.ref_path.array(4), tr.series.array(7), mm.series.array(5),
                               self.plan, w_lim[0], w_lim[1])
         wall = None if self.first_log_ns is None else self.first_log_ns > WALL_NS_MIN
+        from quad_record.provenance import read_provenance
+        prov = ProvenanceReport.of(read_provenance(recording.path))
+        for why in prov.skipped:
+            warnings.append(f'unreadable provenance record: {why}')
         return AnalysisReport(str(recording.path), self.ns, not problems, problems, warnings,
                               self.n, recording.total_bytes, wall, topics, tracking, motors,
-                              ground, timing, self.vehicle_name, series)
+                              ground, timing, self.vehicle_name, series, prov)
 
 
 def _s(ns):

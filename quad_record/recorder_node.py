@@ -35,8 +35,21 @@ Times written for each message (both in nanoseconds):
 rclpy 7.1 passes the rmw message info to a subscription callback that takes two arguments;
 its EventsExecutor (rclpy.experimental) however hands the (message, info) pair over as one
 tuple. The callbacks here accept both forms, and the subscription is marked as wanting
-message info, so both executors work. The EventsExecutor is the default (``executor``
-parameter: 'events' or 'single').
+message info, so both executors work.
+
+Executor: the SingleThreadedExecutor by default (``executor`` 'single'; 'events' for
+rclpy's EventsExecutor). A recorder subscribes at run time to topics that are already
+being published, and the EventsExecutor registers each new subscription's message
+callback with the middleware while data may be arriving on it. Four full CI runs of
+eight saw an events recorder wedge right there: it had logged the subscription, took no
+message, its main thread was stuck in spin_once holding the GIL (so it ignored SIGINT for
+20 s; the signal-watcher thread could not return from its read), in tests that publish
+the moment the subscription matches. It was not reproduced in isolation (25 scripted runs
+beside two busy loops, 3300 subscriptions created against 4000 msg/s); rmw_fastrtps 8.4.3
+has lock-order inversions on its callback-registration paths (rmw_fastrtps#646, #890),
+which the waitset-based SingleThreadedExecutor never enters. Its cost: about 1.4x the
+CPU per message (quad-flight's default figure-8 in separate processes: real-time factor
+1.07-1.09 against 1.35-1.39, measured with the two executors back to back).
 
 Back-pressure (``report_progress``, default on): the recorder publishes on
 ``/quad_flight/recorder_progress`` (std_msgs/Header: stamp = the latest /clock it has taken,
@@ -79,8 +92,8 @@ refuses out-of-range values and read-only changes, with a reason):
 * ``max_prestart_messages`` (int [0, 100000000] messages, 100000): with use_sim_time, how
   many messages are held until the first /clock; may be changed at run time.
 * ``max_duration_s`` (float [0, 1e7] s, read-only, 0 = until stopped): wall-clock limit.
-* ``executor`` (read-only): events (rclpy EventsExecutor, default) or single
-  (SingleThreadedExecutor).
+* ``executor`` (read-only): single (SingleThreadedExecutor, default; see above) or
+  events (rclpy EventsExecutor: less CPU, but see above).
 * ``fsync`` (bool, read-only, false): fsync the file at every flush.
 * ``report_progress`` (bool, read-only, true): the progress reports above.
 * ``drop_resent`` (bool, read-only, true): a message of a stamped type (its first field a
@@ -90,11 +103,23 @@ refuses out-of-range values and read-only changes, with a reason):
   count is logged at the end. Set it false to keep every message as delivered. (A
   publisher that re-publishes a typed message may send other bytes: rmw's serializer
   leaves the CDR padding unset, and such a repeat is kept.)
+* ``attachments`` (string array, read-only, []): files attached to the recording at the
+  start (MCAP attachments, named by their file name; quad-flight attaches the scenario);
+  a file that cannot be read is a start-up error.
 * ``use_sim_time`` (rclpy's own): stamp log times with /clock (see above).
+
+What made the flight (quad_record.provenance; MCAP records rosbag2 readers skip): the
+recorder writes metadata ``quad_flight.recording`` (quad_flight's version, its name, the
+time base) at the start, and each parameter document a node publishes on
+``/quad_flight/parameters`` (quad_ros.param_record: every declared parameter at start-up
+and after each accepted change, with the node's sim time) as metadata
+``quad_flight.parameters``; that topic is never a channel. It keeps discovering until the
+topic shows, also with a complete ``topics`` list.
 """
 from __future__ import annotations
 
 import importlib
+import json
 import sys
 import time
 from collections import deque
@@ -105,16 +130,19 @@ from typing import Any, Callable, Dict, Optional, Tuple
 import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.clock import Clock, ClockType
-from quad_ros.node_base import QuadNode
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
 from std_msgs.msg import Header
+from std_msgs.msg import String as _String
 
 from quad_record import msgdefs
+from quad_record.provenance import RECORDING_METADATA
 from quad_ros import cdr
 from quad_ros.common import run_node
+from quad_ros.node_base import QuadNode
+from quad_ros.param_record import METADATA_NAME, PARAMETERS_TOPIC, ParameterRecord
 from quad_ros.params import ParamSpec, StartupError, declare_parameters, warn_unknown_overrides
-from quad_ros.qos import PROGRESS_QOS
+from quad_ros.qos import PARAMETERS_QOS, PROGRESS_QOS
 from quad_ros.recorder_gate import FINISHED_SEC, PROGRESS_EVERY, PROGRESS_TOPIC
 from quad_record.bag import (BagError, BagWriter, BagWriterOptions,
                              CompressionType, QosDuration, QosProfile, TopicInfo)
@@ -124,6 +152,8 @@ __all__ = ['PARAMETERS', 'RecorderNode', 'main', 'qos_from_rclpy', 'decode_clock
 _COMPRESSION = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE}
 _CLOCK_TOPIC = '/clock'
+#: An attachment larger than this is refused at start-up (attachments are read whole).
+MAX_ATTACHMENT_BYTES = 64 << 20
 _CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 
 
@@ -175,14 +205,18 @@ PARAMETERS = (
               'first /clock [messages]; further ones are dropped', min=0, max=100_000_000),
     ParamSpec('max_duration_s', 0.0, 'stop after this wall time [s] (0 = until stopped)',
               min=0.0, max=1e7, read_only=True),
-    ParamSpec('executor', 'events', 'rclpy executor: events = EventsExecutor, single = '
-              'SingleThreadedExecutor', choices=('events', 'single'), read_only=True),
+    ParamSpec('executor', 'single', 'rclpy executor: single = SingleThreadedExecutor '
+              '(default: safe when subscribing to topics already flowing), events = '
+              'EventsExecutor (less CPU per message)', choices=('events', 'single'),
+              read_only=True),
     ParamSpec('fsync', False, 'fsync the file at every flush (survives a power loss; '
               'slower)', read_only=True),
     ParamSpec('report_progress', True, f'publish the latest /clock stamp taken on '
               f'{PROGRESS_TOPIC} (every {PROGRESS_EVERY} /clock messages), so a lockstep '
               'simulator waits for this recorder instead of overrunning its queues '
               '(quad_ros.recorder_gate)', read_only=True),
+    ParamSpec('attachments', [], 'files attached to the recording at the start (MCAP '
+              'attachments named by their file name)', type='string_array', read_only=True),
     ParamSpec('drop_resent', True, 'keep a re-sent message once: a message of a stamped type '
               '(std_msgs/Header first, or rosgraph_msgs/Clock) that repeats the previous one '
               'of its topic byte for byte is not written (the simulator re-sends a held '
@@ -223,6 +257,19 @@ def decode_clock_ns(raw: bytes) -> int:
     if ns < 0:
         raise ValueError(f'negative clock time {ns} ns')
     return ns
+
+
+def _package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version('quad_flight')
+    except PackageNotFoundError:     # run from a source tree that is not installed
+        return 'unknown'
+
+
+def _media_type(name: str) -> str:
+    return {'.yaml': 'application/yaml', '.yml': 'application/yaml',
+            '.json': 'application/json'}.get(Path(name).suffix.lower(), 'application/octet-stream')
 
 
 def _import_message_class(type_name: str):
@@ -274,7 +321,25 @@ class RecorderNode(QuadNode):
         options = BagWriterOptions(compression=_COMPRESSION[p['compression']],
                                    chunk_size_bytes=p['chunk_size_bytes'],
                                    overwrite=p['overwrite'], fsync_on_flush=p['fsync'])
+        attached = []
+        for name in p['attachments']:
+            f = Path(name).expanduser()
+            try:
+                if f.stat().st_size > MAX_ATTACHMENT_BYTES:
+                    raise StartupError(f'parameter attachments: {name}: larger than '
+                                       f'{MAX_ATTACHMENT_BYTES >> 20} MiB')
+                attached.append((f.name, f.read_bytes()))
+            except OSError as exc:
+                raise StartupError(f'parameter attachments: {name}: '
+                                   f'{exc.strerror or exc}') from None
         self._writer = BagWriter(path, options)  # BagExistsError / BagWriteError propagate
+        self._writer.add_metadata(RECORDING_METADATA, {
+            'version': _package_version(), 'recorder': self.get_fully_qualified_name(),
+            'time': 'sim' if self._sim else 'system'})
+        for name, data in attached:
+            self._writer.add_attachment(name, data, _media_type(name), time.time_ns())
+        self._param_sub = None
+        self.parameter_documents = 0
         self._topics: Dict[str, _Topic] = {}
         self._sim_now_ns: Optional[int] = None
         self._progress_pub = (self.create_publisher(Header, PROGRESS_TOPIC, PROGRESS_QOS)
@@ -299,6 +364,7 @@ class RecorderNode(QuadNode):
         self.get_logger().info(
             f'recording {"all topics" if not self._wanted else sorted(self._wanted)} to {path} '
             f'({p["compression"]}, {"sim" if self._sim else "system"} time)')
+        self._param_record = ParameterRecord(self)
         self._discover()
 
     # ----------------------------------------------------------------- parameters
@@ -320,7 +386,7 @@ class RecorderNode(QuadNode):
 
     # ----------------------------------------------------------------- discovery
     def _selected(self, name: str) -> bool:
-        if name in self._excluded or name == PROGRESS_TOPIC:   # the recorders' own feedback
+        if name in self._excluded or name in (PROGRESS_TOPIC, PARAMETERS_TOPIC):  # feedback / metadata
             return False
         if self._wanted:
             return name in self._wanted
@@ -335,6 +401,9 @@ class RecorderNode(QuadNode):
             self.get_logger().warning(f'topic discovery failed: {exc}')
             return
         for name, types in names_and_types:
+            if name == PARAMETERS_TOPIC and self._param_sub is None:
+                self._param_sub = self.create_subscription(
+                    _String, PARAMETERS_TOPIC, self._on_parameters, PARAMETERS_QOS)
             if name in self._topics:
                 continue
             record = self._selected(name)
@@ -357,11 +426,30 @@ class RecorderNode(QuadNode):
                     self.get_logger().warning(f'cannot record {name} ({types[0]}): {exc}')
         # (a topic list without /clock does not keep discovering only to report progress)
         needed = set(self._wanted) | ({_CLOCK_TOPIC} if self._sim else set())
-        if self._wanted and needed <= set(self._topics):
+        if self._wanted and needed <= set(self._topics) and self._param_sub is not None:
             # Like rosbag2: an explicit topic list that is complete ends discovery.
             self._discovery_timer.cancel()
             self._discovery_done = True
             self.get_logger().info('all requested topics subscribed, discovery stopped')
+
+    def _on_parameters(self, msg) -> None:
+        """A node's parameter document (quad_ros.param_record) -> MCAP metadata."""
+        if self.failed is not None or self._finished:
+            return
+        try:
+            doc = json.loads(msg.data)
+            node, t_ns = str(doc['node']), int(doc['t_ns'])
+        except (ValueError, KeyError, TypeError) as exc:
+            self.get_logger().warning(f'{PARAMETERS_TOPIC}: not a parameter document '
+                                      f'({exc}); not recorded', throttle_duration_sec=5.0)
+            return
+        try:
+            self._writer.add_metadata(METADATA_NAME, {'node': node, 't_ns': str(t_ns),
+                                                      'json': msg.data})
+        except BagError as exc:
+            self._fail(exc)
+            return
+        self.parameter_documents += 1
 
     def _subscribe(self, name: str, type_name: str, record: bool) -> None:
         infos = self.get_publishers_info_by_topic(name)

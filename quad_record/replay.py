@@ -22,16 +22,22 @@ is deliberate here: pacing a playback is about real elapsed time, not simulated 
 
 Controller in the loop::
 
-    replay RUN.mcap --controller-in-the-loop [--controller se3] [--vehicle crazyflie] [--json]
+    replay RUN.mcap --controller-in-the-loop [--set NAME=VALUE ...] [--max-diff RADPS] [--json]
+    replay RUN.mcap --controller-in-the-loop --controller se3|module:factory [--vehicle V]
 
-re-runs a controller (default quad_control.se3.SE3Controller) on the recorded ``odom_ned``
-states and ``setpoint`` references, step by step at the recorded ``motor_speeds`` stamps, and
-reports per rotor how its commands differ from the recorded ones (max |diff|, RMS, rad/s).
-The core (:func:`run_controller_in_the_loop`) is a pure function of a step sequence and a
-callable, so a controller change can be regression-tested against old flights.
+re-runs a controller on the recorded ``odom_ned`` states and ``setpoint`` references, step by
+step at the recorded ``motor_speeds`` stamps, and reports per rotor how its commands differ
+from the recorded ones (max |diff|, RMS, rad/s; the worst rotor and time; the steps over
+--max-diff). By default the controller is the recording's own controller node, rebuilt from
+its recorded parameters (quad_record.provenance, :class:`RecordedController`: the node's
+control step, quad_control.stepper, with its run-time changes at their times), so unchanged
+code reproduces every command and a change of code or of a parameter (``--set``) shows
+where and by how much it commands otherwise. The core (:func:`run_controller_in_the_loop`)
+is a pure function of a step sequence and a controller.
 
 Exit codes: 0 ok; 1 error (one line on stderr); 2 bad command line; 3 recording truncated
-(played/analysed up to the cut); 4 controller-in-the-loop difference above --max-diff.
+(played/analysed up to the cut); 4 controller-in-the-loop difference above --max-diff
+(default 1e-6 rad/s).
 """
 from __future__ import annotations
 
@@ -51,6 +57,10 @@ from quad_record.reader import (ChannelInfo, Progress, Recording, RecordingError
                                 import_message_type)
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_TRUNCATED, EXIT_DIFF = 0, 1, 2, 3, 4
+#: Default --max-diff [rad/s]: the recorded controller on unchanged code reproduces every
+#: command of a default flight to ~1e-12 rad/s (floating-point rounding); a real change of
+#: a gain or of the code moves commands by far more.
+DEFAULT_MAX_DIFF_RADPS = 1e-6
 
 # ROS topic names: absolute or relative tokens of [A-Za-z0-9_], '~' not supported here.
 _TOPIC_RE = re.compile(r'^/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$')
@@ -405,7 +415,9 @@ class LoopStep:
 class LoopReport:
     """Controller output - recorded motor_speeds, per rotor [rad/s]: max_abs_diff, rms_diff;
     max_abs_diff_all: over all rotors, at t_max_diff_s; n_steps compared; skipped: recorded
-    commands without an odometry / setpoint at their stamp; first_s / last_s: time span."""
+    commands without an odometry / setpoint at their stamp; first_s / last_s: time span;
+    given a tolerance_radps: n_over steps whose largest |diff| exceeds it, the first at
+    first_over_s; rotor_max_diff: the rotor (0..3) of the worst difference."""
     n_steps: int
     skipped: int
     max_abs_diff_radps: list
@@ -414,6 +426,10 @@ class LoopReport:
     t_max_diff_s: float | None
     first_s: float | None
     last_s: float | None
+    tolerance_radps: float | None = None
+    n_over: int = 0
+    first_over_s: float | None = None
+    rotor_max_diff: int | None = None
 
 
 ControllerFn = Callable[[float, VehicleState, Setpoint], object]
@@ -428,31 +444,42 @@ def _as_speeds(out) -> np.ndarray:
 
 
 def run_controller_in_the_loop(steps: Iterable[LoopStep], controller: ControllerFn,
-                               skipped: int = 0) -> LoopReport:
-    """Feed every step to ``controller(t_s, state, setpoint)`` (a callable or an object with
-    ``update``; returns MotorCommand or (4,) speeds) in order and compare with the recorded
-    commands. Pure: no ROS, no clock."""
+                               skipped: int = 0, tolerance_radps: float | None = None
+                               ) -> LoopReport:
+    """Feed every step to the controller in order and compare with the recorded commands:
+    ``controller.step_ns(t_ns, state, setpoint)`` if it has one (integer nanoseconds, as
+    the node steps: :class:`RecordedController`), else ``controller(t_s, state,
+    setpoint)`` or ``controller.update(...)``; each returns MotorCommand or (4,) speeds.
+    Pure: no ROS, no clock."""
+    step_ns = getattr(controller, 'step_ns', None)
     fn = getattr(controller, 'update', controller)
-    n = 0
+    n = n_over = 0
     s2 = np.zeros(4)
     mx = np.zeros(4)
-    worst, t_worst = -1.0, None
-    first = last = None
+    worst, t_worst, rotor = -1.0, None, None
+    first = last = first_over = None
     for st in steps:
-        w = _as_speeds(fn(st.t_ns * 1e-9, st.state, st.setpoint))
-        d = w - np.asarray(st.recorded_radps, dtype=float)
+        out = (step_ns(st.t_ns, st.state, st.setpoint) if step_ns is not None
+               else fn(st.t_ns * 1e-9, st.state, st.setpoint))
+        d = _as_speeds(out) - np.asarray(st.recorded_radps, dtype=float)
         n += 1
         s2 += d * d
         ad = np.abs(d)
         np.maximum(mx, ad, out=mx)
-        if float(ad.max()) > worst:
-            worst, t_worst = float(ad.max()), st.t_ns * 1e-9
+        big = float(ad.max())
+        if big > worst:
+            worst, t_worst, rotor = big, st.t_ns * 1e-9, int(ad.argmax())
+        if tolerance_radps is not None and big > tolerance_radps:
+            n_over += 1
+            first_over = st.t_ns * 1e-9 if first_over is None else first_over
         first = st.t_ns * 1e-9 if first is None else first
         last = st.t_ns * 1e-9
     skipped = skipped() if callable(skipped) else skipped
     if n == 0:
-        return LoopReport(0, skipped, [0.0] * 4, [0.0] * 4, 0.0, None, None, None)
-    return LoopReport(n, skipped, mx.tolist(), np.sqrt(s2 / n).tolist(), worst, t_worst, first, last)
+        return LoopReport(0, skipped, [0.0] * 4, [0.0] * 4, 0.0, None, None, None,
+                          tolerance_radps)
+    return LoopReport(n, skipped, mx.tolist(), np.sqrt(s2 / n).tolist(), worst, t_worst, first,
+                      last, tolerance_radps, n_over, first_over, rotor)
 
 
 class _NodeReference:
@@ -652,16 +679,95 @@ def make_controller(spec: str, vehicle: str = 'crazyflie', drag_aware: bool = Tr
     return factory(veh)
 
 
-def controller_in_the_loop(path, controller, namespace=None, reference='node',
-                           rotor_speeds='zeros', vehicle='crazyflie',
-                           tolerance_s=0.05) -> tuple[LoopReport, str | None]:
-    """Run ``controller`` (callable(t_s, state, setpoint) or object with update) against a
-    recording (see RecordedLoop); returns (report, truncation description or None).
-    vehicle: name/path or VehicleParams used to decode the setpoints."""
+class RecordedController:
+    """The controller node as the recording says it ran: a
+    quad_control.stepper.ControlStepper built from the node's start-up parameter record,
+    each later record (an accepted run-time change) applied before the first step at or
+    after its t_ns (the time it is in force from, quad_ros.param_record), and ``overrides`` (name -> value, e.g. a changed gain) applied
+    over every record. ``step_ns`` is the node's control step, so on unchanged code the
+    recorded commands come out again. ``vehicle``: the recorded vehicle_definition (else
+    the vehicle parameter's built-in vehicle)."""
+
+    def __init__(self, history, overrides: dict | None = None):
+        from quad_control.stepper import stepper_from_parameters
+        if not history:
+            raise ValueError('no controller parameter record')
+        self.history = list(history)
+        self.overrides = dict(overrides or {})
+        self.vehicle = _recorded_vehicle(self.history[0])
+        unknown = sorted(set(self.overrides) - set(self.history[0].parameters))
+        if unknown:
+            raise RecordingError('bad_option', '--set', f'{", ".join(unknown)}: not a parameter '
+                                 f'of the recorded controller')
+        try:
+            self.stepper = stepper_from_parameters(self._values(0), self.vehicle)
+        except ValueError as e:
+            raise RecordingError('bad_option', '--set', str(e)) from None
+        self._next = 1
+        self.changes_applied = 0
+
+    def _values(self, i: int) -> dict:
+        return {**self.history[i].parameters, **self.overrides}
+
+    def step_ns(self, t_ns: int, state, sp):
+        while self._next < len(self.history) and self.history[self._next].t_ns <= t_ns:
+            self.stepper.apply(self._values(self._next), self.vehicle)
+            self._next += 1
+            self.changes_applied += 1
+        return self.stepper.step(t_ns, state, sp)
+
+
+def _recorded_vehicle(doc):
+    from quad_core.vehicle import VehicleConfigError, load_vehicle, vehicle_from_dict
+    try:
+        d = doc.extra.get('vehicle_definition')
+        if isinstance(d, dict):
+            return vehicle_from_dict(d, f'{doc.node} vehicle_definition')
+        return load_vehicle(str(doc.parameters.get('vehicle', 'crazyflie')))
+    except VehicleConfigError as e:
+        raise RecordingError('corrupt', doc.node, f'recorded vehicle: {e}') from None
+
+
+def recorded_controller(path, namespace: str | None = None,
+                        overrides: dict | None = None) -> RecordedController:
+    """The RecordedController of the controller node of ``namespace`` (None: the only
+    vehicle namespace of the recording). RecordingError when the recording has no
+    controller parameter record (made before quad_flight recorded them, or by another
+    tool): then name a controller (--controller se3 --vehicle ...)."""
+    from quad_record.decode import choose_namespace
+    from quad_record.provenance import read_provenance
+    ns = choose_namespace(Recording(path).scan_channels(), namespace)
+    prov = read_provenance(path)
+    node = prov.find('controller', ns)
+    if node is None:
+        raise RecordingError('bad_option', path, f'no recorded parameters of a controller in '
+                             f'namespace {ns or "/"!r} (nodes with records: '
+                             f'{", ".join(prov.nodes) or "none"}): give --controller se3 '
+                             '--vehicle NAME')
+    return RecordedController(prov.history(node), overrides)
+
+
+def controller_in_the_loop(path, controller='recorded', namespace=None, reference='node',
+                           rotor_speeds='zeros', vehicle=None, tolerance_s=0.05,
+                           overrides: dict | None = None,
+                           max_diff_radps: float | None = None) -> tuple[LoopReport, str | None]:
+    """Run ``controller`` against a recording (see RecordedLoop); returns (report,
+    truncation description or None). controller: 'recorded' (default: the recording's own
+    controller node, :func:`recorded_controller`, with ``overrides``), or a
+    callable(t_s, state, setpoint) / an object with update or step_ns. vehicle: name/path
+    or VehicleParams used to decode the setpoints (default: the recorded controller's
+    vehicle, else crazyflie). max_diff_radps: the tolerance the report counts steps over."""
     from quad_core.vehicle import VehicleParams, load_vehicle
-    veh = vehicle if isinstance(vehicle, VehicleParams) else load_vehicle(vehicle)
+    if isinstance(controller, str):
+        if controller != 'recorded':
+            raise RecordingError('bad_option', '--controller', f"{controller!r}: use make_controller")
+        controller = recorded_controller(path, namespace, overrides)
+        vehicle = controller.vehicle if vehicle is None else vehicle
+    veh = (vehicle if isinstance(vehicle, VehicleParams)
+           else load_vehicle(vehicle or 'crazyflie'))
     loop = RecordedLoop(path, namespace, reference, rotor_speeds, veh, tolerance_s)
-    rep = run_controller_in_the_loop(loop, controller, skipped=lambda: loop.skipped)
+    rep = run_controller_in_the_loop(loop, controller, skipped=lambda: loop.skipped,
+                                     tolerance_radps=max_diff_radps)
     trunc = loop.rec.truncation.describe() if loop.rec.truncation is not None else None
     return rep, trunc
 
@@ -688,9 +794,16 @@ def _parser() -> argparse.ArgumentParser:
     g = p.add_argument_group('controller in the loop')
     g.add_argument('--controller-in-the-loop', action='store_true',
                    help='re-run a controller on the recorded inputs and compare with motor_speeds (no ROS)')
-    g.add_argument('--controller', default='se3', help="'se3' (default) or 'module:factory(vehicle)'")
-    g.add_argument('--vehicle', default='crazyflie', help='vehicle for the controller (default crazyflie)')
-    g.add_argument('--no-drag-aware', action='store_true', help='SE3Controller(drag_aware=False)')
+    g.add_argument('--controller', default='recorded',
+                   help="'recorded' (default: the recording's controller node, rebuilt from its "
+                        "recorded parameters), 'se3' or 'module:factory(vehicle)'")
+    g.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                   help="with the recorded controller: change one of its parameters (YAML "
+                        "value, e.g. kp_pos=[40, 40, 48]); repeatable")
+    g.add_argument('--vehicle', default=None,
+                   help='vehicle to decode the setpoints and for se3 / a factory (default: the '
+                        'recorded one, else crazyflie)')
+    g.add_argument('--no-drag-aware', action='store_true', help='se3: SE3Controller(drag_aware=False)')
     g.add_argument('--namespace', help='vehicle namespace (default: the only one)')
     g.add_argument('--reference', default='node', choices=('node', 'exact', 'hold'),
                    help="setpoint at each step: the controller node's rule (default), a point at "
@@ -698,9 +811,31 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument('--rotor-speeds', default='zeros', metavar='SOURCE',
                    help="state rotor speeds: 'zeros' (as the node gets them, default), 'command' "
                         '(previous recorded command) or a recorded JointState topic name')
-    g.add_argument('--max-diff', type=float, metavar='RADPS', help='exit 4 if any |diff| exceeds this')
+    g.add_argument('--max-diff', type=float, default=DEFAULT_MAX_DIFF_RADPS, metavar='RADPS',
+                   help=f'exit 4 if any |diff| exceeds this (default {DEFAULT_MAX_DIFF_RADPS:g} '
+                        'rad/s: unchanged code reproduces the recorded commands to rounding)')
     g.add_argument('--json', action='store_true', help='print the loop report as JSON')
     return p
+
+
+class _Usage(Exception):
+    """A command-line mistake argparse cannot see (exit 2, one line)."""
+
+
+def parse_sets(items: Iterable[str]) -> dict:
+    """``NAME=VALUE`` strings -> {name: value}; the value is YAML, as ROS parses
+    ``-p name:=value`` (a list for a vector gain)."""
+    import yaml
+    out = {}
+    for item in items:
+        name, eq, text = item.partition('=')
+        if not eq or not name.strip():
+            raise _Usage(f'--set {item!r}: expected NAME=VALUE')
+        try:
+            out[name.strip()] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise _Usage(f'--set {item!r}: the value is not YAML') from None
+    return out
 
 
 def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
@@ -730,12 +865,22 @@ def main(argv=None) -> int:
     try:
         if args.controller_in_the_loop:
             from quad_core.vehicle import VehicleConfigError
+            if args.max_diff < 0 or not math.isfinite(args.max_diff):
+                raise _Usage(f'--max-diff must be a finite number >= 0, got {args.max_diff:g}')
+            overrides = parse_sets(args.set)
+            if overrides and args.controller != 'recorded':
+                raise _Usage('--set changes the recorded controller; not with --controller '
+                             f'{args.controller}')
             try:
-                ctl = make_controller(args.controller, args.vehicle, not args.no_drag_aware)
+                ctl = ('recorded' if args.controller == 'recorded' else
+                       make_controller(args.controller, args.vehicle or 'crazyflie',
+                                       not args.no_drag_aware))
+                rep, trunc = controller_in_the_loop(args.recording, ctl, args.namespace,
+                                                    args.reference, args.rotor_speeds,
+                                                    args.vehicle, overrides=overrides,
+                                                    max_diff_radps=args.max_diff)
             except VehicleConfigError as e:
                 raise RecordingError('bad_option', '--vehicle', str(e)) from None
-            rep, trunc = controller_in_the_loop(args.recording, ctl, args.namespace, args.reference,
-                                                args.rotor_speeds, args.vehicle)
             if args.json:
                 print(json.dumps({'schema': 'quad_flight.replay_loop/1', **asdict(rep),
                                   'truncated': trunc}, indent=2))
@@ -744,14 +889,18 @@ def main(argv=None) -> int:
                       f't = {rep.first_s} .. {rep.last_s} s')
                 print('  max |diff| [rad/s] ' + ', '.join(f'{v:.6g}' for v in rep.max_abs_diff_radps))
                 print('  RMS diff   [rad/s] ' + ', '.join(f'{v:.6g}' for v in rep.rms_diff_radps))
-                print(f'  worst {rep.max_abs_diff_all_radps:.6g} rad/s at t = {rep.t_max_diff_s} s')
+                print(f'  worst {rep.max_abs_diff_all_radps:.6g} rad/s (rotor {rep.rotor_max_diff}) '
+                      f'at t = {rep.t_max_diff_s} s')
+                if rep.n_over:
+                    print(f'  {rep.n_over} of {rep.n_steps} steps differ by more than '
+                          f'{rep.tolerance_radps:g} rad/s, the first at t = {rep.first_over_s} s')
             if rep.n_steps == 0:
                 raise RecordingError('bad_option', args.recording, 'no control step could be '
                                      'reconstructed (odom_ned / setpoint / motor_speeds stamps do not match)')
             if trunc:
                 print(f'replay: warning: {trunc}', file=sys.stderr)
                 return EXIT_TRUNCATED
-            if args.max_diff is not None and rep.max_abs_diff_all_radps > args.max_diff:
+            if rep.max_abs_diff_all_radps > args.max_diff:
                 print(f'replay: controller differs from the recording by {rep.max_abs_diff_all_radps:.6g} '
                       f'rad/s > --max-diff {args.max_diff}', file=sys.stderr)
                 return EXIT_DIFF
@@ -765,6 +914,9 @@ def main(argv=None) -> int:
             print(f'replay: warning: {res.truncated}', file=sys.stderr)
             return EXIT_TRUNCATED
         return EXIT_OK
+    except _Usage as e:
+        print(f'replay: error: {e}', file=sys.stderr)
+        return EXIT_USAGE
     except RecordingError as e:
         print(f'replay: error: {e}', file=sys.stderr)
         return EXIT_ERROR

@@ -72,7 +72,44 @@ def format_report(r: AnalysisReport) -> str:
     if tm.first_state_s is not None:
         L.append(f'states: t = {tm.first_state_s:.3f} .. {tm.last_state_s:.3f} s, every '
                  f'{_f(tm.state_period_s, "{:g}")} s, {tm.states_missing} missing')
+    L += format_provenance(r.provenance)
     return '\n'.join(L)
+
+
+def _v(x) -> str:
+    return f'{x:g}' if isinstance(x, float) else str(x)
+
+
+def format_provenance(p) -> list:
+    """Lines: who recorded it, the attachments, whose parameters, every run-time change."""
+    if p is None or (p.version is None and not p.nodes and not p.attachments):
+        return ['recorded parameters: none (not recorded by quad_flight >= 0.1 recorder)']
+    nodes = ', '.join(f'{n} ({len(d["parameters"])})' for n, d in p.nodes.items())
+    L = [f'recorded by quad_flight {p.version or "?"} ({p.time or "?"} time); parameters of '
+         f'{nodes or "no node"}' + (f'; attached: {", ".join(p.attachments)}'
+                                    if p.attachments else '')]
+    for node, d in p.nodes.items():
+        for c in d['changes']:
+            L.append(f'  run-time change t={c["t_s"]:.3f} s {node}: '
+                     + ', '.join(f'{k}={_v(v)}' for k, v in c['changed'].items()))
+    return L
+
+
+def parameter_differences(a, b) -> list[tuple[str, str, object, object]]:
+    """(node, parameter, A value, B value) for every start-up parameter that differs between
+    two recordings' provenance (a node missing on one side: value None)."""
+    pa = a.provenance.nodes if a.provenance else {}
+    pb = b.provenance.nodes if b.provenance else {}
+    out = []
+    for node in sorted(set(pa) | set(pb)):
+        va = pa.get(node, {}).get('parameters', {})
+        vb = pb.get(node, {}).get('parameters', {})
+        for k in sorted(set(va) | set(vb)):
+            if k in ('output', 'attachments'):       # the file names of the runs themselves
+                continue
+            if va.get(k) != vb.get(k):
+                out.append((node, k, va.get(k), vb.get(k)))
+    return out
 
 
 #: Metrics of the compare table: (label, getter).
@@ -113,4 +150,11 @@ def format_compare(a: AnalysisReport, b: AnalysisReport) -> str:
     L.append(f'{"metric":24s} {"A":>12s} {"B":>12s} {"B - A":>12s}')
     for name, va, vb, d in compare_rows(a, b):
         L.append(f'{name:24s} {_f(va):>12s} {_f(vb):>12s} {_f(d):>12s}')
+    diffs = parameter_differences(a, b)
+    if diffs:
+        L.append('parameters that differ (start-up values):')
+        for node, k, va, vb in diffs:
+            L.append(f'  {node} {k}: A {_v(va)}  B {_v(vb)}')
+    elif a.provenance and b.provenance and a.provenance.nodes and b.provenance.nodes:
+        L.append('parameters: the same start-up values in A and B')
     return '\n'.join(L)

@@ -11,9 +11,10 @@ two wait for each other for ever: an AB-BA lock-order inversion, fixed upstream 
 rmw_fastrtps#890 (2026-06), not in 8.4.3. The executor thread holds the GIL there,
 so the process also ignores SIGINT. The window is the registration of an entity that
 matches while it is registered: a recorder subscribing to a topic that is already
-being published. What three of six full CI runs saw fits it: a recorder that had just
-subscribed took no message and ignored SIGINT for 20 s, its main thread in spin_once
-(a C++ call blocked with the GIL held). Not reproduced in isolation.
+being published. (A recorder wedge seen in CI, stuck in spin_once with the GIL held while
+it registered a fresh subscription with data arriving, was first taken for this; it came
+again with these handlers gone, so the recorder now runs the SingleThreadedExecutor,
+quad_record.recorder_node. This file removes the one inversion that is documented.)
 
 :class:`QuadNode` therefore creates publishers and subscriptions with no default
 event handlers (``use_default_callbacks=False``): the executor never calls

@@ -26,11 +26,14 @@
 * CLOCK_SUB_QOS: what TimeSource uses, for nodes subscribing /clock themselves.
 * PROGRESS_QOS (recorder progress reports, quad_ros.recorder_gate): RELIABLE,
   KEEP_LAST 10, VOLATILE: only the newest report of each recorder matters.
+* PARAMETERS_QOS (each node's parameter record, quad_ros.param_record): RELIABLE,
+  TRANSIENT_LOCAL, KEEP_LAST 100: a recorder that starts late still gets the start-up
+  record and the latest 100 run-time changes of every node.
 """
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = ['STATE_QOS', 'COMMAND_QOS', 'SETPOINT_QOS', 'PLAN_QOS', 'CLOCK_PUB_QOS',
-           'CLOCK_SUB_QOS', 'PROGRESS_QOS', 'STATE_DEPTH']
+           'CLOCK_SUB_QOS', 'PROGRESS_QOS', 'PARAMETERS_QOS', 'STATE_DEPTH']
 
 STATE_DEPTH = 1000
 
@@ -55,3 +58,6 @@ CLOCK_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
+PARAMETERS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -150,7 +150,6 @@ import numpy as np
 
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from quad_ros.node_base import QuadNode
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState, NavSatFix
@@ -159,10 +158,12 @@ from std_srvs.srv import Trigger
 
 from quad_core.frames import ned_frd_to_enu_flu_unchecked
 from quad_core.geodesy import ned_to_geodetic
-from quad_core.vehicle import load_vehicle
+from quad_core.vehicle import load_vehicle, vehicle_to_dict
 from quad_ros import cdr
 from quad_ros import conversions as conv
 from quad_ros.common import RejectionCounter, run_node
+from quad_ros.node_base import QuadNode
+from quad_ros.param_record import ParameterRecord
 from quad_ros.params import ParamSpec, StartupError, declare_parameters, warn_unknown_overrides
 from quad_ros.qos import CLOCK_PUB_QOS, COMMAND_QOS, PROGRESS_QOS, STATE_DEPTH, STATE_QOS
 from quad_ros.recorder_gate import FINISHED_SEC, PROGRESS_EVERY, PROGRESS_TOPIC, RecorderGate
@@ -521,6 +522,9 @@ class DynamicsNode(QuadNode):
         self._step_timer = None          # failsafe (lockstep) or step (realtime) timer
         self._gate_timer = None
         self._loop = SimLoop(s, self, [v.cmd_topic for v in self._vehicles], recorders)
+        self._param_record = ParameterRecord(
+            self, now_ns=lambda: self._loop.t_ns,
+            extra={'vehicle_definition': vehicle_to_dict(self._vehicle)})
         self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._on_watchdog,
                                            clock=self._steady)
         state = self._loop.start()

@@ -514,3 +514,75 @@ def test_many_messages_all_read_back_in_order(tmp_path):
     assert summary.statistics.message_count == n
     assert len(summary.chunk_indexes) > 1
     assert {c.compression for c in summary.chunk_indexes} == {'zstd'}
+
+
+# ----------------------------------------------------------------------------- provenance
+
+def _doc(node, t_ns, changed=(), **params):
+    import json
+    return json.dumps({'node': node, 't_ns': t_ns, 'changed': list(changed),
+                       'parameters': params, 'vehicle_definition': {'mass': 1.0}})
+
+
+def test_metadata_and_attachments_round_trip_and_rosbag2_readers_skip_them(tmp_path):
+    """BagWriter.add_metadata / add_attachment land in the file where they are written;
+    quad_record.provenance reads them back (node records in order, with their times and
+    extras), and rosbag2 readers (rosbags, mcap_ros2) see the same messages as before."""
+    from std_msgs.msg import String
+
+    from quad_record.provenance import PARAMETERS_METADATA, RECORDING_METADATA, read_provenance
+    from quad_ros.param_record import METADATA_NAME
+    assert METADATA_NAME == PARAMETERS_METADATA       # one name, two modules (no ROS import)
+    path = tmp_path / 'prov.mcap'
+    w = BagWriter(path)
+    w.add_topic(TopicInfo('/t', 'std_msgs/msg/String'))
+    w.add_metadata(RECORDING_METADATA, {'version': '9.9', 'recorder': '/r', 'time': 'sim'})
+    w.add_attachment('scenario.yaml', b'a: 1\n', 'application/yaml', 5)
+    w.add_metadata(PARAMETERS_METADATA, {'node': '/c', 't_ns': '0', 'json': _doc('/c', 0, k=1)})
+    for i in range(50):
+        w.write('/t', serialize_message(String(data=str(i))), 10 + i)
+    w.add_metadata(PARAMETERS_METADATA, {'node': '/c', 't_ns': '31',
+                                         'json': _doc('/c', 31, ['k'], k=2)})
+    with pytest.raises(ValueError, match='rosbag2'):
+        w.add_metadata('rosbag2', {'x': 'y'})
+    with pytest.raises(ValueError, match='str'):
+        w.add_metadata('other', {'x': 1})
+    w.finish()
+    prov = read_provenance(path)
+    assert prov.recording == {'version': '9.9', 'recorder': '/r', 'time': 'sim'}
+    assert [(a.name, a.media_type, a.log_time_ns, a.data) for a in prov.attachments] == [
+        ('scenario.yaml', 'application/yaml', 5, b'a: 1\n')]
+    assert prov.nodes == ['/c'] and prov.skipped == ()
+    assert [(d.t_ns, d.changed, d.parameters) for d in prov.history('/c')] == [
+        (0, (), {'k': 1}), (31, ('k',), {'k': 2})]
+    assert prov.at('/c', 30).parameters == {'k': 1} and prov.at('/c', 31).parameters == {'k': 2}
+    assert prov.history('/c')[0].extra == {'vehicle_definition': {'mass': 1.0}}
+    assert prov.find('c') == '/c' and prov.find('c', '/') == '/c' and prov.find('c', 'x') is None
+    with AnyReader([path.parent / path.name]) as r:   # rosbags: messages only
+        assert sum(1 for _ in r.messages()) == 50
+    with open(path, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert sum(1 for _ in reader.iter_decoded_messages()) == 50
+
+
+def test_provenance_of_a_cut_file_is_what_came_before_the_cut(tmp_path):
+    """A file cut in the middle (SIGKILL) still gives the records written before the cut,
+    and a record that claims more bytes than the file holds ends the scan quietly."""
+    from std_msgs.msg import String
+
+    from quad_record.provenance import PARAMETERS_METADATA, read_provenance
+    path = tmp_path / 'cut.mcap'
+    w = BagWriter(path, BagWriterOptions(chunk_size_bytes=1000))
+    w.add_topic(TopicInfo('/t', 'std_msgs/msg/String'))
+    w.add_metadata(PARAMETERS_METADATA, {'node': '/a', 't_ns': '0', 'json': _doc('/a', 0, k=1)})
+    for i in range(200):
+        w.write('/t', serialize_message(String(data='x' * 50)), i)
+    w.flush()
+    size = path.stat().st_size
+    w.add_metadata(PARAMETERS_METADATA, {'node': '/b', 't_ns': '0', 'json': _doc('/b', 0, k=1)})
+    w.finish()
+    data = path.read_bytes()
+    cut = tmp_path / 'cut_copy.mcap'
+    cut.write_bytes(data[:size + 20])               # inside the second metadata record
+    assert read_provenance(cut).nodes == ['/a']
+    assert read_provenance(path).nodes == ['/a', '/b']

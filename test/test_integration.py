@@ -342,6 +342,70 @@ def test_nodes_exit_cleanly_after_sigint(figure8):
         {k: w.procs[k].text()[-1500:] for k, c in codes.items() if c != 0}
 
 
+def test_recording_carries_every_nodes_parameters(figure8):
+    """Issue 17: the recording says what made it. Each node's start-up parameter record
+    is in the file as MCAP metadata (quad_record.provenance), the /quad_flight/parameters
+    topic is not a channel, and the records hold what the nodes ran with: the
+    controller's gains are the crazyflie defaults, the planner's trajectory is the one
+    asked for, the recorded vehicle rebuilds the built-in crazyflie field by field."""
+    import dataclasses
+
+    from quad_control.gains import default_gains
+    from quad_core.vehicle import VehicleParams, load_vehicle, vehicle_from_dict
+    from quad_record.provenance import read_provenance
+    from quad_record.reader import Recording
+    _, mcap, _ = figure8
+    prov = read_provenance(mcap)
+    assert prov.skipped == ()
+    assert prov.recording['recorder'] == '/recorder' and prov.recording['time'] == 'sim'
+    assert prov.recording['version'] not in ('', 'unknown')
+    assert set(prov.nodes) == {'/dynamics_node', '/planner', '/controller', '/recorder'}
+    assert '/quad_flight/parameters' not in Recording(mcap).scan_channels()
+    ctl = prov.at('/controller').parameters
+    want = default_gains('crazyflie').to_dict()
+    assert [ctl[k] for k in ('kp_pos', 'kv_pos', 'kR')] == [
+        [float(x) for x in want[k]] for k in ('kp_pos', 'kv_pos', 'kR')]
+    assert ctl['rotor_speed_model'] == 'lag' and ctl['vehicle'] == 'crazyflie'
+    assert prov.at('/planner').parameters['trajectory'] == 'figure8'
+    veh = vehicle_from_dict(prov.at('/dynamics_node').extra['vehicle_definition'])
+    ref = load_vehicle('crazyflie')
+    for f in dataclasses.fields(VehicleParams):
+        np.testing.assert_array_equal(getattr(veh, f.name), getattr(ref, f.name), f.name)
+    # the start gate's unpause is a recorded run-time change of the simulator, at t = 0
+    changes = [d for d in prov.history('/dynamics_node') if d.changed]
+    assert any('paused' in d.changed and d.parameters['paused'] is False and d.t_ns == 0
+               for d in changes), changes
+
+
+def test_controller_in_the_loop_replay_is_a_regression_test(figure8):
+    """Issue 17: ``replay --controller-in-the-loop`` rebuilds the controller from the
+    recorded parameters, with no flags, and on unchanged code reproduces every recorded
+    command (goal <= 1e-6 rad/s; this code gives 0: the same floating-point operations);
+    a changed gain differs, is reported with where and how much, and exits 4."""
+    import json
+    import subprocess
+    import sys
+    from quad_record.reader import Recording
+    _, mcap, _ = figure8
+    n_cmd = sum(1 for m in Recording(mcap).messages({'/motor_speeds'}))
+    r = subprocess.run([sys.executable, '-m', 'quad_record.replay', str(mcap),
+                        '--controller-in-the-loop', '--json'], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    print(f'\ncontroller in the loop, unchanged: {d["n_steps"]} steps, max |diff| '
+          f'{d["max_abs_diff_all_radps"]:.3g} rad/s')
+    assert d['n_steps'] == n_cmd and d['skipped'] == 0
+    assert d['max_abs_diff_all_radps'] <= 1e-6 and d['n_over'] == 0
+    r = subprocess.run([sys.executable, '-m', 'quad_record.replay', str(mcap),
+                        '--controller-in-the-loop', '--set', 'kp_pos=[40, 40, 48]'],
+                       capture_output=True, text=True, timeout=300)
+    print(r.stdout)
+    assert r.returncode == 4, r.stderr
+    assert 'differs from the recording by' in r.stderr and 'max-diff 1e-06' in r.stderr
+    assert 'steps differ by more than 1e-06 rad/s, the first at t =' in r.stdout
+
+
 def test_topic_names_and_types(figure8):
     w, mcap, _ = figure8
     from quad_record.reader import Recording

@@ -96,6 +96,18 @@ def test_default_scenario_flies_records_and_analyses(default_run):
     # (its wall time, printed above, is a benchmark: bench/bench_mission.py)
 
 
+def test_default_recording_carries_its_scenario_file(default_run):
+    """Issue 17: quad-flight attaches the scenario file it flew to the recording, byte for
+    byte, beside every node's parameter record."""
+    from quad_record.provenance import read_provenance
+    p, _, cwd = default_run
+    assert p.returncode == 0, p.stderr[-3000:]
+    prov = read_provenance(cwd / 'runs' / 'default.mcap')
+    sc = load_scenario(DEFAULT_SCENARIO)
+    assert [(a.name, a.data) for a in prov.attachments] == [(sc.path.name, sc.path.read_bytes())]
+    assert set(prov.nodes) == {'/dynamics_node', '/planner', '/controller', '/recorder'}
+
+
 def test_default_scenario_writes_figures_and_logs(default_run):
     _, _, cwd = default_run
     d = cwd / 'runs' / 'default'

@@ -16,7 +16,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PURE_PACKAGES = ('quad_core', 'quad_sim', 'quad_planner', 'quad_control')
-PURE_EXTRA = ('quad_ros.timeline', 'quad_ros.recorder_gate', 'quad_ros.params', 'quad_ros.common')
+PURE_EXTRA = ('quad_ros.timeline', 'quad_ros.recorder_gate', 'quad_ros.params', 'quad_ros.common',
+              'quad_record.provenance')
 
 
 def pure_modules() -> list:
@@ -34,7 +35,7 @@ def test_the_list_covers_the_modules_that_matter():
               'quad_sim.settings', 'quad_planner.flatness',
               'quad_planner.planning',
               'quad_control.se3', 'quad_control.horizon', 'quad_control.rotor_estimate',
-              'quad_ros.recorder_gate'):
+              'quad_control.stepper', 'quad_ros.recorder_gate', 'quad_record.provenance'):
         assert m in mods
 
 

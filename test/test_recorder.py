@@ -252,7 +252,7 @@ def test_sim_time_stamps_and_sigterm(ros_env, ros_node, tmp_path):
     reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     odom_pub = ros_node.create_publisher(Odometry, 'odom', reliable)
     rec = start_recorder(ros_env, tmp_path, f'output:={out}', 'use_sim_time:=true',
-                         'topics:=[odom, /clock]', 'discovery_period_s:=0.2', 'executor:=single')
+                         'topics:=[odom, /clock]', 'discovery_period_s:=0.2')
     try:
         wait_for(lambda: odom_pub.get_subscription_count() > 0, 30, 'odom subscription', rec)
         early = 5
@@ -323,6 +323,53 @@ def test_sim_time_without_any_clock_still_writes_everything(ros_env, ros_node, t
     assert all(t0 - 1e9 < log_ns < time.time_ns() for log_ns, _, _ in data['/odom'])
     for i, (_, _, decoded) in enumerate(data['/odom']):
         assert_msg_equal(make_odom(i), decoded)
+
+
+def test_parameter_records_become_metadata_never_a_channel(ros_env, ros_node, tmp_path):
+    """Issue 17: a parameter document on /quad_flight/parameters (latched, published before
+    the recorder starts, as a node does at start-up) and a later one are written as
+    quad_flight.parameters metadata, in order; the topic is never a channel, also when
+    every topic is recorded; the recorder's own record, its recording entry and an
+    attachment are in the file too."""
+    import json
+
+    from std_msgs.msg import String
+
+    from quad_record.provenance import read_provenance
+    from quad_ros.param_record import PARAMETERS_TOPIC
+    from quad_ros.qos import PARAMETERS_QOS
+    out = tmp_path / 'params.mcap'
+    scenario = tmp_path / 'my_scenario.yaml'
+    scenario.write_text('a: 1\n')
+    pub = ros_node.create_publisher(String, PARAMETERS_TOPIC, PARAMETERS_QOS)
+    text = ros_node.create_publisher(String, 'text', QoSProfile(
+        depth=100, reliability=ReliabilityPolicy.RELIABLE))
+
+    def doc(t_ns, k):
+        return String(data=json.dumps({'node': '/fake', 't_ns': t_ns, 'changed': [],
+                                       'parameters': {'k': k}}))
+    pub.publish(doc(0, 1))
+    rec = start_recorder(ros_env, tmp_path, f'output:={out}', 'discovery_period_s:=0.1',
+                         f'attachments:=[{scenario}]')
+    try:
+        wait_for(lambda: pub.get_subscription_count() > 0 and text.get_subscription_count() > 0,
+                 30, 'the recorder subscribing', rec)
+        pub.publish(doc(7, 2))
+        text.publish(String(data='x'))
+        assert pub.wait_for_all_acked(Duration(seconds=10))
+        assert text.wait_for_all_acked(Duration(seconds=10))
+    finally:
+        code = stop(rec, signal.SIGINT)
+        ros_node.destroy_publisher(pub)      # no latched record left for later tests
+        ros_node.destroy_publisher(text)
+    assert code == 0, rec.log_path.read_text()
+    prov = read_provenance(out)
+    assert [(d.t_ns, d.parameters) for d in prov.history('/fake')] == [(0, {'k': 1}), (7, {'k': 2})]
+    assert prov.recording['time'] == 'system' and prov.recording['recorder'] == '/recorder'
+    assert prov.at('/recorder').parameters['attachments'] == [str(scenario)]
+    assert [(a.name, a.data) for a in prov.attachments] == [('my_scenario.yaml', b'a: 1\n')]
+    data, _ = read_all(out)
+    assert PARAMETERS_TOPIC not in data and len(data['/text']) == 1
 
 
 @pytest.mark.parametrize('drop', [True, False])
@@ -449,6 +496,7 @@ def test_refuses_existing_output_and_unwritable(ros_env, tmp_path):
     ('executor:=threads', 'executor'),
     ('topics:=[odom, "not a topic!"]', 'not a topic!'),  # invalid topic name
     ('exclude_topics:=[1.5, 2.5]', 'list of strings'),  # wrong element type
+    ('attachments:=[/nonexistent/scenario.yaml]', 'scenario.yaml'),   # unreadable file
 ])
 def test_bad_startup_parameter_gives_one_line_and_exit_2(param, words, tmp_path, capfd):
     """In-process main() (as the console script runs it): one line naming the problem,

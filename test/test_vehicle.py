@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from quad_core.constants import GRAVITY_MPS2
 from quad_core.vehicle import (VehicleConfigError, VehicleParams, load_vehicle, mixer_matrix,
-                               plus_layout, vehicle_from_dict, x_layout)
+                               plus_layout, vehicle_from_dict, vehicle_to_dict, x_layout)
 
 speeds = st.lists(st.floats(0.0, 3000.0), min_size=4, max_size=4)
 
@@ -263,3 +263,36 @@ def test_not_a_mapping_and_missing_file(tmp_path):
         load_vehicle(str(_write(tmp_path, '', 'empty.yaml')))
     with pytest.raises(VehicleConfigError, match='built-in: crazyflie, x500'):
         load_vehicle('no_such_vehicle')
+
+
+def _same_vehicle(a: VehicleParams, b: VehicleParams):
+    for f in dataclasses.fields(VehicleParams):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            np.testing.assert_array_equal(x, y, err_msg=f.name)
+        else:
+            assert x == y, f.name
+
+
+@pytest.mark.parametrize('name', ['crazyflie', 'x500'])
+def test_vehicle_to_dict_round_trips(name):
+    """vehicle_from_dict(vehicle_to_dict(v)) is v, field by field, bit for bit (what a
+    recording carries rebuilds the vehicle); the dict is plain JSON-able data."""
+    import json
+    v = load_vehicle(name)
+    d = json.loads(json.dumps(vehicle_to_dict(v)))
+    _same_vehicle(vehicle_from_dict(d), v)
+
+
+@given(st.floats(0.05, 5.0), st.floats(1e-8, 1e-5), st.floats(1e-10, 1e-6),
+       st.one_of(st.none(), st.floats(0.01, 0.2)), st.floats(0.0, 1e-3))
+def test_vehicle_to_dict_round_trips_any_vehicle(mass, k_f, k_m, tau_down, k_d):
+    """Seeded property: any valid plus-layout vehicle, with and without a spin-down time
+    constant, survives the round trip."""
+    pos, spin = plus_layout(0.1)
+    w_max = 3.0 * math.sqrt(mass * GRAVITY_MPS2 / (4.0 * k_f))   # room to hover
+    v = VehicleParams(name='any', mass_kg=mass, inertia_frd_kg_m2=np.diag([1e-3, 2e-3, 3e-3]),
+                      rotor_pos_frd_m=pos, rotor_spin=spin, k_f=k_f, k_m=k_m, motor_tau_s=0.03,
+                      rotor_speed_min_radps=0.0, rotor_speed_max_radps=w_max, k_d=k_d,
+                      body_drag_frd=np.array([0.1, 0.2, 0.3]), motor_tau_down_s=tau_down)
+    _same_vehicle(vehicle_from_dict(vehicle_to_dict(v)), v)
