@@ -51,7 +51,7 @@ quad_ros.conversions;
 Messages either decoder rejects are counted per topic and make the report partial.
 
 Exit codes: 0 complete; 1 nothing could be analysed (bad path, not MCAP, empty, corrupt,
-output dir exists...); 2 bad command line; 3 partial results (truncated recording, or stack
+output dir exists...); 2 bad command line (also an option value out of range); 3 partial results (truncated recording, or stack
 topics whose type cannot be decoded) — the report is still printed. Errors are one line on
 stderr, never a traceback.
 """
@@ -113,11 +113,15 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Usage(Exception):
+    """A bad option value argparse cannot see: exit 2 (usage), one line."""
+
+
 def _opts(a) -> AnalysisOptions:
     for name in ('sat_tol', 'match_tolerance', 'contact_height', 'crash_speed', 'crash_tilt'):
         v = getattr(a, name)
         if not (math.isfinite(v) and v >= 0):
-            raise RecordingError('bad_option', '--' + name.replace('_', '-'), f'must be >= 0, got {v}')
+            raise _Usage(f'--{name.replace("_", "-")}: must be a finite number >= 0, got {v:g}')
     return AnalysisOptions(a.vehicle, a.rotor_min, a.rotor_max, a.sat_tol, a.match_tolerance,
                            a.namespace, a.contact_height, a.crash_speed, a.crash_tilt,
                            progress=a.progress, fast_decode=not a.exact_decoder)
@@ -127,10 +131,11 @@ def _check_out(out: str | None, overwrite: bool):
     if out is None:
         return
     p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise RecordingError('bad_option', p, 'exists and is a file, not a directory for the '
+                             'figures (choose another -o)')
     if p.exists() and not overwrite:
         raise RecordingError('bad_option', p, 'output directory exists (use --overwrite or another -o)')
-    if p.exists() and not p.is_dir():
-        raise RecordingError('bad_option', p, 'exists and is not a directory')
 
 
 def main(argv=None) -> int:
@@ -167,6 +172,9 @@ def main(argv=None) -> int:
                     plots.write_compare_figures(a, b, args.out, overwrite=args.overwrite)
             except OSError as e:
                 raise RecordingError('bad_option', args.out, f'cannot write figures ({e.strerror or e})') from None
+    except _Usage as e:
+        print(f'analyze: error: {e}', file=sys.stderr)
+        return EXIT_USAGE
     except RecordingError as e:
         print(f'analyze: error: {e}', file=sys.stderr)
         return EXIT_ERROR

@@ -6,8 +6,10 @@ What a file contains (all checked against the rosbag2 jazzy sources, read for re
 rosbag2_storage_mcap/src/mcap_storage.cpp, rosbag2_storage/src/rosbag2_storage/qos.cpp,
 rosbag2_storage/include/rosbag2_storage/yaml.hpp, rosbag2_cpp/.../sequential_writer.cpp):
 
-* Header: profile ``ros2``; library ``libmcap 1.3.0`` by default (the C++ mcap release
-  vendored by rosbag2 Jazzy's mcap_vendor; :attr:`BagWriterOptions.library` changes it).
+* Header: profile ``ros2``; library :data:`LIBRARY` (``quad_flight <version>, mcap-python
+  <version>``: what wrote the file; readers do not interpret the string, rosbag2 itself
+  writes ``libmcap 1.3.0``, :data:`ROSBAG2_LIBRARY`; :attr:`BagWriterOptions.library`
+  changes it).
 * One Schema per message type: name ``pkg/msg/Type``, encoding ``ros2msg`` and the complete
   definition text with every nested type (see :mod:`quad_record.msgdefs`).
 * One Channel per topic: message encoding ``cdr``; metadata ``offered_qos_profiles`` (the
@@ -63,6 +65,7 @@ __all__ = [
     'DURATION_INFINITE',
     'QosDuration',
     'QosProfile',
+    'LIBRARY',
     'ROSBAG2_LIBRARY',
     'ROSBAG2_METADATA_VERSION',
     'TopicInfo',
@@ -74,6 +77,21 @@ __all__ = [
 
 #: Library string of rosbag2 Jazzy's MCAP files (mcap_vendor pins the C++ mcap v1.3.0).
 ROSBAG2_LIBRARY = 'libmcap 1.3.0'
+
+
+def _library() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    names = []
+    for dist, label in (('quad_flight', 'quad_flight'), ('mcap', 'mcap-python')):
+        try:
+            names.append(f'{label} {version(dist)}')
+        except PackageNotFoundError:
+            names.append(f'{label} (version unknown)')
+    return ', '.join(names)
+
+
+#: The header's library string of files written here: the writer that made them.
+LIBRARY = _library()
 #: rosbag2_storage::BagMetadata version written by Jazzy.
 ROSBAG2_METADATA_VERSION = 9
 _INT64_MAX = 2 ** 63 - 1
@@ -341,7 +359,7 @@ class BagWriterOptions:
     compression: CompressionType = CompressionType.ZSTD
     chunk_size_bytes: int = 768 * 1024
     overwrite: bool = False
-    library: str = ROSBAG2_LIBRARY
+    library: str = LIBRARY
     ros_distro: str = field(default_factory=lambda: os.environ.get('ROS_DISTRO') or 'jazzy')
     initial_metadata: bool = True
     custom_data: Mapping[str, str] = field(default_factory=dict)

@@ -129,6 +129,10 @@ class Truncation:
                 f'{self.offset}); only the messages before it were read')
 
 
+#: Opcodes of the MCAP specification (0x80 and above are user-defined and skipped).
+_KNOWN_OPCODES = frozenset(int(o) for o in Opcode)
+
+
 class _ShortRead(Exception):
     pass
 
@@ -335,6 +339,14 @@ class Recording:
                     head = r.read(9)
                     op, length = head[0], struct.unpack_from('<Q', head, 1)[0]
                     rec_is_chunk = op == Opcode.CHUNK
+                    if rec_start == len(MCAP_MAGIC) and op != Opcode.HEADER:
+                        # a cut file still starts with its Header: these bytes are not MCAP
+                        raise RecordingError('corrupt', path, 'the first record after the magic '
+                                             f'bytes is not a Header (opcode 0x{op:02x}): not a '
+                                             'valid MCAP file')
+                    if op not in _KNOWN_OPCODES and op < 0x80:
+                        raise RecordingError('corrupt', path, f'record at byte {rec_start} has the '
+                                             f'unknown opcode 0x{op:02x}: damaged data, not a cut')
                     if length > size - r.pos:
                         raise _ShortRead()  # record claims more bytes than the file has left
                     body = r.read(length)

@@ -417,6 +417,23 @@ def test_cli_figures_and_no_overwrite(flight, tmp_path):
     assert r3.returncode == 0 and (out / 'mine.txt').read_text() == 'keep'
 
 
+@pytest.mark.parametrize('args, code, words', [
+    (['--match-tolerance', '-1'], 2, '--match-tolerance: must be a finite number >= 0, got -1'),
+    (['--sat-tol', 'nan'], 2, '--sat-tol'),
+    (['-o', '{file}'], 1, 'exists and is a file, not a directory'),
+])
+def test_cli_option_mistakes_are_one_line_with_the_documented_status(flight, tmp_path, args,
+                                                                    code, words):
+    """Issue 17's small items: an option value out of range is a usage mistake (2, as the
+    docs say); -o naming an existing file says so (it is not 'output directory exists')."""
+    path, _ = flight
+    f = tmp_path / 'a_file.txt'
+    f.write_text('mine')
+    r = run_cli(path, *[a.format(file=f) for a in args])
+    assert_one_line_error(r, code, words)
+    assert f.read_text() == 'mine'
+
+
 def test_cli_compare(flight, worse_flight, tmp_path):
     (a, ta), (b, tb) = flight, worse_flight
     r = run_cli(a, '--compare', b, '--json', '-o', tmp_path / 'cmp')
@@ -543,7 +560,8 @@ def test_truncated_in_summary_reads_all_messages(flight, tmp_path):
 
 
 @pytest.mark.parametrize('case', ['empty', 'not_mcap', 'directory', 'missing', 'tiny_cut',
-                                  'corrupt_chunk', 'unknown_types', 'bad_vehicle', 'ambiguous_ns'])
+                                  'junk_after_magic', 'corrupt_chunk', 'unknown_types',
+                                  'bad_vehicle', 'ambiguous_ns'])
 def test_bad_inputs_one_line_error(case, flight, tmp_path):
     path, _ = flight
     args = []
@@ -568,6 +586,10 @@ def test_bad_inputs_one_line_error(case, flight, tmp_path):
         p = tmp_path / 't.mcap'
         p.write_bytes(path.read_bytes()[:20])
         want = 'truncated'
+    elif case == 'junk_after_magic':           # issue 17: corrupt, not 'truncated'
+        p = tmp_path / 'j.mcap'
+        p.write_bytes(path.read_bytes()[:8] + bytes(range(7, 207)))
+        want = 'not a header'
     elif case == 'corrupt_chunk':
         b = bytearray(path.read_bytes())
         # zstd-compressed chunk data: overwrite bytes inside the first chunk

@@ -30,7 +30,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
 from quad_record import msgdefs
-from quad_record.bag import (DURATION_INFINITE, ROSBAG2_LIBRARY, BagClosedError, BagExistsError,
+from quad_record.bag import (DURATION_INFINITE, LIBRARY, BagClosedError, BagExistsError,
                              BagWriteError, BagWriter, BagWriterOptions, CompressionType,
                              QosDuration, QosProfile, TopicInfo, UnknownTopicError,
                              qos_profiles_to_yaml, yaml_cpp_dump)
@@ -320,7 +320,8 @@ def test_round_trip_with_two_independent_readers(tmp_path, compression):
     with open(path, 'rb') as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         header = reader.get_header()
-        assert (header.profile, header.library) == ('ros2', ROSBAG2_LIBRARY)
+        assert (header.profile, header.library) == ('ros2', LIBRARY)
+        assert header.library.startswith('quad_flight ') and 'mcap-python ' in header.library
         decoded = list(reader.iter_decoded_messages(log_time_order=False))
         summary = reader.get_summary()
     assert len(decoded) == len(msgs)
