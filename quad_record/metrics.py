@@ -287,7 +287,7 @@ class FlightAnalyzer:
             self._handlers[topic] = None if role is None else self._handler(role)
             if self.first_log_ns is None:
                 self.first_log_ns = log
-        tm.add(log, len(m.data))
+        tm.add(log, len(m.data), m.data)
         self.last_log_ns = log
         h = self._handlers[topic]
         if h is None:
@@ -326,11 +326,15 @@ class FlightAnalyzer:
         topics = {}
         for name, tm in sorted(self.topics.items()):
             nom, gaps = tm.intervals.finish()
-            span = None if tm.count < 2 else (tm.last_ns - tm.first_ns) * 1e-9
+            n_times = tm.intervals.n + (tm.first_ns is not None)   # distinct times taken
+            span = None if n_times < 2 else (tm.last_ns - tm.first_ns) * 1e-9
             topics[name] = TopicReport(
                 tm.type, tm.count, tm.bytes, _s(tm.first_ns), _s(tm.last_ns),
-                (tm.count - 1) / span if span else None, nom,
-                tm.intervals.max_gap_ns * 1e-9 if tm.count >= 2 else None, gaps)
+                (n_times - 1) / span if span else None, nom,
+                tm.intervals.max_gap_ns * 1e-9 if n_times >= 2 else None, gaps,
+                'stamp' if tm.stamped else 'log', tm.duplicates, tm.out_of_order)
+            if tm.unstamped:
+                problems.append(f'{name}: {tm.unstamped} message(s) too short for their stamp')
         tr = self.tracking
         tracking = None
         if tr.timeline.latest_stamp_ns is not None:   # no setpoint at all: nothing to track

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -199,30 +200,91 @@ class IntervalStats:
         return med, sum(1 for d in self.long if d > 2 * med_ns)
 
 
+#: Types whose header stamp is a time origin (a trajectory or path starts there, its points
+#: are offsets), not the time of the message: they are timed on log times.
+ORIGIN_STAMPED = frozenset({'trajectory_msgs/msg/MultiDOFJointTrajectory',
+                            'trajectory_msgs/msg/JointTrajectory', 'nav_msgs/msg/Path'})
+
+
+def is_stamped(info: ChannelInfo) -> bool:
+    """The channel's type starts with the time of its sample: rosgraph_msgs/Clock, or a
+    first field of type std_msgs/Header (read from the schema text, ros2msg), except the
+    types whose stamp is an origin (:data:`ORIGIN_STAMPED`)."""
+    if info.schema_name == 'rosgraph_msgs/msg/Clock':
+        return True
+    if info.schema_encoding != 'ros2msg' or info.schema_name in ORIGIN_STAMPED:
+        return False
+    for line in bytes(info.schema_data).decode('utf-8', 'replace').splitlines():
+        line = line.split('#', 1)[0].strip()
+        if not line:
+            continue
+        if line.startswith('='):        # the first nested definition: no field of our own
+            return False
+        return line.split()[0] in ('std_msgs/Header', 'std_msgs/msg/Header', 'Header')
+    return False
+
+
+def cdr_stamp_ns(data: bytes) -> int | None:
+    """The leading builtin_interfaces/Time (int32 sec, uint32 nanosec) of a CDR message
+    [ns]; None if too short or the nanoseconds are out of range."""
+    if len(data) < 12:
+        return None
+    fmt = '<iI' if data[1] == 1 else '>iI'       # encapsulation: 0x0001 CDR_LE, 0x0000 CDR_BE
+    sec, nsec = struct.unpack_from(fmt, data, 4)
+    return sec * 1_000_000_000 + nsec if nsec < 1_000_000_000 else None
+
+
 class TopicMonitor:
+    """Count, bytes and intervals of one topic. A stamped topic (:func:`is_stamped`) is
+    timed on its own stamps: the recorder's log time is the latest /clock at arrival, a tick
+    late now and then, so log-time intervals of a perfectly regular stream jitter (issue 17:
+    338 false gaps on /motor_speeds of a figure-8). A stamp equal to the newest one seen is
+    a duplicate, an older one out of order: neither makes an interval. Other topics are
+    timed on log times."""
+
     def __init__(self, info: ChannelInfo):
         self.type = info.schema_name
+        self.stamped = is_stamped(info)
         self.count = 0
         self.first_ns: int | None = None
         self.last_ns: int | None = None
         self.intervals = IntervalStats()
         self.bytes = 0
+        self.duplicates = 0
+        self.out_of_order = 0
+        self.unstamped = 0
 
-    def add(self, log_ns: int, nbytes: int):
+    def add(self, log_ns: int, nbytes: int, data: bytes | None = None):
         self.count += 1
         self.bytes += nbytes
-        if self.last_ns is not None:
-            # file order may be slightly out of log-time order: a negative interval counts 0
-            self.intervals.add(max(0, log_ns - self.last_ns))
-            self.last_ns = max(self.last_ns, log_ns)
+        t = log_ns
+        if self.stamped:
+            t = cdr_stamp_ns(data) if data is not None else None
+            if t is None:
+                self.unstamped += 1
+                return
+        if self.last_ns is None:
+            self.first_ns = self.last_ns = t
+        elif t > self.last_ns:
+            self.intervals.add(t - self.last_ns)
+            self.last_ns = t
+        elif self.stamped:
+            if t == self.last_ns:
+                self.duplicates += 1
+            else:
+                self.out_of_order += 1
         else:
-            self.first_ns = self.last_ns = log_ns
+            # file order may be slightly out of log-time order: a negative interval counts 0
+            self.intervals.add(0)
 
 
 @dataclass(frozen=True)
 class TopicReport:
-    """Per-topic statistics on the MCAP log time. rate_hz: (count - 1) / span;
-    nominal_period_s: median interval; gaps_over_2x: intervals > 2 x nominal period."""
+    """Per-topic statistics on ``time_base``: 'stamp' (the messages' own header / clock
+    stamps, for stamped types) or 'log' (the MCAP log time). first_s / last_s: the span;
+    rate_hz: (distinct times - 1) / span; nominal_period_s: median interval; gaps_over_2x:
+    intervals > 2 x nominal period; duplicates: messages repeating the newest stamp;
+    out_of_order: messages stamped before it."""
     type: str
     count: int
     bytes: int
@@ -232,6 +294,9 @@ class TopicReport:
     nominal_period_s: float | None
     max_gap_s: float | None
     gaps_over_2x: int
+    time_base: str = 'log'
+    duplicates: int = 0
+    out_of_order: int = 0
 
 
 # ---------------------------------------------------------------------------

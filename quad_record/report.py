@@ -27,10 +27,13 @@ def format_report(r: AnalysisReport) -> str:
     for w in r.warnings:
         L.append(f'  warning: {w}')
     L.append('')
-    L.append(f'{"topic":32s} {"type":42s} {"count":>7s} {"rate Hz":>9s} {"max gap s":>10s} {"gaps>2T":>7s}')
+    L.append(f'{"topic":32s} {"type":42s} {"count":>7s} {"rate Hz":>9s} {"max gap s":>10s} '
+             f'{"gaps>2T":>7s} {"dups":>5s}  timed on')
     for name, t in r.topics.items():
         L.append(f'{name:32s} {t.type:42s} {t.count:7d} {_f(t.rate_hz, "{:9.2f}"):>9s} '
-                 f'{_f(t.max_gap_s, "{:10.4f}"):>10s} {t.gaps_over_2x:7d}')
+                 f'{_f(t.max_gap_s, "{:10.4f}"):>10s} {t.gaps_over_2x:7d} {t.duplicates:5d}  '
+                 + ('stamps' if t.time_base == 'stamp' else 'log time')
+                 + (f' ({t.out_of_order} out of order)' if t.out_of_order else ''))
     L.append('')
     tr = r.tracking
     if tr is None:

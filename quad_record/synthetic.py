@@ -34,6 +34,8 @@ class SyntheticFlight:
     roll_err_amp_rad: amplitudes of the attitude error rotations (frequency att_freq_hz).
     motor_sat_every: every n-th motor command has rotor_0 at motor_max_radps (0 = never).
     drop_odom: (start_index, count) samples left out (all topics but the plan).
+    log_jitter_ns: every second message of a topic is logged this much after its stamp
+      (a recorder logs with the latest /clock at arrival: a tick late now and then).
     setpoint_every: a setpoint message every n-th stamp (1 = lockstep at every odometry).
     rtf: real-time factor of the simulated run (wall clock = sim / rtf).
     vehicle: name for quad_core.vehicle.load_vehicle (mass for the thrust feed-forward,
@@ -58,6 +60,7 @@ class SyntheticFlight:
     motor_max_radps: float = 2500.0
     motor_sat_every: int = 10
     drop_odom: tuple = (0, 0)
+    log_jitter_ns: int = 0
     setpoint_every: int = 1
     rtf: float = 2.0
     namespace: str = '/quad1'
@@ -140,7 +143,7 @@ def write_synthetic_flight(path, cfg: SyntheticFlight = SyntheticFlight(), overw
         def put(name, msg_or_bytes, t_ns):
             data = msg_or_bytes if isinstance(msg_or_bytes, bytes) else serialize_message(msg_or_bytes)
             wall = cfg.wall_t0_ns + int(round((t_ns - t0_ns) / cfg.rtf))
-            bag.write(name, data, t_ns, wall)
+            bag.write(name, data, t_ns + (cfg.log_jitter_ns if counts[name] % 2 else 0), wall)
             counts[name] += 1
             return data
 

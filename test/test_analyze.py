@@ -148,6 +148,50 @@ def test_interpolated_setpoints(rec_dir):
     assert r.tracking.position_error_m.rms_norm > 1e-6
 
 
+@pytest.mark.parametrize('drop', [(0, 0), (300, 2)], ids=['complete', 'two_dropped'])
+def test_stamped_streams_are_timed_on_their_stamps(tmp_path, drop):
+    """Issue 17: a recorder logs with the latest /clock at arrival, so log times of a
+    perfectly regular stream jitter by a tick (here every second message of each topic is
+    logged 1 ms late). Stamped topics are timed on their stamps: 0 gaps, the exact period
+    and rate; two really dropped states are still one gap on each stamped topic (one
+    dropped state is an interval of exactly 2T, not counted as a gap). The
+    setpoint's header stamp is its plan origin, so it stays on log time."""
+    path = tmp_path / 'jitter.mcap'
+    cfg = SyntheticFlight(duration_s=1.0, rate_hz=500.0, log_jitter_ns=1_000_000, drop_odom=drop)
+    write_synthetic_flight(path, cfg)
+    r = analyze_recording(path)
+    for name in ('/clock', '/quad1/odom_ned', '/quad1/motor_speeds'):
+        t = r.topics[name]
+        assert (t.time_base, t.nominal_period_s, t.duplicates) == ('stamp', 0.002, 0), name
+        assert t.gaps_over_2x == (1 if drop[1] else 0), name
+        assert t.rate_hz == pytest.approx((t.count - 1) / (t.last_s - t.first_s), rel=1e-9)
+        if not drop[1]:
+            assert t.rate_hz == pytest.approx(500.0, rel=1e-9)
+        assert t.max_gap_s == pytest.approx(0.002 * (drop[1] + 1), rel=1e-12)
+    assert r.topics['/quad1/setpoint'].time_base == 'log'
+    # the control: the log times really jitter (1 and 3 ms intervals, not 2)
+    from quad_record.reader import Recording
+    log = [m.log_time_ns for m in Recording(path).messages({'/quad1/motor_speeds'})]
+    assert {1_000_000, 3_000_000} <= set(np.diff(log).tolist())
+
+
+def test_duplicate_and_out_of_order_stamps_are_counted(tmp_path):
+    """A message repeating the newest stamp is a duplicate, an older one out of order;
+    neither makes an interval (so no false gap, no zero period)."""
+    from quad_record.bag import BagWriter, TopicInfo
+    from quad_ros import conversions as conv
+    from rclpy.serialization import serialize_message
+    path = tmp_path / 'dups.mcap'
+    stamps = [0, 2, 4, 4, 6, 5, 8]          # ms
+    with BagWriter(path) as bag:
+        bag.add_topic(TopicInfo('/clock', 'rosgraph_msgs/msg/Clock'))
+        for i, ms in enumerate(stamps):
+            bag.write('/clock', serialize_message(conv.clock_message(ms * 1_000_000)), i * 1000)
+    t = analyze_recording(path).topics['/clock']
+    assert (t.count, t.duplicates, t.out_of_order, t.gaps_over_2x) == (7, 1, 1, 0)
+    assert (t.nominal_period_s, t.first_s, t.last_s) == (0.002, 0.0, 0.008)
+
+
 def test_topic_rates_gaps_and_rtf(flight):
     path, tr = flight
     r = analyze_recording(path)
@@ -393,7 +437,8 @@ def test_cli_text_and_json(flight):
     assert d['warnings'][0].startswith('the recording starts at t = ')
     assert r.stdout.index('the recording starts at t = ') < r.stdout.index('position error')
     assert set(d['topics']['/clock']) == {'type', 'count', 'bytes', 'first_s', 'last_s', 'rate_hz',
-                                         'nominal_period_s', 'max_gap_s', 'gaps_over_2x'}
+                                         'nominal_period_s', 'max_gap_s', 'gaps_over_2x',
+                                         'time_base', 'duplicates', 'out_of_order'}
     e_p = expected_errors(tr)[0]
     np.testing.assert_allclose(pe['rms'], rms(e_p), rtol=1e-9)
 
@@ -593,7 +638,15 @@ def test_bad_inputs_one_line_error(case, flight, tmp_path):
     elif case == 'corrupt_chunk':
         b = bytearray(path.read_bytes())
         # zstd-compressed chunk data: overwrite bytes inside the first chunk
-        b[600:700] = b'\xff' * 100
+        from mcap.reader import make_reader
+        with open(path, 'rb') as f:
+            big = max(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_length)
+        assert big.compression == 'zstd'
+        # the compressed records start after the chunk's fixed fields: opcode + length (9),
+        # start / end time, uncompressed size (3 x 8), crc (4), the compression name (4 + 4)
+        # and the records' length (8)
+        data = big.chunk_start_offset + 9 + 24 + 4 + 4 + len(big.compression) + 8
+        b[data:data + 100] = b'\xff' * 100
         p = tmp_path / 'c.mcap'
         p.write_bytes(bytes(b))
         want = 'decompress'
