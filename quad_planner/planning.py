@@ -86,8 +86,12 @@ PARAMETERS: dict[str, tuple] = {
                              'kept free at both ends for feedback [-]'),
     'slow_down_if_infeasible': (False, None, 'time-scale an infeasible plan (up to 10x slower) '
                                 'instead of refusing it'),
-    'drag': (False, None, 'use the rotor-drag flatness map for the feed-forward (about 5.5x the '
-             'CPU per setpoint)'),
+    # Default on (issue 17): the simulator has rotor drag and the controller cancels it, so a
+    # drag-free reference leaves out exactly the tilt drag needs (default figure-8: 1.2 deg
+    # RMS attitude "error" that was no tracking fault; 1.5e-6 rad with it, position RMS
+    # 0.47 mm -> 1.7 um). The batch map costs about 25 us per setpoint (bench_cores).
+    'drag': (True, None, 'use the rotor-drag flatness map for the feed-forward (the attitude, '
+             'rates and thrust the vehicle with rotor drag needs; false: a drag-free reference)'),
     'horizon_dt_s': (0.002, (1.0e-4, 0.1), 'setpoint horizon spacing [s] (sim control period)'),
     'horizon_s': (0.5, (0.01, 10.0), 'setpoint horizon length [s]'),
     'path_dt_s': (0.05, (0.001, 10.0), 'nav_msgs/Path sample spacing [s]'),

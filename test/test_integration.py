@@ -13,8 +13,8 @@ Independent oracles: the tracking error is computed here from the raw message fi
 (p_odom - translation of the covering setpoint point), the ENU/NED equivalence with
 scipy's Rotation and hand-written axis permutations, determinism by comparing serialized
 bytes, lossless recording against every step of the lockstep (mcap's own reader). The
-tracking bounds are ~10x of what is achieved (measured values beside them): RMS < 4.6 mm
-(the controller issue's, a tenth of RotorPy's SE3 result), max < 7.5 mm on the figure-8.
+tracking bounds are ~10x of what is achieved (measured values beside them): RMS < 0.017 mm,
+max < 0.034 mm on the figure-8 (the drag-aware reference).
 
 Worlds (module-scoped, shared by the tests that inspect them):
 * figure8: 8 s of the figure-8 scenario, recorded (topics, frames, rates, odom vs odom_ned,
@@ -39,11 +39,12 @@ from quad_mission.gate import GRAPH_SETTLE_S   # the CLI's start-gate settle tim
 
 DT_NS = 2_000_000                   # control period of the scenarios (500 Hz)
 GPS_NS = NS // 10                   # 10 Hz GPS
-# Live figure-8 tracking error, measured (issue 14): RMS 0.461 mm, max 0.742 mm over 4001
-# steps, the same on every run (lockstep is deterministic). Bounds ~10x of that: RMS the
-# controller issue's 4.6 mm (a tenth of RotorPy's SE3 result), max 7.5 mm (was 9.2 mm).
-FIGURE8_RMS_BOUND_M = 0.0046
-FIGURE8_MAX_BOUND_M = 0.0075
+# Live figure-8 tracking error, measured: RMS 0.0017 mm, max 0.00342 mm over 4001 steps,
+# the same on every run (lockstep is deterministic), with the planner's drag-aware
+# reference (the default since issue 17; it was RMS 0.461 mm, max 0.742 mm without it).
+# Bounds ~10x of that, so losing the drag feed-forward (270x the error) fails.
+FIGURE8_RMS_BOUND_M = 0.000017
+FIGURE8_MAX_BOUND_M = 0.000034
 FIG8_FLIGHT_S = 8.0                 # planner duration_s of the figure-8 world (2 s ramps)
 FIG8_STOP_S = FIG8_FLIGHT_S + 0.2   # the figure-8 world is stopped at this sim time
 # dynamics_node recorder_max_lead_steps (default): the simulator never publishes a state
@@ -514,8 +515,8 @@ def test_figure8_is_tracked_within_the_controller_bound(figure8):
     e = tracking_errors(odom, ref, stamps)
     span = np.ptp(np.array([ref[t] for t in stamps]), axis=0)
     rms = float(np.sqrt(np.mean(e ** 2)))
-    print(f'\nfigure-8 live: RMS {rms * 1e3:.3f} mm, max {e.max() * 1e3:.3f} mm over '
-          f'{len(stamps)} steps (bound {FIGURE8_RMS_BOUND_M * 1e3:.1f} mm); path span {span}')
+    print(f'\nfigure-8 live: RMS {rms * 1e3:.3g} mm, max {e.max() * 1e3:.3g} mm over '
+          f'{len(stamps)} steps (bound {FIGURE8_RMS_BOUND_M * 1e3:.3g} mm); path span {span}')
     assert span[0] > 1.9 and span[1] > 0.9, 'the reference must be the 2 m x 1 m figure-8'
     assert len(stamps) == int(FIG8_FLIGHT_S * NS / DT_NS) + 1, 'every step 0 .. 8 s'
     assert rms < FIGURE8_RMS_BOUND_M

@@ -2,7 +2,8 @@
 in, setpoint horizons and the latched planned_path out, goal_pose and parameters.
 
 Oracles: the trajectory classes and the flatness map called here with the same
-numbers (so a horizon point must equal flat_to_setpoint(trajectory.sample(t))),
+numbers (so a horizon point must equal flat_to_setpoint(trajectory.sample(t), drag=True):
+the planner's default reference includes rotor drag),
 quad_core.frames for ENU, geometry (circle radius, goal position) for the path;
 for replans, bit-identity of overlapping horizons and Taylor bounds on the union of
 all horizons (continuity through a plan switch). The lockstep corner cases: a
@@ -178,7 +179,7 @@ def test_params_file_horizons_on_the_grid_latched_path_and_set_parameters(ros_en
     n = round(0.1 / 0.002) + 1
     assert d1.offsets_ns == tuple(i * DT_NS for i in range(n))
     for off, sp in zip(d1.offsets_ns, d1.setpoints):
-        _assert_setpoint_equal(sp, flat_to_setpoint(circle.sample(off / 1e9), VEHICLE))
+        _assert_setpoint_equal(sp, flat_to_setpoint(circle.sample(off / 1e9), VEHICLE, drag=True))
     assert np.linalg.norm(d1.setpoints[-1].flat.v_ned_mps) > 1e-4   # moving: not trivial
 
     # odometry passing the middle of the horizon triggers the next one, on the same grid;
@@ -469,7 +470,7 @@ def test_goals_mid_flight_take_over_continuously(ros_env, peer, procs):
     # the circle up to the first switch, then each goal plan from the state of the plan
     # before at its switch (re-planned here with the same settings) up to the next one
     for t in (t_s[0] - 100 * DT_NS, t_s[0]):
-        _assert_setpoint_equal(union[t], flat_to_setpoint(circle.sample(t / 1e9), VEHICLE))
+        _assert_setpoint_equal(union[t], flat_to_setpoint(circle.sample(t / 1e9), VEHICLE, drag=True))
     s = pl.settings_from_values(_values(trajectory='circle', center=center, radius_m=r,
                                         speed_mps=1.0, ramp_s=1.0))
     g1, g2 = goals.values()
@@ -477,10 +478,10 @@ def test_goals_mid_flight_take_over_continuously(ros_env, peer, procs):
     new2 = pl.plan_from_goal(s, VEHICLE, new1.sample((t_s[1] - t_s[0]) / 1e9), g2, 0.0)
     for t in (t_s[0] + DT_NS, t_s[0] + 100 * DT_NS, t_s[1]):
         _assert_setpoint_equal(union[t], flat_to_setpoint(new1.sample((t - t_s[0]) / 1e9),
-                                                          VEHICLE), tol=1e-9)
+                                                          VEHICLE, drag=True), tol=1e-9)
     for t in (t_s[1] + DT_NS, times[-1]):
         _assert_setpoint_equal(seen[t], flat_to_setpoint(new2.sample((t - t_s[1]) / 1e9),
-                                                         VEHICLE), tol=1e-9)
+                                                         VEHICLE, drag=True), tol=1e-9)
     assert np.linalg.norm(seen[times[-1]].flat.p_ned_m
                           - circle.sample(times[-1] / 1e9).p_ned_m) > 0.05
 
