@@ -6,6 +6,7 @@ Usage::
     quad-flight --scenario figure8 --duration 20 --vehicle x500
     quad-flight --scenario circle --realtime --name my-circle
     quad-flight --vehicles 2 --scenario figure8
+    quad-flight --rerun runs/a.mcap --set controller.kp_pos=[40,40,48]   # fly it again
     quad-flight --list-scenarios
 
 What it does
@@ -213,11 +214,16 @@ def build_parser() -> argparse.ArgumentParser:
         'runs/<name>.mcap and print its analysis.',
         epilog='Exit status: 0 flown and analysed, 1 a node failed or the flight stalled, '
                '2 command-line mistake, 130 interrupted (the recording is finished).')
-    p.add_argument('--scenario', default=DEFAULT_SCENARIO,
+    p.add_argument('--scenario', default=None,
                    help=f'scenario name or params file (default {DEFAULT_SCENARIO}; '
                         'see --list-scenarios)')
-    p.add_argument('--vehicle', default='crazyflie',
-                   help='built-in vehicle (crazyflie, x500) or vehicle YAML file')
+    p.add_argument('--vehicle', default=None,
+                   help='built-in vehicle (crazyflie, x500; default crazyflie) or vehicle '
+                        'YAML file')
+    p.add_argument('--rerun', metavar='RECORDING',
+                   help="fly a recorded flight again: its scenario, vehicle, duration and "
+                        "nodes' parameters from the recording (quad_mission.rerun); "
+                        "--set and --duration change it")
     p.add_argument('--duration', type=float, metavar='S',
                    help='sim seconds to fly (default: the scenario\'s)')
     p.add_argument('--namespace', default='', help='ROS namespace of the vehicle (with '
@@ -272,16 +278,41 @@ def parse_args(argv) -> RunConfig | None:
         for s in list_scenarios():
             print(f'{s.name:14s} {s.duration_s:6.1f} s  {s.description}')
         return None
-    sc = load_scenario(a.scenario)
+    sets = _parse_set(a.set)          # a mistake here is found before anything is written
+    rerun = None
+    if a.rerun is not None:
+        from quad_mission.rerun import plan_rerun
+        if a.scenario is not None or a.vehicle is not None or a.vehicles != 1:
+            raise UserError('--rerun takes the scenario and vehicle from the recording: '
+                            'no --scenario, --vehicle or --vehicles with it')
+        rerun = plan_rerun(a.rerun)
+    sc = load_scenario(a.scenario or DEFAULT_SCENARIO) if rerun is None else None
     from quad_core.vehicle import VehicleConfigError, load_vehicle
-    vehicle_arg = a.vehicle
+    vehicle_arg = a.vehicle or 'crazyflie'
+    if rerun is not None:
+        out_dir = Path(a.out_dir)
+        if out_dir.exists() and not out_dir.is_dir():
+            raise UserError(f'--out-dir {out_dir}: exists and is not a directory')
+        name, mcap, run_dir = _output_paths(
+            out_dir, a.name or f'{rerun.scenario_name}-rerun-{_utc_stamp()}',
+            rerun.scenario_name, a.overwrite)
+        if mcap is not None and mcap.resolve() == rerun.source.resolve():
+            raise UserError('--rerun: the new recording would replace the one flown again; '
+                            'choose another --name')
+        files = run_dir / 'rerun'
+        files.mkdir(parents=True, exist_ok=True)
+        (files / f'{rerun.scenario_name}.yaml').write_bytes(rerun.scenario_text)
+        (files / 'vehicle.yaml').write_text(rerun.vehicle_text)
+        sc = load_scenario(str(files / f'{rerun.scenario_name}.yaml'))
+        vehicle_arg = str((files / 'vehicle.yaml').resolve())
     try:
         load_vehicle(vehicle_arg)
     except VehicleConfigError as e:
         raise UserError(f'--vehicle: {e}') from None
     if Path(vehicle_arg).suffix or os.sep in vehicle_arg:
         vehicle_arg = str(Path(vehicle_arg).resolve())
-    dur = sc.duration_s if a.duration is None else a.duration
+    dur = (sc.duration_s if rerun is None else rerun.duration_s) if a.duration is None \
+        else a.duration
     if not (math.isfinite(dur) and dur > 0):
         raise UserError(f'--duration must be a number of seconds > 0, got {a.duration}')
     if not 1 <= a.vehicles <= 16:
@@ -294,11 +325,16 @@ def parse_args(argv) -> RunConfig | None:
                       for part in ns.strip('/').split('/')):
         raise UserError(f'--namespace {a.namespace!r}: not a valid ROS namespace '
                         '(letters, digits, _; parts separated by /)')
-    extra = _parse_set(a.set)
+    extra = sets
+    if rerun is not None:     # the recorded parameters, --set on top
+        extra = {role: {**rerun.extra.get(role, {}), **sets.get(role, {})}
+                 for role in set(rerun.extra) | set(sets)}
     out_dir = Path(a.out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise UserError(f'--out-dir {out_dir}: exists and is not a directory')
-    if a.record:
+    if rerun is not None:
+        pass                  # output paths chosen above (the files live in the run dir)
+    elif a.record:
         name, mcap, run_dir = _output_paths(out_dir, a.name, sc.name, a.overwrite)
     else:
         name = a.name or f'{sc.name}-{_utc_stamp()}'

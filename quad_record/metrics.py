@@ -65,8 +65,9 @@ class ProvenanceReport:
     """What the recording says made it (quad_record.provenance): ``version`` of quad_flight
     and ``time`` base of the recorder (None: a recording from elsewhere); ``attachments``:
     the attached file names; ``nodes``: fully qualified node name -> {'parameters': the
-    start-up values, 'changes': [{'t_s': sim time it is in force from, 'changed': {name:
-    new value}}]}; ``skipped``: records that could not be read."""
+    start-up values, 'vehicle_definition': the recorded vehicle (or None), 'changes':
+    [{'t_s': sim time it is in force from, 'changed': {name: new value}}]}; ``skipped``:
+    records that could not be read."""
     version: str | None
     time: str | None
     attachments: list
@@ -78,7 +79,9 @@ class ProvenanceReport:
         nodes = {}
         for node in prov.nodes:
             h = prov.history(node)
-            nodes[node] = {'parameters': dict(h[0].parameters), 'changes': [
+            nodes[node] = {'parameters': dict(h[0].parameters),
+                           'vehicle_definition': h[0].extra.get('vehicle_definition'),
+                           'changes': [
                 {'t_s': d.t_ns * 1e-9, 'changed': {k: d.parameters.get(k) for k in d.changed}}
                 for d in h[1:]]}
         return cls(prov.recording.get('version'), prov.recording.get('time'),

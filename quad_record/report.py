@@ -107,9 +107,13 @@ def parameter_differences(a, b) -> list[tuple[str, str, object, object]]:
     for node in sorted(set(pa) | set(pb)):
         va = pa.get(node, {}).get('parameters', {})
         vb = pb.get(node, {}).get('parameters', {})
+        da = pa.get(node, {}).get('vehicle_definition')
+        db = pb.get(node, {}).get('vehicle_definition')
         for k in sorted(set(va) | set(vb)):
             if k in ('output', 'attachments'):       # the file names of the runs themselves
                 continue
+            if k == 'vehicle' and da is not None and da == db:
+                continue      # the same vehicle, named once by name and once by file
             if va.get(k) != vb.get(k):
                 out.append((node, k, va.get(k), vb.get(k)))
     return out

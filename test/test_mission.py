@@ -108,6 +108,51 @@ def test_default_recording_carries_its_scenario_file(default_run):
     assert set(prov.nodes) == {'/dynamics_node', '/planner', '/controller', '/recorder'}
 
 
+def test_rerun_flies_the_recorded_flight_again_byte_for_byte(default_run):
+    """Issue 17: ``quad-flight --rerun`` takes the scenario, vehicle, duration and every
+    node's start-up parameters from a recording; on unchanged code the re-flight's
+    odometry is byte-identical to the original, and analyze --compare says the start-up
+    parameters are the same. With --set controller.kp_pos the flight differs and the
+    compare names the changed gain. The recording being flown again is never replaced."""
+    import subprocess
+    import sys
+
+    from quad_record.reader import Recording
+    p, _, cwd = default_run
+    assert p.returncode == 0, p.stderr[-3000:]
+    src = cwd / 'runs' / 'default.mcap'
+
+    def odometry(path):
+        return [bytes(m.data) for m in Recording(path).messages({'/odom_ned'})]
+    r, wall = run_cli(['--rerun', str(src), '--name', 'again', '--no-figures'], cwd)
+    assert r.returncode == 0, r.stderr[-3000:]
+    again = cwd / 'runs' / 'again.mcap'
+    a, b = odometry(src), odometry(again)
+    print(f'\nre-flight of {src.name}: {len(b)} odom_ned messages, byte-identical: {a == b} '
+          f'({wall:.1f} s wall)')
+    assert len(a) > 1000 and a == b
+
+    def compare(x, y):
+        c = subprocess.run([sys.executable, '-m', 'quad_record.analyze', str(x), '--compare',
+                            str(y)], capture_output=True, text=True, timeout=300)
+        assert c.returncode == 0, c.stderr
+        return c.stdout
+    same = compare(src, again)
+    assert 'parameters: the same start-up values in A and B' in same, same[-1500:]
+    r, _ = run_cli(['--rerun', str(src), '--name', 'gain', '--no-figures',
+                    '--set', 'controller.kp_pos=[40.0, 40.0, 48.0]'], cwd)
+    assert r.returncode == 0, r.stderr[-3000:]
+    gain = cwd / 'runs' / 'gain.mcap'
+    assert odometry(gain) != a
+    diff = compare(src, gain)
+    print(diff[-600:])
+    assert 'parameters that differ' in diff and '/controller kp_pos: A [48.0, 48.0, 48.0]  B ' \
+        '[40.0, 40.0, 48.0]' in diff, diff[-1500:]
+    r, _ = run_cli(['--rerun', str(src), '--name', 'default', '--overwrite'], cwd)
+    assert r.returncode == 2 and 'would replace the one flown again' in r.stderr
+    assert odometry(src) == a
+
+
 def test_default_scenario_writes_figures_and_logs(default_run):
     _, _, cwd = default_run
     d = cwd / 'runs' / 'default'
@@ -156,6 +201,9 @@ def test_unknown_scenario_subprocess(tmp_path):
     (['--set', 'nosuchnode.x=3'], '--set'),
     (['--scenario', 'BADSCENARIO'], 'ros__parameters'),
     (['--scenario', 'missing.yaml'], 'no such scenario file'),
+    (['--rerun', 'missing.mcap'], 'no such file'),
+    (['--rerun', 'missing.mcap', '--scenario', 'circle'], 'takes the scenario and vehicle'),
+    (['--rerun', 'BADSCENARIO'], 'not an MCAP file'),
 ])
 def test_user_mistakes_are_one_line(tmp_path, monkeypatch, capsys, args, needle):
     (tmp_path / 'bad_vehicle.yaml').write_text('mass: [unclosed\n')
