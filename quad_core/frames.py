@@ -450,6 +450,22 @@ def quats_to_yaw(Q) -> np.ndarray:
     return yaw
 
 
+def dcms_to_euler_zyx(R_a_b) -> np.ndarray:
+    """Batch :func:`dcm_to_euler_zyx`: rotation matrices (..., 3, 3) -> (..., 3) [roll,
+    pitch, yaw] (rad), R = Rz Ry Rx (doc 002 eq. 13), with its gimbal-lock rule. Away from
+    gimbal lock roll = atan2(r21, r22) (the scalar version's compensated form agrees to
+    rounding there); used for plots of whole flights."""
+    R = np.asarray(R_a_b, dtype=float)
+    c = np.hypot(R[..., 0, 0], R[..., 1, 0])
+    out = np.stack([np.arctan2(R[..., 2, 1], R[..., 2, 2]), np.arctan2(-R[..., 2, 0], c),
+                    np.arctan2(R[..., 1, 0], R[..., 0, 0])], axis=-1)
+    lock = c < EULER_GIMBAL_LOCK_TOL
+    if lock.any():
+        out[lock, 0] = 0.0
+        out[lock, 2] = np.arctan2(-R[..., 0, 1][lock], R[..., 1, 1][lock])
+    return out
+
+
 def yaws_to_quats(yaw_rad) -> np.ndarray:
     """Yaw angles [rad] (...,) -> pure rotations about +z (..., 4):
     :func:`yaw_to_quat` per element, [cos(yaw/2), 0, 0, sin(yaw/2)]."""

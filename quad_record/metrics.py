@@ -49,7 +49,9 @@ class AnalysisOptions:
 class FlightSeries:
     """Decimated series for the figures (NED, SI). Arrays with a time column first:
     odom (t, x, y, z), ref (t, x, y, z), errors (t, e_x, e_y, e_z, |e_v|, e_att, e_yaw),
-    motors (t, w0..w3); plan (N, 3) NED positions of the last plan."""
+    motors (t, w0..w3); plan (N, 3) NED positions of the last plan; attitude (t, roll,
+    pitch, yaw of q_ned_frd, the same of the desired q_ned_frd_des, omega_frd_radps xyz)
+    at the matched steps [rad, rad/s]."""
     label: str
     odom: np.ndarray
     ref: np.ndarray
@@ -58,6 +60,7 @@ class FlightSeries:
     plan: np.ndarray | None
     rotor_speed_max_radps: float
     rotor_speed_min_radps: float
+    attitude: np.ndarray = field(default_factory=lambda: np.zeros((0, 10)))
 
 
 @dataclass(frozen=True)
@@ -377,7 +380,7 @@ class FlightAnalyzer:
             float(mm.obs_max.max()), float(mm.obs_min.min()))
         series = FlightSeries(self.label or str(recording.path), self.odom_path.array(4),
                               tr.ref_path.array(4), tr.series.array(7), mm.series.array(5),
-                              self.plan, w_lim[0], w_lim[1])
+                              self.plan, w_lim[0], w_lim[1], tr.attitude.array(10))
         wall = None if self.first_log_ns is None else self.first_log_ns > WALL_NS_MIN
         from quad_record.provenance import read_provenance
         prov = ProvenanceReport.of(read_provenance(recording.path))

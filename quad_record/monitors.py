@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quad_core.frames import (quat_angles_between, quats_normalize, quats_to_dcms,
-                              quats_to_yaw, wrap_angles)
+from quad_core.frames import (dcms_to_euler_zyx, quat_angles_between, quats_normalize,
+                              quats_to_dcms, quats_to_yaw, wrap_angles)
 from quad_record.decode import RefPoint
 from quad_record.reader import ChannelInfo
 
@@ -402,6 +402,8 @@ class TrackingMonitor:
         self.how = {'exact': 0, 'interp': 0, 'nearest': 0, 'unmatched': 0}
         self.series = Decimator(series_cap)      # t, e_p xyz, |e_v|, e_att, e_yaw
         self.ref_path = Decimator(series_cap)    # t, p_ref xyz
+        # t, roll pitch yaw (q_ned_frd), the same of q_ned_frd_des, omega_frd_radps
+        self.attitude = Decimator(series_cap)
         self._odom_b: list[tuple] = []
         self._ref_b: list[tuple] = []
 
@@ -473,6 +475,9 @@ class TrackingMonitor:
         ev_n = np.linalg.norm(e_v, axis=1)
         self.series.add_batch(np.column_stack([ts, e_p, ev_n, e_att, e_yaw]))
         self.ref_path.add_batch(np.column_stack([ts, Rf[:, 0:3]]))
+        self.attitude.add_batch(np.column_stack([ts, dcms_to_euler_zyx(R),
+                                                 dcms_to_euler_zyx(quats_to_dcms(qd)),
+                                                 O[:, 11:14]]))
 
     def finish(self):
         self._resolve(final=True)

@@ -5,13 +5,15 @@ Frames: positions are plotted in NED as recorded, with the vertical axis shown a
 -z_ned (up) so the 3D view looks the right way up. Units: m, m/s, rad, rad/s.
 
 Files written into the output directory (only these names are ever written):
-  single: path3d.png, tracking.png, errors.png, motors.png, index.html
+  single: path3d.png, tracking.png, attitude.png, errors.png, motors.png, index.html
   compare: the same names, A and B overlaid (legends name the two files)
 
 Every figure is titled with the recording, its scenario (the attached scenario file,
 quad_record.provenance) and the vehicle. path3d: top-down view (equal axes) beside the
 3-D view, reference drawn over the odometry so both show, start and end marked;
-tracking: per axis position actual vs reference; errors: position and velocity errors
+tracking: per axis position actual vs reference; attitude: roll, pitch, yaw actual vs
+desired and the body rates (the feed-forward rates and the collective thrust are not in
+the analysis yet); errors: position and velocity errors
 in mm and mm/s, attitude and yaw in degrees; motors: zoomed to the commanded range, the
 rotor-speed limits and the saturation band shaded. The HTML page holds the figures,
 the metrics, the topic table, the warnings and the recorded parameters.
@@ -27,7 +29,7 @@ import numpy as np
 
 from quad_record.report import COMPARE_METRICS, compare_rows
 
-FIGURES = ('path3d.png', 'tracking.png', 'errors.png', 'motors.png')
+FIGURES = ('path3d.png', 'tracking.png', 'attitude.png', 'errors.png', 'motors.png')
 
 
 def _plt():
@@ -148,6 +150,34 @@ def _tracking_fig(series_list, labels, title):
         if ax.lines:
             ax.legend(fontsize=8, loc='upper right')
     fig.suptitle(f'position, actual vs reference | {title}', fontsize=10)
+    return fig
+
+
+def _attitude_fig(series_list, labels, title):
+    plt = _plt()
+    fig, axs = plt.subplots(4, 1, figsize=(11, 10), sharex=True)
+    for j, (s, lab) in enumerate(zip(series_list, labels)):
+        a = s.attitude
+        if not len(a):
+            continue
+        pre = f'{lab} ' if lab else ''
+        color = 'tab:blue' if j == 0 else 'tab:red'
+        for k, name in enumerate(('roll', 'pitch', 'yaw')):
+            axs[k].plot(a[:, 0], np.degrees(a[:, 1 + k]), '-' if j == 0 else '-.', lw=2,
+                        color=color, label=f'{pre}actual')
+            axs[k].plot(a[:, 0], np.degrees(a[:, 4 + k]), '--', lw=1, color='k',
+                        label=f'{pre}desired')
+            axs[k].set_ylabel(f'{name} (ZYX of q_ned_frd) [deg]')
+        for k, name in enumerate(('p', 'q', 'r')):
+            axs[3].plot(a[:, 0], np.degrees(a[:, 7 + k]), '-' if j == 0 else '-.', lw=1,
+                        color=f'C{k}', label=f'{pre}{name}')
+    axs[3].set_ylabel('body rates omega_frd [deg/s]')
+    axs[3].set_xlabel('time [s]')
+    for ax in axs:
+        ax.grid(True, alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=8, loc='upper right', ncol=2)
+    fig.suptitle(f'attitude, actual vs desired | {title}', fontsize=10)
     return fig
 
 
@@ -287,6 +317,7 @@ def write_report_figures(report, out, overwrite: bool = False) -> list[Path]:
     title = _title(report)
     _save(_paths_fig([s], [''], f'path | {title}'), d / 'path3d.png')
     _save(_tracking_fig([s], [''], title), d / 'tracking.png')
+    _save(_attitude_fig([s], [''], title), d / 'attitude.png')
     _save(_errors_fig([s], [''], title), d / 'errors.png')
     _save(_motors_fig([s], [''], title, _sat_tol()), d / 'motors.png')
     rows = ''.join(f'<tr><td>{html.escape(n)}</td><td>{_fmt(g(report))}</td></tr>'
@@ -305,6 +336,7 @@ def write_compare_figures(a, b, out, overwrite: bool = False) -> list[Path]:
     title = f'A: {_title(a)}  vs  B: {_title(b)}'
     _save(_paths_fig([a.series, b.series], [la, lb], 'path | ' + title), d / 'path3d.png')
     _save(_tracking_fig([a.series, b.series], [la, lb], title), d / 'tracking.png')
+    _save(_attitude_fig([a.series, b.series], [la, lb], title), d / 'attitude.png')
     _save(_errors_fig([a.series, b.series], [la, lb], title), d / 'errors.png')
     _save(_motors_fig([a.series, b.series], [la, lb], title, _sat_tol()), d / 'motors.png')
     rows = ''.join(f'<tr><td>{html.escape(n)}</td><td>{_fmt(va)}</td><td>{_fmt(vb)}</td><td>{_fmt(df)}</td></tr>'

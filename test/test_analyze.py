@@ -448,11 +448,11 @@ def test_cli_figures_and_no_overwrite(flight, tmp_path):
     out = tmp_path / 'figs'
     r = run_cli(path, '-o', out)
     assert r.returncode == 0, r.stderr
-    for name in ('path3d.png', 'tracking.png', 'errors.png', 'motors.png'):
+    for name in ('path3d.png', 'tracking.png', 'attitude.png', 'errors.png', 'motors.png'):
         data = (out / name).read_bytes()
         assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 5000
     html = (out / 'index.html').read_text()
-    assert html.count('data:image/png;base64,') == 4 and 'pos RMS norm' in html
+    assert html.count('data:image/png;base64,') == 5 and 'pos RMS norm' in html
     # the page holds the topic table and says the synthetic file has no recorded parameters
     assert '<h2>topics</h2>' in html and '/quad1/odom_ned' in html and 'stamps' in html
     assert 'recorded parameters</h2><p>none in this recording' in html
@@ -496,7 +496,7 @@ def test_cli_compare(flight, worse_flight, tmp_path):
     assert pb == pytest.approx(np.sqrt(np.mean(np.sum(eb ** 2, axis=1))), rel=1e-9)
     assert d['diff']['pos RMS norm [m]'] == pytest.approx(pb - pa)
     page = (tmp_path / 'cmp' / 'index.html').read_text()
-    assert page.count('<img') == 4
+    assert page.count('<img') == 5
     assert f'A: {a}' in page and f'B: {b}' in page and '<h2>topics of B</h2>' in page
     t = run_cli(a, '--compare', b)
     assert t.returncode == 0

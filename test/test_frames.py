@@ -671,3 +671,24 @@ def test_unchecked_odometry_conversion_equals_the_checked_one(p, q, v, w):
     assert u.p_enu_m == tuple(c.p_enu_m) and u.v_flu_mps == tuple(c.v_flu_mps)
     assert u.omega_flu_radps == tuple(c.omega_flu_radps)
     assert np.max(np.abs(np.array(u.q_enu_flu) - c.q_enu_flu)) < 1e-15
+
+
+@given(st.lists(rpys(), min_size=1, max_size=20), st.sampled_from(['free', 'lock', 'near']))
+def test_batch_euler_extraction_is_the_scalar_one(rpy_list, where):
+    """dcms_to_euler_zyx on a stack agrees with dcm_to_euler_zyx row by row: the same
+    angles away from gimbal lock (to rounding), the same rotation and the same roll = 0
+    convention at it; near it (1e-9 rad) the same rotation (the scalar form is the
+    accurate one there)."""
+    rpy = np.array(rpy_list, dtype=float)
+    if where == 'lock':
+        rpy[::2, 1] = PI / 2
+    elif where == 'near':
+        rpy[::2, 1] = PI / 2 - 1e-9
+    R = np.stack([F.euler_zyx_to_dcm(r) for r in rpy])
+    batch = F.dcms_to_euler_zyx(R)
+    for Rk, bk in zip(R, batch):
+        sk = F.dcm_to_euler_zyx(Rk)
+        assert rot_angle_R(F.euler_zyx_to_dcm(bk), Rk) < (1e-6 if where == 'near' else ROT_TOL)
+        if where == 'free':            # wrapped: +pi and -pi are the same roll / yaw
+            assert np.allclose(F.wrap_angles(bk - sk), 0.0, atol=1e-12)
+        assert abs(bk[1] - sk[1]) < 1e-14
