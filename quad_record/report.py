@@ -42,6 +42,9 @@ def format_report(r: AnalysisReport) -> str:
         m = tr.matched
         L.append(f'tracking (match tolerance {tr.match_tolerance_s} s): exact {m["exact"]}, '
                  f'interp {m["interp"]}, nearest {m["nearest"]}, unmatched {m["unmatched"]}')
+        L.append('  measured against the setpoint reference: odom_ned - setpoint, position and '
+                 'velocity in NED; attitude = angle from q_ned_frd_des to q_ned_frd; yaw = '
+                 'yaw(q_ned_frd) - the flat-output yaw')
         for name, e in (('position error [m]', tr.position_error_m),
                         ('velocity error [m/s]', tr.velocity_error_mps)):
             if e is not None:
