@@ -15,7 +15,7 @@ __all__ = ['ros_value', 'NodeSpec', 'Vehicle', 'plan_vehicles', 'plan_nodes',
            'REALTIME_CONTROL_RATE_HZ', 'SIM_TOPICS', 'sim_topics']
 
 #: Planner parameters holding positions (in its input_frame), shifted per vehicle.
-_PLANNER_POSITIONS = ('center', 'line_end', 'waypoints')
+_PLANNER_POSITIONS = ('center_m', 'line_end_m', 'waypoints_m')
 
 
 #: Control rate of --realtime runs [Hz] (lockstep runs use the scenario's, 500 Hz).

@@ -47,9 +47,9 @@ PARAMETERS: dict[str, tuple] = {
     'vehicle': ('crazyflie', None, 'built-in vehicle name (crazyflie, x500) or YAML file '
                 '(same as the sim); read-only'),
     'trajectory': ('hover', TRAJECTORY_TYPES, 'trajectory type'),
-    'input_frame': ('ned', INPUT_FRAMES, "frame of center, line_end, waypoints, geofence and "
+    'input_frame': ('ned', INPUT_FRAMES, "frame of center_m, line_end_m, waypoints_m, geofence and "
                     "yaw parameters: 'ned' (map_ned) or 'enu' (map, REP-103)"),
-    'center': (_DEFAULT_CENTER_NED, 'vec3', 'hover point; centre of circle / figure8 / helix; '
+    'center_m': (_DEFAULT_CENTER_NED, 'vec3', 'hover point; centre of circle / figure8 / helix; '
                'start of line [m] (input_frame)'),
     'radius_m': (1.0, (0.01, 1000.0), 'circle / helix radius, figure8 x amplitude (y amplitude '
                  'radius/2) [m]'),
@@ -62,8 +62,8 @@ PARAMETERS: dict[str, tuple] = {
                    '(finite shapes then hold their end point)'),
     'ramp_s': (2.0, (0.0, 600.0), 'circle / figure8 / helix / spin: smooth ramp of the phase rate '
                'from and to rest [s]'),
-    'line_end': (_DEFAULT_LINE_END_NED, 'vec3', 'line: end point [m] (input_frame)'),
-    'waypoints': (_DEFAULT_WAYPOINTS_NED, 'vec3list', 'waypoints: flat list x1, y1, z1, x2, '
+    'line_end_m': (_DEFAULT_LINE_END_NED, 'vec3', 'line: end point [m] (input_frame)'),
+    'waypoints_m': (_DEFAULT_WAYPOINTS_NED, 'vec3list', 'waypoints: flat list x1, y1, z1, x2, '
                   '... [m] (input_frame); the path starts at the current position'),
     'waypoint_yaws_rad': ((), 'list', 'waypoints: optional yaw per waypoint [rad] (input_frame '
                           'heading); empty = yaw_mode'),
@@ -97,14 +97,14 @@ PARAMETERS: dict[str, tuple] = {
     'path_dt_s': (0.05, (0.001, 10.0), 'nav_msgs/Path sample spacing [s]'),
     'approach_tolerance_m': (0.05, (0.0, 100.0), 'distance from the shape start above which an '
                              'approach segment is prepended [m]'),
-    'geofence_min': (_DEFAULT_FENCE_MIN_NED, 'vec3', 'geofence box lower corner [m] (input_frame)'),
-    'geofence_max': (_DEFAULT_FENCE_MAX_NED, 'vec3', 'geofence box upper corner [m] (input_frame)'),
+    'geofence_min_m': (_DEFAULT_FENCE_MIN_NED, 'vec3', 'geofence box lower corner [m] (input_frame)'),
+    'geofence_max_m': (_DEFAULT_FENCE_MAX_NED, 'vec3', 'geofence box upper corner [m] (input_frame)'),
     'frame_prefix': ('', None, "per-vehicle frame id prefix of the published frames, e.g. "
                      "'uav1/' (as the sim's); read-only"),
 }
 
 #: Parameters whose default depends on input_frame (position vectors / lists).
-_FRAME_DEPENDENT = ('center', 'line_end', 'waypoints', 'geofence_min', 'geofence_max')
+_FRAME_DEPENDENT = ('center_m', 'line_end_m', 'waypoints_m', 'geofence_min_m', 'geofence_max_m')
 
 _APPROACH_V_TOL_MPS = 0.05
 _APPROACH_YAW_TOL_RAD = 0.05
@@ -120,10 +120,10 @@ class PlanError(ValueError):
 def ned_default(name: str, input_frame: str):
     """Default value of a parameter in the given input frame (position arrays converted)."""
     d = PARAMETERS[name][0]
-    if name in ('geofence_min', 'geofence_max') and input_frame == 'enu':
+    if name in ('geofence_min_m', 'geofence_max_m') and input_frame == 'enu':
         # corners of the same box: the ENU lower corner is the elementwise minimum
-        c = np.array([enu_to_ned(PARAMETERS[k][0]) for k in ('geofence_min', 'geofence_max')])
-        return tuple(float(x) for x in (c.min(axis=0) if name == 'geofence_min'
+        c = np.array([enu_to_ned(PARAMETERS[k][0]) for k in ('geofence_min_m', 'geofence_max_m')])
+        return tuple(float(x) for x in (c.min(axis=0) if name == 'geofence_min_m'
                                         else c.max(axis=0)))
     if name in _FRAME_DEPENDENT and input_frame == 'enu':
         a = np.asarray(d, dtype=float).reshape(-1, 3)
@@ -213,11 +213,11 @@ def settings_from_values(values: dict) -> PlannerSettings:
             if v not in rng:
                 raise ValueError(f"{name}: must be one of {', '.join(rng)}, got {v!r}")
     fr = values['input_frame']
-    center = _to_ned(fr, _vec3('center', values['center']))
-    line_end = _to_ned(fr, _vec3('line_end', values['line_end']))
-    wp = np.asarray(values['waypoints'], dtype=float).ravel()
+    center = _to_ned(fr, _vec3('center_m', values['center_m']))
+    line_end = _to_ned(fr, _vec3('line_end_m', values['line_end_m']))
+    wp = np.asarray(values['waypoints_m'], dtype=float).ravel()
     if wp.size == 0 or wp.size % 3 or not np.all(np.isfinite(wp)):
-        raise ValueError(f'waypoints: must be a non-empty flat list x1, y1, z1, x2, ... of finite '
+        raise ValueError(f'waypoints_m: must be a non-empty flat list x1, y1, z1, x2, ... of finite '
                          f'numbers (a multiple of 3), got {wp.size} values')
     wp = np.array([_to_ned(fr, r) for r in wp.reshape(-1, 3)])
     yaws = np.asarray(values['waypoint_yaws_rad'] or [], dtype=float).ravel()
@@ -225,13 +225,13 @@ def settings_from_values(values: dict) -> PlannerSettings:
         raise ValueError(f'waypoint_yaws_rad: must be empty or one finite yaw per waypoint '
                          f'({len(wp)}), got {yaws.size}')
     yaws_ned = np.array([_yaw_to_ned(fr, y) for y in yaws]) if yaws.size else None
-    g0 = _to_ned(fr, _vec3('geofence_min', values['geofence_min']))
-    g1 = _to_ned(fr, _vec3('geofence_max', values['geofence_max']))
+    g0 = _to_ned(fr, _vec3('geofence_min_m', values['geofence_min_m']))
+    g1 = _to_ned(fr, _vec3('geofence_max_m', values['geofence_max_m']))
     gmin, gmax = np.minimum(g0, g1), np.maximum(g0, g1)
-    raw0 = _vec3('geofence_min', values['geofence_min'])
-    raw1 = _vec3('geofence_max', values['geofence_max'])
+    raw0 = _vec3('geofence_min_m', values['geofence_min_m'])
+    raw1 = _vec3('geofence_max_m', values['geofence_max_m'])
     if np.any(raw0 >= raw1):
-        raise ValueError('geofence_min: must be below geofence_max on every axis, got '
+        raise ValueError('geofence_min_m: must be below geofence_max_m on every axis, got '
                          f'{raw0.tolist()} and {raw1.tolist()}')
     dur = float(values['duration_s'])
     dur = math.inf if dur == 0.0 else dur

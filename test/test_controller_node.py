@@ -414,7 +414,7 @@ def _fly(env, procs, sim_params, planner_params, T_ns):
 def test_lockstep_hover_with_sim_and_planner(ros_env, procs):
     """dynamics_node + planner_node + controller_node: hover at 1 m holds within 1 mm."""
     log, run = _fly(ros_env, procs, {'initial_z_ned_m': -1.0},
-                    {'trajectory': 'hover', 'center': [0.0, 0.0, -1.0]}, 3_000_000_000)
+                    {'trajectory': 'hover', 'center_m': [0.0, 0.0, -1.0]}, 3_000_000_000)
     stamps = np.array([x[0] for x in log])
     assert stamps[0] == 0 and len(np.unique(stamps)) == 1501, 'lost states in the log'
     P = np.array([x[1] for x in log])
@@ -433,7 +433,7 @@ def test_lockstep_hover_with_sim_and_planner(ros_env, procs):
 def test_lockstep_runs_are_deterministic(ros_env, procs):
     """Take-off from the ground and a circle, flown twice: the same states bit for bit
     (plan origin = first odometry, horizons pure functions of (plan, t))."""
-    planner = {'trajectory': 'circle', 'center': [0.0, 0.0, -1.0]}
+    planner = {'trajectory': 'circle', 'center_m': [0.0, 0.0, -1.0]}
     runs = []
     from conftest import next_domain_id
     for i in range(2):

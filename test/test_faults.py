@@ -545,7 +545,7 @@ def graph_b(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('realtime')
     fb = Faults(tmp)
     w, probe = fb.w, fb.probe
-    hover = {'center': [float(x) for x in HOVER_B_NED]}
+    hover = {'center_m': [float(x) for x in HOVER_B_NED]}
     try:
         w.start('planner', node_argv('planner_node', 'hover', hover))
         w.start('controller', node_argv('controller_node', 'hover'))

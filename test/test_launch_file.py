@@ -265,8 +265,8 @@ def test_launch_vehicles_starts_one_world_simulator_and_per_vehicle_stacks(launc
         assert [kw['namespace'] for kw in got] == ['uav1', 'uav2']
         assert [kw['parameters'][1]['frame_prefix'] for kw in got] == ['uav1/', 'uav2/']
     planners = [kw['parameters'][1] for e, kw in nodes if e == 'planner_node']
-    c0 = scenarios.load_scenario('figure8').node_params('planner').get('center')
-    assert 'center' not in planners[0] and planners[1]['center'][1] == c0[1] + 2.5
+    c0 = scenarios.load_scenario('figure8').node_params('planner').get('center_m')
+    assert 'center_m' not in planners[0] and planners[1]['center_m'][1] == c0[1] + 2.5
     with pytest.raises(RuntimeError, match='vehicles'):
         run(vehicles='two')
 
@@ -361,7 +361,7 @@ def test_parameters_passed_by_cli_and_launch_are_declared(ros_context, tmp_path)
         names.setdefault(s.role, set()).update(k for k, _ in s.overrides)
     names['sim'] |= {'vehicle', 'frame_prefix', 'mode', 'real_time_factor'}       # launch
     names['recorder'] |= {'output', 'use_sim_time', 'discovery_period_s'}         # launch
-    assert names['planner'] >= {'vehicle', 'waypoints', 'frame_prefix'}
+    assert names['planner'] >= {'vehicle', 'waypoints_m', 'frame_prefix'}
     assert names['sim'] >= {'vehicles', 'initial_positions_ned_m', 'frame_prefix', 'mode',
                             'paused', 'max_sim_time_s'}
     for role, wanted in names.items():
@@ -396,10 +396,10 @@ def test_multi_vehicle_plan_offsets_starts_and_paths(tmp_path):
     topics = [t for t, *_ in plan.sim_topics(specs)]
     assert topics.count('/clock') == 1 and '/uav3/odom_ned' in topics and len(topics) == 13
     planners = [dict(s.overrides) for s in specs if s.role == 'planner']
-    wp0 = sc.node_params('planner')['waypoints']
-    assert 'waypoints' not in planners[0]
+    wp0 = sc.node_params('planner')['waypoints_m']
+    assert 'waypoints_m' not in planners[0]
     for k, p in enumerate(planners[1:], start=1):
-        w = p['waypoints']
+        w = p['waypoints_m']
         assert w[0::3] == wp0[0::3] and w[2::3] == wp0[2::3]       # North, Down unchanged
         assert w[1::3] == [y + 2.5 * k for y in wp0[1::3]]          # East shifted
     args = specs[-1].ros_args()

@@ -590,17 +590,17 @@ def _params_file(tmp_path, body: str) -> Path:
 
 
 WAYPOINT_BODIES = {
-    'syntax': '    waypoints: [1.0, 0.0, -1.0,\n',
-    'length': '    waypoints: [1.0, 0.0]\n',                 # not a multiple of 3
-    'nan': '    waypoints: [1.0, 0.0, .nan]\n',              # NaN
-    'type': '    waypoints: "north"\n',                      # wrong type
+    'syntax': '    waypoints_m: [1.0, 0.0, -1.0,\n',
+    'length': '    waypoints_m: [1.0, 0.0]\n',                 # not a multiple of 3
+    'nan': '    waypoints_m: [1.0, 0.0, .nan]\n',              # NaN
+    'type': '    waypoints_m: "north"\n',                      # wrong type
 }
 
 
 @pytest.fixture(scope='module')
 def waypoint_results(tmp_path_factory):
     """planner_node started with each malformed params file: {case: (file, status, lines)}."""
-    tmp = tmp_path_factory.mktemp('waypoints')
+    tmp = tmp_path_factory.mktemp('waypoints_m')
     files = {}
     for case, body in WAYPOINT_BODIES.items():
         (tmp / case).mkdir()
@@ -621,5 +621,5 @@ def test_waypoint_yaml_syntax_error_names_file_and_line(waypoint_results):
 def test_malformed_waypoints_name_file_and_key(case, waypoint_results):
     f, rc, lines = waypoint_results[case]
     assert rc == 2 and len(lines) == 1, (rc, lines)
-    assert 'waypoints' in lines[0], lines[0]
+    assert 'waypoints_m' in lines[0], lines[0]
     assert str(f) in lines[0], lines[0]

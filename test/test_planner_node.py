@@ -165,7 +165,7 @@ def test_params_file_horizons_on_the_grid_latched_path_and_set_parameters(ros_en
     pf = tmp_path / 'planner.yaml'
     pf.write_text('planner:\n  ros__parameters:\n'
                   '    trajectory: circle\n'
-                  f'    center: [{center[0]}, {center[1]}, {center[2]}]\n'
+                  f'    center_m: [{center[0]}, {center[1]}, {center[2]}]\n'
                   f'    radius_m: {r}\n    speed_mps: {v}\n    ramp_s: {ramp}\n'
                   '    horizon_s: 0.1\n    horizon_dt_s: 0.002\n')
     procs.start(params_file=pf)
@@ -213,8 +213,8 @@ def test_params_file_horizons_on_the_grid_latched_path_and_set_parameters(ros_en
 
     # set_parameters: bad values refused with a reason, the plan continues
     for kw, word in (({'radius_m': -1.0}, 'range'), ({'trajectory': 'zigzag'}, 'one of'),
-                     ({'center': [1.0, 2.0]}, '3'), ({'speed_mps': 30.0}, 'limit'),
-                     ({'center': [1.0, 2.0, -500.0]}, 'geofence')):
+                     ({'center_m': [1.0, 2.0]}, '3'), ({'speed_mps': 30.0}, 'limit'),
+                     ({'center_m': [1.0, 2.0, -500.0]}, 'geofence')):
         res = peer.set_parameters(**kw)
         assert not res.successful and word in res.reason, (kw, res.reason)
     assert len(paths) == 1
@@ -415,7 +415,7 @@ def test_goals_mid_flight_take_over_continuously(ros_env, peer, procs):
     :func:`_step_defects`) through both switches, and each new plan starts at the end
     of the horizons sent before it from the reference state there."""
     center, r = [0.0, 0.0, -1.0], 1.0
-    procs.start({'trajectory': 'circle', 'center': center, 'radius_m': r, 'speed_mps': 1.0,
+    procs.start({'trajectory': 'circle', 'center_m': center, 'radius_m': r, 'speed_mps': 1.0,
                  'ramp_s': 1.0})
     paths = peer.subscribe_path()
     peer.connected()
@@ -471,7 +471,7 @@ def test_goals_mid_flight_take_over_continuously(ros_env, peer, procs):
     # before at its switch (re-planned here with the same settings) up to the next one
     for t in (t_s[0] - 100 * DT_NS, t_s[0]):
         _assert_setpoint_equal(union[t], flat_to_setpoint(circle.sample(t / 1e9), VEHICLE, drag=True))
-    s = pl.settings_from_values(_values(trajectory='circle', center=center, radius_m=r,
+    s = pl.settings_from_values(_values(trajectory='circle', center_m=center, radius_m=r,
                                         speed_mps=1.0, ramp_s=1.0))
     g1, g2 = goals.values()
     new1 = pl.plan_from_goal(s, VEHICLE, circle.sample(t_s[0] / 1e9), g1, 0.0)
@@ -490,9 +490,9 @@ def test_bad_parameters_exit_with_one_line(ros_env, tmp_path):
     cases = [({'radius_m': -1.0}, 'radius_m'),
              ({'trajectory': 'zigzag'}, 'trajectory'),
              ({'radius_m': 1}, 'radius_m'),                        # integer for a double
-             ({'trajectory': 'waypoints', 'waypoints': [1.0, 2.0]}, 'waypoints'),
+             ({'trajectory': 'waypoints', 'waypoints_m': [1.0, 2.0]}, 'waypoints_m'),
              ({'trajectory': 'circle', 'radius_m': 0.5, 'speed_mps': 20.0}, 'limit'),
-             ({'trajectory': 'line', 'line_end': [0.0, 0.0, -300.0]}, 'geofence')]
+             ({'trajectory': 'line', 'line_end_m': [0.0, 0.0, -300.0]}, 'geofence')]
     ps = [subprocess.Popen(node_argv('planner_node', params=kw), env=ros_env, cwd=ROOT,
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
           for kw, _ in cases]

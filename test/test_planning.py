@@ -28,10 +28,10 @@ def test_enu_input_frame_gives_the_same_plan_as_ned():
     wp_enu = np.array([ned_to_enu(p) for p in wp_ned])
     yaws_enu = [yaw_enu_to_ned(y) for y in yaws_ned]          # the map is its own inverse
     a = pl.settings_from_values(_values('ned', trajectory='waypoints',
-                                        waypoints=list(wp_ned.ravel()),
+                                        waypoints_m=list(wp_ned.ravel()),
                                         waypoint_yaws_rad=yaws_ned))
     b = pl.settings_from_values(_values('enu', trajectory='waypoints',
-                                        waypoints=list(wp_enu.ravel()),
+                                        waypoints_m=list(wp_enu.ravel()),
                                         waypoint_yaws_rad=yaws_enu))
     np.testing.assert_allclose(a.waypoints_ned_m, b.waypoints_ned_m, atol=1e-15)
     np.testing.assert_allclose(a.waypoint_yaws_ned_rad, b.waypoint_yaws_ned_rad, atol=1e-12)
@@ -39,7 +39,7 @@ def test_enu_input_frame_gives_the_same_plan_as_ned():
     np.testing.assert_allclose(a.center_ned_m, b.center_ned_m)
     np.testing.assert_allclose(a.geofence_min_ned_m, b.geofence_min_ned_m)
     np.testing.assert_allclose(a.geofence_max_ned_m, b.geofence_max_ned_m)
-    np.testing.assert_allclose(enu_to_ned(pl.ned_default('center', 'enu')), [0.0, 0.0, -1.0])
+    np.testing.assert_allclose(enu_to_ned(pl.ned_default('center_m', 'enu')), [0.0, 0.0, -1.0])
     # the waypoints plan from the first waypoint passes through all of them, with their yaws
     start = pl.rest_sample(wp_ned[0], yaws_ned[0])
     tr = pl.check_plan(pl.build_plan(a, start), a, VEHICLE)
@@ -54,7 +54,7 @@ def test_enu_input_frame_gives_the_same_plan_as_ned():
 
 
 def test_approach_from_a_moving_state_is_continuous_and_reaches_the_shape():
-    s = pl.settings_from_values(_values(trajectory='circle', center=[3.0, -2.0, -2.0]))
+    s = pl.settings_from_values(_values(trajectory='circle', center_m=[3.0, -2.0, -2.0]))
     circle = Circle(s.center_ned_m, s.radius_m, speed_mps=s.speed_mps, ramp_s=s.ramp_s)
     # a reference state in motion (as at a replan): position, velocity, acceleration, jerk
     moving = Circle([0.0, 0.0, -1.0], 1.0, speed_mps=1.0, ramp_s=2.0).sample(1.0)
@@ -76,7 +76,7 @@ def test_approach_from_a_moving_state_is_continuous_and_reaches_the_shape():
     with pytest.raises(pl.PlanError, match='limit'):
         pl.check_plan(pl.build_plan(bad, moving), bad, VEHICLE)
     slow = pl.settings_from_values(_values(trajectory='line', slow_down_if_infeasible=True,
-                                           v_max_mps=0.5, line_end=[6.0, 0.0, -1.0]))
+                                           v_max_mps=0.5, line_end_m=[6.0, 0.0, -1.0]))
     tr = pl.check_plan(pl.build_plan(slow, pl.rest_sample([0.0, 0.0, -1.0])), slow, VEHICLE)
     assert tr.sample(tr.duration_s).p_ned_m == pytest.approx([6.0, 0.0, -1.0])
 

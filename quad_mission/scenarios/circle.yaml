@@ -13,7 +13,7 @@
   ros__parameters:
     trajectory: circle
     input_frame: ned
-    center: [0.0, 0.0, -1.0]
+    center_m: [0.0, 0.0, -1.0]
     radius_m: 1.0
     speed_mps: 1.0
     ramp_s: 2.0

@@ -13,7 +13,7 @@
   ros__parameters:
     trajectory: helix
     input_frame: ned
-    center: [0.0, 0.0, -1.0]
+    center_m: [0.0, 0.0, -1.0]
     radius_m: 1.0
     speed_mps: 1.0
     climb_rate_mps: 0.2

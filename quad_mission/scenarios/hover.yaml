@@ -14,7 +14,7 @@
   ros__parameters:
     trajectory: hover
     input_frame: ned
-    center: [0.0, 0.0, -1.0]
+    center_m: [0.0, 0.0, -1.0]
 /**/controller:
   ros__parameters:
     drag_aware: true

@@ -14,7 +14,7 @@
   ros__parameters:
     trajectory: waypoints
     input_frame: ned
-    waypoints: [0.0, 0.0, -0.5,
+    waypoints_m: [0.0, 0.0, -0.5,
                 0.0, 0.0, -1.0,
                 1.0, 0.0, -1.0,
                 1.0, 1.0, -1.0,
