@@ -130,6 +130,16 @@ def _paths_fig(series_list, labels, title):
     return fig
 
 
+def _finish_stack(fig, axs, suptitle: str, ncol: int = 1):
+    """Grid and legend on each panel of a stacked figure, and its title."""
+    for ax in axs:
+        ax.grid(True, alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=8, loc='upper right', ncol=ncol)
+    fig.suptitle(suptitle, fontsize=10)
+    return fig
+
+
 def _tracking_fig(series_list, labels, title):
     plt = _plt()
     fig, axs = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
@@ -145,12 +155,7 @@ def _tracking_fig(series_list, labels, title):
                             label=f'{pre}reference')
             axs[k].set_ylabel(f'{axis} (NED) [m]')
     axs[-1].set_xlabel('time [s]')
-    for ax in axs:
-        ax.grid(True, alpha=0.3)
-        if ax.lines:
-            ax.legend(fontsize=8, loc='upper right')
-    fig.suptitle(f'position, actual vs reference | {title}', fontsize=10)
-    return fig
+    return _finish_stack(fig, axs, f'position, actual vs reference | {title}')
 
 
 def _attitude_fig(series_list, labels, title):
@@ -173,12 +178,7 @@ def _attitude_fig(series_list, labels, title):
                         color=f'C{k}', label=f'{pre}{name}')
     axs[3].set_ylabel('body rates omega_frd [deg/s]')
     axs[3].set_xlabel('time [s]')
-    for ax in axs:
-        ax.grid(True, alpha=0.3)
-        if ax.lines:
-            ax.legend(fontsize=8, loc='upper right', ncol=2)
-    fig.suptitle(f'attitude, actual vs desired | {title}', fontsize=10)
-    return fig
+    return _finish_stack(fig, axs, f'attitude, actual vs desired | {title}', ncol=2)
 
 
 def _errors_fig(series_list, labels, title):
@@ -203,12 +203,7 @@ def _errors_fig(series_list, labels, title):
     axs[2].set_ylabel('attitude error [deg]')
     axs[3].set_ylabel('yaw error [deg]')
     axs[3].set_xlabel('time [s]')
-    for ax in axs:
-        ax.grid(True, alpha=0.3)
-        if ax.lines:
-            ax.legend(fontsize=8, loc='upper right')
-    fig.suptitle(f'tracking errors (odometry - reference) | {title}', fontsize=10)
-    return fig
+    return _finish_stack(fig, axs, f'tracking errors (odometry - reference) | {title}')
 
 
 def _motors_fig(series_list, labels, title, sat_tol: float = 0.0):
