@@ -51,9 +51,9 @@ quad_ros.conversions;
 Messages either decoder rejects are counted per topic and make the report partial.
 
 Exit codes: 0 complete; 1 nothing could be analysed (bad path, not MCAP, empty, corrupt,
-output dir exists...); 2 bad command line (also an option value out of range); 3 partial results (truncated recording, or stack
-topics whose type cannot be decoded) — the report is still printed. Errors are one line on
-stderr, never a traceback.
+output dir exists...); 2 bad command line (also an option value out of range); 3 partial
+results (truncated recording, or stack topics whose type cannot be decoded) — the report is
+still printed. Errors are one line on stderr, never a traceback.
 """
 from __future__ import annotations
 

@@ -683,8 +683,8 @@ class RecordedController:
     """The controller node as the recording says it ran: a
     quad_control.stepper.ControlStepper built from the node's start-up parameter record,
     each later record (an accepted run-time change) applied before the first step at or
-    after its t_ns (the time it is in force from, quad_ros.param_record), and ``overrides`` (name -> value, e.g. a changed gain) applied
-    over every record. ``step_ns`` is the node's control step, so on unchanged code the
+    after its t_ns (the time it is in force from, quad_ros.param_record), and
+    ``overrides`` (name -> value, e.g. a changed gain) applied over every record. ``step_ns`` is the node's control step, so on unchanged code the
     recorded commands come out again. ``vehicle``: the recorded vehicle_definition (else
     the vehicle parameter's built-in vehicle)."""
 

@@ -14,9 +14,10 @@ quad_ros.qos.PARAMETERS_QOS) at once and again after every accepted run-time cha
 planner, which step on odometry stamps, one nanosecond after the latest stamp they took
 (:func:`in_force_after`; 0 before any), so the step at that stamp ran with the previous
 record and the next one with this; the simulator's own step time for the simulator; the
-ROS clock for others (the recorder: sim time with use_sim_time). The recorder (quad_record.recorder_node) writes each document
-as an MCAP metadata record named :data:`METADATA_NAME` and never records the topic as a
-channel; quad_record.provenance reads them back.
+ROS clock for others (the recorder: sim time with use_sim_time). The recorder
+(quad_record.recorder_node) writes each document as an MCAP metadata record named
+:data:`METADATA_NAME` and never records the topic as a channel; quad_record.provenance
+reads them back.
 """
 from __future__ import annotations
 
