@@ -341,12 +341,13 @@ class Recording:
                     rec_is_chunk = op == Opcode.CHUNK
                     if rec_start == len(MCAP_MAGIC) and op != Opcode.HEADER:
                         # a cut file still starts with its Header: these bytes are not MCAP
-                        raise RecordingError('corrupt', path, 'the first record after the magic '
-                                             f'bytes is not a Header (opcode 0x{op:02x}): not a '
-                                             'valid MCAP file')
+                        raise RecordingError('corrupt', path, 'corrupt: the first record after '
+                                             f'the magic bytes is not a Header (opcode '
+                                             f'0x{op:02x})')
                     if op not in _KNOWN_OPCODES and op < 0x80:
-                        raise RecordingError('corrupt', path, f'record at byte {rec_start} has the '
-                                             f'unknown opcode 0x{op:02x}: damaged data, not a cut')
+                        raise RecordingError('corrupt', path, f'corrupt: record at byte {rec_start} '
+                                             f'has the unknown opcode 0x{op:02x} (damaged data, '
+                                             'not a cut)')
                     if length > size - r.pos:
                         raise _ShortRead()  # record claims more bytes than the file has left
                     body = r.read(length)

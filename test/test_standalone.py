@@ -278,6 +278,9 @@ def test_every_partial_stack_does_something_documented_and_says_what_it_waits_fo
             probe.wait_until(lambda: probe.said('dynamics_node', 'waiting for a '
                                                 '/motor_speeds publisher'), WAIT_S,
                              'the simulator waiting', w.alive())
+            # the held state reaches the probe by the 0.2 s re-send (a CI run checked before
+            # the probe's reader had matched: an empty set)
+            probe.wait_until(lambda: len(odom) > 0, WAIT_S, 'the held state', w.alive())
             assert {m.header.stamp.sec * NS + m.header.stamp.nanosec
                     for _, m in list(odom)} == {0}, 'no controller: t = 0 held'
         else:
