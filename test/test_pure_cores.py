@@ -17,7 +17,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PURE_PACKAGES = ('quad_core', 'quad_sim', 'quad_planner', 'quad_control')
 PURE_EXTRA = ('quad_ros.timeline', 'quad_ros.recorder_gate', 'quad_ros.params', 'quad_ros.common',
-              'quad_record.provenance')
+              'quad_record.provenance', 'quad_record.loop')
 
 
 def pure_modules() -> list:
