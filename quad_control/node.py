@@ -33,6 +33,11 @@ Hold = hover at the position and yaw of the last setpoint used (the current posi
 and yaw if there never was one), logged once; following resumes (logged) as soon as a
 horizon covers the odometry time again. Wall time is used only for these waits.
 
+The first answer waits, at most 0.2 s of wall time, until motor_speeds has matched every
+subscription the node's graph shows (a reliable writer sends nothing to a reader it has
+not matched yet: a recorder that subscribed just before the start missed the t = 0
+command); a newer answer supersedes it.
+
 The integrator is reset when the setpoint position jumps by more than
 ``integral_reset_jump_m`` between two steps and when the odometry timeline restarts
 (a simulator restart: an out-of-line stamp confirmed by the next one,
@@ -72,6 +77,9 @@ __all__ = ['gains_from_values', 'parameter_specs', 'ControllerNode', 'main', 'GA
            'CONTROLLER_PARAMETERS']
 
 GAIN_NAMES = tuple(RANGES)
+#: Longest wall-time hold of the first answer for unmatched motor_speeds readers [s]
+#: (well below the simulator's failsafe_timeout_s).
+FIRST_ANSWER_MATCH_WAIT_S = 0.2
 _VECTOR_GAINS = VECTOR_GAINS
 
 #: Non-gain parameters: name -> (default, (min, max) or None, description).
@@ -162,6 +170,7 @@ class ControllerNode(QuadNode):
         self._last_t_ns: int | None = None
         self._timeline = StampTimeline()
         self._last_answer: tuple[int, bytes] | None = None   # (stamp, motor_speeds CDR)
+        self._held_first: int | None = None   # steady ns since the first answer is held
         self._seq_at_last_odom = 0
         self._pending_values = None
         self.steps = 0
@@ -245,7 +254,16 @@ class ControllerNode(QuadNode):
                 self._pending = None
                 self._answer(t_ns, state, h.at(t_ns))
 
+    def _all_matched(self) -> bool:
+        """motor_speeds has matched every subscription this node's graph shows."""
+        return self._pub.get_subscription_count() >= self.count_subscribers(self._pub.topic_name)
+
     def _on_wait_timer(self):
+        if self._held_first is not None:
+            waited = (self._steady.now().nanoseconds - self._held_first) / 1e9
+            if self._all_matched() or waited >= FIRST_ANSWER_MATCH_WAIT_S:
+                self._held_first = None
+                self._pub.publish(self._last_answer[1])
         if self._pending is None:
             return
         waited = (self._steady.now().nanoseconds - self._pending_since_ns) / 1e9
@@ -273,7 +291,8 @@ class ControllerNode(QuadNode):
             self._odom_rejects.reject('time', self._timeline.stray_text(t_ns))
             return
         if self._last_answer is not None and t_ns == self._last_answer[0]:
-            self._pub.publish(self._last_answer[1])   # repeated odometry: same answer
+            if self._held_first is None:      # (a held first answer goes out from the timer)
+                self._pub.publish(self._last_answer[1])   # repeated odometry: same answer
             return
         if kind is Stamp.RESTART:
             went = 'went back' if t_ns < (self._last_t_ns or 0) else 'jumped'
@@ -340,9 +359,17 @@ class ControllerNode(QuadNode):
                 self.get_logger().info('setpoint jumped: integrator reset')
         self._last_t_ns = t_ns
         msg = cdr.motor_speeds_bytes(t_ns, cmd.rotor_speeds_radps)
-        self._pub.publish(msg)
         self._last_answer = (t_ns, msg)
         self.steps += 1
+        if self.steps == 1 and not self._all_matched():
+            # The first answer waits (at most FIRST_ANSWER_MATCH_WAIT_S) until the writer has
+            # matched every motor_speeds subscription the graph shows: a reliable volatile
+            # writer sends nothing to a reader it has not matched yet, and a recorder that
+            # subscribed just before the start lost the t = 0 command (seen in CI).
+            self._held_first = self._steady.now().nanoseconds
+        else:
+            self._held_first = None          # a newer answer supersedes a held first one
+            self._pub.publish(msg)
         if self._pub_att is not None:
             out = self.controller.last_output
             stamp = conversions.ns_to_time(t_ns)
