@@ -39,6 +39,7 @@ import os
 import re
 import signal
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -214,8 +215,20 @@ def graph_a(tmp_path_factory):
         # 4. kill -9 the controller: failsafe; restart: resync and recovery
         fa.mark('controller_kill')
         w.procs['controller'].kill9()
+        # A failsafe that has not come 1.5 s after the kill (timeout 0.5 s) is late: ask the
+        # simulator for its stacks while it is late (quad_ros.common.STACKS_SIGNAL; they go
+        # to its log), so a failing run shows where it was (CI saw 3.0 s twice).
+        from quad_ros.common import STACKS_SIGNAL
+
+        def stacks_if_late():
+            if not probe.said('dynamics_node', 'failsafe', fa.marks['controller_kill']):
+                fa.info['late_stacks_asked'] = True
+                w.procs['sim'].p.send_signal(STACKS_SIGNAL)
+        late = threading.Timer(1.5, stacks_if_late)
+        late.start()
         fa.soft('failsafe', lambda: probe.said('dynamics_node', 'failsafe',
                                                fa.marks['controller_kill']), 30)
+        late.cancel()
         # from the line's own stamp, the simulator's wall time: the probe's receipt adds
         # the probe's own lag (one thread in this process, behind its queues when the
         # machine is busy; a CI run read 4.0 s by receipt, its cause not shown)
@@ -413,7 +426,9 @@ def test_controller_killed_failsafe_within_timeout_then_resync_and_recovery(grap
           f'after the restart; z at failsafe {fa.info["z_failsafe"]:.4f} m')
     # the simulator sees the publisher disappear (watchdog 0.05 s) or the answer missing
     # (timeout); the margin is for a watchdog tick delayed on a busy machine
-    assert 0.0 < d < FAILSAFE_S + 0.75
+    assert 0.0 < d < FAILSAFE_S + 0.75, (
+        'late failsafe; the simulator\'s log with its stacks 1.5 s after the kill:\n'
+        + fa.w.procs['sim'].tail(6000)) if fa.info.get('late_stacks_asked') else d
     assert fa.info['z_failsafe'] > HOVER_NED[2], 'motors off: the vehicle sinks'
     assert fa.ok['resumed'], 'lockstep did not resume with the restarted controller'
     assert fa.ok['recovery_time'] and fa.ok['recovered'], 'not back at the hover point (2 cm)'
