@@ -89,7 +89,8 @@ PARAMETERS: dict[str, tuple] = {
     # Default on (issue 17): the simulator has rotor drag and the controller cancels it, so a
     # drag-free reference leaves out exactly the tilt drag needs (default figure-8: 1.2 deg
     # RMS attitude "error" that was no tracking fault; 1.5e-6 rad with it, position RMS
-    # 0.47 mm -> 1.7 um). The batch map costs about 25 us per setpoint (bench_cores).
+    # 0.47 mm -> 1.7 um). Cost, bench_cores 2026-12-25: 7.3 us per setpoint in the 250-point
+    # batch with drag, 6.6 us without.
     'drag': (True, None, 'use the rotor-drag flatness map for the feed-forward (the attitude, '
              'rates and thrust the vehicle with rotor drag needs; false: a drag-free reference)'),
     'horizon_dt_s': (0.002, (1.0e-4, 0.1), 'setpoint horizon spacing [s] (sim control period)'),
