@@ -45,8 +45,48 @@ _held: dict = {}     # id -> fd, oldest first
 _cursor = [os.getpid() * 7]
 
 
-def _ids_in_use() -> set:
+# This process's own rclpy contexts: an in-process node leaves no trace in /proc/*/environ,
+# and one still alive (a module-scoped fixture's probe, say) on an id whose lock this run
+# has since released would meet the next test given that id (seen twice: a second /odom
+# publisher in test_recorder's channel metadata). Every Context.init is noted, and an id
+# stays busy while a context on it is ok().
+_contexts: list = []    # weak references to every rclpy Context this process initialised
+
+
+def _track_contexts() -> None:
+    import weakref
+
+    from rclpy.context import Context
+    real_init = Context.init
+    if getattr(real_init, '_quad_flight_tracked', False):
+        return
+
+    def init(self, *args, **kwargs):
+        real_init(self, *args, **kwargs)
+        _contexts.append(weakref.ref(self))
+    init._quad_flight_tracked = True
+    Context.init = init
+
+
+_track_contexts()
+
+
+def _ids_of_live_contexts() -> set:
     busy = set()
+    for ref in list(_contexts):
+        ctx = ref()
+        try:
+            if ctx is not None and ctx.ok():
+                busy.add(ctx.get_domain_id())
+                continue
+        except Exception:  # noqa: BLE001 - a context half torn down: not in use
+            pass
+        _contexts.remove(ref)
+    return busy
+
+
+def _ids_in_use() -> set:
+    busy = _ids_of_live_contexts()
     for pid in os.listdir('/proc'):
         if not pid.isdigit():
             continue

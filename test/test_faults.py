@@ -87,6 +87,7 @@ class Faults:
                              key='motor_speeds')
         self._path_cls = PathMsg
         self.marks, self.t_ns, self.ok, self.info = {}, {}, {}, {}
+        self._stamps: dict[str, list[int]] = {}    # key -> stamps of msgs[key], decoded once
 
     def latest_ns(self) -> int:
         with self.probe.cv:
@@ -101,15 +102,19 @@ class Faults:
         self.marks[name] = time.monotonic()
         self.t_ns[name] = self.latest_ns()
 
-    def soft(self, name, pred, timeout_s=WAIT_S) -> bool:
-        """Wait (never failing) for pred(); records the outcome in self.ok[name]."""
+    def soft(self, name, pred, timeout_s=WAIT_S, poll_s=0.05) -> bool:
+        """Wait (never failing) for pred(), evaluated every poll_s; records the outcome in
+        self.ok[name]. Why a poll period: pred runs in this process, beside the probe's
+        thread, under one GIL; a costly pred polled fast (a file read every 20 ms) starves
+        the probe, which then lags seconds behind the flight (CI: states 4.7 sim s behind
+        the recorders' files, /rosout lines lost past rcl's 10 s lifespan)."""
         end = time.monotonic() + timeout_s
         ok = True
         while not pred():
             if time.monotonic() > end:
                 ok = False
                 break
-            time.sleep(0.02)
+            time.sleep(poll_s)
         self.ok[name] = ok
         return ok
 
@@ -126,8 +131,10 @@ class Faults:
         with self.probe.cv:
             msgs = list(self.probe.msgs[key])
             sent = list(self.probe.sent[key])
+        cache = self._stamps.setdefault(key, [])
+        cache.extend(cdr_stamp_ns(b) for _, b in msgs[len(cache):])
         times = sent if by == 'sent' else [t for t, _ in msgs]
-        return {cdr_stamp_ns(b) for t, (_, b) in zip(times, msgs)
+        return {stamp for t, stamp in zip(times, cache)
                 if (since is None or t >= since) and (until is None or t <= until)}
 
     def logs(self, node=None, text='', since=0.0, until=None):
@@ -182,7 +189,8 @@ def graph_a(tmp_path_factory):
         fa.soft('rec_kill_first', lambda: probe.said('rec_kill', FIRST_STATE), 60)
         took = probe.said_at('rec_kill', FIRST_STATE) or time.monotonic()
         fa.soft('rec_kill_due', lambda: time.monotonic() > took + EARLY_KILL_S and len(
-            fa.stamps('odom_ned', took, time.monotonic() - 1.0)) >= EARLY_MIN_STATES, 60)
+            fa.stamps('odom_ned', took, time.monotonic() - 1.0)) >= EARLY_MIN_STATES, 60,
+            poll_s=0.1)
         fa.mark('rec_kill')
         w.procs['rec_kill'].kill9()
         fa.soft('flying', lambda: fa.latest_ns() >= 1 * NS)
@@ -198,7 +206,9 @@ def graph_a(tmp_path_factory):
         # planner after its kill -9 subscribes to a ghost.
         late = tmp / 'rec_late.mcap'
         fa.soft('rec_late_flushed', lambda: late.exists() and len(_safe_stamps(late)) > 50
-                and len(_safe_stamps(late, '/planned_path')) > 0, 60)
+                and len(_safe_stamps(late, '/planned_path')) > 0, 60, poll_s=0.5)
+        if not fa.ok['rec_late_flushed']:
+            _why_not_flushed(fa, 'rec_late', late)
         fa.mark('rec_late_ok')
 
         # 3. kill -9 the planner, fly on, restart it
@@ -267,10 +277,14 @@ def graph_a(tmp_path_factory):
         # recorder_timeout_s, then flies on
         fa.mark('rec_kill_late')
         w.procs['rec_kill_late'].kill9()
+        # until the simulator says it forgot it (its own log: the probe may lag behind)
+        fa.soft('rec_kill_late_forgotten', lambda: w.procs['sim'].count(
+            'recorder /rec_kill_late has not reported') > 0, 60, poll_s=0.2)
         fa.sim_advance('after_rec_kill_late', 1.0)
 
         # 7. stop: simulator first, then the recorders (SIGINT / SIGTERM), then the rest
         fa.mark('stop')
+        fa.info['probe_lag_s'] = _probe_lag(fa)
         fa.alive_at_stop = sorted(n for n, p in w.procs.items() if p.alive())
         fa.codes = {'sim': w.procs['sim'].stop()}
         fa.mark('sim_stopped')
@@ -281,6 +295,41 @@ def graph_a(tmp_path_factory):
     finally:
         fa.w.close()
         subprocess.run(['umount', '-l', str(full_dir)], capture_output=True)
+
+
+def _probe_lag(fa) -> dict:
+    """How far behind its writer the probe took /odom_ned (receipt minus source time,
+    wall s): median, 99th percentile, max, and the time of the max since the sim start."""
+    with fa.probe.cv:
+        got = [t for t, _ in fa.probe.msgs['odom_ned']]
+        sent = list(fa.probe.sent['odom_ned'])
+    lag = np.array(got[:len(sent)]) - np.array(sent[:len(got)])
+    if not len(lag):
+        return {}
+    i = int(np.argmax(lag))
+    return {'median': round(float(np.median(lag)), 3),
+            'p99': round(float(np.percentile(lag, 99)), 3), 'max': round(float(lag[i]), 3),
+            'max_at': round(got[i] - fa.marks['sim_start'], 1), 'n': len(lag)}
+
+
+def _why_not_flushed(fa, name, path) -> None:
+    """What a recorder that did not write in time had done (fa.info[name]): its file, its
+    first-state line, and its threads' stacks (quad_ros.common.STACKS_SIGNAL), so a failing
+    run shows where it was (CI saw this once, its cause not shown)."""
+    from quad_ros.common import STACKS_SIGNAL
+    proc = fa.w.procs[name]
+    info = {'alive': proc.alive(), 'exists': path.exists(),
+            'bytes': path.stat().st_size if path.exists() else 0,
+            'odom_ned': len(_safe_stamps(path)),
+            'planned_path': len(_safe_stamps(path, '/planned_path')),
+            'took_first_state': fa.probe.said(name, FIRST_STATE)}
+    if proc.alive():
+        proc.p.send_signal(STACKS_SIGNAL)
+        end = time.monotonic() + 10.0
+        while 'most recent call first' not in proc.text() and time.monotonic() < end:
+            time.sleep(0.1)
+    info['log'] = proc.tail(6000)
+    fa.info[name] = info
 
 
 def _safe_stamps(path, topic='/odom_ned'):
@@ -308,7 +357,8 @@ def test_start_order_controller_first_then_planner_then_sim(graph_a):
 def test_late_subscribers_get_the_latched_plan(graph_a):
     fa = graph_a
     assert fa.ok['late_probe_plan'], 'a late probe did not get /planned_path'
-    assert fa.ok['rec_late_flushed'], 'the recorder started mid-flight wrote no plan in 60 s'
+    assert fa.ok['rec_late_flushed'], ('the recorder started mid-flight wrote no plan in 60 s: '
+                                       f"{fa.info.get('rec_late')}")
     rec, stamps = _recording_stamps(fa.tmp / 'rec_late.mcap', '/planned_path')
     assert stamps, 'the recorder started mid-flight has no /planned_path'
 
@@ -370,14 +420,17 @@ def test_rest_of_the_graph_keeps_going_after_recorder_kill(graph_a):
     assert fa.ok['after_rec_kill'] and fa.ok['rec_late_flushed']
     worst, episodes = _kept_going(fa, fa.marks['rec_kill'], fa.marks['planner_kill'])
     # the simulator waited recorder_timeout_s (5 s wall) for the killed recorder, then
-    # went on without it (quad_ros.recorder_gate)
-    forgot = fa.logs('dynamics_node', 'recorder /rec_kill has not reported', fa.marks['rec_kill'])
-    assert len(forgot) == 1, forgot
-    late = fa.logs('dynamics_node', 'recorder /rec_kill_late has not reported',
-                   fa.marks['rec_kill_late'])
-    assert len(late) == 1 and fa.ok['after_rec_kill_late'], late
-    print(f'\nkilled recorder forgotten {forgot[0][0] - fa.marks["rec_kill"]:.2f} s after '
-          'the kill')
+    # went on without it (quad_ros.recorder_gate): once for each, in its own log (which,
+    # unlike the probe's /rosout, cannot lose a line: rcl's 10 s lifespan drops what a
+    # lagging probe takes too late)
+    sim = fa.w.procs['sim']
+    forgot = [ln for ln in sim.lines if 'recorder /rec_kill has not reported' in ln]
+    assert len(forgot) == 1, sim.tail(4000)
+    late = [ln for ln in sim.lines if 'recorder /rec_kill_late has not reported' in ln]
+    assert len(late) == 1 and fa.ok['after_rec_kill_late'], (
+        f'probe lag {fa.info["probe_lag_s"]}\n' + sim.tail(4000))
+    print(f'\nkilled recorders forgotten: {forgot[0]}; {late[0]}; the probe\'s lag behind '
+          f'the simulator: {fa.info["probe_lag_s"]}')
     print(f'\nrecorder killed and restarted: {worst * 1e3:.3f} mm from the hover point, '
           f'{len(episodes)} failsafe episodes {[m[2][:60] for m in episodes]}')
 

@@ -39,7 +39,13 @@ from rclpy.parameter import Parameter
 
 from helpers_ros import World, exe, make_env, ros_value
 
-ACCEPT_WAIT_S = 2.0
+#: A value the node accepted leaves it spinning: stopped (and counted as accepted) after
+#: this long. A rejection takes ~0.05 s; 10 s leaves a loaded machine room (it costs only
+#: a case that fails anyway).
+ACCEPT_WAIT_S = 10.0
+#: A case running this long has hung: the worker prints its stacks and exits (a loaded
+#: CI run once stopped at case 62 of the simulator's, its cause not shown).
+CASE_LIMIT_S = 60.0
 #: Declared by rclpy itself on every node, not by quad_flight.
 RCLPY_PARAMS = {'use_sim_time', 'start_type_description_service'}
 
@@ -233,9 +239,11 @@ def changed_valid_value(d: Declared):
 #: accepted the value is stopped after ACCEPT_WAIT_S by the SIGINT its runner handles
 #: (quad_ros.common.StopRequest), or by shutting its context down.
 _WORKER = r"""
-import importlib, json, os, signal, sys, tempfile, threading
+import faulthandler, importlib, json, os, signal, sys, tempfile, threading
 import rclpy
-wait_s = float(sys.argv[1])
+wait_s, case_limit_s = float(sys.argv[1]), float(sys.argv[2])
+# a case that hangs prints every thread's stack to the worker's own stderr and ends it
+hang_out = os.fdopen(os.dup(2), 'w')
 for case in json.load(sys.stdin):
     main = importlib.import_module(case['module']).main
     accepted = []
@@ -254,11 +262,13 @@ for case in json.load(sys.stdin):
     saved = os.dup(2)
     os.dup2(err_file.fileno(), 2)
     t.start()
+    faulthandler.dump_traceback_later(case_limit_s, exit=True, file=hang_out)
     try:
         rc = main([case['prog'], *case['args']])
     except BaseException as e:
         rc = f'raised {type(e).__name__}: {e}'
     finally:
+        faulthandler.cancel_dump_traceback_later()
         done.set()
         t.join()
         rclpy.try_shutdown()
@@ -272,7 +282,7 @@ for case in json.load(sys.stdin):
 """
 
 
-def run_mains(cases: list[tuple[NodeKind, list[str]]], timeout_s: float = 240.0) -> list:
+def run_mains(cases: list[tuple[NodeKind, list[str]]], timeout_s: float = 480.0) -> list:
     """Each (node kind, ROS arguments) through the node's console entry point main(argv),
     all in one fresh Python process (no rclpy state shared with this one, and a hang
     there fails this test instead of the whole run). Returns [(status, stderr text)],
@@ -283,16 +293,20 @@ def run_mains(cases: list[tuple[NodeKind, list[str]]], timeout_s: float = 240.0)
     payload = json.dumps([{'module': k.module, 'prog': k.prog, 'args': list(map(str, a))}
                           for k, a in cases])
     try:
-        r = subprocess.run([sys.executable, '-c', _WORKER, str(ACCEPT_WAIT_S)], input=payload,
-                           capture_output=True, text=True, env=make_env(), timeout=timeout_s)
-        out = r.stdout
+        r = subprocess.run([sys.executable, '-c', _WORKER, str(ACCEPT_WAIT_S),
+                            str(CASE_LIMIT_S)], input=payload, capture_output=True, text=True,
+                           env=make_env(), timeout=timeout_s)
+        out, err, how = r.stdout, r.stderr, f'exit status {r.returncode}'
     except subprocess.TimeoutExpired as e:
-        out = e.stdout.decode() if isinstance(e.stdout, bytes) else (e.stdout or '')
+        def text(b):
+            return b.decode(errors='replace') if isinstance(b, bytes) else (b or '')
+        out, err, how = text(e.stdout), text(e.stderr), f'still running after {timeout_s:g} s'
     results = [json.loads(ln[7:]) for ln in out.splitlines() if ln.startswith('RESULT ')]
     if len(results) < len(cases):
         k, a = cases[len(results)]
-        pytest.fail(f'the worker stopped (hung or crashed) at case {len(results)}: '
-                    f'{k.prog} {" ".join(map(str, a))}')
+        pytest.fail(f'the worker stopped ({how}) at case {len(results)} of {len(cases)}: '
+                    f'{k.prog} {" ".join(map(str, a))}; its stderr (stacks if the case hung '
+                    f'{CASE_LIMIT_S:g} s):\n{err[-6000:]}')
     return [(x['rc'], x['err']) for x in results]
 
 

@@ -108,8 +108,11 @@ def flushed_counts(path):
 
 def wait_for_counts(path, expected, proc, timeout=20.0):
     """Wait until the recorder has flushed at least `expected` messages per topic."""
-    wait_for(lambda: all(flushed_counts(path).get(k, 0) >= v for k, v in expected.items()),
-             timeout, f'{expected} in {path.name}', proc)
+    try:
+        wait_for(lambda: all(flushed_counts(path).get(k, 0) >= v for k, v in expected.items()),
+                 timeout, f'{expected} in {path.name}', proc)
+    except AssertionError as e:
+        raise AssertionError(f'{e}\nflushed so far: {flushed_counts(path)}') from None
 
 
 def publish_paced(publishers_and_makers, n, rate_hz, on_step=None):

@@ -88,6 +88,12 @@ def test_stalled_recorder_delays_the_lockstep_and_loses_nothing(tmp_path, wait, 
     probe = w.probe
     try:
         probe.wait_until(lambda: _latest(w) >= 2 * NS, WAIT_S, '2 s of flight', w.alive())
+        # The stall is of a recorder that is recording every topic (without back-pressure
+        # the flight does not wait for a recorder's start either: a CI run froze one that
+        # had taken /motor_speeds only, and its file held no state)
+        probe.wait_until(lambda: all(probe.said('recorder', f'first message on {t}')
+                                     for t in TOPICS), WAIT_S,
+                         'the recorder taking every topic', w.alive())
         if wait:
             probe.wait_until(lambda: probe.said('dynamics_node', 'reports progress'), WAIT_S,
                              'the simulator hearing the recorder', w.alive())
@@ -117,7 +123,8 @@ def test_stalled_recorder_delays_the_lockstep_and_loses_nothing(tmp_path, wait, 
                   f'flight went {ahead} steps on meanwhile, {past_report} past the recorder\'s '
                   'last report; recorded '
                   + ', '.join(f'{t} {len(s)} ({lost[t]} missing)' for t, s in got.items()))
-        assert all(len(s) > 500 for s in got.values()), {t: len(s) for t, s in got.items()}
+        assert all(len(s) > 500 for s in got.values()), (
+            {t: len(s) for t, s in got.items()}, w.procs['rec'].tail())
         if wait:
             # the simulator steps from t_k only while t_k is within the lead of the report
             assert 0 < past_report <= LEAD_STEPS + 1, past_report

@@ -241,7 +241,10 @@ class VehicleAnswerer(Answerer):
 
 
 def test_world_two_vehicles_one_clock_common_lockstep_and_per_vehicle_failsafe(ros):
-    timeout = 1.0        # > what a drain and a marker (Graph.handled) take on a loaded machine
+    # > what a drain and a marker (Graph.handled) take on a loaded machine: a loaded CI run
+    # with 1.0 s saw the vehicles' last stamps one step apart after a drain (a failsafe
+    # of the test's own stalled answers, the likeliest cause; the asserts now show the log)
+    timeout = 3.0
     sim, g = ros('-p', 'vehicles:=[uav1, uav2]', '-p', f'initial_positions_ned_m:={POSITIONS}',
                  '-p', f'failsafe_timeout_s:={timeout}', '-p', 'startup_timeout_s:=5.0')
     a = {v: VehicleAnswerer(g, v) for v in VEHICLES}
@@ -280,7 +283,7 @@ def test_world_two_vehicles_one_clock_common_lockstep_and_per_vehicle_failsafe(r
         x.answer = False
     assert g.spin_until(lambda: all(x.drained() for x in a.values())), sim.log()
     t_k = a['uav1'].last
-    assert a['uav2'].last == t_k
+    assert a['uav2'].last == t_k, sim.log()
     a['uav1'].send(t_k)
     t_one = g.handled()
     assert a['uav1'].last == t_k and a['uav2'].last == t_k, 'advanced on one answer'
@@ -341,7 +344,7 @@ def test_world_two_vehicles_one_clock_common_lockstep_and_per_vehicle_failsafe(r
         x.answer = False
     assert g.spin_until(lambda: all(x.drained() for x in a.values())), sim.log()
     t2 = a['uav1'].last
-    assert a['uav2'].last == t2
+    assert a['uav2'].last == t2, sim.log()
     a['uav1'].send(t2)
     t_one = g.handled()
     g.node.destroy_publisher(a['uav2'].pub)
