@@ -98,6 +98,15 @@ class Faults:
         with self.probe.cv:
             return odometry_floats(self.probe.msgs['odom_ned'][-1][1])[1][0:3].copy()
 
+    def position_at(self, t_ns: int) -> float:
+        """Down position [m] of the state stamped t_ns the probe received (nan: none)."""
+        with self.probe.cv:
+            msgs = list(self.probe.msgs['odom_ned'])
+        for _, b in reversed(msgs):
+            if cdr_stamp_ns(b) == t_ns:
+                return float(odometry_floats(b)[1][2])
+        return float('nan')
+
     def mark(self, name):
         self.marks[name] = time.monotonic()
         self.t_ns[name] = self.latest_ns()
@@ -248,8 +257,13 @@ def graph_a(tmp_path_factory):
         fa.info['failsafe_seen_s'] = (probe.said_at('dynamics_node', 'failsafe',
                                                     fa.marks['controller_kill'])
                                       or float('nan')) - fa.marks['controller_kill']
-        fa.sim_advance('failsafe_steps', 20 * DT_NS / NS, 30)
-        fa.info['z_failsafe'] = float(fa.position()[2])
+        # the state 20 steps into the failsafe (named by the simulator's line: the probe's
+        # latest state may still be one from before it, a loaded run read z = -1.0 exactly)
+        t_fs = _logged_t_ns(fa, 'failsafe', r'answer for t=([0-9.]+) s',
+                            fa.marks['controller_kill'])
+        t_probe = (t_fs if t_fs is not None else fa.latest_ns()) + 20 * DT_NS
+        fa.soft('failsafe_steps', lambda: fa.latest_ns() >= t_probe, 30)
+        fa.info['z_failsafe'] = fa.position_at(t_probe)
         fa.mark('controller_restart')
         w.start('controller', node_argv('controller_node', 'hover'))
         fa.soft('resumed', lambda: probe.said('dynamics_node', 'lockstep resumed',
