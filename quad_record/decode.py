@@ -42,8 +42,9 @@ def split_topic(topic: str) -> tuple[str, str]:
 # ---------------------------------------------------------------------------
 #
 # ODOM row (14): t_ns, p_ned_m (3), q_ned_frd [w, x, y, z] (4), v_frd_mps (3), omega_frd_radps (3)
-# REF  row (14): p_ned_m (3), v_ned_mps (3), a_ned_mps2 (3), q_ned_frd_des [w, x, y, z] (4),
-#                yaw_des_rad (flat output yaw)
+# REF  row (18): p_ned_m (3), v_ned_mps (3), a_ned_mps2 (3), q_ned_frd_des [w, x, y, z] (4),
+#                yaw_des_rad (flat output yaw), omega_frd_des_radps (3: feed-forward body
+#                rates), thrust_des_n (feed-forward collective thrust, up along -z_FRD)
 # MOTOR row (5): t_ns, rotor_0..3 [rad/s]
 #
 # Message layouts are quad_ros.conversions' (see its docstring); MessageDecoder decodes with
@@ -55,7 +56,8 @@ class RefPoint:
     """One reference point of a setpoint message.
 
     t_ns: sample time header.stamp + time_from_start [ns]; row: REF row (p_ned_m, v_ned_mps,
-    a_ned_mps2, q_ned_frd_des [w, x, y, z], yaw_des_rad); setpoint: the full core Setpoint
+    a_ned_mps2, q_ned_frd_des [w, x, y, z], yaw_des_rad, omega_frd_des_radps, thrust_des_n);
+    setpoint: the full core Setpoint
     (controller feed-forward) when decoded with :class:`MessageDecoder`, else None.
     """
     t_ns: int
@@ -105,7 +107,9 @@ class MessageDecoder:
         for t_ns, sp in zip(h.times_ns, h.setpoints):
             f = sp.flat
             row = (*f.p_ned_m.tolist(), *f.v_ned_mps.tolist(), *f.a_ned_mps2.tolist(),
-                   *np.asarray(sp.q_ned_frd_des, dtype=float).tolist(), float(f.yaw_rad))
+                   *np.asarray(sp.q_ned_frd_des, dtype=float).tolist(), float(f.yaw_rad),
+                   *np.asarray(sp.omega_frd_des_radps, dtype=float).tolist(),
+                   float(sp.thrust_n))
             pts.append(RefPoint(t_ns, row, sp))
         return h.stamp_ns, pts
 
@@ -183,7 +187,8 @@ class FastDecoder:
         q = rng('q_ned_frd_des_xyzw')
         # REF row columns of a setpoint row; the attitude [w, x, y, z] (divided by its norm)
         self._ref_cols = (rng('p_ned_m') + rng('v_ned_mps') + rng('a_ned_mps2')
-                          + [q[3], q[0], q[1], q[2]] + [col['yaw_rad']])
+                          + [q[3], q[0], q[1], q[2]] + [col['yaw_rad']]
+                          + rng('omega_frd_des_radps') + [col['thrust_n']])
 
     def odom_row(self, data: bytes) -> tuple:
         t, pose, twist, n = self._cdr.decode_odometry_ned_values(data)

@@ -50,8 +50,10 @@ class FlightSeries:
     """Decimated series for the figures (NED, SI). Arrays with a time column first:
     odom (t, x, y, z), ref (t, x, y, z), errors (t, e_x, e_y, e_z, |e_v|, e_att, e_yaw),
     motors (t, w0..w3); plan (N, 3) NED positions of the last plan; attitude (t, roll,
-    pitch, yaw of q_ned_frd, the same of the desired q_ned_frd_des, omega_frd_radps xyz)
-    at the matched steps [rad, rad/s]."""
+    pitch, yaw of q_ned_frd, the same of the desired q_ned_frd_des, omega_frd_radps xyz,
+    the feed-forward omega_frd_des_radps xyz, the feed-forward thrust_des_n) at the matched
+    steps [rad, rad/s, N]; k_f: the vehicle's thrust coefficient [N/(rad/s)^2] (the
+    commanded collective thrust is k_f sum w_i^2), None when the vehicle is inferred."""
     label: str
     odom: np.ndarray
     ref: np.ndarray
@@ -60,7 +62,8 @@ class FlightSeries:
     plan: np.ndarray | None
     rotor_speed_max_radps: float
     rotor_speed_min_radps: float
-    attitude: np.ndarray = field(default_factory=lambda: np.zeros((0, 10)))
+    attitude: np.ndarray = field(default_factory=lambda: np.zeros((0, 14)))
+    k_f: float | None = None
 
 
 @dataclass(frozen=True)
@@ -170,11 +173,13 @@ class FlightAnalyzer:
         self.label = label
         if opts.vehicle == 'infer':
             w_min, w_max, src, infer = 0.0, 1.0, 'inferred', True
+            self.k_f = None
         else:
             from quad_core.vehicle import load_vehicle
             veh = load_vehicle(opts.vehicle)
             w_min, w_max, src, infer = (veh.rotor_speed_min_radps, veh.rotor_speed_max_radps,
                                         veh.name, False)
+            self.k_f = veh.k_f
         if opts.rotor_max_radps is not None or opts.rotor_min_radps is not None:
             w_max = opts.rotor_max_radps if opts.rotor_max_radps is not None else w_max
             w_min = opts.rotor_min_radps if opts.rotor_min_radps is not None else w_min
@@ -380,7 +385,7 @@ class FlightAnalyzer:
             float(mm.obs_max.max()), float(mm.obs_min.min()))
         series = FlightSeries(self.label or str(recording.path), self.odom_path.array(4),
                               tr.ref_path.array(4), tr.series.array(7), mm.series.array(5),
-                              self.plan, w_lim[0], w_lim[1], tr.attitude.array(10))
+                              self.plan, w_lim[0], w_lim[1], tr.attitude.array(14), self.k_f)
         wall = None if self.first_log_ns is None else self.first_log_ns > WALL_NS_MIN
         from quad_record.provenance import read_provenance
         prov = ProvenanceReport.of(read_provenance(recording.path))

@@ -369,8 +369,9 @@ class SetpointTimeline:
 
 
 def _interp(a: RefPoint, b: RefPoint, t: int) -> RefPoint:
-    """Linear interpolation of p, v, a; normalised linear interpolation of q (b's sign
-    aligned to a's); yaw along the shorter arc (as the controller node interpolates)."""
+    """Linear interpolation of p, v, a, the body rates and the thrust; normalised linear
+    interpolation of q (b's sign aligned to a's); yaw along the shorter arc (as the
+    controller node interpolates)."""
     s = (t - a.t_ns) / (b.t_ns - a.t_ns)
     ra, rb = a.row, b.row
     sign = 1.0 if sum(ra[i] * rb[i] for i in range(9, 13)) >= 0 else -1.0
@@ -379,7 +380,8 @@ def _interp(a: RefPoint, b: RefPoint, t: int) -> RefPoint:
     n = math.sqrt(sum(x * x for x in q))
     d = (rb[13] - ra[13] + math.pi) % (2 * math.pi) - math.pi
     yaw = (ra[13] + s * d + math.pi) % (2 * math.pi) - math.pi
-    return RefPoint(t, (*row, *(x / n for x in q), yaw), None)
+    ff = [(1 - s) * ra[i] + s * rb[i] for i in range(14, len(ra))]
+    return RefPoint(t, (*row, *(x / n for x in q), yaw, *ff), None)
 
 
 class TrackingMonitor:
@@ -402,7 +404,8 @@ class TrackingMonitor:
         self.how = {'exact': 0, 'interp': 0, 'nearest': 0, 'unmatched': 0}
         self.series = Decimator(series_cap)      # t, e_p xyz, |e_v|, e_att, e_yaw
         self.ref_path = Decimator(series_cap)    # t, p_ref xyz
-        # t, roll pitch yaw (q_ned_frd), the same of q_ned_frd_des, omega_frd_radps
+        # t, roll pitch yaw (q_ned_frd), the same of q_ned_frd_des, omega_frd_radps,
+        # omega_frd_des_radps (feed-forward), thrust_des_n (feed-forward)
         self.attitude = Decimator(series_cap)
         self._odom_b: list[tuple] = []
         self._ref_b: list[tuple] = []
@@ -477,7 +480,7 @@ class TrackingMonitor:
         self.ref_path.add_batch(np.column_stack([ts, Rf[:, 0:3]]))
         self.attitude.add_batch(np.column_stack([ts, dcms_to_euler_zyx(R),
                                                  dcms_to_euler_zyx(quats_to_dcms(qd)),
-                                                 O[:, 11:14]]))
+                                                 O[:, 11:14], Rf[:, 14:18]]))
 
     def finish(self):
         self._resolve(final=True)

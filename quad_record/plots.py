@@ -5,15 +5,16 @@ Frames: positions are plotted in NED as recorded, with the vertical axis shown a
 -z_ned (up) so the 3D view looks the right way up. Units: m, m/s, rad, rad/s.
 
 Files written into the output directory (only these names are ever written):
-  single: path3d.png, tracking.png, attitude.png, errors.png, motors.png, index.html
+  single: path3d.png, tracking.png, attitude.png, rates.png, errors.png, motors.png,
+          index.html
   compare: the same names, A and B overlaid (legends name the two files)
 
 Every figure is titled with the recording, its scenario (the attached scenario file,
 quad_record.provenance) and the vehicle. path3d: top-down view (equal axes) beside the
 3-D view, reference drawn over the odometry so both show, start and end marked;
 tracking: per axis position actual vs reference; attitude: roll, pitch, yaw actual vs
-desired and the body rates (the feed-forward rates and the collective thrust are not in
-the analysis yet); errors: position and velocity errors
+desired; rates: body rates actual vs the setpoints' feed-forward, and the collective thrust
+(feed-forward vs k_f sum w^2 of the commanded rotor speeds); errors: position and velocity errors
 in mm and mm/s, attitude and yaw in degrees; motors: zoomed to the commanded range, the
 rotor-speed limits and the saturation band shaded. The HTML page holds the figures,
 the metrics, the topic table, the warnings and the recorded parameters.
@@ -29,7 +30,8 @@ import numpy as np
 
 from quad_record.report import COMPARE_METRICS, compare_rows
 
-FIGURES = ('path3d.png', 'tracking.png', 'attitude.png', 'errors.png', 'motors.png')
+FIGURES = ('path3d.png', 'tracking.png', 'attitude.png', 'rates.png', 'errors.png',
+           'motors.png')
 
 
 def _plt():
@@ -160,7 +162,7 @@ def _tracking_fig(series_list, labels, title):
 
 def _attitude_fig(series_list, labels, title):
     plt = _plt()
-    fig, axs = plt.subplots(4, 1, figsize=(11, 10), sharex=True)
+    fig, axs = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
     for j, (s, lab) in enumerate(zip(series_list, labels)):
         a = s.attitude
         if not len(a):
@@ -173,12 +175,44 @@ def _attitude_fig(series_list, labels, title):
             axs[k].plot(a[:, 0], np.degrees(a[:, 4 + k]), '--', lw=1, color='k',
                         label=f'{pre}desired')
             axs[k].set_ylabel(f'{name} (ZYX of q_ned_frd) [deg]')
-        for k, name in enumerate(('p', 'q', 'r')):
-            axs[3].plot(a[:, 0], np.degrees(a[:, 7 + k]), '-' if j == 0 else '-.', lw=1,
-                        color=f'C{k}', label=f'{pre}{name}')
-    axs[3].set_ylabel('body rates omega_frd [deg/s]')
+    axs[-1].set_xlabel('time [s]')
+    return _finish_stack(fig, axs, f'attitude, actual vs desired | {title}')
+
+
+def _commanded_thrust(s) -> np.ndarray | None:
+    """(t, k_f sum w_i^2) of the commanded rotor speeds [s, N]; None without k_f."""
+    if s.k_f is None or not len(s.motors):
+        return None
+    return np.column_stack([s.motors[:, 0], s.k_f * np.sum(s.motors[:, 1:5] ** 2, axis=1)])
+
+
+def _rates_fig(series_list, labels, title):
+    """Body rates actual vs the setpoints' feed-forward, and the collective thrust: the
+    feed-forward against the one the commanded rotor speeds give (k_f sum w^2, motor lag
+    not included)."""
+    plt = _plt()
+    fig, axs = plt.subplots(4, 1, figsize=(11, 10), sharex=True)
+    for j, (s, lab) in enumerate(zip(series_list, labels)):
+        a = s.attitude
+        pre = f'{lab} ' if lab else ''
+        color = 'tab:blue' if j == 0 else 'tab:red'
+        style = '-' if j == 0 else '-.'
+        if len(a):
+            for k, name in enumerate(('p (roll rate)', 'q (pitch rate)', 'r (yaw rate)')):
+                axs[k].plot(a[:, 0], np.degrees(a[:, 7 + k]), style, lw=2, color=color,
+                            label=f'{pre}actual')
+                axs[k].plot(a[:, 0], np.degrees(a[:, 10 + k]), '--', lw=1, color='k',
+                            label=f'{pre}feed-forward')
+                axs[k].set_ylabel(f'{name} [deg/s]')
+            axs[3].plot(a[:, 0], a[:, 13], '--', lw=1, color='k', label=f'{pre}feed-forward')
+        cmd = _commanded_thrust(s)
+        if cmd is not None:
+            axs[3].plot(cmd[:, 0], cmd[:, 1], style, lw=1.5, color=color,
+                        label=f'{pre}commanded (k_f sum w_cmd^2)')
+    axs[3].set_ylabel('collective thrust [N]')
     axs[3].set_xlabel('time [s]')
-    return _finish_stack(fig, axs, f'attitude, actual vs desired | {title}', ncol=2)
+    return _finish_stack(fig, axs, f'body rates omega_frd and thrust, actual vs feed-forward '
+                         f'| {title}')
 
 
 def _errors_fig(series_list, labels, title):
@@ -313,6 +347,7 @@ def write_report_figures(report, out, overwrite: bool = False) -> list[Path]:
     _save(_paths_fig([s], [''], f'path | {title}'), d / 'path3d.png')
     _save(_tracking_fig([s], [''], title), d / 'tracking.png')
     _save(_attitude_fig([s], [''], title), d / 'attitude.png')
+    _save(_rates_fig([s], [''], title), d / 'rates.png')
     _save(_errors_fig([s], [''], title), d / 'errors.png')
     _save(_motors_fig([s], [''], title, _sat_tol()), d / 'motors.png')
     rows = ''.join(f'<tr><td>{html.escape(n)}</td><td>{_fmt(g(report))}</td></tr>'
@@ -332,6 +367,7 @@ def write_compare_figures(a, b, out, overwrite: bool = False) -> list[Path]:
     _save(_paths_fig([a.series, b.series], [la, lb], 'path | ' + title), d / 'path3d.png')
     _save(_tracking_fig([a.series, b.series], [la, lb], title), d / 'tracking.png')
     _save(_attitude_fig([a.series, b.series], [la, lb], title), d / 'attitude.png')
+    _save(_rates_fig([a.series, b.series], [la, lb], title), d / 'rates.png')
     _save(_errors_fig([a.series, b.series], [la, lb], title), d / 'errors.png')
     _save(_motors_fig([a.series, b.series], [la, lb], title, _sat_tol()), d / 'motors.png')
     rows = ''.join(f'<tr><td>{html.escape(n)}</td><td>{_fmt(va)}</td><td>{_fmt(vb)}</td><td>{_fmt(df)}</td></tr>'

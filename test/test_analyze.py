@@ -353,7 +353,8 @@ def test_ground_end_to_end(rec_dir):
 # ---------------------------------------------------------------------------
 
 def _pt(t_ns, x):
-    return RefPoint(t_ns, (x, 0.0, 0.0) + (0.0,) * 6 + (1.0, 0.0, 0.0, 0.0, 0.0))
+    return RefPoint(t_ns, (x, 0.0, 0.0) + (0.0,) * 6 + (1.0, 0.0, 0.0, 0.0, 0.0)
+                    + (0.1 * x, 0.0, 0.0, 0.3 + x))      # omega_frd_des, thrust_des_n
 
 
 def test_timeline_newer_horizon_replaces_older_tail():
@@ -362,6 +363,9 @@ def test_timeline_newer_horizon_replaces_older_tail():
     tl.add(15, [_pt(15, 10.0), _pt(25, 20.0)])         # new plan from t = 15 on
     assert tl.times == [0, 10, 15, 25]
     assert tl.lookup(20)[1] == 'interp' and tl.lookup(20)[0].row[0] == pytest.approx(15.0)
+    # the feed-forward rates and thrust are interpolated too (_pt: 0.1 x, 0.3 + x)
+    assert tl.lookup(20)[0].row[14] == pytest.approx(1.5)
+    assert tl.lookup(20)[0].row[17] == pytest.approx(15.3)
     assert tl.lookup(10)[0].row[0] == 1.0 and tl.lookup(10)[1] == 'exact'
     tl.add(5, [_pt(5, -1.0), _pt(25, 99.0)])           # late older message: only fills gaps
     assert tl.times == [0, 5, 10, 15, 25] and tl.lookup(25)[0].row[0] == 20.0
@@ -448,11 +452,13 @@ def test_cli_figures_and_no_overwrite(flight, tmp_path):
     out = tmp_path / 'figs'
     r = run_cli(path, '-o', out)
     assert r.returncode == 0, r.stderr
-    for name in ('path3d.png', 'tracking.png', 'attitude.png', 'errors.png', 'motors.png'):
+    from quad_record.plots import FIGURES
+    assert 'rates.png' in FIGURES and len(FIGURES) == 6
+    for name in FIGURES:
         data = (out / name).read_bytes()
         assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 5000
     html = (out / 'index.html').read_text()
-    assert html.count('data:image/png;base64,') == 5 and 'pos RMS norm' in html
+    assert html.count('data:image/png;base64,') == len(FIGURES) and 'pos RMS norm' in html
     # the page holds the topic table and says the synthetic file has no recorded parameters
     assert '<h2>topics</h2>' in html and '/quad1/odom_ned' in html and 'stamps' in html
     assert 'recorded parameters</h2><p>none in this recording' in html
@@ -464,6 +470,23 @@ def test_cli_figures_and_no_overwrite(flight, tmp_path):
     (out / 'mine.txt').write_text('keep')
     r3 = run_cli(path, '-o', out, '--overwrite')
     assert r3.returncode == 0 and (out / 'mine.txt').read_text() == 'keep'
+
+
+def test_series_carry_the_feed_forward_body_rates_and_thrust(flight):
+    """The figures' feed-forward: the synthetic setpoints carry omega_frd_des = (0, 0, w)
+    and thrust = the vehicle's weight; the commanded thrust is k_f sum w_cmd^2."""
+    from quad_core.vehicle import load_vehicle
+    from quad_record.plots import _commanded_thrust
+    path, tr = flight
+    s = analyze_recording(path).series
+    veh, w = load_vehicle(CFG.vehicle), CFG.omega_radps
+    a = s.attitude
+    assert a.shape[1] == 14 and len(a) > 100
+    np.testing.assert_allclose(a[:, 10:13], np.tile([0.0, 0.0, w], (len(a), 1)), atol=1e-12)
+    np.testing.assert_allclose(a[:, 13], veh.weight_n, rtol=1e-12)
+    cmd = _commanded_thrust(s)
+    np.testing.assert_allclose(cmd[:, 1], veh.k_f * np.sum(s.motors[:, 1:] ** 2, axis=1))
+    assert s.k_f == veh.k_f
 
 
 @pytest.mark.parametrize('args, code, words', [
@@ -853,6 +876,8 @@ def test_fast_trajectory_agrees_with_exact(stamp, points, mut, which):
         for a, e in zip(fp, ep):
             np.testing.assert_allclose(a.row, e.row, rtol=1e-15, atol=1e-300)
             assert a.row[13] == e.row[13] == e.setpoint.flat.yaw_rad
+            assert list(a.row[14:17]) == list(e.setpoint.omega_frd_des_radps)
+            assert a.row[17] == e.setpoint.thrust_n and len(a.row) == 18
 
 
 def test_fast_plan_and_clock_match_exact():

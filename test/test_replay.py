@@ -383,3 +383,49 @@ def test_loop_cli(loop_rec, ros_env):
                     '--max-diff', '0.1', env=env)
     assert 'max-diff' in one_line_error(r2, 4)
     assert '0.25' in r2.stdout
+
+
+def test_recorded_controller_applies_a_run_time_change_from_its_time():
+    """Issue 17: a run-time change of the controller (a parameter record with t_ns, the time
+    it is in force from: quad_ros.param_record.in_force_after) is applied by the replay's
+    RecordedController before the first step at or after t_ns, exactly as the node takes it
+    (ControlStepper.apply, bumpless): commands equal, bit for bit, those of a stepper
+    switched by hand at that step; before it they equal the unchanged stepper's, after it
+    they differ."""
+    from quad_control.gains import default_gains
+    from quad_control.stepper import stepper_from_parameters
+    from quad_core.hover import hover_setpoint
+    from quad_core.types import VehicleState
+    from quad_core.vehicle import load_vehicle
+    from quad_record.loop import RecordedController
+    from quad_record.provenance import ParameterDoc
+    veh = load_vehicle('crazyflie')
+    base = {**default_gains('crazyflie').to_dict(), 'drag_aware': True,
+            'rotor_speed_model': 'lag', 'integral_reset_jump_m': 0.5, 'vehicle': 'crazyflie'}
+    changed = dict(base, kp_pos=2.0 * base['kp_pos'] if np.isscalar(base['kp_pos'])
+                   else [2.0 * x for x in base['kp_pos']])
+    dt_ns = 2_000_000
+    t_change = 10 * dt_ns + 1          # made after the step at 20 ms: in force from 22 ms
+    history = [ParameterDoc('/controller', 0, (), base, {}),
+               ParameterDoc('/controller', t_change, ('kp_pos',), changed, {})]
+    recorded = RecordedController(history)
+    by_hand, unchanged = (stepper_from_parameters(base, veh) for _ in range(2))
+    sp = hover_setpoint(np.array([0.0, 0.0, -1.0]), 0.0, veh)
+    switched = False
+    for i in range(30):
+        t = i * dt_ns
+        # a position error that grows, so the position gain matters at every step
+        state = VehicleState(np.array([0.01 * i, -0.02, -1.0 + 0.005 * i]), np.zeros(3),
+                             np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(4))
+        if t >= t_change and not switched:
+            by_hand.apply(changed, veh)
+            switched = True
+        got = recorded.step_ns(t, state, sp).rotor_speeds_radps
+        want = by_hand.step(t, state, sp).rotor_speeds_radps
+        old = unchanged.step(t, state, sp).rotor_speeds_radps
+        np.testing.assert_array_equal(got, want)
+        if t < t_change:
+            np.testing.assert_array_equal(got, old)
+        else:
+            assert np.max(np.abs(got - old)) > 1e-3, (i, got, old)
+    assert recorded.changes_applied == 1
