@@ -599,6 +599,31 @@ class RecorderNode(QuadNode):
     def writer(self) -> BagWriter:
         return self._writer
 
+    def drain(self, max_messages: int = 200_000) -> int:
+        """Take what the subscriptions' queues still hold, in order of arrival, through the
+        recording callbacks; returns how many. Why: a stop request ends the spinning with
+        messages delivered (acknowledged to their writers: they will not be sent again)
+        but not yet taken; finishing without them lost them (a CI run: 20 acknowledged,
+        13 written). Run after spinning ends, before :meth:`finish`, while the context is
+        up; a context already shut down leaves nothing to take."""
+        pending = []
+        for topic in list(self._topics.values()):
+            sub = topic.subscription
+            try:
+                with sub.handle:
+                    while len(pending) < max_messages:
+                        got = sub.handle.take_message(sub.msg_type, sub.raw)
+                        if got is None:
+                            break
+                        pending.append((got[1].get('received_timestamp') or 0, len(pending),
+                                        sub.callback, got))
+            except Exception:  # noqa: BLE001 - destroyed handle / context gone: nothing to take
+                continue
+        pending.sort(key=lambda x: (x[0], x[1]))
+        for _, _, callback, (raw, info) in pending:
+            callback(raw, info)
+        return len(pending)
+
     def finish(self):
         """Finish the file (summary, index, 'rosbag2' metadata). Returns the BagSummary or None."""
         if self._finished:
@@ -656,6 +681,10 @@ def _make_node() -> RecorderNode:
 
 
 def _finish(node: RecorderNode) -> int:
+    taken = node.drain()
+    if taken:
+        rclpy.logging.get_logger('quad_record.recorder').info(
+            f'took {taken} messages still queued at the stop')
     node.finish()
     return 1 if node.failed is not None else 0
 

@@ -213,6 +213,8 @@ def test_a_stopping_node_waits_for_its_reliable_subscribers(subscriber, ros_env)
           f'subscriber got {sub_out.strip()!r}; warnings {warned}')
     if subscriber == 'running':
         assert warned == [], err[-2000:]
+        assert len(sub_out.split()) == 2, (
+            f'the subscriber printed {sub_out!r} (status {sub.returncode}):\n{sub_err[-3000:]}')
         got, distinct = map(int, sub_out.split())
         assert got == distinct == published, (got, distinct, published)
     else:

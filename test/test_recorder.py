@@ -572,3 +572,40 @@ def test_runtime_parameter_changes(ros_env, ros_node, tmp_path):
     finally:
         code = stop(rec, signal.SIGINT)
     assert code == 0, rec.log_path.read_text()
+
+
+def test_messages_delivered_but_not_taken_at_the_stop_are_written(ros_node, tmp_path):
+    """A stop request ends the spinning with messages in the subscriptions' queues that the
+    middleware has already acknowledged (their writers will not send them again): the
+    recorder takes them (RecorderNode.drain, in its exit path) before it finishes the
+    file. A CI run lost 7 of 20 that way. Here the recorder is never spun after its
+    subscription matched, so every message is still queued at the finish."""
+    from rclpy.duration import Duration as RclDuration
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from quad_record.recorder_node import RecorderNode
+    out = tmp_path / 'drain.mcap'
+    rec = RecorderNode(context=ros_node.context, parameter_overrides=[
+        Parameter('output', value=str(out)), Parameter('topics', value=['odom']),
+        Parameter('discovery_period_s', value=0.1)])
+    pub = ros_node.create_publisher(Odometry, 'odom', QoSProfile(
+        depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    ex = SingleThreadedExecutor(context=ros_node.context)
+    try:
+        ex.add_node(rec)
+        wait_for(lambda: ex.spin_once(timeout_sec=0.05) or pub.get_subscription_count() > 0,
+                 30, 'the recorder subscribing to /odom')
+        ex.remove_node(rec)
+        n = 50
+        for i in range(n):
+            pub.publish(make_odom(i))
+        assert pub.wait_for_all_acked(RclDuration(seconds=10))
+        assert rec.drain() == n
+        summary = rec.finish()
+    finally:
+        ex.shutdown()
+        rec.destroy_node()
+    assert summary.topic_message_counts == {'/odom': n}
+    data, _ = read_all(out)
+    assert [d.pose.pose.position.x for _, _, d in data['/odom']] == [float(i) for i in range(n)]
