@@ -23,7 +23,7 @@ from quad_record.monitors import (WALL_NS_MIN, Decimator, GroundMonitor, GroundR
                                   TrackingReport, VectorErrorReport)
 from quad_record.reader import ChannelInfo, Progress, RawMessage, Recording, RecordingError
 
-JSON_SCHEMA = 'quad_flight.analysis/1'
+JSON_SCHEMA = 'quad_flight.analysis/2'
 @dataclass(frozen=True)
 class AnalysisOptions:
     """vehicle: name/path for quad_core.vehicle.load_vehicle, or 'infer' (rotor limits

@@ -126,7 +126,8 @@ class IntervalStats:
     """Intervals between successive messages of one topic, in bounded memory: a log-spaced
     histogram (200 bins per decade, 1e-7 s .. 1e4 s) gives the median (nominal period,
     +-0.6 %); intervals longer than 1.5x the running median are also kept exactly (capped),
-    so the count of gaps > 2x nominal is exact unless the rate changed a lot mid-run."""
+    so the count of gaps (intervals > 1.5x nominal: at least one message missing on a
+    periodic stream) is exact unless the rate changed a lot mid-run."""
     LO, DECADES, PER_DEC = -7.0, 11, 200
 
     def __init__(self):
@@ -187,17 +188,37 @@ class IntervalStats:
         m = self.median_ns()
         return None if m is None else m * 1e-9
 
-    def finish(self) -> tuple[float | None, int]:
-        """(nominal period s, gaps > 2x nominal)."""
+    #: A stream is regular (periodic) when at least this fraction of its positive
+    #: intervals lie within REGULAR_BAND of the median: only then is a gap defined.
+    REGULAR_FRACTION, REGULAR_BAND = 0.9, 0.1
+
+    def regular(self) -> bool:
+        """Whether the topic is periodic (REGULAR_FRACTION of its intervals within
+        +-REGULAR_BAND of the median). /rosout or parameter events are not: an interval of
+        theirs twice the median is no lost message (a default flight's /rosout showed one
+        'gap')."""
+        self._flush()
+        med_ns = self.median_ns()
+        if med_ns is None:
+            return False
+        lo, hi = self._bin(np.array([1 - self.REGULAR_BAND, 1 + self.REGULAR_BAND]) * med_ns * 1e-9)
+        return int(self.hist[lo:hi + 1].sum()) >= self.REGULAR_FRACTION * int(self.hist[1:].sum())
+
+    def finish(self) -> tuple[float | None, int | None]:
+        """(nominal period s, gaps: intervals > 1.5x nominal, i.e. at least one message
+        missing; a 2x threshold missed a single lost message, whose interval is exactly
+        2x); gaps None for a topic that is not :meth:`regular`."""
         self._flush()
         med_ns = self.median_ns()
         if med_ns is None:
             return None, 0
         med = med_ns * 1e-9
+        if not self.regular():
+            return med, None
         if self.long_overflow:   # irregular topic: count from the histogram instead
             edges = 10 ** (self.LO + (np.arange(len(self.hist)) - 1) / self.PER_DEC)
-            return med, int(self.hist[1:][edges[1:] >= 2 * med].sum())
-        return med, sum(1 for d in self.long if d > 2 * med_ns)
+            return med, int(self.hist[1:][edges[1:] >= 1.5 * med].sum())
+        return med, sum(1 for d in self.long if 2 * d > 3 * med_ns)
 
 
 #: Types whose header stamp is a time origin (a trajectory or path starts there, its points
@@ -282,8 +303,9 @@ class TopicMonitor:
 class TopicReport:
     """Per-topic statistics on ``time_base``: 'stamp' (the messages' own header / clock
     stamps, for stamped types) or 'log' (the MCAP log time). first_s / last_s: the span;
-    rate_hz: (distinct times - 1) / span; nominal_period_s: median interval; gaps_over_2x:
-    intervals > 2 x nominal period; duplicates: messages repeating the newest stamp;
+    rate_hz: (distinct times - 1) / span; nominal_period_s: median interval; gaps: intervals
+    > 1.5x the nominal period (at least one message missing), None for a topic that is not periodic
+    (IntervalStats.regular: a gap is not defined there); duplicates: messages repeating the newest stamp;
     out_of_order: messages stamped before it."""
     type: str
     count: int
@@ -293,7 +315,7 @@ class TopicReport:
     rate_hz: float | None
     nominal_period_s: float | None
     max_gap_s: float | None
-    gaps_over_2x: int
+    gaps: int | None
     time_base: str = 'log'
     duplicates: int = 0
     out_of_order: int = 0

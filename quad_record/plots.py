@@ -304,7 +304,7 @@ def _fmt(v):
 def _topics_html(report, label='') -> str:
     rows = ''.join(
         f'<tr><td>{html.escape(n)}</td><td>{html.escape(t.type)}</td><td>{t.count}</td>'
-        f'<td>{_fmt(t.rate_hz)}</td><td>{_fmt(t.max_gap_s)}</td><td>{t.gaps_over_2x}</td>'
+        f'<td>{_fmt(t.rate_hz)}</td><td>{_fmt(t.max_gap_s)}</td><td>{_fmt(t.gaps)}</td>'
         f'<td>{t.duplicates}</td><td>{"stamps" if t.time_base == "stamp" else "log time"}</td></tr>'
         for n, t in report.topics.items())
     return (f'<h2>topics{html.escape(label)}</h2><table><tr><th>topic</th><th>type</th>'

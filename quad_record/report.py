@@ -7,7 +7,7 @@ from typing import Callable
 
 from quad_record.metrics import AnalysisReport
 
-JSON_COMPARE_SCHEMA = 'quad_flight.compare/1'
+JSON_COMPARE_SCHEMA = 'quad_flight.compare/2'
 
 def _f(x, fmt='{:.4g}'):
     if x is None:
@@ -28,10 +28,10 @@ def format_report(r: AnalysisReport) -> str:
         L.append(f'  warning: {w}')
     L.append('')
     L.append(f'{"topic":32s} {"type":42s} {"count":>7s} {"rate Hz":>9s} {"max gap s":>10s} '
-             f'{"gaps>2T":>7s} {"dups":>5s}  timed on')
+             f'{"gaps":>7s} {"dups":>5s}  timed on')
     for name, t in r.topics.items():
         L.append(f'{name:32s} {t.type:42s} {t.count:7d} {_f(t.rate_hz, "{:9.2f}"):>9s} '
-                 f'{_f(t.max_gap_s, "{:10.4f}"):>10s} {t.gaps_over_2x:7d} {t.duplicates:5d}  '
+                 f'{_f(t.max_gap_s, "{:10.4f}"):>10s} {_f(t.gaps, "{:d}"):>7s} {t.duplicates:5d}  '
                  + ('stamps' if t.time_base == 'stamp' else 'log time')
                  + (f' ({t.out_of_order} out of order)' if t.out_of_order else ''))
     L.append('')

@@ -148,13 +148,13 @@ def test_interpolated_setpoints(rec_dir):
     assert r.tracking.position_error_m.rms_norm > 1e-6
 
 
-@pytest.mark.parametrize('drop', [(0, 0), (300, 2)], ids=['complete', 'two_dropped'])
+@pytest.mark.parametrize('drop', [(0, 0), (300, 1), (300, 2)],
+                         ids=['complete', 'one_dropped', 'two_dropped'])
 def test_stamped_streams_are_timed_on_their_stamps(tmp_path, drop):
     """Issue 17: a recorder logs with the latest /clock at arrival, so log times of a
     perfectly regular stream jitter by a tick (here every second message of each topic is
     logged 1 ms late). Stamped topics are timed on their stamps: 0 gaps, the exact period
-    and rate; two really dropped states are still one gap on each stamped topic (one
-    dropped state is an interval of exactly 2T, not counted as a gap). The
+    and rate; one or two really dropped states are one gap on each stamped topic. The
     setpoint's header stamp is its plan origin, so it stays on log time."""
     path = tmp_path / 'jitter.mcap'
     cfg = SyntheticFlight(duration_s=1.0, rate_hz=500.0, log_jitter_ns=1_000_000, drop_odom=drop)
@@ -163,7 +163,7 @@ def test_stamped_streams_are_timed_on_their_stamps(tmp_path, drop):
     for name in ('/clock', '/quad1/odom_ned', '/quad1/motor_speeds'):
         t = r.topics[name]
         assert (t.time_base, t.nominal_period_s, t.duplicates) == ('stamp', 0.002, 0), name
-        assert t.gaps_over_2x == (1 if drop[1] else 0), name
+        assert t.gaps == (1 if drop[1] else 0), name
         assert t.rate_hz == pytest.approx((t.count - 1) / (t.last_s - t.first_s), rel=1e-9)
         if not drop[1]:
             assert t.rate_hz == pytest.approx(500.0, rel=1e-9)
@@ -188,8 +188,28 @@ def test_duplicate_and_out_of_order_stamps_are_counted(tmp_path):
         for i, ms in enumerate(stamps):
             bag.write('/clock', serialize_message(conv.clock_message(ms * 1_000_000)), i * 1000)
     t = analyze_recording(path).topics['/clock']
-    assert (t.count, t.duplicates, t.out_of_order, t.gaps_over_2x) == (7, 1, 1, 0)
+    assert (t.count, t.duplicates, t.out_of_order, t.gaps) == (7, 1, 1, 0)
     assert (t.nominal_period_s, t.first_s, t.last_s) == (0.002, 0.0, 0.008)
+
+
+def test_gaps_are_counted_on_periodic_topics_only():
+    """A gap (an interval > 2x the nominal period) means a lost message only on a periodic
+    stream: one dropped sample of a 500 Hz stream is one gap; an irregular stream (log lines,
+    parameter events) has none defined (None, shown as '-'), however long its pauses."""
+    from quad_record.monitors import IntervalStats
+    regular = IntervalStats()
+    for k in range(1000):
+        regular.add(4_000_000 if k == 500 else 2_000_000)     # one sample lost at k = 500
+    assert regular.regular() and regular.finish() == (0.002, 1)
+    rng = np.random.default_rng(3)
+    irregular = IntervalStats()
+    for dt in rng.exponential(0.3, 200):                       # Poisson-like log lines
+        irregular.add(int(dt * 1e9) + 1)
+    assert not irregular.regular() and irregular.finish()[1] is None
+    jitter = IntervalStats()                                   # +-5 % jitter: still periodic
+    for dt in 0.01 * (1 + 0.05 * rng.uniform(-1, 1, 500)):
+        jitter.add(int(dt * 1e9))
+    assert jitter.regular() and jitter.finish()[1] == 0
 
 
 def test_topic_rates_gaps_and_rtf(flight):
@@ -205,7 +225,7 @@ def test_topic_rates_gaps_and_rtf(flight):
         assert t.nominal_period_s == pytest.approx(period, rel=1e-6)
         assert t.max_gap_s == pytest.approx(np.diff(tr.t_ns).max() * 1e-9, rel=1e-9)
         assert t.max_gap_s == pytest.approx((CFG.drop_odom[1] + 1) * period, rel=1e-6)
-        assert t.gaps_over_2x == int(np.sum(np.diff(tr.t_ns) * 1e-9 > 2 * period)) == 1
+        assert t.gaps == int(np.sum(np.diff(tr.t_ns) * 1e-9 > 1.5 * period)) == 1
     assert r.topics['/quad1/planned_path'].count == 1
     assert r.timing.real_time_factor == pytest.approx(CFG.rtf, rel=1e-6)
     assert r.timing.sim_span_s == pytest.approx(tr.sim_span_s, rel=1e-9)
@@ -376,25 +396,25 @@ def test_timeline_newer_horizon_replaces_older_tail():
 
 def test_interval_stats_median_and_gaps():
     s = IntervalStats()
-    dts = [2_000_000] * 5000 + [0] * 300 + [4_500_000, 9_000_000, 3_900_000]
+    dts = [2_000_000] * 5000 + [0] * 300 + [4_500_000, 9_000_000, 3_900_000, 2_900_000]
     for d in dts:
         s.add(d)
     med, gaps = s.finish()
     assert med == pytest.approx(0.002, rel=1e-9)   # zero intervals do not define the period
-    assert gaps == 2                               # 4.5 and 9 ms > 4 ms; 3.9 ms is not
+    assert gaps == 3                   # 4.5, 9 and 3.9 ms > 1.5 T = 3 ms; 2.9 ms is not
     assert s.max_gap_ns == 9_000_000
 
 
-def test_interval_stats_exact_period_and_exactly_twice_it_is_no_gap():
-    """A regular 2 ms topic has its exact period; an interval of exactly 2T is not a gap
-    (> 2T), 1 ns more is (the float sum once gave 0.0019999999999999766 s and counted every
-    4 ms interval)."""
+def test_interval_stats_exact_period_and_gaps_from_one_lost_message():
+    """A regular 2 ms topic has its exact period (the float sum once gave
+    0.0019999999999999766 s); a gap is an interval > 1.5 T: one lost message (exactly 2T)
+    is one, an interval of exactly 1.5 T or a jitter of 1.4 T is none."""
     s = IntervalStats()
-    for d in [2_000_000] * 9000 + [4_000_000] * 300 + [4_000_001]:
+    for d in [2_000_000] * 9000 + [4_000_000] * 300 + [3_000_000] * 5 + [2_800_000] * 5 + [3_000_001]:
         s.add(d)
     med, gaps = s.finish()
     assert s.median_ns() == 2_000_000 and med == 2_000_000 * 1e-9
-    assert gaps == 1
+    assert gaps == 301
 
 
 def test_choose_namespace():
@@ -427,7 +447,7 @@ def test_cli_text_and_json(flight):
     j = run_cli(path, '--json')
     assert j.returncode == 0, j.stderr
     d = json.loads(j.stdout)
-    assert d['schema'] == 'quad_flight.analysis/1'
+    assert d['schema'] == 'quad_flight.analysis/2'
     assert set(d) >= {'recording', 'namespace', 'complete', 'problems', 'warnings', 'messages',
                       'bytes', 'vehicle', 'topics', 'tracking', 'motors', 'ground', 'timing'}
     assert d['complete'] is True and d['namespace'] == '/quad1'
@@ -441,7 +461,7 @@ def test_cli_text_and_json(flight):
     assert d['warnings'][0].startswith('the recording starts at t = ')
     assert r.stdout.index('the recording starts at t = ') < r.stdout.index('position error')
     assert set(d['topics']['/clock']) == {'type', 'count', 'bytes', 'first_s', 'last_s', 'rate_hz',
-                                         'nominal_period_s', 'max_gap_s', 'gaps_over_2x',
+                                         'nominal_period_s', 'max_gap_s', 'gaps',
                                          'time_base', 'duplicates', 'out_of_order'}
     e_p = expected_errors(tr)[0]
     np.testing.assert_allclose(pe['rms'], rms(e_p), rtol=1e-9)
@@ -511,7 +531,7 @@ def test_cli_compare(flight, worse_flight, tmp_path):
     r = run_cli(a, '--compare', b, '--json', '-o', tmp_path / 'cmp')
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
-    assert d['schema'] == 'quad_flight.compare/1'
+    assert d['schema'] == 'quad_flight.compare/2'
     pa = d['a']['tracking']['position_error_m']['rms_norm']
     pb = d['b']['tracking']['position_error_m']['rms_norm']
     ea, eb = expected_errors(ta)[0], expected_errors(tb)[0]
@@ -519,7 +539,7 @@ def test_cli_compare(flight, worse_flight, tmp_path):
     assert pb == pytest.approx(np.sqrt(np.mean(np.sum(eb ** 2, axis=1))), rel=1e-9)
     assert d['diff']['pos RMS norm [m]'] == pytest.approx(pb - pa)
     page = (tmp_path / 'cmp' / 'index.html').read_text()
-    assert page.count('<img') == 5
+    assert page.count('<img') == 6
     assert f'A: {a}' in page and f'B: {b}' in page and '<h2>topics of B</h2>' in page
     t = run_cli(a, '--compare', b)
     assert t.returncode == 0
@@ -561,7 +581,7 @@ def test_rosbag2_directory_and_absolute_topics(rec_dir, flight):
     rs = analyze_recording(d4)
     assert rs.messages == sum(t1.counts.values()) + sum(t2.counts.values())
     assert rs.tracking.matched['exact'] == len(t1.t_ns) + len(t2.t_ns)
-    assert rs.topics['/quad1/odom_ned'].gaps_over_2x == 0     # continuous across the split
+    assert rs.topics['/quad1/odom_ned'].gaps == 0     # continuous across the split
     # sqlite3 bags are refused with a clear message
     d3 = rec_dir / 'sqlite_dir'
     d3.mkdir()
