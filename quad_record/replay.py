@@ -511,15 +511,17 @@ def main(argv=None) -> int:
                 print(json.dumps({'schema': 'quad_flight.replay_loop/1', **asdict(rep),
                                   'truncated': trunc}, indent=2))
             else:
+                def sec(x):
+                    return '-' if x is None else f'{x:.3f}'
                 print(f'controller in the loop: {rep.n_steps} steps ({rep.skipped} skipped), '
-                      f't = {rep.first_s} .. {rep.last_s} s')
+                      f't = {sec(rep.first_s)} .. {sec(rep.last_s)} s')
                 print('  max |diff| [rad/s] ' + ', '.join(f'{v:.6g}' for v in rep.max_abs_diff_radps))
                 print('  RMS diff   [rad/s] ' + ', '.join(f'{v:.6g}' for v in rep.rms_diff_radps))
                 print(f'  worst {rep.max_abs_diff_all_radps:.6g} rad/s (rotor {rep.rotor_max_diff}) '
-                      f'at t = {rep.t_max_diff_s} s')
+                      f'at t = {sec(rep.t_max_diff_s)} s')
                 if rep.n_over:
                     print(f'  {rep.n_over} of {rep.n_steps} steps differ by more than '
-                          f'{rep.tolerance_radps:g} rad/s, the first at t = {rep.first_over_s} s')
+                          f'{rep.tolerance_radps:g} rad/s, the first at t = {sec(rep.first_over_s)} s')
             if rep.n_steps == 0:
                 raise RecordingError('bad_option', args.recording, 'no control step could be '
                                      'reconstructed (odom_ned / setpoint / motor_speeds stamps do not match)')
