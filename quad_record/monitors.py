@@ -201,7 +201,8 @@ class IntervalStats:
         med_ns = self.median_ns()
         if med_ns is None:
             return False
-        lo, hi = self._bin(np.array([1 - self.REGULAR_BAND, 1 + self.REGULAR_BAND]) * med_ns * 1e-9)
+        band = np.array([1 - self.REGULAR_BAND, 1 + self.REGULAR_BAND])
+        lo, hi = self._bin(band * med_ns * 1e-9)
         return int(self.hist[lo:hi + 1].sum()) >= self.REGULAR_FRACTION * int(self.hist[1:].sum())
 
     def finish(self) -> tuple[float | None, int | None]:
@@ -303,10 +304,10 @@ class TopicMonitor:
 class TopicReport:
     """Per-topic statistics on ``time_base``: 'stamp' (the messages' own header / clock
     stamps, for stamped types) or 'log' (the MCAP log time). first_s / last_s: the span;
-    rate_hz: (distinct times - 1) / span; nominal_period_s: median interval; gaps: intervals
-    > 1.5x the nominal period (at least one message missing), None for a topic that is not periodic
-    (IntervalStats.regular: a gap is not defined there); duplicates: messages repeating the newest stamp;
-    out_of_order: messages stamped before it."""
+    rate_hz: (distinct times - 1) / span; nominal_period_s: median interval; gaps:
+    intervals > 1.5x the nominal period (at least one message missing), None for a topic
+    that is not periodic (IntervalStats.regular: a gap is not defined there); duplicates:
+    messages repeating the newest stamp; out_of_order: messages stamped before it."""
     type: str
     count: int
     bytes: int

@@ -308,8 +308,8 @@ def _topics_html(report, label='') -> str:
         f'<td>{t.duplicates}</td><td>{"stamps" if t.time_base == "stamp" else "log time"}</td></tr>'
         for n, t in report.topics.items())
     return (f'<h2>topics{html.escape(label)}</h2><table><tr><th>topic</th><th>type</th>'
-            '<th>count</th><th>rate Hz</th><th>max gap s</th><th>gaps (&gt; 1.5 T)</th><th>dups</th>'
-            f'<th>timed on</th></tr>{rows}</table>')
+            '<th>count</th><th>rate Hz</th><th>max gap s</th><th>gaps (&gt; 1.5 T)</th>'
+            f'<th>dups</th><th>timed on</th></tr>{rows}</table>')
 
 
 def _parameters_html(report, label='') -> str:
