@@ -235,7 +235,14 @@ def test_records_full_rate_without_drops(ros_env, ros_node, tmp_path):
                    if i.node_name == ros_node.get_name()]
         meta = channels['/' + topic].metadata
         assert meta['topic_type_hash'] == str(info.topic_type_hash)
-        (offered,) = yaml.safe_load(meta['offered_qos_profiles'])
+        profiles = yaml.safe_load(meta['offered_qos_profiles'])
+        # (a loaded CI run saw two profiles twice, its cause not shown: the graph's view of
+        # the publishers then, to tell a foreign endpoint from a duplicate of ours)
+        assert len(profiles) == 1, (topic, profiles, [
+            (i.node_name, i.node_namespace, bytes(i.endpoint_gid).hex()) for i in
+            ros_node.get_publishers_info_by_topic(topic)],
+            ros_env['ROS_DOMAIN_ID'])
+        (offered,) = profiles
         assert offered['reliability'] == info.qos_profile.reliability.name.lower()
         assert offered['durability'] == info.qos_profile.durability.name.lower()
         assert offered['deadline'] == {'sec': 9223372036, 'nsec': 854775807}
