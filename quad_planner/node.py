@@ -67,10 +67,8 @@ import sys
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterUninitializedException
-from rclpy.parameter import Parameter
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from quad_core.frames import (FRAME_MAP, FRAME_MAP_NED, enu_to_ned, ned_to_enu,
@@ -128,12 +126,17 @@ def goal_from_pose(msg: PoseStamped) -> tuple[np.ndarray, float]:
     return p, quat_to_yaw(q)
 
 
+#: Planner parameters whose default is an empty double array (declared by type:
+#: quad_ros.params.ParamSpec type='double_array').
+EMPTY_ARRAYS = ('waypoint_yaws_rad', 'segment_times_s')
+
+
 def parameter_specs(input_frame: str = 'ned') -> list:
-    """quad_ros.params.ParamSpec list of the planner (defaults in ``input_frame``),
-    without waypoint_yaws_rad (an empty double array is declared separately)."""
+    """quad_ros.params.ParamSpec list of the planner (defaults in ``input_frame``)."""
     specs = []
     for name, (_, rng, desc) in PARAMETERS.items():
-        if name == 'waypoint_yaws_rad':
+        if name in EMPTY_ARRAYS:
+            specs.append(params.ParamSpec(name, [], desc, type='double_array'))
             continue
         d = ned_default(name, input_frame)
         kw = {}
@@ -198,13 +201,8 @@ class PlannerNode(QuadNode):
         frame = params.declare_parameters(self, spec_frame)['input_frame']
         specs = [s for s in parameter_specs(frame) if s.name != 'input_frame']
         values = {'input_frame': frame, **params.declare_parameters(self, specs)}
-        # An empty default would be typed BYTE_ARRAY: declare the type only.
-        self.declare_parameter('waypoint_yaws_rad', Parameter.Type.DOUBLE_ARRAY,
-                               ParameterDescriptor(description=PARAMETERS['waypoint_yaws_rad'][2]))
-        try:
-            values['waypoint_yaws_rad'] = list(self.get_parameter('waypoint_yaws_rad').value)
-        except ParameterUninitializedException:
-            values['waypoint_yaws_rad'] = []
+        for name in EMPTY_ARRAYS:
+            values[name] = list(values[name])
         params.warn_unknown_overrides(self)
         return values
 

@@ -67,6 +67,10 @@ PARAMETERS: dict[str, tuple] = {
                   '... [m] (input_frame); the path starts at the current position'),
     'waypoint_yaws_rad': ((), 'list', 'waypoints: optional yaw per waypoint [rad] (input_frame '
                           'heading); empty = yaw_mode'),
+    # Issue 18: a user can fly exactly the timing another tool planned.
+    'segment_times_s': ((), 'list', 'waypoints: explicit duration of each segment [s], one per '
+                        'waypoint (the first from the start position); flown as given, no '
+                        'stretching; empty = allocated from v_max_mps and a_max_mps2'),
     'yaw_mode': ('fixed', YAW_MODES, 'yaw reference: fixed (yaw_rad), follow_velocity (heading of '
                  'the velocity + yaw_rad), spin (yaw_rad + yaw_rate_radps t)'),
     'yaw_rad': (0.0, (-2.0 * math.pi, 2.0 * math.pi), "fixed yaw / offset / initial yaw [rad] "
@@ -149,6 +153,7 @@ class PlannerSettings:
     line_end_ned_m: np.ndarray
     waypoints_ned_m: np.ndarray   # (N, 3)
     waypoint_yaws_ned_rad: np.ndarray | None
+    segment_times_s: np.ndarray | None   # (N,) one per waypoint, None = allocated
     yaw_mode: str
     yaw_ned_rad: float
     yaw_rate_ned_radps: float
@@ -226,6 +231,10 @@ def settings_from_values(values: dict) -> PlannerSettings:
         raise ValueError(f'waypoint_yaws_rad: must be empty or one finite yaw per waypoint '
                          f'({len(wp)}), got {yaws.size}')
     yaws_ned = np.array([_yaw_to_ned(fr, y) for y in yaws]) if yaws.size else None
+    seg = np.asarray(values['segment_times_s'] or [], dtype=float).ravel()
+    if seg.size and (seg.size != len(wp) or not np.all(np.isfinite(seg)) or np.any(seg <= 0)):
+        raise ValueError(f'segment_times_s: must be empty or one positive finite duration per '
+                         f'waypoint ({len(wp)}), got {seg.tolist()}')
     g0 = _to_ned(fr, _vec3('geofence_min_m', values['geofence_min_m']))
     g1 = _to_ned(fr, _vec3('geofence_max_m', values['geofence_max_m']))
     gmin, gmax = np.minimum(g0, g1), np.maximum(g0, g1)
@@ -253,6 +262,7 @@ def settings_from_values(values: dict) -> PlannerSettings:
         height_m=float(values['height_m']), hover_s=float(values['hover_s']),
         climb_rate_mps=float(values['climb_rate_mps']), duration_s=dur, ramp_s=ramp,
         line_end_ned_m=line_end, waypoints_ned_m=wp, waypoint_yaws_ned_rad=yaws_ned,
+        segment_times_s=seg if seg.size else None,
         yaw_mode=values['yaw_mode'], yaw_ned_rad=_yaw_to_ned(fr, float(values['yaw_rad'])),
         yaw_rate_ned_radps=-yaw_rate if fr == 'enu' else yaw_rate,
         v_max_mps=float(values['v_max_mps']), a_max_mps2=float(values['a_max_mps2']),
@@ -305,15 +315,20 @@ def _shape(s: PlannerSettings, start: TrajectorySample) -> tuple[Trajectory, boo
     if t == 'waypoints':
         W = s.waypoints_ned_m
         yaws = s.waypoint_yaws_ned_rad
+        times = s.segment_times_s
         if np.linalg.norm(W[0] - start.p_ned_m) < 1e-3:      # first waypoint = start: skip it
             W = W[1:]
             yaws = None if yaws is None else yaws[1:]
+            times = None if times is None else times[1:]
         if len(W) == 0:
             return Hover(start.p_ned_m, start.yaw_rad), True
         yaw_arg = yaws if yaws is not None else (
             np.full(len(W), s.yaw_ned_rad) if s.yaw_mode == 'fixed' else yaw)
-        tr = MinSnapTrajectory.replan_from(start, W, v_max_mps=s.v_max_mps,
-                                           a_max_mps2=s.a_max_mps2, yaw=yaw_arg)
+        tr = MinSnapTrajectory.replan_from(start, W, segment_times_s=times,
+                                           v_max_mps=s.v_max_mps, a_max_mps2=s.a_max_mps2,
+                                           yaw=yaw_arg)
+        if times is not None:             # the user's timing, exactly (the checks still apply)
+            return tr, True
         return _slow_enough_for_yaw(tr, start.yaw_rad, yaws if yaws is not None else
                                     ([s.yaw_ned_rad] if s.yaw_mode == 'fixed' else []), s), True
     raise ValueError(f'trajectory: unknown type {t!r}')

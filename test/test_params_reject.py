@@ -95,6 +95,8 @@ SEMANTIC = {
     ('planner', 'vehicle'): [('no such vehicle', 'no_such_vehicle')],
     ('controller', 'vehicle'): [('no such vehicle', 'no_such_vehicle')],
     ('planner', 'waypoint_yaws_rad'): [('one yaw for 4 waypoints', [0.5])],
+    ('planner', 'segment_times_s'): [('two durations for 4 waypoints', [1.0, 2.0]),
+                                     ('a zero duration', [1.0, 0.0, 1.0, 1.0])],
     ('recorder', 'output'): [('a directory', '{dir}')],
     ('recorder', 'compression'): [('unknown compression', 'gzip')],
     ('recorder', 'executor'): [('unknown executor', 'threads')],

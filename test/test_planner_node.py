@@ -76,8 +76,8 @@ class Peer:
         self.horizons: list[MultiDOFJointTrajectory] = []
         self.odom_pub = self.node.create_publisher(Odometry, 'odom_ned', qos.STATE_QOS)
         self.goal_pub = self.node.create_publisher(PoseStamped, 'goal_pose', 10)
-        self.node.create_subscription(MultiDOFJointTrajectory, 'setpoint', self.horizons.append,
-                                      qos.SETPOINT_QOS)
+        self.sp_sub = self.node.create_subscription(MultiDOFJointTrajectory, 'setpoint',
+                                                    self.horizons.append, qos.SETPOINT_QOS)
 
     def spin_until(self, cond, timeout: float) -> bool:
         end = time.monotonic() + timeout
@@ -94,8 +94,21 @@ class Peer:
 
     def connected(self, timeout=30.0):
         assert self.spin_until(lambda: self.odom_pub.get_subscription_count() >= 1
-                               and self.node.count_publishers('setpoint') >= 1, timeout), \
+                               and self.sp_sub.get_publisher_count() >= 1, timeout), \
             'planner did not come up'
+
+    def first_horizon(self, p_ned, t_ns, timeout=20.0):
+        """Send the odometry at t_ns and wait for the horizon stamped t_ns, re-sending the
+        same odometry every 0.2 s as the simulator does while it waits for an answer: the
+        planner's reliable volatile writer sends nothing to this reader until it has
+        matched it, which can come after this side saw the match (a quiet CI run lost the
+        one horizon of a single odometry)."""
+        end = time.monotonic() + timeout
+        while True:
+            self.odom(p_ned, t_ns)
+            if self.spin_until(lambda: any(_stamp(h) == t_ns for h in self.horizons), 0.2):
+                return [h for h in self.horizons if _stamp(h) == t_ns][-1]
+            assert time.monotonic() < end, 'expected horizon not received'
 
     def odom(self, p_ned, t_ns, yaw=0.0):
         st = VehicleState.at_rest(p_ned, yaw)
@@ -173,8 +186,7 @@ def test_params_file_horizons_on_the_grid_latched_path_and_set_parameters(ros_en
     circle = Circle(center, r, speed_mps=v, ramp_s=ramp)
     start = circle.sample(0.0).p_ned_m
     t0 = 1_500_000_000                       # plan origin = first odometry stamp
-    peer.odom(start, t0)
-    h1 = peer.wait_horizon(lambda h: _stamp(h) == t0)
+    h1 = peer.first_horizon(start, t0)
     d1 = conversions.trajectory_to_setpoints(h1, VEHICLE)
     n = round(0.1 / 0.002) + 1
     assert d1.offsets_ns == tuple(i * DT_NS for i in range(n))
@@ -250,8 +262,7 @@ def test_goal_pose_replans_and_bad_goals_are_rejected(ros_env, peer, procs):
     proc = procs.start({'trajectory': 'hover', 'v_max_mps': 1.0, 'a_max_mps2': 2.0})
     paths = peer.subscribe_path()
     peer.connected()
-    peer.odom([0.0, 0.0, -1.0], 0)
-    peer.wait_horizon(lambda h: _stamp(h) == 0)
+    peer.first_horizon([0.0, 0.0, -1.0], 0)
     assert peer.spin_until(lambda: len(paths) == 1, 10.0)
 
     # goal in 'map' (ENU), heading East (identity q_enu_flu) = yaw pi/2 in NED
@@ -380,9 +391,7 @@ def test_repeated_odometry_serves_a_subscriber_that_starts_late(ros_env, peer, p
     0.2 s while waiting) -- not only after its startup_wait_timeout_s (10 s)."""
     procs.start({'trajectory': 'hover'})
     peer.connected()
-    peer.odom([0.0, 0.0, -1.0], 0)
-    first = conversions.trajectory_to_setpoints(peer.wait_horizon(lambda h: _stamp(h) == 0),
-                                                VEHICLE)
+    first = conversions.trajectory_to_setpoints(peer.first_horizon([0.0, 0.0, -1.0], 0), VEHICLE)
     late: list = []
     sub = peer.node.create_subscription(MultiDOFJointTrajectory, 'setpoint', late.append,
                                         qos.SETPOINT_QOS)

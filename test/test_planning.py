@@ -53,6 +53,34 @@ def test_enu_input_frame_gives_the_same_plan_as_ned():
     assert c.yaw_rate_ned_radps == -0.5
 
 
+def test_waypoints_fly_explicit_segment_times_exactly():
+    """Issue 18: segment_times_s, one per waypoint (the first from the start), is flown as
+    given: the plan reaches waypoint k at the sum of the first k durations, with no
+    stretching (the allocated plan of the same waypoints has other times); a first
+    waypoint at the start drops its duration with it. Bad lists are refused by name."""
+    wp = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, -1.0], [1.0, 1.5, -1.5], [0.0, 1.0, -1.0]])
+    times = [0.7, 2.5, 1.8, 3.1]
+    s = pl.settings_from_values(_values(trajectory='waypoints', waypoints_m=list(wp.ravel()),
+                                        segment_times_s=times))
+    start = pl.rest_sample([0.0, 0.0, -1.0], 0.0)           # = the first waypoint
+    tr = pl.check_plan(pl.build_plan(s, start), s, VEHICLE)
+    assert isinstance(tr, MinSnapTrajectory)
+    np.testing.assert_array_equal(tr.segment_times_s, times[1:])
+    for t, p in zip(np.cumsum([0.0] + times[1:]), wp):
+        np.testing.assert_allclose(tr.sample(float(t)).p_ned_m, p, atol=1e-9)
+    assert tr.duration_s == pytest.approx(sum(times[1:]), abs=1e-12)
+    away = pl.rest_sample([-1.0, 0.0, -1.0], 0.0)           # not at a waypoint: all four
+    tr2 = pl.build_plan(s, away)
+    np.testing.assert_array_equal(tr2.segment_times_s, times)
+    auto = pl.settings_from_values(_values(trajectory='waypoints', waypoints_m=list(wp.ravel())))
+    assert not np.allclose(pl.build_plan(auto, start).segment_times_s, times[1:])
+    for bad in ([1.0, 2.0], [1.0, 2.0, 0.0, 1.0], [1.0, float('nan'), 1.0, 1.0],
+                [1.0, -2.0, 1.0, 1.0]):
+        with pytest.raises(ValueError, match='segment_times_s'):
+            pl.settings_from_values(_values(trajectory='waypoints',
+                                            waypoints_m=list(wp.ravel()), segment_times_s=bad))
+
+
 def test_approach_from_a_moving_state_is_continuous_and_reaches_the_shape():
     s = pl.settings_from_values(_values(trajectory='circle', center_m=[3.0, -2.0, -2.0]))
     circle = Circle(s.center_ned_m, s.radius_m, speed_mps=s.speed_mps, ramp_s=s.ramp_s)
