@@ -49,13 +49,13 @@ _cursor = [os.getpid() * 7]
 # and one still alive (a module-scoped fixture's probe, say) on an id whose lock this run
 # has since released would meet the next test given that id (seen twice: a second /odom
 # publisher in test_recorder's channel metadata). Every Context.init is noted, and an id
-# stays busy while a context on it is ok().
-_contexts: list = []    # weak references to every rclpy Context this process initialised
+# stays busy while a context on it is ok(). Strong references: a context never shut down
+# can be collected while an executor never shut down keeps its participant alive (a
+# loaded CI run: another test's 'tester' node still publishing /motor_speeds on the id).
+_contexts: list = []    # every rclpy Context this process initialised and has not seen shut
 
 
 def _track_contexts() -> None:
-    import weakref
-
     from rclpy.context import Context
     real_init = Context.init
     if getattr(real_init, '_quad_flight_tracked', False):
@@ -63,7 +63,7 @@ def _track_contexts() -> None:
 
     def init(self, *args, **kwargs):
         real_init(self, *args, **kwargs)
-        _contexts.append(weakref.ref(self))
+        _contexts.append(self)
     init._quad_flight_tracked = True
     Context.init = init
 
@@ -73,15 +73,14 @@ _track_contexts()
 
 def _ids_of_live_contexts() -> set:
     busy = set()
-    for ref in list(_contexts):
-        ctx = ref()
+    for ctx in list(_contexts):
         try:
-            if ctx is not None and ctx.ok():
+            if ctx.ok():
                 busy.add(ctx.get_domain_id())
                 continue
         except Exception:  # noqa: BLE001 - a context half torn down: not in use
             pass
-        _contexts.remove(ref)
+        _contexts.remove(ctx)
     return busy
 
 

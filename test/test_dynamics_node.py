@@ -192,6 +192,7 @@ class Graph:
         self.ex = EventsExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self._taps = []
+        self._closed = False
 
     def spin_until(self, cond, timeout=WAIT_S) -> bool:
         end = time.monotonic() + timeout
@@ -234,9 +235,14 @@ class Graph:
             self.node.destroy_client(cli)
 
     def close(self):
+        """Idempotent: the fixture closes every graph, also one its test closed."""
+        if self._closed:
+            return
+        self._closed = True
         for t in self._taps:
             t.close()
         self.ex.remove_node(self.node)
+        self.ex.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.shutdown(context=self.ctx)
 
@@ -329,9 +335,11 @@ def ros(ros_env, tmp_path):
 
     yield start
     for sim, g in made:
+        # always: a graph left open (its executor running) kept its participant, and its
+        # publishers, alive into later tests that were given the same domain id
+        g.close()
         if sim.p.poll() is not None and sim._f.closed:
             continue                  # closed by the test itself
-        g.close()
         started = 'state published at t=0' in sim.log()
         rc = sim.stop()
         assert rc == 0 or not started, \
