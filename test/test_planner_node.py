@@ -201,7 +201,12 @@ def test_params_file_horizons_on_the_grid_latched_path_and_set_parameters(ros_en
         peer.odom(circle.sample(k * DT_NS / 1e9).p_ned_m, t0 + k * DT_NS)
     h2 = peer.wait_horizon(lambda h: conversions.trajectory_to_setpoints(h, VEHICLE)
                            .offsets_ns[0] == k_mid * DT_NS)
-    assert len(peer.horizons) == 2
+    # two horizons: t0's (again, bit for bit, for each re-sent first odometry: first_horizon)
+    # and the one the middle triggered; none for the odometry in between
+    firsts = [h for h in peer.horizons if conversions.trajectory_to_setpoints(
+        h, VEHICLE).offsets_ns[0] == 0]
+    assert len(peer.horizons) == len(firsts) + 1, len(peer.horizons)
+    assert all(h == h1 for h in firsts)
     d2 = conversions.trajectory_to_setpoints(h2, VEHICLE)
     assert _stamp(h2) == t0 and d2.offsets_ns[1] - d2.offsets_ns[0] == DT_NS
     common = set(d1.times_ns) & set(d2.times_ns)
