@@ -52,8 +52,9 @@ class FlightSeries:
     motors (t, w0..w3); plan (N, 3) NED positions of the last plan; attitude (t, roll,
     pitch, yaw of q_ned_frd, the same of the desired q_ned_frd_des, omega_frd_radps xyz,
     the feed-forward omega_frd_des_radps xyz, the feed-forward thrust_des_n) at the matched
-    steps [rad, rad/s, N]; k_f: the vehicle's thrust coefficient [N/(rad/s)^2] (the
-    commanded collective thrust is k_f sum w_i^2), None when the vehicle is inferred."""
+    steps [rad, rad/s, N]; thrust_cmd (t, T): the collective thrust [N] the commanded rotor
+    speeds give (the vehicle's mixer, VehicleParams.wrench_from_rotor_speeds), None when
+    the vehicle is inferred."""
     label: str
     odom: np.ndarray
     ref: np.ndarray
@@ -63,7 +64,7 @@ class FlightSeries:
     rotor_speed_max_radps: float
     rotor_speed_min_radps: float
     attitude: np.ndarray = field(default_factory=lambda: np.zeros((0, 14)))
-    k_f: float | None = None
+    thrust_cmd: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -167,19 +168,26 @@ class FlightAnalyzer:
 
     ODOM_BATCH = 4096
 
+    def _thrust_cmd(self, motors: np.ndarray) -> np.ndarray | None:
+        """(t, collective thrust [N]) of the commanded rotor speeds rows (t, w0..w3)."""
+        if self.vehicle is None or not len(motors):
+            return None
+        w = self.vehicle.wrench_from_rotor_speeds
+        return np.column_stack([motors[:, 0], [w(r)[0] for r in motors[:, 1:5]]])
+
     def __init__(self, opts: AnalysisOptions, namespace: str, label: str = ''):
         self.opts = opts
         self.ns = namespace
         self.label = label
         if opts.vehicle == 'infer':
             w_min, w_max, src, infer = 0.0, 1.0, 'inferred', True
-            self.k_f = None
+            self.vehicle = None
         else:
             from quad_core.vehicle import load_vehicle
             veh = load_vehicle(opts.vehicle)
             w_min, w_max, src, infer = (veh.rotor_speed_min_radps, veh.rotor_speed_max_radps,
                                         veh.name, False)
-            self.k_f = veh.k_f
+            self.vehicle = veh
         if opts.rotor_max_radps is not None or opts.rotor_min_radps is not None:
             w_max = opts.rotor_max_radps if opts.rotor_max_radps is not None else w_max
             w_min = opts.rotor_min_radps if opts.rotor_min_radps is not None else w_min
@@ -385,7 +393,8 @@ class FlightAnalyzer:
             float(mm.obs_max.max()), float(mm.obs_min.min()))
         series = FlightSeries(self.label or str(recording.path), self.odom_path.array(4),
                               tr.ref_path.array(4), tr.series.array(7), mm.series.array(5),
-                              self.plan, w_lim[0], w_lim[1], tr.attitude.array(14), self.k_f)
+                              self.plan, w_lim[0], w_lim[1], tr.attitude.array(14),
+                              self._thrust_cmd(mm.series.array(5)))
         wall = None if self.first_log_ns is None else self.first_log_ns > WALL_NS_MIN
         from quad_record.provenance import read_provenance
         prov = ProvenanceReport.of(read_provenance(recording.path))

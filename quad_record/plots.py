@@ -179,13 +179,6 @@ def _attitude_fig(series_list, labels, title):
     return _finish_stack(fig, axs, f'attitude, actual vs desired | {title}')
 
 
-def _commanded_thrust(s) -> np.ndarray | None:
-    """(t, k_f sum w_i^2) of the commanded rotor speeds [s, N]; None without k_f."""
-    if s.k_f is None or not len(s.motors):
-        return None
-    return np.column_stack([s.motors[:, 0], s.k_f * np.sum(s.motors[:, 1:5] ** 2, axis=1)])
-
-
 def _rates_fig(series_list, labels, title):
     """Body rates actual vs the setpoints' feed-forward, and the collective thrust: the
     feed-forward against the one the commanded rotor speeds give (k_f sum w^2, motor lag
@@ -205,8 +198,8 @@ def _rates_fig(series_list, labels, title):
                             label=f'{pre}feed-forward')
                 axs[k].set_ylabel(f'{name} [deg/s]')
             axs[3].plot(a[:, 0], a[:, 13], '--', lw=1, color='k', label=f'{pre}feed-forward')
-        cmd = _commanded_thrust(s)
-        if cmd is not None:
+        cmd = s.thrust_cmd
+        if cmd is not None and len(cmd):
             axs[3].plot(cmd[:, 0], cmd[:, 1], style, lw=1.5, color=color,
                         label=f'{pre}commanded (k_f sum w_cmd^2)')
     axs[3].set_ylabel('collective thrust [N]')

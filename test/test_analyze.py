@@ -496,7 +496,6 @@ def test_series_carry_the_feed_forward_body_rates_and_thrust(flight):
     """The figures' feed-forward: the synthetic setpoints carry omega_frd_des = (0, 0, w)
     and thrust = the vehicle's weight; the commanded thrust is k_f sum w_cmd^2."""
     from quad_core.vehicle import load_vehicle
-    from quad_record.plots import _commanded_thrust
     path, tr = flight
     s = analyze_recording(path).series
     veh, w = load_vehicle(CFG.vehicle), CFG.omega_radps
@@ -504,9 +503,9 @@ def test_series_carry_the_feed_forward_body_rates_and_thrust(flight):
     assert a.shape[1] == 14 and len(a) > 100
     np.testing.assert_allclose(a[:, 10:13], np.tile([0.0, 0.0, w], (len(a), 1)), atol=1e-12)
     np.testing.assert_allclose(a[:, 13], veh.weight_n, rtol=1e-12)
-    cmd = _commanded_thrust(s)
-    np.testing.assert_allclose(cmd[:, 1], veh.k_f * np.sum(s.motors[:, 1:] ** 2, axis=1))
-    assert s.k_f == veh.k_f
+    np.testing.assert_array_equal(s.thrust_cmd[:, 0], s.motors[:, 0])
+    np.testing.assert_allclose(s.thrust_cmd[:, 1], veh.k_f * np.sum(s.motors[:, 1:] ** 2, axis=1),
+                               rtol=1e-12)
 
 
 @pytest.mark.parametrize('args, code, words', [
